@@ -50,6 +50,27 @@ def _key_value(text: str) -> tuple[str, float]:
         raise SystemExit(f"error: value of {key!r} is {value!r}, not a number") from None
 
 
+def _solve(args) -> int:
+    from .output import write_solution
+    from .problem.registry import load_problem, parse_overrides
+    from .solve import solve
+
+    problem = load_problem(args.problem, **parse_overrides(args.set))
+    result = solve(problem, method=args.method, backend=args.backend)
+    summary = {"problem": args.problem, **result.to_json(problem)}
+    if args.out:
+        summary["files"] = [str(p) for p in write_solution(problem, result, args.out, summary)]
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{args.problem}: {result.method} ({result.backend}) {result.status} in {result.iterations} iterations, "
+              f"{result.solve_time:.3f} s; cost {result.cost:.6g}, max violation {result.max_violation:.2e}, "
+              f"end-effector error {1000 * result.ee_error:.3f} mm (N = {problem.N}, dt = {problem.dt:g} s)")
+        for f in summary.get("files", []):
+            print(f"  wrote {f}")
+    return 0 if result.status == "converged" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="toolkit", description="Constrained trajectory planning for redundant robot arms (CasADi, Pinocchio).")
@@ -65,6 +86,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lock", action="append", default=[], metavar="JOINT=VALUE",
                    help="lock a non-planned joint at a value, e.g. --lock torso_lift_joint=0.2")
     p.set_defaults(run=_robot)
+
+    p = verbs.add_parser("solve", help="solve a problem (a name in problems/ or a .py file defining make_problem)")
+    p.add_argument("problem")
+    p.add_argument("--method", default="ipopt", help="solution method (default: ipopt)")
+    p.add_argument("--backend", default=None, help="implementation of the method (default: the method's own)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a make_problem keyword; VALUE is JSON if it parses, e.g. --set dt=0.01")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, metavar="DIR", help="write trajectory.npz, result.json and trajectory.png")
+    p.set_defaults(run=_solve)
     return parser
 
 
@@ -72,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, TypeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

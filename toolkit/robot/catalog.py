@@ -35,7 +35,7 @@ CATALOG: dict[str, RobotEntry] = {
         joints=("shoulder_pan_joint", "shoulder_lift_joint", "upperarm_roll_joint", "elbow_flex_joint",
                 "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint"),
         ee_frame="gripper_link",
-        home=(0.0, -0.6, 0.0, 1.6, 0.0, 0.6, 0.0),
+        home=(0.0, -0.6, 1.2, 1.6, 0.0, 0.6, 0.0),  # arm folded to the left: gripper at (0.40, 0.53, 0.71)
         locked={"torso_lift_joint": 0.0},
         description="Fetch 7-DOF arm (bundled model), torso locked",
     ),

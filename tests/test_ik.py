@@ -1,0 +1,111 @@
+"""Position IK (design §2.3): reaches reachable goals to 1e-6 m, reports unreachable ones with the miss distance."""
+
+import time
+
+import numpy as np
+import pytest
+
+from toolkit import Robot
+from toolkit.planner.ik import IKResult, solve_ik
+
+GOAL = np.array([0.81, -0.05, 0.80])   # the paper's example goal
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def fetch():
+    return Robot.load("fetch")
+
+
+def _fk(robot, q):
+    return np.array(robot.fk()(q)[0]).ravel()
+
+
+def _random_goals(robot, n, seed):
+    """FK of seeded random configurations inside the limits (continuous joints in [-pi, pi])."""
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
+    up = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
+    return [_fk(robot, rng.uniform(lo, up)) for _ in range(n)]
+
+
+def test_fetch_example_goal(fetch):
+    res = solve_ik(fetch, GOAL, fetch.home)
+    assert isinstance(res, IKResult) and res.converged
+    assert res.error < TOL
+    assert np.linalg.norm(_fk(fetch, res.q) - GOAL) < TOL     # checked with the robot's own FK
+    assert res.iterations <= 20
+    t0 = time.perf_counter()
+    for _ in range(10):
+        solve_ik(fetch, GOAL, fetch.home)
+    assert (time.perf_counter() - t0) / 10 < 0.02               # a few ms per solve
+
+
+@pytest.mark.parametrize("name", ["fetch", "panda"])
+def test_random_reachable_goals(name):
+    robot = Robot.load(name)
+    for goal in _random_goals(robot, 10, seed=1):
+        res = solve_ik(robot, goal, robot.home)
+        assert res.converged and res.error < TOL
+        assert np.linalg.norm(_fk(robot, res.q) - goal) < TOL
+
+
+def test_respect_limits_keeps_q_inside(fetch):
+    for goal in _random_goals(fetch, 10, seed=2):
+        res = solve_ik(fetch, goal, fetch.home, respect_limits=True)
+        assert res.error < TOL
+        assert np.all(res.q >= fetch.lower) and np.all(res.q <= fetch.upper)
+
+
+def test_goal_at_start_and_small_step_stay_near_start(fetch):
+    p0 = _fk(fetch, fetch.home)
+    res = solve_ik(fetch, p0, fetch.home)
+    assert res.iterations == 0 and np.array_equal(res.q, fetch.home)
+    # a 1 cm move: the solution is close to the minimum-norm step |J^+ dp| (the pull keeps it there)
+    dp = np.array([0.01, 0.0, 0.0])
+    J = np.array(fetch.jacobian()(fetch.home))
+    res = solve_ik(fetch, p0 + dp, fetch.home)
+    assert res.error < TOL
+    assert np.linalg.norm(res.q - fetch.home) < 1.1 * np.linalg.norm(np.linalg.pinv(J) @ dp)
+
+
+def test_out_of_reach_goal_reports_the_miss_distance(fetch):
+    far = np.array([3.0, 0.0, 1.0])
+    # closest reachable point: on the sphere of radius 0.97845 m about the shoulder lift joint (stretched arm)
+    p_lift = np.array(fetch.fk("shoulder_lift_joint")(np.zeros(fetch.nq))[0]).ravel()
+    miss = np.linalg.norm(far - p_lift) - 0.97845
+    with pytest.raises(ValueError, match=r"goal \(3, 0, 1\) m is out of reach of fetch: the closest "
+                                         r"end-effector position found is 1\.8\d* m away") as info:
+        solve_ik(fetch, far, fetch.home)
+    assert info.value.result.error == pytest.approx(miss, abs=1e-3)
+    res = solve_ik(fetch, far, fetch.home, strict=False)
+    assert not res.converged
+    assert res.error == pytest.approx(miss, abs=1e-3)
+    assert np.linalg.norm(_fk(fetch, res.q) - far) == pytest.approx(res.error, abs=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(p_goal=[np.nan, 0.0, 0.8]), "p_goal"),
+    (dict(p_goal=[0.8, 0.0]), "p_goal"),
+    (dict(q_start=np.full(7, np.nan)), "q_start"),
+    (dict(q_start=np.zeros(6)), "q_start"),
+    (dict(q_start=[0, 0, 0, 0, 0, np.inf, 0]), "q_start"),
+    (dict(tol=0.0), "tol"),
+    (dict(damping=-1.0), "damping"),
+    (dict(pull=2.0), "pull"),
+    (dict(max_iter=0), "max_iter"),
+])
+def test_bad_inputs_name_the_field(fetch, kwargs, field):
+    args = dict(p_goal=GOAL, q_start=fetch.home)
+    args.update(kwargs)
+    p_goal, q_start = args.pop("p_goal"), args.pop("q_start")
+    with pytest.raises(ValueError, match=field):
+        solve_ik(fetch, p_goal, q_start, **args)
+
+
+def test_start_outside_limits_is_refused_only_with_respect_limits(fetch):
+    q = fetch.home.copy()
+    q[0] = fetch.upper[0] + 0.5
+    assert solve_ik(fetch, GOAL, q).converged
+    with pytest.raises(ValueError, match="q_start is outside the joint limits.*shoulder_pan_joint"):
+        solve_ik(fetch, GOAL, q, respect_limits=True)

@@ -1,0 +1,139 @@
+"""The problem definition: its functions, its numeric helpers, and clear errors on bad input."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from toolkit import Problem, Robot, Sphere
+from toolkit.problem.registry import load_problem, parse_overrides
+
+GOAL = [0.81, -0.05, 0.80]
+
+
+@pytest.fixture(scope="module")
+def fetch():
+    return Robot.load("fetch")
+
+
+def make(fetch, **kw):
+    options = dict(goal=GOAL, T=1.0, dt=0.01)
+    options.update(kw)
+    return Problem(fetch, **options)
+
+
+def test_cost_is_the_design_cost_written_out(fetch):
+    pb = make(fetch, joint_limits={"shoulder_pan_joint": (-0.1, 0.1)})
+    rng = np.random.default_rng(3)
+    xs = pb.q0 + 0.05 * rng.standard_normal((pb.N + 1, pb.nq))
+    us = 0.1 * rng.standard_normal((pb.N, pb.nq))
+    w, dt, T = pb.weights, pb.dt, pb.T
+    fk = fetch.fk()
+    expected = 0.0
+    for i in range(pb.N):
+        t = i * dt
+        w_x = w.w_x0 * (1 - t / T) + w.w_xmin
+        w_p = w.w_p0 * (t / T) ** 4
+        e_p = np.array(fk(xs[i])[0]).ravel() - pb.goal
+        expected += dt * 0.5 * (w_x * np.sum((xs[i] - pb.x_ref[i]) ** 2) + w_p * e_p @ e_p
+                                + w.w_du * np.sum((us[i] - pb.u_ref[i]) ** 2) + w.w_u * us[i] @ us[i])
+    e_N = np.array(fk(xs[-1])[0]).ravel() - pb.goal
+    expected += 0.5 * (w.w_T * e_N @ e_N + w.w_q * np.sum((xs[-1] - pb.q_goal) ** 2))
+    assert pb.cost(xs, us) == pytest.approx(expected, rel=1e-12)
+
+
+def test_residual_form_matches_cost(fetch):
+    pb = make(fetch)
+    x, u = pb.q0 + 0.1, np.full(pb.nq, 0.2)
+    sw = pb.stage_weights()[10]
+    r = np.array(pb.stage_residual(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.goal)).ravel()
+    assert float(pb.stage_cost(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.goal)) == pytest.approx(0.5 * r @ r, rel=1e-14)
+    rN = np.array(pb.terminal_residual(x, pb.goal, pb.q_goal)).ravel()
+    assert float(pb.terminal_cost(x, pb.goal, pb.q_goal)) == pytest.approx(0.5 * rN @ rN, rel=1e-14)
+    np.testing.assert_allclose(np.array(pb.dynamics(x, u)).ravel(), x + pb.dt * u, atol=1e-15)
+
+
+def test_clearance_rows_and_jacobian(fetch):
+    obstacle = Sphere(center=[0.7, -0.3, 0.3], radius=0.1)
+    pb = make(fetch, joint_limits={"shoulder_pan_joint": (-0.1, 0.1)}, obstacles=[obstacle])
+    n_joint_rows = 2 * 4  # pan, lift, elbow, wrist flex have finite limits; the three rolls none
+    assert pb.constraint_kinds.count("joint") == n_joint_rows
+    assert pb.constraint_kinds.count("obstacle") == len(pb.link_spheres) > 10
+    assert pb.nc == len(pb.constraint_names)
+    rng = np.random.default_rng(4)
+    q = pb.q0 + 0.1 * rng.standard_normal(pb.nq)
+    rho = pb.clearances(q)
+    k = pb.constraint_names.index("shoulder_pan_joint<=upper")
+    assert rho[k] == pytest.approx(0.1 - q[0], abs=1e-15)
+    a = pb.constraint_kinds.index("obstacle")
+    s = pb.link_spheres[0]
+    pf, R = fetch.fk(s.frame)(q)
+    centre = np.array(pf).ravel() + np.array(R) @ s.offset
+    assert rho[a] == pytest.approx(np.linalg.norm(centre - obstacle.center) - s.radius - obstacle.radius, abs=1e-14)
+    D = np.array(pb.clearance_jacobian(q, pb.lower, pb.upper, pb.obstacle_data))
+    h = 1e-6
+    fd = np.column_stack([(pb.clearances(q + h * e) - pb.clearances(q - h * e)) / (2 * h) for e in np.eye(pb.nq)])
+    assert np.max(np.abs(D - fd)) < 1e-7
+
+
+def test_joint_goal_and_reference_defaults(fetch):
+    pb = make(fetch)
+    assert pb.N == 100
+    assert np.linalg.norm(np.array(fetch.fk()(pb.q_goal)[0]).ravel() - pb.goal) < 1e-6
+    np.testing.assert_array_equal(pb.x_ref, np.tile(pb.q0, (101, 1)))
+    np.testing.assert_array_equal(pb.u_ref, np.zeros((100, 7)))
+    other = pb.with_reference(pb.x_ref + 0.1, pb.u_ref)
+    assert np.all(other.x_ref == pb.x_ref + 0.1) and np.all(pb.x_ref == np.tile(pb.q0, (101, 1)))
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(goal=[3.0, 0.0, 1.0]), "out of reach"),
+    (dict(goal=[0.8, math.nan, 0.8]), "goal contains NaN"),
+    (dict(goal=[0.8, 0.0]), "goal must have shape (3,)"),
+    (dict(dt=0.0), "dt must be a positive number"),
+    (dict(dt=-0.01), "dt must be a positive number"),
+    (dict(T=1.0, dt=0.3), "T = 1.0 s is not a multiple of dt = 0.3 s"),
+    (dict(T=math.nan), "T must be a positive number"),
+    (dict(q0=[0, 0, 0, 3.0, 0, 0, 0]), "q0 is outside the joint limits: elbow_flex_joint = 3"),
+    (dict(q0=[0, 0, math.nan, 0, 0, 0, 0]), "q0 contains NaN"),
+    (dict(joint_limits={"shoulder": (-0.1, 0.1)}), "unknown joint 'shoulder' in joint_limits"),
+    (dict(joint_limits={"shoulder_pan_joint": (0.1, -0.1)}), "is inverted or empty"),
+    (dict(joint_limits={"shoulder_pan_joint": (0.1, 0.1)}), "is inverted or empty"),
+    (dict(joint_limits={"shoulder_pan_joint": (2.0, 3.0)}), "does not intersect the model's limits"),
+    (dict(joint_limits={"shoulder_pan_joint": (math.nan, 0.1)}), "contains NaN"),
+    (dict(joint_limits={"shoulder_pan_joint": (0.05, 0.1)}), "q0 is outside a joint window: constraint shoulder_pan_joint>=lower is violated by 0.05 rad"),
+    (dict(obstacles=[Sphere(center=[0.40, 0.53, 0.71], radius=0.05)]), "q0 is inside an obstacle: constraint sphere"),
+    (dict(w_T=-1.0), "weight w_T must be a finite number >= 0"),
+])
+def test_bad_input_names_the_field(fetch, kw, message):
+    with pytest.raises(ValueError) as err:
+        make(fetch, **kw)
+    assert message in str(err.value)
+
+
+def test_bad_obstacle_and_unknown_keyword(fetch):
+    with pytest.raises(ValueError, match="Sphere radius must be a positive number"):
+        Sphere(center=[0, 0, 0], radius=0)
+    with pytest.raises(ValueError, match="Sphere center is"):
+        Sphere(center=[0, math.inf, 0], radius=0.1)
+    with pytest.raises(TypeError, match="unknown keyword.*w_goal"):
+        make(fetch, w_goal=1.0)
+
+
+def test_infeasible_start_can_be_allowed(fetch):
+    pb = make(fetch, joint_limits={"shoulder_pan_joint": (0.05, 0.1)}, allow_infeasible_start=True)
+    assert pb.clearances(pb.q0)[0] == pytest.approx(-0.05)
+
+
+def test_problem_files_and_overrides():
+    pb = load_problem("fetch_joint_limited", dt=0.01)
+    assert (pb.N, pb.dt) == (500, 0.01)
+    assert (pb.lower[0], pb.upper[0]) == (-0.1, 0.1)
+    assert load_problem("panda_obstacle").obstacles
+    assert parse_overrides(["dt=0.01", "joint_limits={\"a\": [0, 1]}", "name=x"]) == {
+        "dt": 0.01, "joint_limits": {"a": [0, 1]}, "name": "x"}
+    with pytest.raises(ValueError, match="unknown problem 'nope'"):
+        load_problem("nope")
+    with pytest.raises(FileNotFoundError, match="problem file not found"):
+        load_problem("/no/such.py")

@@ -1,0 +1,252 @@
+"""Position inverse kinematics: the joint goal x_goal = IK(p_goal) of the adaptive path (design §2.3).
+
+Damped least squares (Levenberg-Marquardt) on the robot's CasADi forward kinematics and position
+Jacobian, with a nullspace pull toward the start configuration. Each iteration, with
+e = p_goal - p(q) and J = dp/dq (3 x nq) at q:
+
+    lam2  = damping^2 + 0.5 mu |e|^2                                (Sugihara's damping, see below)
+    A     = J J^T + lam2 I_3
+    dq    = J^T A^-1 e  +  pull (I - J^T A^-1 J) (q_start - q)
+
+- Task part: the damped minimum-norm step toward the goal. The error-dependent damping
+  ``0.5 mu |e|^2`` (T. Sugihara, "Solvability-unconcerned inverse kinematics by the
+  Levenberg-Marquardt method", IEEE T-RO 2011) keeps the step bounded far from the goal and at the
+  singular, fully stretched arm, so that an out-of-reach goal converges to the closest reachable
+  point instead of oscillating. Near the goal lam2 -> damping^2 and the step becomes Gauss-Newton,
+  which converges (nearly) quadratically. ``mu`` starts at 1 and is adapted as in
+  Levenberg-Marquardt: a step that does not decrease |e| is rejected and ``mu`` grows 10x; an
+  accepted one lets it shrink.
+- Nullspace part: a gradient step on 0.5 |q - q_start|^2 projected onto the (damped) nullspace of J.
+  It does not move the end effector to first order. Its fixed point is a configuration on the goal
+  manifold that is locally closest to q_start, whatever the value of ``pull``; ``pull`` only sets how
+  fast the redundancy drifts there. The task steps themselves are minimum-norm steps from q_start,
+  so the solution is already close to that point and a small ``pull`` (1e-2) is enough to stop the
+  redundant joints from wandering. Once |e| < ``polish`` the pull is switched off, so that the last
+  Gauss-Newton steps reach ``tol`` in one or two iterations instead of fighting the O(|dq_null|^2)
+  error each nullspace step adds.
+
+Joint limits are **not** enforced by default: [BVJ] lets the Adapt path break them, and design §2.3
+asks for no clamping. With ``respect_limits=True`` the iterate is kept inside [lower, upper]: a joint
+at a bound whose step points outward is frozen (its Jacobian column and nullspace row are removed)
+and the step is recomputed; what remains is clipped.
+
+Out-of-reach goals: the iteration stops when |e| no longer decreases; with ``strict=True`` (default)
+a ``ValueError`` names the goal and the miss distance, with ``strict=False`` the result comes back
+with ``converged=False`` and ``error`` = the miss distance (``ValueError.result`` carries it too).
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["IKResult", "solve_ik", "ik_function"]
+
+_CACHE: "weakref.WeakKeyDictionary[object, dict[str, ca.Function]]" = weakref.WeakKeyDictionary()
+
+
+@dataclass
+class IKResult:
+    """Outcome of :func:`solve_ik`.
+
+    q: joint configuration found (nq,). error: |p_goal - p(q)| in metres. iterations: iterations
+    used (Jacobian evaluations). converged: error < tol. p: end-effector position at q (3,).
+    message: one line for logs (the reason for stopping).
+    """
+
+    q: np.ndarray
+    error: float
+    iterations: int
+    converged: bool
+    p: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    message: str = ""
+
+
+def ik_function(robot, frame: str | None = None) -> ca.Function:
+    """q -> (p (3), J (3 x nq)): FK position and position Jacobian in one CasADi call (cached per robot)."""
+    frames = _CACHE.setdefault(robot, {})
+    key = robot.ee_frame if frame is None else frame
+    if key not in frames:
+        q = ca.SX.sym("q", robot.nq)
+        p, _ = robot.fk(key)(q)
+        J = robot.jacobian(key)(q)
+        frames[key] = ca.Function(f"ik_pJ_{key}", [q], [p, J], ["q"], ["p", "J"])
+    return frames[key]
+
+
+def _vector(value, size: int, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
+    if arr.shape not in ((size,), (size, 1), (1, size)):
+        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    arr = arr.reshape(size)
+    if not np.all(np.isfinite(arr)):
+        bad = [k for k in range(size) if not np.isfinite(arr[k])]
+        raise ValueError(f"{name} has non-finite entries at index {bad}: {arr.tolist()}")
+    return arr
+
+
+def _positive(value, name: str, allow_zero: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        raise ValueError(f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
+    return x
+
+
+def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
+             max_iter: int = 200, respect_limits: bool = False, strict: bool = True,
+             frame: str | None = None, polish: float = 1e-3, restarts: int = 3) -> IKResult:
+    """Joint configuration whose end-effector (or ``frame``) position is ``p_goal``.
+
+    Parameters
+    ----------
+    robot : toolkit.Robot
+    p_goal : (3,) goal position in world coordinates, metres.
+    q_start : (nq,) start of the iteration and target of the nullspace pull (default ``robot.home``).
+    pull : nullspace gain toward q_start in [0, 1] (0 = pure damped least squares).
+    damping : lower bound of the DLS damping lambda, metres (lambda^2 is added to J J^T).
+    tol : convergence threshold on |p_goal - p(q)|, metres.
+    max_iter : maximum number of iterations.
+    respect_limits : keep q inside [robot.lower, robot.upper] (q_start must be inside, to 1e-9).
+    strict : if True, raise ``ValueError`` when the goal is not reached; if False, return the
+        result with ``converged=False``.
+    frame : frame to place (default: ``robot.ee_frame``).
+    polish : |e| below which the nullspace pull is switched off, metres.
+    restarts : if the run from q_start fails, try up to this many seeded random starts (inside the
+        limits) before giving up; the best run is returned. 0 = only q_start.
+
+    Returns
+    -------
+    IKResult (q, error, iterations, converged, p, message); ``iterations`` counts all starts.
+
+    Raises
+    ------
+    ValueError : bad input (wrong shape, NaN/inf, bad option), or (``strict=True``) the goal was not
+        reached; the message names the goal and the distance still missing, and the exception's
+        ``result`` attribute holds the :class:`IKResult`.
+    """
+    nq = robot.nq
+    p_goal = _vector(p_goal, 3, "p_goal")
+    q_start = robot.home if q_start is None else q_start
+    q_start = _vector(q_start, nq, "q_start")
+    pull = _positive(pull, "pull", allow_zero=True)
+    if pull > 1:
+        raise ValueError(f"pull must be in [0, 1], got {pull!r}")
+    damping = _positive(damping, "damping")
+    tol = _positive(tol, "tol")
+    polish = _positive(polish, "polish", allow_zero=True)
+    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    if respect_limits:
+        outside = np.flatnonzero((q_start < lower - 1e-9) | (q_start > upper + 1e-9))
+        if outside.size:
+            j = outside[0]
+            raise ValueError(f"q_start is outside the joint limits with respect_limits=True: "
+                             f"{robot.joint_names[j]} = {q_start[j]:.6g} not in [{lower[j]:.6g}, {upper[j]:.6g}]")
+    fun = ik_function(robot, frame)
+    if not isinstance(restarts, (int, np.integer)) or restarts < 0:
+        raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
+
+    q0 = np.clip(q_start, lower, upper) if respect_limits else q_start.copy()
+    best = _iterate(fun, p_goal, q0, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+    total = best.iterations
+    if not best.converged and restarts:
+        # Local minima of |e| (folded arms) are escaped from seeded random configurations; the pull
+        # still targets q_start. Seeds: uniform inside the limits (continuous joints: q_start +- pi).
+        rng = np.random.default_rng(0)
+        lo = np.where(np.isfinite(lower), lower, q_start - np.pi)
+        up = np.where(np.isfinite(upper), upper, q_start + np.pi)
+        for _ in range(restarts):
+            trial = _iterate(fun, p_goal, rng.uniform(lo, up), q_start, lower, upper, pull, damping, tol,
+                             max_iter, respect_limits, polish)
+            total += trial.iterations
+            if trial.error < best.error:
+                best = trial
+            if best.converged:
+                break
+    best.iterations = total
+    if strict and not best.converged:
+        goal = ", ".join(f"{x:.4g}" for x in p_goal)
+        reached = ", ".join(f"{x:.4g}" for x in best.p)
+        name = getattr(robot, "name", "the robot")
+        where = "" if frame is None else f" (frame {frame!r})"
+        limits = " within its joint limits" if respect_limits else ""
+        starts = f"{1 + restarts} starts" if restarts else "1 start"
+        if best.message.startswith("stopped after max_iter"):
+            head = f"goal ({goal}) m was not reached by {name}{where}{limits} within max_iter = {max_iter}"
+        else:
+            head = f"goal ({goal}) m is out of reach of {name}{where}{limits}"
+        exc = ValueError(f"{head}: the closest end-effector position found is {best.error:.4g} m away, "
+                         f"at ({reached}) m (tol {tol:g} m, {starts}, {total} iterations)")
+        exc.result = best
+        raise exc
+    return best
+
+
+def _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits,
+             polish) -> IKResult:
+    """One Levenberg-Marquardt run from q (see the module docstring)."""
+    nq = q.size
+
+    def evaluate(q):
+        p, J = fun(q)
+        p = np.asarray(p).ravel()
+        return p, p_goal - p, np.asarray(J)
+
+    p, e, J = evaluate(q)
+    err = float(np.linalg.norm(e))
+    mu, iterations, message, stalled = 1.0, 0, "", 0
+    eye3 = np.eye(3)
+    while True:
+        if err < tol:
+            message = f"converged: error {err:.3g} m < tol {tol:g} m"
+            break
+        if iterations >= max_iter:
+            message = f"stopped after max_iter = {max_iter} iterations"
+            break
+        iterations += 1
+        lam2 = damping**2 + 0.5 * mu * err**2
+        k_pull = pull if err >= polish else 0.0
+        free = np.ones(nq, dtype=bool)
+        for _ in range(nq + 1 if respect_limits else 1):
+            Jf = J * free
+            A = Jf @ Jf.T + lam2 * eye3
+            AinvJ = np.linalg.solve(A, Jf)              # 3 x nq
+            dq = AinvJ.T @ e
+            if k_pull:
+                r = (q_start - q) * free
+                dq += k_pull * (r - Jf.T @ (AinvJ @ r))
+            if not respect_limits:
+                break
+            push_out = free & (((q <= lower) & (dq < 0)) | ((q >= upper) & (dq > 0)))
+            if not push_out.any():
+                break
+            free &= ~push_out
+        q_new = q + dq
+        if respect_limits:
+            q_new = np.clip(q_new, lower, upper)
+        p_new, e_new, J_new = evaluate(q_new)
+        err_new = float(np.linalg.norm(e_new))
+        if err_new < err:
+            # accepted: count stalls (negligible decrease), then relax the damping
+            stalled = stalled + 1 if err - err_new <= 1e-10 + 1e-9 * err else 0
+            q, p, e, J, err = q_new, p_new, e_new, J_new, err_new
+            mu = max(mu / 3.0, 1e-3)
+            if stalled >= 3:
+                message = "stopped: the error no longer decreases"
+                break
+        else:
+            mu *= 10.0
+            if mu > 1e8:
+                message = "stopped: no step decreases the error"
+                break
+    return IKResult(q=q, error=err, iterations=iterations, converged=err < tol, p=p, message=message)

@@ -1,0 +1,51 @@
+"""The result every solver returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# statuses shared by every method
+CONVERGED = "converged"
+MAX_ITERATIONS = "max_iterations"
+LINE_SEARCH_FAILED = "line_search_failed"
+INFEASIBLE_START = "infeasible_start"
+FAILED = "failed"
+
+
+@dataclass
+class Result:
+    """A trajectory and how it was found.
+
+    xs (N+1, nq) joint positions, us (N, nq) joint velocities; cost J of the problem;
+    status one of converged / max_iterations / line_search_failed / infeasible_start / failed;
+    max_violation over stages 1..N (rad, m or rad/s); ee_error = ||p(x_N) - goal|| (m).
+    history: per-iteration records (dicts), where the method has iterations.
+    """
+
+    xs: np.ndarray
+    us: np.ndarray
+    cost: float
+    status: str
+    iterations: int
+    solve_time: float
+    max_violation: float
+    ee_error: float
+    method: str
+    backend: str
+    history: list[dict] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status == CONVERGED
+
+    def to_json(self, problem=None) -> dict:
+        out = {"method": self.method, "backend": self.backend, "status": self.status,
+               "iterations": self.iterations, "cost": self.cost, "max_violation": self.max_violation,
+               "ee_error": self.ee_error, "solve_time_s": self.solve_time}
+        if problem is not None:
+            out.update({"N": problem.N, "nq": problem.nq, "dt": problem.dt})
+        out.update({k: v for k, v in self.info.items() if isinstance(v, (str, int, float, bool))})
+        return out
