@@ -59,7 +59,8 @@ def _solve(args) -> int:
     result = solve(problem, method=args.method, backend=args.backend)
     summary = {"problem": args.problem, **result.to_json(problem)}
     if args.out:
-        summary["files"] = [str(p) for p in write_solution(problem, result, args.out, summary)]
+        solved = getattr(result, "problem", problem)
+        summary["files"] = [str(p) for p in write_solution(solved, result, args.out, summary)]
     if args.json:
         print(json.dumps(summary))
     else:
@@ -69,6 +70,36 @@ def _solve(args) -> int:
         for f in summary.get("files", []):
             print(f"  wrote {f}")
     return 0 if result.status == "converged" else 1
+
+
+def _validate(args) -> int:
+    from .output import write_solution
+    from .problem.registry import load_problem, parse_overrides
+    from .validate import json_part, validate
+
+    problem = load_problem(args.problem, **parse_overrides(args.set))
+    report = validate(problem, method=args.method, backend=args.backend)
+    summary = {"problem": args.problem, **json_part(report)}
+    if args.out:
+        summary["files"] = [str(p) for p in write_solution(report["problem"], report["planner_result"], args.out,
+                                                           summary, compare=report["ipopt_result"])]
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    p, i = summary["planner"], summary["ipopt"]
+    print(f"{args.problem}: N = {problem.N}, dt = {problem.dt:g} s, {problem.nc} constraint rows per stage")
+    print(f"  {'':<22}{'planner':>24}{'ipopt':>16}")
+    print(f"  {'method (backend)':<22}{p['method'] + ' (' + p['backend'] + ')':>24}{'ipopt (casadi)':>16}")
+    for key, label, fmt in [("status", "status", "s"), ("iterations", "iterations", "d"), ("cost", "cost", ".6g"),
+                            ("max_violation", "max violation", ".2e"), ("ee_error", "final ee error (m)", ".2e"),
+                            ("solve_time_s", "solve time (s)", ".3f")]:
+        print(f"  {label:<22}{format(p[key], fmt):>24}{format(i[key], fmt):>16}")
+    print(f"  cost gap (J_planner - J_ipopt)/|J_ipopt| = {summary['cost_gap']:.3e}")
+    print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad; speedup t_ipopt/t_planner = "
+          f"{summary['speedup']:.2f}")
+    for f in summary.get("files", []):
+        print(f"  wrote {f}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,13 +120,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = verbs.add_parser("solve", help="solve a problem (a name in problems/ or a .py file defining make_problem)")
     p.add_argument("problem")
-    p.add_argument("--method", default="ipopt", help="solution method (default: ipopt)")
+    p.add_argument("--method", default="optimal-adapt",
+                   help="optimal-adapt (default), optimal-lqr, adapt or ipopt")
     p.add_argument("--backend", default=None, help="implementation of the method (default: the method's own)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a make_problem keyword; VALUE is JSON if it parses, e.g. --set dt=0.01")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR", help="write trajectory.npz, result.json and trajectory.png")
     p.set_defaults(run=_solve)
+
+    p = verbs.add_parser("validate", help="solve with the planner and with Ipopt on the same problem; compare")
+    p.add_argument("problem")
+    p.add_argument("--method", default="optimal-adapt", help="planner method (default: optimal-adapt)")
+    p.add_argument("--backend", default=None, help="planner backend")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a make_problem keyword")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, metavar="DIR", help="write both trajectories, result.json and a plot")
+    p.set_defaults(run=_validate)
     return parser
 
 

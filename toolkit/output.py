@@ -13,42 +13,60 @@ from pathlib import Path
 import numpy as np
 
 
-def write_solution(problem, result, out_dir, summary: dict | None = None) -> list[Path]:
+def write_solution(problem, result, out_dir, summary: dict | None = None, compare=None) -> list[Path]:
+    """Write trajectory.npz, result.json and trajectory.png; ``compare``: a second result (e.g. Ipopt)
+    drawn dashed in the plot and saved as trajectory_<method>.npz."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ee = problem.ee_positions(result.xs)
-    npz = out / "trajectory.npz"
-    np.savez(npz, t=problem.times, xs=result.xs, us=result.us, ee=ee, goal=problem.goal,
-             joint_names=np.array(problem.robot.joint_names))
+    files = [_write_npz(problem, result, out / "trajectory.npz")]
+    if compare is not None:
+        files.append(_write_npz(problem, compare, out / f"trajectory_{compare.method}.npz"))
     js = out / "result.json"
     js.write_text(json.dumps(summary if summary is not None else result.to_json(problem), indent=2))
     png = out / "trajectory.png"
-    plot_trajectory(problem, result, png)
-    return [npz, js, png]
+    plot_trajectory(problem, [result] + ([compare] if compare is not None else []), png)
+    return files + [js, png]
 
 
-def plot_trajectory(problem, result, path) -> None:
+def _write_npz(problem, result, path: Path) -> Path:
+    np.savez(path, t=problem.times, xs=result.xs, us=result.us, ee=problem.ee_positions(result.xs),
+             goal=problem.goal, joint_names=np.array(problem.robot.joint_names))
+    return path
+
+
+def plot_trajectory(problem, results, path) -> None:
+    """End-effector x/y/z and joint angles over time; the first result solid, the others dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t, ee = problem.times, problem.ee_positions(result.xs)
-    fig, (ax_ee, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    for k, (axis, colour) in enumerate(zip("xyz", ("C0", "C1", "C2"))):
-        ax_ee.plot(t, ee[:, k], color=colour, label=f"{axis}")
-        ax_ee.axhline(problem.goal[k], color=colour, ls="--", lw=0.8)
-    ax_ee.set_ylabel("end-effector position (m)")
-    ax_ee.set_title(f"{problem.robot.name}: {result.method} ({result.backend}), status {result.status}, "
-                    f"final error {1000 * result.ee_error:.2f} mm")
-    ax_ee.legend(title="dashed: goal", ncol=3, loc="best")
-    for k, name in enumerate(problem.robot.joint_names):
-        line, = ax_q.plot(t, result.xs[:, k], label=name)
+    results = results if isinstance(results, (list, tuple)) else [results]
+    t = problem.times
+    fig, (ax_ee, ax_q) = plt.subplots(2, 1, figsize=(8, 7.5), sharex=True)
+    styles = ["-", "--", ":", "-."]
+    for n, result in enumerate(results):
+        ee = problem.ee_positions(result.xs)
+        for k, axis in enumerate("xyz"):
+            ax_ee.plot(t, ee[:, k], color=f"C{k}", ls=styles[n % 4],
+                       label=f"{axis} ({result.method})" if len(results) > 1 else axis)
+        for k, name in enumerate(problem.robot.joint_names):
+            ax_q.plot(t, result.xs[:, k], color=f"C{k}", ls=styles[n % 4], lw=1.2,
+                      label=name if n == 0 else None)
+    for k in range(3):
+        ax_ee.axhline(problem.goal[k], color=f"C{k}", ls=(0, (1, 3)), lw=0.8)
+    for k in range(problem.nq):
         if problem.robot.lower[k] != problem.lower[k] or problem.robot.upper[k] != problem.upper[k]:
-            ax_q.axhspan(problem.lower[k], problem.upper[k], color=line.get_color(), alpha=0.15)
+            ax_q.axhspan(problem.lower[k], problem.upper[k], color=f"C{k}", alpha=0.15)
+    main = results[0]
+    ax_ee.set_ylabel("end-effector position (m)")
+    ax_ee.set_title(f"{problem.robot.name}: {' vs '.join(f'{r.method} ({r.backend})' for r in results)}\n"
+                    f"status {main.status}, final error {1000 * main.ee_error:.2f} mm; dotted: goal", fontsize=10)
+    ax_ee.legend(ncol=len(results), fontsize=8, loc="best")
     ax_q.set_xlabel("time (s)")
     ax_q.set_ylabel("joint angle (rad)")
-    ax_q.legend(fontsize=7, ncol=2, loc="best", title="shaded: tightened windows", title_fontsize=7)
+    ax_q.legend(fontsize=7, ncol=2, loc="best", title="shaded: allowed window of a tightened joint",
+                title_fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

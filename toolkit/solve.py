@@ -4,21 +4,34 @@ from __future__ import annotations
 
 from .result import Result
 
-METHODS = ("ipopt",)
+PLANNER_METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
+METHODS = PLANNER_METHODS + ("ipopt",)
 
 
-def solve(problem, method: str = "ipopt", backend: str | None = None, **options) -> Result:
+def solve(problem, method: str = "optimal-adapt", backend: str | None = None, **options) -> Result:
     """Solve ``problem`` with ``method``; returns the common :class:`~toolkit.result.Result`.
 
-    ipopt: direct transcription solved by Ipopt (options: warm_start=(xs, us), ipopt={...}).
+    optimal-adapt / optimal-lqr / adapt: the paper's planner (backend "python"; options are the
+    fields of :class:`toolkit.planner.ilqr.ILQROptions`, e.g. constraint_mode="field").
+    ipopt: direct transcription solved by Ipopt (backend "casadi"; options warm_start=(xs, us),
+    ipopt={...}).
     """
     if method == "ipopt":
         from .reference import solve_ipopt
 
-        if backend not in (None, "casadi"):
-            raise ValueError(f"method 'ipopt' has only the 'casadi' backend, got backend={backend!r}")
+        _check_backend(method, backend, ("casadi",))
         unknown = set(options) - {"warm_start", "ipopt"}
         if unknown:
             raise TypeError(f"unknown option(s) for method 'ipopt': {', '.join(sorted(unknown))}")
         return solve_ipopt(problem, warm_start=options.get("warm_start"), options=options.get("ipopt"))
+    if method in PLANNER_METHODS:
+        from .planner.methods import plan
+
+        _check_backend(method, backend, ("python",))
+        return plan(problem, method, **options)
     raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+
+
+def _check_backend(method: str, backend: str | None, known: tuple[str, ...]) -> None:
+    if backend is not None and backend not in known:
+        raise ValueError(f"method {method!r} has backends {', '.join(known)}; got backend={backend!r}")

@@ -513,7 +513,7 @@ class LQSolution:
     """Per stage i = 0..N-1, multipliers of the state-input rows Eu_i."""
 
 
-def _assemble(problem, stages, dropped, infeasible_start, projections, bw: BackwardResult):
+def assemble_solution(problem, stages, dropped, infeasible_start, projections, bw: BackwardResult):
     N = problem.N
     sol = LQSolution(
         success=bw.success,
@@ -584,7 +584,7 @@ def solve_lq(
         stages, nullspace=nullspace, scale_rows=scale_rows, tau_rank=tau_rank, sigma_floor=sigma_floor
     )
     bw = backward_pass(problem, projections, mu, nullspace=nullspace)
-    return _assemble(problem, stages, dropped, infeasible_start, projections, bw)
+    return assemble_solution(problem, stages, dropped, infeasible_start, projections, bw)
 
 
 def solve_lq_regularised(
@@ -606,5 +606,5 @@ def solve_lq_regularised(
     while True:
         bw = backward_pass(problem, projections, mu, nullspace=nullspace)
         if bw.success or mu >= mu_max:
-            return _assemble(problem, stages, dropped, infeasible_start, projections, bw)
+            return assemble_solution(problem, stages, dropped, infeasible_start, projections, bw)
         mu = min(max(10.0 * mu, mu_min), mu_max)

@@ -1,0 +1,55 @@
+"""The paper's methods by name: an initial path, then (for the optimal ones) the projected iLQR.
+
+- ``adapt``: the adaptive initial path alone (design §2).
+- ``optimal-adapt``: the projected constrained iLQR with the Adapt path as initial nominal and as
+  the tracked reference (the paper's method).
+- ``optimal-lqr``: the same solver and cost with the velocity-LQR path (design §6).
+
+The optimal methods solve ``problem.with_reference(initial path)``: the returned result carries that
+problem as ``result.problem`` so that Ipopt can be run on the very same problem.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..result import CONVERGED, Result
+from .adapt import adapt_path
+from .ilqr import ILQROptions, ProjectedILQR
+from .lqr import lqr_path
+
+METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
+
+
+def initial_path(problem, method: str):
+    """(xs, us) of the initial path of ``method`` toward the problem's joint goal."""
+    if method in ("adapt", "optimal-adapt"):
+        path = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt)
+        return path.xs, path.us
+    if method == "optimal-lqr":
+        return lqr_path(problem.q0, problem.q_goal, problem.N, problem.dt, u_max=problem.velocity_limit)
+    raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+
+
+def plan(problem, method: str = "optimal-adapt", **options) -> Result:
+    """Plan with ``method`` (NumPy backend). options: fields of :class:`ILQROptions`."""
+    t0 = time.perf_counter()
+    xs_ref, us_ref = initial_path(problem, method)
+    solved = problem.with_reference(xs_ref, us_ref)
+    path_time = time.perf_counter() - t0
+    if method == "adapt":
+        result = Result(xs=xs_ref, us=us_ref, cost=solved.cost(xs_ref, us_ref), status=CONVERGED, iterations=0,
+                        solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
+                        ee_error=solved.ee_error(xs_ref), method=method, backend="python")
+    else:
+        unknown = set(options) - set(ILQROptions.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
+                            f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
+        result = ProjectedILQR(solved, ILQROptions(**options)).solve(xs_ref, us_ref)
+        result.method = method
+        result.solve_time += path_time
+        result.info["initial_path_time_s"] = path_time
+    result.problem = solved
+    result.reference = (xs_ref, us_ref)
+    return result

@@ -1,0 +1,534 @@
+"""Simulated execution of a plan on the arm's forward dynamics (design §3.8, "Execution feedback α").
+
+What is simulated
+-----------------
+The plant is the robot's own numeric Pinocchio model (``robot.model``) plus two effects the planner and
+the controller do not model::
+
+    tau_applied = sat(tau_cmd, +-effort_limit) - D v - tau_c tanh(v / v_eps)
+    M(q) a + h(q, v) = tau_applied                  (a from pin.aba)
+
+- ``D = robot.damping`` (the URDF ``<dynamics damping>``; Fetch 1, 1, 5, 1, 5, 1, 5 N m s/rad) and
+- Coulomb friction ``tau_c`` = 2 % of the URDF effort limit per joint by default (Fetch: 0.68, 2.64, 1.54,
+  1.32, 0.59, 0.51, 0.15 N m; Panda: 1.74 N m on joints 1-4, 0.24 N m on 5-7), smoothed with
+  tanh(v / v_eps), v_eps = 0.01 rad/s, so that it stays integrable. See :class:`Friction`.
+
+A joint whose URDF effort limit is 0 or missing is not saturated (and gets no default friction).
+
+Integrator: semi-implicit Euler at ``dt_sim`` (1 ms) from ``xs_plan[0]`` at rest (or at ``v0``)::
+
+    a_k     = aba(q_k, v_k, tau_applied(v_k))
+    v_{k+1} = v_k + dt a_k            [with the dissipative terms linearly implicit, see below]
+    q_{k+1} = q_k + dt v_{k+1}
+
+The dissipative terms are treated *linearly implicitly*: with D_k = D + tau_c / v_eps sech^2(v_k / v_eps)
+(the derivative of the damping and friction torques with respect to v), the step solves
+``(M + dt D_k) (v_{k+1} - v_k) = dt (tau_applied(v_k) - h(q_k, v_k))``, i.e.
+``(I + dt M^-1 D_k) (v_{k+1} - v_k) = dt a_k``. It is computed by one pin.aba call on a copy of the model
+whose armature is increased by dt D_k (ABA adds the armature to the diagonal of M), so no matrix is
+formed or solved. This is needed, not cosmetic: Fetch's wrist roll has a link inertia of 1.4e-3 kg m^2
+and a URDF damping of 5 N m s/rad, a time constant of 0.3 ms, so the explicit step at 1 ms is unstable
+(factor 1 - dt D / M = -2.6). Without damping and friction the step is exactly the semi-implicit Euler
+above. The recorded ``tau`` is the torque the step applied, ``tau_applied(v_k) - D_k (v_{k+1} - v_k)``.
+
+The controller (:class:`TrackingController`) runs at every simulation step (a 1 kHz joint controller)
+on the measured state, optionally with Gaussian measurement noise (``noise``, ``seed``).
+
+The plan
+--------
+``xs_plan`` (N+1, nq) at ``dt_plan`` is interpolated linearly at the simulation times; ``us_plan`` (N, nq)
+is the plan's velocity, held over each plan interval (it is the derivative of the linear interpolation
+when xs[i+1] = xs[i] + dt us[i], as for every plan of this toolkit). After the end of the plan
+(``extra_time`` > 0), the reference is the last point, at zero velocity.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from ..planner.adapt import DEFAULT_RATE, AdaptGains
+
+__all__ = ["Execution", "Friction", "TrackingController", "execute"]
+
+DEFAULT_COULOMB_FRACTION = 0.02   # Coulomb friction torque / URDF effort limit
+DEFAULT_V_EPS = 0.01              # tanh smoothing velocity of the Coulomb friction, rad/s
+DEFAULT_E_SAT = 0.05              # tracking error at which the PD alone reaches the effort limit, rad
+DEFAULT_ZETA = 1.0                # damping ratio of the PD on the apparent inertia
+DEFAULT_KAPPA = 0.3               # cap of dt kd_j / m_j (explicit velocity feedback per control step)
+DEFAULT_OMEGA_DT = 0.5            # cap of dt omega_j
+DEFAULT_LAMBDA_SCALE = 1.0        # gamma of the Lambda term / gamma of the planner's default law
+_FRICTION_PASSES = 4              # most ABA calls per step for the implicit Coulomb friction
+
+
+# -- plant ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Friction:
+    """Unmodelled dissipation of the simulated plant, per joint (nq,).
+
+    damping: viscous coefficient D (N m s/rad), the torque -D v. coulomb: Coulomb level tau_c (N m), the
+    torque -tau_c tanh(v / v_eps). v_eps: smoothing velocity (rad/s), > 0.
+    """
+
+    damping: np.ndarray
+    coulomb: np.ndarray
+    v_eps: float = DEFAULT_V_EPS
+
+    @classmethod
+    def default(cls, robot, fraction: float = DEFAULT_COULOMB_FRACTION, v_eps: float = DEFAULT_V_EPS) -> "Friction":
+        """URDF damping and Coulomb friction = ``fraction`` x effort limit (2 %; 0 where the limit is missing)."""
+        if not fraction >= 0:
+            raise ValueError(f"friction fraction must be non-negative, got {fraction!r}")
+        return cls(damping=_damping(robot), coulomb=fraction * _effort(robot, missing=0.0), v_eps=v_eps)
+
+    @classmethod
+    def none(cls, robot) -> "Friction":
+        """No damping and no friction: the plant is exactly the model."""
+        return cls(damping=np.zeros(robot.nq), coulomb=np.zeros(robot.nq))
+
+    def checked(self, nq: int) -> "Friction":
+        damping = _vector(self.damping, nq, "friction.damping", broadcast=True)
+        coulomb = _vector(self.coulomb, nq, "friction.coulomb", broadcast=True)
+        for name, arr in (("damping", damping), ("coulomb", coulomb)):
+            if np.any(arr < 0):
+                j = int(np.flatnonzero(arr < 0)[0])
+                raise ValueError(f"friction.{name} must be non-negative; joint {j} has {arr[j]!r}")
+        v_eps = _positive(self.v_eps, "friction.v_eps")
+        return Friction(damping, coulomb, v_eps)
+
+
+# -- controller -----------------------------------------------------------------------------------------
+
+@dataclass
+class TrackingController:
+    """Low-level joint tracking controller used to execute a plan, per joint (nq,)::
+
+        e       = x_plan(t) - q                       tracking error, rad
+        tau_cmd = g(q) + kp e + kd (v_plan(t) - v) + gamma Lambda(e)
+
+    * **The paper's part** ([BVJ] Sec. III-A, design §2.1): ``gamma Lambda(e) + g(q)``, with
+      Lambda(e) = e^3 + e edot^2 + e I^2, edot the backward difference of e over one control step
+      (edot_0 = 0) and I = sum e dt since the start (the current step included), exactly as in
+      :mod:`toolkit.planner.adapt`; g(q) is gravity compensation with the model's own gravity
+      (pin.computeGeneralizedGravity). Design §3.8 makes the same law the execution feedback (α).
+    * **Ours**: the PD term ``kp e + kd (v_plan - v)`` (a velocity feed-forward toward the plan plus
+      damping). The Lambda law alone is cubic, hence weak near e = 0: a tracking error of 0.01 rad gives
+      gamma Lambda ~ gamma 1e-6 N m, far below the friction. The PD gives the bandwidth; the e I^2 term of
+      Lambda adds the slow, integral-like correction of the offset the unmodelled friction leaves.
+
+    kp: N m/rad, kd: N m s/rad, gamma: N m / rad^3 (Lambda in rad^3 with edot in rad/s and I in rad s).
+    gravity: compensate g(q) (False: tau_cmd without g).
+
+    Defaults (:meth:`for_robot`) [ours], for a control step dt (= dt_sim, 1 ms). Each joint is a PD on its
+    *apparent* inertia m_j = 1 / (M(q0)^-1)_jj (the inertia joint j feels when the other joints move
+    freely, <= M_jj), with natural frequency omega_j and damping ratio zeta::
+
+        omega_j = min(0.5 / dt, sqrt(effort_j / (m_j e_sat)))
+        kp_j    = m_j omega_j^2
+        kd_j    = min(2 zeta m_j omega_j, kappa m_j / dt)
+
+    e_sat = 0.05 rad: the P term alone reaches the effort limit at a 0.05 rad error (a joint without
+    effort limit gets omega_j = 0.5 / dt). zeta = 1. kappa = 0.3 caps the explicit velocity feedback per
+    step (dt kd_j / m_j <= 0.3; the explicit limit is 2): it only binds on light distal joints (Fetch's
+    forearm and wrist roll), whose tracking relies on the URDF damping anyway. gamma = the planner's
+    default gains, :meth:`AdaptGains.for_robot` (rate 5 s^-1 rad^-2 times the drive damping).
+
+    Why the apparent inertia and not M_jj: with m_j = M_jj the coupled, linearised 1 kHz loop of the
+    ideal plant (no damping, no friction) is unstable at some in-limit configurations of both Fetch and
+    Panda (the coupled forearm/wrist-roll mode of Fetch has dt lambda_max(M^-1 K_d) = 1.3 at home
+    already). With the defaults above the loop is stable with a gain margin >= 2.5 (scaling kp and kd
+    together) at home and on 30 random in-limit configurations of each robot, when the gains are
+    computed there (tests check the spectral radius at home).
+
+    So kp_j = effort_j / e_sat unless the bandwidth cap binds (it does not on Fetch or Panda), and the
+    inertia sets kd. At home, dt = 1 ms (rounded):
+    Fetch kp = 676, 2635, 1539, 1324, 587, 514, 147 N m/rad, kd = 59, 73, 30, 37, 3.4, 8.1, 0.38 N m s/rad;
+    Panda kp = 1740 (joints 1-4), 240 (5-7) N m/rad, kd = 43, 82, 61, 53, 6.0, 5.7, 2.0 N m s/rad.
+    """
+
+    kp: np.ndarray
+    kd: np.ndarray
+    gamma: np.ndarray
+    gravity: bool = True
+
+    @classmethod
+    def for_robot(cls, robot, q0=None, *, dt: float = 1e-3, e_sat: float = DEFAULT_E_SAT,
+                  zeta: float = DEFAULT_ZETA, kappa: float = DEFAULT_KAPPA,
+                  lambda_scale: float = DEFAULT_LAMBDA_SCALE, rate: float = DEFAULT_RATE) -> "TrackingController":
+        """Default gains from diag M(q0)^-1, the effort limits and the control step dt (q0 default:
+        robot.home); see the class doc."""
+        for name, value in (("dt", dt), ("e_sat", e_sat), ("zeta", zeta), ("kappa", kappa)):
+            _positive(value, name)
+        if not lambda_scale >= 0:
+            raise ValueError(f"lambda_scale must be non-negative, got {lambda_scale!r}")
+        q0 = robot.home if q0 is None else _vector(q0, robot.nq, "q0")
+        model = robot.model
+        Minv = pin.computeMinverse(model, model.createData(), robot.to_pinocchio(q0))
+        m = 1.0 / np.diag(Minv)
+        effort = _effort(robot, missing=np.inf)
+        omega = np.minimum(DEFAULT_OMEGA_DT / dt, np.sqrt(effort / (m * e_sat)))
+        kd = np.minimum(2.0 * zeta * m * omega, kappa * m / dt)
+        gamma = lambda_scale * AdaptGains.for_robot(robot, q0, rate=rate).gamma
+        return cls(kp=m * omega**2, kd=kd, gamma=gamma)
+
+    @classmethod
+    def paper(cls, robot, q0=None, *, rate: float = DEFAULT_RATE) -> "TrackingController":
+        """The paper's law alone as feedback: tau = gamma Lambda(e) + g(q), no PD (for comparison)."""
+        gamma = AdaptGains.for_robot(robot, q0, rate=rate).gamma
+        return cls(kp=np.zeros(robot.nq), kd=np.zeros(robot.nq), gamma=gamma)
+
+    def checked(self, nq: int) -> "TrackingController":
+        out = []
+        for name in ("kp", "kd", "gamma"):
+            arr = _vector(getattr(self, name), nq, f"controller.{name}", broadcast=True)
+            if np.any(arr < 0):
+                j = int(np.flatnonzero(arr < 0)[0])
+                raise ValueError(f"controller.{name} must be non-negative; joint {j} has {arr[j]!r}")
+            out.append(arr)
+        return TrackingController(*out, gravity=bool(self.gravity))
+
+
+# -- result ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Execution:
+    """Executed trajectory at dt_sim, K steps.
+
+    t (K+1,) s; q, v (K+1, nq) joint positions and velocities; q_plan, v_plan (K+1, nq) the reference
+    at the same times; tau (K, nq) the torque applied during step k (after saturation, damping and
+    friction); tau_motor (K, nq) the saturated command sat(tau_cmd, +-effort) of step k; ee (K+1, 3)
+    end-effector positions (world); saturated (K,) whether any joint's command hit its effort limit at
+    step k; effort_limit (nq,) the limits used (inf = none); wall_time: seconds spent integrating.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    q_plan: np.ndarray
+    v_plan: np.ndarray
+    tau: np.ndarray
+    tau_motor: np.ndarray
+    ee: np.ndarray
+    saturated_steps: np.ndarray
+    effort_limit: np.ndarray
+    dt: float
+    controller: TrackingController
+    friction: Friction
+    wall_time: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        """q_plan - q, (K+1, nq), rad."""
+        return self.q_plan - self.q
+
+    @property
+    def max_tracking_error(self) -> float:
+        """max over time and joints of |q_plan - q|, rad."""
+        return float(np.max(np.abs(self.tracking_error)))
+
+    @property
+    def final_tracking_error(self) -> float:
+        """max over joints of |q_plan - q| at the last sample, rad."""
+        return float(np.max(np.abs(self.tracking_error[-1])))
+
+    @property
+    def saturated(self) -> bool:
+        """Whether the command hit an effort limit at any step."""
+        return bool(np.any(self.saturated_steps))
+
+    def ee_error(self, goal) -> float:
+        """||ee(t_K) - goal||, m."""
+        return float(np.linalg.norm(self.ee[-1] - _vector(goal, 3, "goal")))
+
+    def rmse_ee(self, goal) -> float:
+        """RMS over the executed samples of ||ee(t_k) - goal||, m."""
+        d = self.ee - _vector(goal, 3, "goal")
+        return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+    def window_violation(self, lower, upper) -> float:
+        """Largest violation of lower <= q <= upper over the executed trajectory, rad (0 = none).
+
+        lower, upper: (nq,) or scalars; +-inf for no bound."""
+        nq = self.q.shape[1]
+        lo = _bound(lower, nq, "lower")
+        up = _bound(upper, nq, "upper")
+        with np.errstate(invalid="ignore"):
+            viol = np.maximum(lo - self.q, self.q - up)
+        viol = np.nan_to_num(viol, nan=0.0, neginf=0.0)
+        return float(max(0.0, np.max(viol)))
+
+
+# -- simulation -----------------------------------------------------------------------------------------
+
+def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
+            controller: TrackingController | None = None, friction: Friction | float | None = None,
+            extra_time: float = 0.0, noise=0.0, seed=None, v0=None) -> Execution:
+    """Execute a plan on the simulated arm (see the module docstring).
+
+    Parameters
+    ----------
+    robot : toolkit.Robot
+    xs_plan : (N+1, nq) planned joint positions at dt_plan; the simulation starts at xs_plan[0], at rest.
+    us_plan : (N, nq) planned joint velocities (xs[i+1] = xs[i] + dt_plan us[i]); None = the finite
+        differences of xs_plan.
+    dt_plan : plan step, s. dt_sim : simulation and control step, s (default 1 ms).
+    controller : :class:`TrackingController`; default ``TrackingController.for_robot(robot, xs_plan[0], dt=dt_sim)``.
+    friction : :class:`Friction`; None = ``Friction.default(robot)`` (URDF damping + 2 % Coulomb);
+        a number f = URDF damping + Coulomb f x effort limit; ``Friction.none(robot)`` for an ideal plant.
+    extra_time : s of simulation after the plan, with its last point held (settling).
+    noise : standard deviation of Gaussian noise on the measured q (rad) seen by the controller, or a pair
+        (sigma_q rad, sigma_v rad/s). seed : seed of the noise generator.
+    v0 : initial joint velocity (nq,), rad/s; None = at rest (the normal case; for tests of the plant).
+
+    Returns an :class:`Execution`. Raises ValueError naming the field on bad input.
+    """
+    nq = robot.nq
+    dt_plan = _positive(dt_plan, "dt_plan")
+    dt = _positive(dt_sim, "dt_sim")
+    extra_time = _nonnegative(extra_time, "extra_time")
+    xs = _matrix(xs_plan, nq, "xs_plan")
+    N = xs.shape[0] - 1
+    if N < 1:
+        raise ValueError(f"xs_plan must have at least 2 rows (N+1 with N >= 1), got shape {xs.shape}")
+    if us_plan is None:
+        us = np.diff(xs, axis=0) / dt_plan
+    else:
+        us = _matrix(us_plan, nq, "us_plan")
+        if us.shape[0] != N:
+            raise ValueError(f"us_plan must have shape ({N}, {nq}) for xs_plan of shape {xs.shape}, "
+                             f"got {us.shape}")
+    ctrl = (TrackingController.for_robot(robot, xs[0], dt=dt) if controller is None else controller).checked(nq)
+    if friction is None:
+        fr = Friction.default(robot)
+    elif isinstance(friction, Friction):
+        fr = friction
+    else:
+        fr = Friction.default(robot, fraction=_nonnegative(friction, "friction"))
+    fr = fr.checked(nq)
+    sigma_q, sigma_v = _noise(noise)
+    v_init = np.zeros(nq) if v0 is None else _vector(v0, nq, "v0")
+
+    # Reference at the simulation times.
+    T_total = N * dt_plan + extra_time
+    K = max(1, int(math.ceil(T_total / dt - 1e-9)))
+    t = dt * np.arange(K + 1)
+    s = t / dt_plan
+    idx = np.minimum(np.floor(s + 1e-9).astype(int), N - 1)     # a node rounded down counts as the node
+    w = np.clip(s - idx, 0.0, 1.0)[:, None]
+    q_ref = xs[idx] + w * (xs[idx + 1] - xs[idx])
+    v_ref = us[idx].copy()
+    after = s + 1e-9 >= N
+    q_ref[after] = xs[N]
+    v_ref[after] = 0.0
+
+    # The plant model is a copy: the linearly implicit damping is added to its armature (see below).
+    model = robot.model
+    ctrl_data = model.createData()
+    plant = pin.Model(model)
+    plant_data = plant.createData()
+    armature0 = np.array(plant.armature, dtype=float).copy()
+    to_pin = _PinMap(robot)
+    effort = _effort(robot, missing=np.inf)
+    kp, kd, gamma, use_g = ctrl.kp, ctrl.kd, ctrl.gamma, ctrl.gravity
+    D, tc, v_eps = fr.damping, fr.coulomb, fr.v_eps
+    coulomb = bool(np.any(tc > 0))
+    tc_eps = tc / v_eps
+    # (M + dt D_k) dv = dt (tau0 - h): ABA with armature + dt D_k returns dv / dt, no matrix solve.
+    plant.armature = armature0 + dt * D
+    rng = np.random.default_rng(seed) if (sigma_q > 0 or sigma_v > 0) else None
+
+    Q = np.empty((K + 1, nq))
+    V = np.empty((K + 1, nq))
+    TAU = np.empty((K, nq))
+    TAU_CMD = np.empty((K, nq))
+    q = xs[0].copy()
+    v = v_init
+    Q[0], V[0] = q, v
+    integral = np.zeros(nq)
+    e_prev = None
+    lo, hi = -effort, effort
+    friction_tol = 1e-3 * tc + 1e-9
+    extra_passes, friction_miss = 0, 0.0
+
+    start = time.perf_counter()
+    for k in range(K):
+        # controller, on the measured state
+        if rng is None:
+            qm, vm = q, v
+        else:
+            qm = q + sigma_q * rng.standard_normal(nq) if sigma_q > 0 else q
+            vm = v + sigma_v * rng.standard_normal(nq) if sigma_v > 0 else v
+        e = q_ref[k] - qm
+        if e_prev is None:
+            e_prev = e                        # edot_0 = 0
+        integral += e * dt                    # I_k includes the current step
+        e_dot = (e - e_prev) / dt
+        e_prev = e
+        tau_cmd = kp * e + kd * (v_ref[k] - vm) + gamma * (e * (e * e + e_dot * e_dot + integral * integral))
+        qp = to_pin(q)
+        if use_g:
+            tau_cmd += pin.computeGeneralizedGravity(model, ctrl_data, qp if rng is None else to_pin(qm))
+        TAU_CMD[k] = tau_cmd
+        tau_m = np.minimum(np.maximum(tau_cmd, lo), hi)
+
+        # plant: semi-implicit Euler, damping and friction implicit (see the module docstring)
+        if coulomb:
+            th = np.tanh(v / v_eps)
+            f0 = tc * th
+            slope = tc_eps * (1.0 - th * th)              # tangent of the friction at v_k
+            base = tau_m - D * v - f0
+            for n in range(1, _FRICTION_PASSES + 1):
+                Dk = D + slope
+                plant.armature = armature0 + dt * Dk
+                dv = dt * pin.aba(plant, plant_data, qp, v, base)
+                f1 = tc * np.tanh((v + dv) / v_eps)
+                miss = np.abs(f0 + slope * dv - f1)      # linearised minus true friction at v_{k+1}
+                if np.all(miss <= friction_tol) or n == _FRICTION_PASSES:
+                    break
+                moved = np.abs(dv) > 1e-12               # secant slope through (v_k, v_{k+1}), >= 0
+                slope = np.where(moved, (f1 - f0) / np.where(moved, dv, 1.0), slope)
+            extra_passes += n - 1
+            friction_miss = max(friction_miss, float(miss.max()))
+            TAU[k] = base - Dk * dv
+        else:
+            dv = dt * pin.aba(plant, plant_data, qp, v, tau_m - D * v)
+            TAU[k] = tau_m - D * (v + dv)
+        v = v + dv
+        q = q + dt * v
+        Q[k + 1], V[k + 1] = q, v
+    wall = time.perf_counter() - start
+    if not np.all(np.isfinite(Q)) or not np.all(np.isfinite(V)):
+        k = int(np.argmax(~np.isfinite(V).all(axis=1) | ~np.isfinite(Q).all(axis=1)))
+        raise FloatingPointError(f"simulation diverged (non-finite state at t = {t[k]:.4g} s)")
+    TAU_M = np.minimum(np.maximum(TAU_CMD, lo), hi)
+    SAT = np.any(TAU_M != TAU_CMD, axis=1)
+
+    fid = robot.frame_id(None)
+    EE = np.empty((K + 1, 3))
+    for k, qp in enumerate(to_pin.rows(Q)):
+        pin.forwardKinematics(model, ctrl_data, qp)
+        EE[k] = pin.updateFramePlacement(model, ctrl_data, fid).translation
+    return Execution(t=t, q=Q, v=V, q_plan=q_ref, v_plan=v_ref, tau=TAU, tau_motor=TAU_M, ee=EE,
+                     saturated_steps=SAT, effort_limit=effort, dt=dt, controller=ctrl, friction=fr,
+                     wall_time=wall, info={"K": K, "N": N, "dt_plan": dt_plan, "extra_time": extra_time,
+                           "friction_extra_passes": extra_passes, "friction_miss": friction_miss})
+
+
+# -- helpers --------------------------------------------------------------------------------------------
+
+class _PinMap:
+    """robot.to_pinocchio without the per-call Python loop (continuous joints stored as cos, sin)."""
+
+    def __init__(self, robot):
+        model = robot.model
+        lin_j, lin_q, cont_j, cos_q = [], [], [], []
+        for j in range(1, model.njoints):
+            jm = model.joints[j]
+            (cont_j if jm.nq == 2 else lin_j).append(j - 1)
+            (cos_q if jm.nq == 2 else lin_q).append(jm.idx_q)
+        self.nq_pin = model.nq
+        self.lin_j, self.lin_q = np.array(lin_j, dtype=int), np.array(lin_q, dtype=int)
+        self.cont_j, self.cos_q = np.array(cont_j, dtype=int), np.array(cos_q, dtype=int)
+        self.sin_q = self.cos_q + 1
+        self.identity = not cont_j and lin_q == list(range(model.nq))
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        if self.identity:
+            return q
+        out = np.empty(self.nq_pin)
+        out[self.lin_q] = q[self.lin_j]
+        c = q[self.cont_j]
+        out[self.cos_q] = np.cos(c)
+        out[self.sin_q] = np.sin(c)
+        return out
+
+    def rows(self, Q: np.ndarray) -> np.ndarray:
+        if self.identity:
+            return Q
+        out = np.empty((Q.shape[0], self.nq_pin))
+        out[:, self.lin_q] = Q[:, self.lin_j]
+        c = Q[:, self.cont_j]
+        out[:, self.cos_q] = np.cos(c)
+        out[:, self.sin_q] = np.sin(c)
+        return out
+
+
+def _effort(robot, missing: float) -> np.ndarray:
+    effort = np.asarray(robot.effort_limit, dtype=float).copy()
+    bad = ~np.isfinite(effort) | (effort <= 0)
+    effort[bad] = missing
+    return effort
+
+
+def _damping(robot) -> np.ndarray:
+    return np.nan_to_num(np.asarray(robot.damping, dtype=float), nan=0.0).clip(min=0.0)
+
+
+def _noise(noise) -> tuple[float, float]:
+    arr = np.atleast_1d(np.asarray(noise, dtype=float))
+    if arr.shape not in ((1,), (2,)) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"noise must be sigma_q >= 0 or a pair (sigma_q, sigma_v), got {noise!r}")
+    return float(arr[0]), float(arr[1]) if arr.size == 2 else 0.0
+
+
+def _matrix(value, ncol: int, name: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a numeric array of shape (rows, {ncol}), got {type(value).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != ncol:
+        raise ValueError(f"{name} must have shape (rows, {ncol}), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        i, j = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{name} has a non-finite entry at row {i}, column {j}: {arr[i, j]!r}")
+    return arr
+
+
+def _vector(value, size: int, name: str, broadcast: bool = False) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
+    if broadcast and arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape not in ((size,), (size, 1), (1, size)):
+        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    arr = arr.reshape(size).copy()
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
+    return arr
+
+
+def _bound(value, size: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,) or np.any(np.isnan(arr)):
+        raise ValueError(f"{name} must be a scalar or shape ({size},) without NaN, got {value!r}")
+    return arr
+
+
+def _positive(value, name: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or x <= 0:
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    return x
+
+
+def _nonnegative(value, name: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x) or x < 0:
+        raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+    return x
