@@ -33,6 +33,13 @@ def initial_path(problem, method: str):
 
 def plan(problem, method: str = "optimal-adapt", **options) -> Result:
     """Plan with ``method`` (NumPy backend). options: fields of :class:`ILQROptions`."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+    unknown = set(options) - set(ILQROptions.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
+                        f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
+    settings = ILQROptions(**options)  # checked before any work
     t0 = time.perf_counter()
     xs_ref, us_ref = initial_path(problem, method)
     solved = problem.with_reference(xs_ref, us_ref)
@@ -42,11 +49,7 @@ def plan(problem, method: str = "optimal-adapt", **options) -> Result:
                         solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
                         ee_error=solved.ee_error(xs_ref), method=method, backend="python")
     else:
-        unknown = set(options) - set(ILQROptions.__dataclass_fields__)
-        if unknown:
-            raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
-                            f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
-        result = ProjectedILQR(solved, ILQROptions(**options)).solve(xs_ref, us_ref)
+        result = ProjectedILQR(solved, settings).solve(xs_ref, us_ref)
         result.method = method
         result.solve_time += path_time
         result.info["initial_path_time_s"] = path_time

@@ -1,0 +1,107 @@
+"""The paper's planner end to end (NumPy backend), judged against Ipopt and the constraints.
+
+Tolerances: joint windows 1e-6 rad in pin mode (design §3.9 b); obstacles 1e-4 m (the iLQR's
+obstacle tolerance; the rank cut of the projection merges nearly dependent sphere rows, which leaves
+a least-squares residual of ~5e-5 m); goal within 1 cm; planner cost within 1% of Ipopt's optimum
+on the same problem (the acceptance bound of the planner issue).
+"""
+
+import numpy as np
+import pytest
+
+import toolkit
+from toolkit.problem.registry import load_problem
+from toolkit.validate import validate
+
+
+@pytest.fixture(scope="module")
+def joint_limited():
+    return load_problem("fetch_joint_limited", dt=0.01)
+
+
+def test_joint_limited_pin_mode_matches_ipopt(joint_limited):
+    report = validate(joint_limited, method="optimal-adapt", constraint_mode="pin")
+    res, pb = report["planner_result"], report["problem"]
+    assert res.status == "converged"
+    assert res.iterations <= 10
+    pan = res.xs[:, 0]
+    assert pan.min() >= -0.1 - 1e-6 and pan.max() <= 0.1 + 1e-6
+    assert np.min(pan) < -0.1 + 1e-6, "the window is active on this problem"
+    assert res.ee_error < 0.01
+    assert abs(report["cost_gap"]) < 0.01
+    assert report["max_state_diff"] < 1e-2
+    # the reference path the planner tracked is the Adapt path, and it breaks the window
+    assert pb.x_ref[:, 0].min() < -0.3
+
+
+def test_joint_limited_field_mode_stays_inside_the_band(joint_limited):
+    res = toolkit.solve(joint_limited, method="optimal-adapt", constraint_mode="field")
+    assert res.status == "converged"
+    pan = res.xs[:, 0]
+    assert pan.min() > -0.1 and pan.max() < 0.1
+    # mode F settles at the band edge rho = rho_0 (0.02 rad): the limit is effectively tightened
+    assert pan[-1] == pytest.approx(-0.08, abs=1e-3)
+    assert res.ee_error < 0.01
+
+
+def test_panda_obstacle_keeps_every_link_sphere_out():
+    pb = load_problem("panda_obstacle", dt=0.01)
+    res = toolkit.solve(pb, method="optimal-adapt")
+    assert res.status == "converged"
+    rho = res.problem.clearances(res.xs)
+    obstacle_rows = np.array(res.problem.constraint_kinds) == "obstacle"
+    assert rho[:, obstacle_rows].min() > -1e-4
+    assert rho[:, ~obstacle_rows].min() > -1e-6
+    # the Adapt path it started from goes through the obstacle
+    assert res.problem.clearances(res.reference[0])[:, obstacle_rows].min() < -0.05
+    assert res.ee_error < 0.01
+
+
+@pytest.mark.parametrize("method", ["optimal-adapt", "optimal-lqr"])
+def test_unconstrained_reach_converges_in_few_iterations(method):
+    pb = load_problem("fetch_reach", dt=0.01)
+    report = validate(pb, method=method)
+    res = report["planner_result"]
+    assert res.status == "converged" and res.iterations <= 6
+    assert res.ee_error < 0.01
+    assert abs(report["cost_gap"]) < 1e-4
+    keys = {"iteration", "cost", "merit", "violation", "active_rows", "step", "regularization", "inner_solves", "d1"}
+    assert all(keys <= set(h) for h in res.history)
+
+
+def test_adapt_alone_is_the_initial_path():
+    pb = load_problem("fetch_reach", dt=0.01)
+    res = toolkit.solve(pb, method="adapt")
+    assert res.iterations == 0
+    np.testing.assert_array_equal(res.xs, res.reference[0])
+
+
+def test_statuses_never_nan():
+    pb = load_problem("fetch_reach", dt=0.02)
+    for options, status in [(dict(max_iter=1), "max_iterations"),
+                            (dict(c1=1e6), "line_search_failed"),                      # no step is good enough
+                            (dict(mu0=-1e3, mu_min=-1e3, mu_max=-1e3), "line_search_failed")]:  # H + mu I singular
+        res = toolkit.solve(pb, method="optimal-adapt", **options)
+        assert res.status == status, options
+        assert np.all(np.isfinite(res.xs)) and np.all(np.isfinite(res.us)) and np.isfinite(res.cost)
+    pb = load_problem("fetch_reach", dt=0.02, joint_limits={"shoulder_pan_joint": (0.05, 0.2)},
+                      allow_infeasible_start=True)
+    res = toolkit.solve(pb, method="optimal-adapt")
+    assert res.status == "infeasible_start"
+    assert np.all(np.isfinite(res.xs))
+    # the pan joint moves at most v_max dt = 0.025 rad a step (velocity clipping in the rollout): the
+    # first stages cannot reach the window; from stage 3 on it holds
+    assert res.xs[1, 0] == pytest.approx(pb.velocity_limit[0] * pb.dt)
+    assert res.xs[3:, 0].min() >= 0.05 - 1e-6
+
+
+def test_bad_planner_options():
+    pb = load_problem("fetch_reach", dt=0.05)  # the Adapt model is unstable at this dt: options fail first
+    with pytest.raises(ValueError, match="constraint_mode must be one of pin, field"):
+        toolkit.solve(pb, method="optimal-adapt", constraint_mode="penalty")
+    with pytest.raises(TypeError, match="unknown option"):
+        toolkit.solve(pb, method="optimal-adapt", tolerance=1)
+    with pytest.raises(ValueError, match="has backends python"):
+        toolkit.solve(pb, method="optimal-adapt", backend="gpu")
+    with pytest.raises(ValueError, match="estimated model unstable at dt = 0.05 s"):
+        toolkit.solve(pb, method="optimal-adapt")
