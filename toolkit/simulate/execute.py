@@ -17,19 +17,30 @@ A joint whose URDF effort limit is 0 or missing is not saturated (and gets no de
 
 Integrator: semi-implicit Euler at ``dt_sim`` (1 ms) from ``xs_plan[0]`` at rest (or at ``v0``)::
 
-    a_k     = aba(q_k, v_k, tau_applied(v_k))
-    v_{k+1} = v_k + dt a_k            [with the dissipative terms linearly implicit, see below]
+    a_k     = aba(q_k, v_k, tau_applied)
+    v_{k+1} = v_k + dt a_k            [damping and friction evaluated at v_{k+1}, see below]
     q_{k+1} = q_k + dt v_{k+1}
 
-The dissipative terms are treated *linearly implicitly*: with D_k = D + tau_c / v_eps sech^2(v_k / v_eps)
-(the derivative of the damping and friction torques with respect to v), the step solves
-``(M + dt D_k) (v_{k+1} - v_k) = dt (tau_applied(v_k) - h(q_k, v_k))``, i.e.
-``(I + dt M^-1 D_k) (v_{k+1} - v_k) = dt a_k``. It is computed by one pin.aba call on a copy of the model
-whose armature is increased by dt D_k (ABA adds the armature to the diagonal of M), so no matrix is
-formed or solved. This is needed, not cosmetic: Fetch's wrist roll has a link inertia of 1.4e-3 kg m^2
-and a URDF damping of 5 N m s/rad, a time constant of 0.3 ms, so the explicit step at 1 ms is unstable
-(factor 1 - dt D / M = -2.6). Without damping and friction the step is exactly the semi-implicit Euler
-above. The recorded ``tau`` is the torque the step applied, ``tau_applied(v_k) - D_k (v_{k+1} - v_k)``.
+The dissipative terms are *implicit* (taken at v_{k+1}); the rest (Coriolis, gravity, the command) is at
+step k. This is needed, not cosmetic: Fetch's wrist roll has a link inertia of 1.4e-3 kg m^2 and a URDF
+damping of 5 N m s/rad, a time constant of 0.3 ms, so the explicit step at 1 ms is unstable
+(factor 1 - dt D / M = -2.6); the friction's slope tau_c / v_eps near v = 0 is stiffer still. The step
+solves ``(M + dt D) dv + dt tau_c tanh((v_k + dv) / v_eps) = dt (sat(tau_cmd) - h(q_k, v_k) - D v_k)``:
+
+1. linearised at v_k, D_k = D + tau_c / v_eps sech^2(v_k / v_eps): ``(I + dt M^-1 D_k) dv = dt a_k`` with
+   a_k = aba(q_k, v_k, sat(tau_cmd) - D v_k - tau_c tanh(v_k / v_eps)). It is computed by *one* pin.aba
+   call on a copy of the model whose armature is increased by dt D_k (ABA adds the armature to the
+   diagonal of M), so no matrix is formed. Exact for the damping; accepted when the linearised friction
+   at v_{k+1} is within 1e-3 tau_c of the true one, which is every step of a smooth motion.
+2. otherwise (the velocity crosses the tanh within one step: impacts of the plan, saturation transients,
+   from rest under a large torque) the nonlinear equation is solved by Newton's method with backtracking
+   on the strictly convex function it is the gradient of (see ``_implicit_friction_step``), to 1e-9 N m.
+   Linearising alone would there apply tau_c |dv| / v_eps, many times the Coulomb level (19x on Fetch's
+   shoulder lift when a step of the plan saturates the drives from rest). ``info`` counts
+   these steps (``newton_steps``).
+
+Without damping and friction the step is exactly the semi-implicit Euler above. The recorded ``tau`` is
+the torque the step applied (its M dv / dt + h(q_k, v_k)). The plant has no joint-limit stops.
 
 The controller (:class:`TrackingController`) runs at every simulation step (a 1 kHz joint controller)
 on the measured state, optionally with Gaussian measurement noise (``noise``, ``seed``).
@@ -59,10 +70,12 @@ DEFAULT_COULOMB_FRACTION = 0.02   # Coulomb friction torque / URDF effort limit
 DEFAULT_V_EPS = 0.01              # tanh smoothing velocity of the Coulomb friction, rad/s
 DEFAULT_E_SAT = 0.05              # tracking error at which the PD alone reaches the effort limit, rad
 DEFAULT_ZETA = 1.0                # damping ratio of the PD on the apparent inertia
-DEFAULT_KAPPA = 0.3               # cap of dt kd_j / m_j (explicit velocity feedback per control step)
+DEFAULT_KAPPA_D = 0.3             # cap of dt kd_j / m_j(q) (explicit velocity feedback per control step)
+DEFAULT_KAPPA_P = 0.25            # cap of dt^2 kp_j / m_j(q)
 DEFAULT_OMEGA_DT = 0.5            # cap of dt omega_j
 DEFAULT_LAMBDA_SCALE = 1.0        # gamma of the Lambda term / gamma of the planner's default law
-_FRICTION_PASSES = 4              # most ABA calls per step for the implicit Coulomb friction
+_NEWTON_MAX = 30                  # Newton iterations of the implicit friction step (rarely > 5)
+_NEWTON_TOL = 1e-9                # torque residual of the implicit friction step, N m
 
 
 # -- plant ----------------------------------------------------------------------------------------------
@@ -80,7 +93,8 @@ class Friction:
     v_eps: float = DEFAULT_V_EPS
 
     @classmethod
-    def default(cls, robot, fraction: float = DEFAULT_COULOMB_FRACTION, v_eps: float = DEFAULT_V_EPS) -> "Friction":
+    def default(cls, robot, fraction: float = DEFAULT_COULOMB_FRACTION,
+                v_eps: float = DEFAULT_V_EPS) -> "Friction":
         """URDF damping and Coulomb friction = ``fraction`` x effort limit (2 %; 0 where the limit is missing)."""
         if not fraction >= 0:
             raise ValueError(f"friction fraction must be non-negative, got {fraction!r}")
@@ -109,7 +123,7 @@ class TrackingController:
     """Low-level joint tracking controller used to execute a plan, per joint (nq,)::
 
         e       = x_plan(t) - q                       tracking error, rad
-        tau_cmd = g(q) + kp e + kd (v_plan(t) - v) + gamma Lambda(e)
+        tau_cmd = g(q) + kp(q) e + kd(q) (v_plan(t) - v) + gamma Lambda(e)
 
     * **The paper's part** ([BVJ] Sec. III-A, design §2.1): ``gamma Lambda(e) + g(q)``, with
       Lambda(e) = e^3 + e edot^2 + e I^2, edot the backward difference of e over one control step
@@ -117,70 +131,90 @@ class TrackingController:
       :mod:`toolkit.planner.adapt`; g(q) is gravity compensation with the model's own gravity
       (pin.computeGeneralizedGravity). Design §3.8 makes the same law the execution feedback (α).
     * **Ours**: the PD term ``kp e + kd (v_plan - v)`` (a velocity feed-forward toward the plan plus
-      damping). The Lambda law alone is cubic, hence weak near e = 0: a tracking error of 0.01 rad gives
-      gamma Lambda ~ gamma 1e-6 N m, far below the friction. The PD gives the bandwidth; the e I^2 term of
-      Lambda adds the slow, integral-like correction of the offset the unmodelled friction leaves.
+      damping) and its per-step caps. The Lambda law alone is cubic, hence weak near e = 0: an error of
+      0.01 rad gives gamma Lambda ~ gamma 1e-6 N m, far below the friction; executed alone
+      (:meth:`paper`) it lags a 3 s plan by 0.28 rad on Fetch. With the PD on, the Lambda term is
+      negligible at tracking errors of a few mrad (the measured errors do not change with gamma = 0).
 
     kp: N m/rad, kd: N m s/rad, gamma: N m / rad^3 (Lambda in rad^3 with edot in rad/s and I in rad s).
     gravity: compensate g(q) (False: tau_cmd without g).
 
-    Defaults (:meth:`for_robot`) [ours], for a control step dt (= dt_sim, 1 ms). Each joint is a PD on its
-    *apparent* inertia m_j = 1 / (M(q0)^-1)_jj (the inertia joint j feels when the other joints move
-    freely, <= M_jj), with natural frequency omega_j and damping ratio zeta::
+    Caps, scheduled on the current configuration (ours): the controller runs explicitly at 1 kHz, so
+    with m_j(q) = 1 / (M(q)^-1)_jj, the *apparent* inertia of joint j (the inertia it feels when the
+    other joints move freely, <= M_jj), every step uses::
+
+        kd_j(q) = min(kd_j, kappa_d m_j(q) / dt)      kp_j(q) = min(kp_j, kappa_p m_j(q) / dt^2)
+
+    kappa_d = 0.3, kappa_p = 0.25 (None = no cap). Then the eigenvalues of dt M^-1 K_d are at most kappa_d
+    times the largest eigenvalue of the correlation matrix of M^-1 (<= 2 where only pairs of joints couple
+    strongly, <= nq always; the explicit limit is 2), and likewise for dt^2 M^-1 K_p. Fixed gains are
+    not enough: on Panda, when joint 2 passes near 0, joints 1 and 3 become coaxial, their differential
+    mode is only link 2's inertia, and gains sized at the start drove a period-2 limit cycle at the
+    effort limits on the Adapt path of the paper's example.
+
+    Defaults (:meth:`for_robot`) [ours], for a control step dt (= dt_sim, 1 ms). Each joint is a PD on
+    its apparent inertia at the start, m_j = m_j(q0), with natural frequency omega_j and damping ratio
+    zeta::
 
         omega_j = min(0.5 / dt, sqrt(effort_j / (m_j e_sat)))
         kp_j    = m_j omega_j^2
-        kd_j    = min(2 zeta m_j omega_j, kappa m_j / dt)
+        kd_j    = 2 zeta m_j omega_j
 
-    e_sat = 0.05 rad: the P term alone reaches the effort limit at a 0.05 rad error (a joint without
-    effort limit gets omega_j = 0.5 / dt). zeta = 1. kappa = 0.3 caps the explicit velocity feedback per
-    step (dt kd_j / m_j <= 0.3; the explicit limit is 2): it only binds on light distal joints (Fetch's
-    forearm and wrist roll), whose tracking relies on the URDF damping anyway. gamma = the planner's
-    default gains, :meth:`AdaptGains.for_robot` (rate 5 s^-1 rad^-2 times the drive damping).
+    e_sat = 0.05 rad: the P term alone reaches the effort limit at a 0.05 rad error (a joint without an
+    effort limit gets omega_j = 0.5 / dt). zeta = 1. So kp_j = effort_j / e_sat unless the bandwidth cap
+    binds (not on Fetch or Panda), and the inertia sets kd. gamma = the planner's default gains,
+    :meth:`AdaptGains.for_robot` (rate 5 s^-1 rad^-2 times the drive damping). At home, dt = 1 ms:
+    Fetch kp = 676, 2635, 1539, 1324, 587, 514, 147 N m/rad, kd = 59, 73, 30, 37, 5.1, 8.1, 0.86 N m s/rad
+    (capped at home to 3.4 on the forearm roll and 0.38 on the wrist roll);
+    Panda kp = 1740 (joints 1-4), 240 (5-7) N m/rad, kd = 43, 82, 61, 53, 6.0, 5.7, 2.5 N m s/rad
+    (capped at home to 2.0 on joint 7).
 
-    Why the apparent inertia and not M_jj: with m_j = M_jj the coupled, linearised 1 kHz loop of the
-    ideal plant (no damping, no friction) is unstable at some in-limit configurations of both Fetch and
-    Panda (the coupled forearm/wrist-roll mode of Fetch has dt lambda_max(M^-1 K_d) = 1.3 at home
-    already). With the defaults above the loop is stable with a gain margin >= 2.5 (scaling kp and kd
-    together) at home and on 30 random in-limit configurations of each robot, when the gains are
-    computed there (tests check the spectral radius at home).
-
-    So kp_j = effort_j / e_sat unless the bandwidth cap binds (it does not on Fetch or Panda), and the
-    inertia sets kd. At home, dt = 1 ms (rounded):
-    Fetch kp = 676, 2635, 1539, 1324, 587, 514, 147 N m/rad, kd = 59, 73, 30, 37, 3.4, 8.1, 0.38 N m s/rad;
-    Panda kp = 1740 (joints 1-4), 240 (5-7) N m/rad, kd = 43, 82, 61, 53, 6.0, 5.7, 2.0 N m s/rad.
+    Stability of the linearised 1 kHz loop on the ideal plant (no damping, no friction; gain margin =
+    the factor on kp and kd together that makes it unstable): >= 3.4 at home; with the home gains and
+    the caps at 30 random in-limit configurations, >= 2.6 (Fetch) and >= 2.8 (Panda); without the caps
+    the home gains are unstable at 5 (Fetch) and 3 (Panda) of these configurations. Sizing the gains on
+    M_jj instead of the apparent inertia is unstable at some configurations even when sized there.
     """
 
     kp: np.ndarray
     kd: np.ndarray
     gamma: np.ndarray
     gravity: bool = True
+    kappa_d: float | None = DEFAULT_KAPPA_D
+    kappa_p: float | None = DEFAULT_KAPPA_P
 
     @classmethod
     def for_robot(cls, robot, q0=None, *, dt: float = 1e-3, e_sat: float = DEFAULT_E_SAT,
-                  zeta: float = DEFAULT_ZETA, kappa: float = DEFAULT_KAPPA,
-                  lambda_scale: float = DEFAULT_LAMBDA_SCALE, rate: float = DEFAULT_RATE) -> "TrackingController":
+                  zeta: float = DEFAULT_ZETA, lambda_scale: float = DEFAULT_LAMBDA_SCALE,
+                  rate: float = DEFAULT_RATE) -> "TrackingController":
         """Default gains from diag M(q0)^-1, the effort limits and the control step dt (q0 default:
         robot.home); see the class doc."""
-        for name, value in (("dt", dt), ("e_sat", e_sat), ("zeta", zeta), ("kappa", kappa)):
+        for name, value in (("dt", dt), ("e_sat", e_sat), ("zeta", zeta)):
             _positive(value, name)
         if not lambda_scale >= 0:
             raise ValueError(f"lambda_scale must be non-negative, got {lambda_scale!r}")
         q0 = robot.home if q0 is None else _vector(q0, robot.nq, "q0")
-        model = robot.model
-        Minv = pin.computeMinverse(model, model.createData(), robot.to_pinocchio(q0))
-        m = 1.0 / np.diag(Minv)
+        m = _apparent_inertia(robot.model, robot.model.createData(), robot.to_pinocchio(q0))
         effort = _effort(robot, missing=np.inf)
         omega = np.minimum(DEFAULT_OMEGA_DT / dt, np.sqrt(effort / (m * e_sat)))
-        kd = np.minimum(2.0 * zeta * m * omega, kappa * m / dt)
         gamma = lambda_scale * AdaptGains.for_robot(robot, q0, rate=rate).gamma
-        return cls(kp=m * omega**2, kd=kd, gamma=gamma)
+        return cls(kp=m * omega**2, kd=2.0 * zeta * m * omega, gamma=gamma)
 
     @classmethod
     def paper(cls, robot, q0=None, *, rate: float = DEFAULT_RATE) -> "TrackingController":
         """The paper's law alone as feedback: tau = gamma Lambda(e) + g(q), no PD (for comparison)."""
         gamma = AdaptGains.for_robot(robot, q0, rate=rate).gamma
         return cls(kp=np.zeros(robot.nq), kd=np.zeros(robot.nq), gamma=gamma)
+
+    def gains_at(self, robot, q, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(kp(q), kd(q)) after the caps, at planning configuration q and control step dt."""
+        minv = 1.0 / _apparent_inertia(robot.model, robot.model.createData(), robot.to_pinocchio(q))
+        kp, kd = np.asarray(self.kp, dtype=float), np.asarray(self.kd, dtype=float)
+        if self.kappa_p is not None:
+            kp = np.minimum(kp, self.kappa_p / (dt * dt * minv))
+        if self.kappa_d is not None:
+            kd = np.minimum(kd, self.kappa_d / (dt * minv))
+        return kp, kd
 
     def checked(self, nq: int) -> "TrackingController":
         out = []
@@ -190,7 +224,11 @@ class TrackingController:
                 j = int(np.flatnonzero(arr < 0)[0])
                 raise ValueError(f"controller.{name} must be non-negative; joint {j} has {arr[j]!r}")
             out.append(arr)
-        return TrackingController(*out, gravity=bool(self.gravity))
+        caps = []
+        for name in ("kappa_d", "kappa_p"):
+            value = getattr(self, name)
+            caps.append(None if value is None else _positive(value, f"controller.{name}"))
+        return TrackingController(*out, gravity=bool(self.gravity), kappa_d=caps[0], kappa_p=caps[1])
 
 
 # -- result ---------------------------------------------------------------------------------------------
@@ -202,8 +240,10 @@ class Execution:
     t (K+1,) s; q, v (K+1, nq) joint positions and velocities; q_plan, v_plan (K+1, nq) the reference
     at the same times; tau (K, nq) the torque applied during step k (after saturation, damping and
     friction); tau_motor (K, nq) the saturated command sat(tau_cmd, +-effort) of step k; ee (K+1, 3)
-    end-effector positions (world); saturated (K,) whether any joint's command hit its effort limit at
-    step k; effort_limit (nq,) the limits used (inf = none); wall_time: seconds spent integrating.
+    end-effector positions (world); saturated_steps (K,) whether any joint's command hit its effort limit
+    at step k; effort_limit (nq,) the limits used (inf = none); controller, friction: what was used
+    (checked copies); wall_time: seconds spent in the integration loop; info: K, N, dt_plan, extra_time,
+    newton_steps / newton_iterations (steps whose friction needed the nonlinear solve).
     """
 
     t: np.ndarray
@@ -278,7 +318,8 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     us_plan : (N, nq) planned joint velocities (xs[i+1] = xs[i] + dt_plan us[i]); None = the finite
         differences of xs_plan.
     dt_plan : plan step, s. dt_sim : simulation and control step, s (default 1 ms).
-    controller : :class:`TrackingController`; default ``TrackingController.for_robot(robot, xs_plan[0], dt=dt_sim)``.
+    controller : :class:`TrackingController`; default
+        ``TrackingController.for_robot(robot, xs_plan[0], dt=dt_sim)``.
     friction : :class:`Friction`; None = ``Friction.default(robot)`` (URDF damping + 2 % Coulomb);
         a number f = URDF damping + Coulomb f x effort limit; ``Friction.none(robot)`` for an ideal plant.
     extra_time : s of simulation after the plan, with its last point held (settling).
@@ -341,6 +382,17 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     tc_eps = tc / v_eps
     # (M + dt D_k) dv = dt (tau0 - h): ABA with armature + dt D_k returns dv / dt, no matrix solve.
     plant.armature = armature0 + dt * D
+    if _aba_uses_armature(plant, plant_data, to_pin(xs[0])):
+        def implicit_dv(qp, v, tau0, Dk):
+            if Dk is not None:
+                plant.armature = armature0 + dt * Dk
+            return dt * pin.aba(plant, plant_data, qp, v, tau0)
+    else:                                     # an ABA that ignores the armature: solve explicitly
+        def implicit_dv(qp, v, tau0, Dk):
+            Dk = D if Dk is None else Dk
+            Minv = pin.computeMinverse(model, ctrl_data, qp)
+            a = pin.aba(model, ctrl_data, qp, v, tau0)
+            return np.linalg.solve(np.eye(nq) + dt * (Minv * Dk), dt * a)
     rng = np.random.default_rng(seed) if (sigma_q > 0 or sigma_v > 0) else None
 
     Q = np.empty((K + 1, nq))
@@ -353,8 +405,11 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     integral = np.zeros(nq)
     e_prev = None
     lo, hi = -effort, effort
+    kd_cap = np.inf if ctrl.kappa_d is None else ctrl.kappa_d / dt
+    kp_cap = np.inf if ctrl.kappa_p is None else ctrl.kappa_p / dt**2
+    capped = ctrl.kappa_d is not None or ctrl.kappa_p is not None
     friction_tol = 1e-3 * tc + 1e-9
-    extra_passes, friction_miss = 0, 0.0
+    newton_steps = newton_iterations = 0
 
     start = time.perf_counter()
     for k in range(K):
@@ -370,10 +425,17 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
         integral += e * dt                    # I_k includes the current step
         e_dot = (e - e_prev) / dt
         e_prev = e
-        tau_cmd = kp * e + kd * (v_ref[k] - vm) + gamma * (e * (e * e + e_dot * e_dot + integral * integral))
         qp = to_pin(q)
+        qpm = qp if rng is None else to_pin(qm)
+        if capped:                            # the caps on the current apparent inertia
+            minv = pin.computeMinverse(model, ctrl_data, qpm).diagonal()
+            kp_k = np.minimum(kp, kp_cap / minv)
+            kd_k = np.minimum(kd, kd_cap / minv)
+        else:
+            kp_k, kd_k = kp, kd
+        tau_cmd = kp_k * e + kd_k * (v_ref[k] - vm) + gamma * (e * (e * e + e_dot * e_dot + integral * integral))
         if use_g:
-            tau_cmd += pin.computeGeneralizedGravity(model, ctrl_data, qp if rng is None else to_pin(qm))
+            tau_cmd += pin.computeGeneralizedGravity(model, ctrl_data, qpm)
         TAU_CMD[k] = tau_cmd
         tau_m = np.minimum(np.maximum(tau_cmd, lo), hi)
 
@@ -382,22 +444,18 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
             th = np.tanh(v / v_eps)
             f0 = tc * th
             slope = tc_eps * (1.0 - th * th)              # tangent of the friction at v_k
+            Dk = D + slope
             base = tau_m - D * v - f0
-            for n in range(1, _FRICTION_PASSES + 1):
-                Dk = D + slope
-                plant.armature = armature0 + dt * Dk
-                dv = dt * pin.aba(plant, plant_data, qp, v, base)
-                f1 = tc * np.tanh((v + dv) / v_eps)
-                miss = np.abs(f0 + slope * dv - f1)      # linearised minus true friction at v_{k+1}
-                if np.all(miss <= friction_tol) or n == _FRICTION_PASSES:
-                    break
-                moved = np.abs(dv) > 1e-12               # secant slope through (v_k, v_{k+1}), >= 0
-                slope = np.where(moved, (f1 - f0) / np.where(moved, dv, 1.0), slope)
-            extra_passes += n - 1
-            friction_miss = max(friction_miss, float(miss.max()))
-            TAU[k] = base - Dk * dv
+            dv = implicit_dv(qp, v, base, Dk)
+            miss = np.abs(f0 + slope * dv - tc * np.tanh((v + dv) / v_eps))
+            if (miss <= friction_tol).all():
+                TAU[k] = base - Dk * dv
+            else:                                         # v crosses the tanh within the step
+                dv, TAU[k], n = _implicit_friction_step(model, ctrl_data, qp, v, dv, tau_m, D, tc, v_eps, dt)
+                newton_steps += 1
+                newton_iterations += n
         else:
-            dv = dt * pin.aba(plant, plant_data, qp, v, tau_m - D * v)
+            dv = implicit_dv(qp, v, tau_m - D * v, None)
             TAU[k] = tau_m - D * (v + dv)
         v = v + dv
         q = q + dt * v
@@ -417,10 +475,77 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     return Execution(t=t, q=Q, v=V, q_plan=q_ref, v_plan=v_ref, tau=TAU, tau_motor=TAU_M, ee=EE,
                      saturated_steps=SAT, effort_limit=effort, dt=dt, controller=ctrl, friction=fr,
                      wall_time=wall, info={"K": K, "N": N, "dt_plan": dt_plan, "extra_time": extra_time,
-                           "friction_extra_passes": extra_passes, "friction_miss": friction_miss})
+                           "newton_steps": newton_steps, "newton_iterations": newton_iterations})
 
 
 # -- helpers --------------------------------------------------------------------------------------------
+
+def _aba_uses_armature(model, data, qp) -> bool:
+    """Whether pin.aba adds model.armature to the diagonal of M (it does in the Pinocchio versions
+    tested); checked once per run against crba, which always does."""
+    if not np.any(np.asarray(model.armature) != 0):
+        return True
+    v = np.zeros(model.nv)
+    tau = np.linspace(-1.0, 1.0, model.nv)
+    a = pin.aba(model, data, qp, v, tau)
+    M = pin.crba(model, data, qp)
+    M = np.triu(M) + np.triu(M, 1).T
+    g = pin.computeGeneralizedGravity(model, data, qp)
+    return bool(np.allclose(M @ a, tau - g, rtol=1e-8, atol=1e-10))
+
+
+def _apparent_inertia(model, data, qp) -> np.ndarray:
+    """1 / diag(M(q)^-1): per joint, the inertia it feels when the other joints move freely."""
+    return 1.0 / np.diag(pin.computeMinverse(model, data, qp)).copy()
+
+
+def _log_cosh(x: np.ndarray) -> np.ndarray:
+    ax = np.abs(x)
+    return ax + np.log1p(np.exp(-2.0 * ax)) - np.log(2.0)
+
+
+def _implicit_friction_step(model, data, qp, v, dv, tau_m, D, tc, v_eps, dt, tol=_NEWTON_TOL):
+    """Fully implicit damping and friction for one step: solve for dv = v_{k+1} - v_k
+
+        (M + dt D) dv + dt tc tanh((v + dv) / v_eps) = dt (tau_m - h(q, v) - D v)
+
+    It is the stationarity condition of the strictly convex
+    Phi(dv) = 1/2 dv' (M + dt D) dv + dt sum tc v_eps log cosh((v + dv) / v_eps) - dt dv' (tau_m - h - D v),
+    minimised by Newton's method from the linearised step dv: a full step when it reduces the residual,
+    else Armijo backtracking on Phi (so it converges from anywhere), to a torque residual <= tol (N m)
+    per joint. Returns dv, the applied torque
+    tau_m - D (v + dv) - tc tanh((v + dv) / v_eps) and the number of iterations.
+    """
+    M = pin.crba(model, data, qp)
+    M = np.triu(M) + np.triu(M, 1).T
+    Mt = M + np.diag(dt * D)
+    rhs = dt * (tau_m - pin.nonLinearEffects(model, data, qp, v) - D * v)
+    tc_e = tc * v_eps
+
+    def phi(x):
+        return 0.5 * x @ Mt @ x + dt * tc_e @ _log_cosh((v + x) / v_eps) - rhs @ x
+
+    def grad(x):
+        return Mt @ x + dt * tc * np.tanh((v + x) / v_eps) - rhs
+
+    n, g = 0, grad(dv)
+    for n in range(1, _NEWTON_MAX + 1):
+        if np.all(np.abs(g) <= dt * tol):
+            break
+        th = np.tanh((v + dv) / v_eps)
+        step = -np.linalg.solve(Mt + np.diag(dt * (tc / v_eps) * (1.0 - th * th)), g)
+        trial = dv + step
+        g_trial = grad(trial)
+        if np.max(np.abs(g_trial)) >= np.max(np.abs(g)):     # no residual decrease: Armijo on Phi
+            slope, f_now, alpha = g @ step, phi(dv), 1.0
+            while alpha > 1e-8 and phi(dv + alpha * step) > f_now + 1e-4 * alpha * slope:
+                alpha *= 0.5
+            trial = dv + alpha * step
+            g_trial = grad(trial)
+        dv, g = trial, g_trial
+    tau = tau_m - D * (v + dv) - tc * np.tanh((v + dv) / v_eps)
+    return dv, tau, n
+
 
 class _PinMap:
     """robot.to_pinocchio without the per-call Python loop (continuous joints stored as cos, sin)."""
@@ -481,7 +606,8 @@ def _matrix(value, ncol: int, name: str) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array of shape (rows, {ncol}), got {type(value).__name__}") from None
+        raise ValueError(f"{name} must be a numeric array of shape (rows, {ncol}), "
+                         f"got {type(value).__name__}") from None
     if arr.ndim != 2 or arr.shape[1] != ncol:
         raise ValueError(f"{name} must have shape (rows, {ncol}), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
