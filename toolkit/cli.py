@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def _robots(args) -> int:
@@ -102,6 +103,19 @@ def _validate(args) -> int:
     return 0
 
 
+def _reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    result = reproduce(goals=args.goals, seed=args.seed, out=args.out, workers=args.workers, dt=args.dt,
+                       backend=args.backend, progress=not args.json)
+    if args.json:
+        print(json.dumps({"meta": result["meta"], "summary": result["summary"], "figures": result["figures"]}))
+    else:
+        print((Path(args.out) / "results.md").read_text())
+        print(f"wrote {Path(args.out) / 'results.json'}, {Path(args.out) / 'results.md'} and {len(result['figures'])} figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="toolkit", description="Constrained trajectory planning for redundant robot arms (CasADi, Pinocchio).")
@@ -137,6 +151,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR", help="write both trajectories, result.json and a plot")
     p.set_defaults(run=_validate)
+
+    p = verbs.add_parser("reproduce", help="the paper's two experiments: goals x five methods, executed in simulation")
+    p.add_argument("--goals", type=int, default=30, help="number of end-effector goals (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the goals and of the sampling planners")
+    p.add_argument("--out", default="reproduce_out", metavar="DIR", help="where results and figures go")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--dt", type=float, default=0.01, help="planning step, s (execution is always at 1 ms)")
+    p.add_argument("--backend", default=None, help="planner backend of the optimal methods")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
+    p.set_defaults(run=_reproduce)
     return parser
 
 

@@ -21,12 +21,13 @@ Planning problem (what OMPL sees)
   space: ``resolution`` (default 0.01 rad) is the largest Euclidean joint-space step between two
   checked states of a motion, passed to OMPL as ``setStateValidityCheckingResolution(resolution /
   maximum extent)`` (OMPL's setting is a fraction of the space's extent; 0.01 rad is about 0.08 %
-  for the 7-DOF arms here, ~6x finer than MoveIt's default 0.5 %). A point of the arm at most
-  ``L`` metres from the joint axes moves at most ``L sqrt(nq)``-ish times the step, so with the
-  arms' link spheres ``L ~ 1 m`` a motion may graze an obstacle by at most about ``L * resolution / 2
-  ~ 5 mm`` between two checked states. States between the waypoints are therefore safe only to that
-  tolerance; :attr:`SamplingPlan.min_clearance` reports the smallest clearance over the sampled
-  ``xs``. Pass ``clearance_margin > 0`` for a strictly safe trajectory.
+  for the 7-DOF arms here, ~6x finer than MoveIt's default of 0.5 %). A joint step ``dq`` moves a
+  link sphere by at most ``L |dq|`` with ``L = sqrt(sum_j r_j^2)``, ``r_j`` the sphere's distance
+  to joint axis j (``L ~ 1 m`` for the Panda and Fetch arms), so between two checked states a motion
+  may graze an obstacle by at most about ``L * resolution / 2 ~ 5 mm``: the states between the
+  waypoints are safe to that tolerance only (OMPL's usual guarantee).
+  :attr:`SamplingPlan.min_clearance` reports the smallest clearance over the sampled ``xs``; pass
+  ``clearance_margin`` (e.g. 5e-3) for a strictly safe trajectory.
 - **Joint goal**: ``problem.q_goal`` (IK of the end-effector goal) if it is a valid state. The IK of
   :class:`~toolkit.problem.Problem` ignores the tightened windows (``joint_limits``), so when
   ``q_goal`` is outside a window (e.g. ``fetch_joint_limited``) the goal is re-solved with
@@ -60,11 +61,11 @@ synchronously by all joints:
   waypoint.
 
 Samples at ``t_i = i dt`` are exact points of the segments (waypoints are hit exactly), and
-``us[i] = (xs[i+1] - xs[i]) / dt`` is the mean velocity over the step, so ``|us| <= v_max`` (the
-step count carries a 1e-9 relative margin so that rounding cannot break the bound), every sample is
-a convex combination of two waypoints (inside the windows), and the dynamics hold to rounding. A
-joint without a velocity limit (``inf``) does not constrain the duration; a segment is at least one
-step long.
+``us[i] = (xs[i+1] - xs[i]) / dt`` is the mean velocity over the step, so ``|us| <= v_max`` (exactly:
+``us`` is clipped to the limits, which only removes floating-point rounding, <= ~1e-12 relative, so
+the dynamics still hold to ~1e-14), and every sample is a convex combination of two waypoints
+(inside the windows). A joint without a velocity limit (``inf``) does not constrain the duration;
+a segment is at least one step long.
 
 Reproducibility
 ---------------
@@ -87,6 +88,7 @@ has no Python binding: ompl/ompl#1419, PR #1442); ``planner="est"`` then raises
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -98,7 +100,6 @@ __all__ = ["PLANNERS", "OMPLUnavailableError", "SamplingPlan", "available_planne
 
 PLANNERS = {"rrt": "RRT", "est": "EST"}  # our name -> class of ompl.geometric
 PROFILES = ("linear", "trapezoid")
-_STEP_MARGIN = 1e-9  # relative slack of the step count: |us| <= v_max / (1 + 1e-9) before rounding
 
 
 class OMPLUnavailableError(RuntimeError):
@@ -111,10 +112,11 @@ class SamplingPlan:
 
     xs (K+1, nq), us (K, nq): the time-parametrised trajectory at ``dt`` (K = 0 if there is no path:
     xs = [q0]). waypoints (M, nq): the (simplified) OMPL path, first row q0; raw_waypoints: the path
-    as the planner returned it. solved: OMPL found an exact solution (the path ends at the joint
-    goal). exact: same, OMPL's word for it; approximate: OMPL returned an approximate path (ends at
+    as the planner returned it. solved: OMPL found an exact solution (the path ends within
+    goal_tolerance of the joint goal, and at it unless the straight motion there is invalid).
+    exact: same, OMPL's word for it; approximate: OMPL returned an approximate path (ends at
     the tree state closest to the goal) -- then solved = exact = False. status: OMPL's status
-    string ("Exact solution", "Approximate solution", "Timeout", "Invalid start state", ...).
+    string ("Exact solution", "Approximate solution", "Timeout", "Invalid start", ...).
     planning_time: wall time of OMPL's solve (s); simplification_time: of the shortcutting (s).
     duration: execution time of the trajectory, K dt (s). n_states: vertices of the planner's graph
     (tree size), None if unavailable. path_length: joint-space length of the waypoints (rad).
@@ -187,13 +189,51 @@ def ompl_version() -> str:
         return "unknown"
 
 
-def available_planners() -> tuple[str, ...]:
-    """The names of :data:`PLANNERS` whose OMPL class the installed bindings expose."""
+def _in_child(fn, *args, **kwargs):
+    """Run ``fn`` in a forked child process and return its result (or raise its exception).
+
+    The ompl 1.7.0 wheel (the only one that binds EST) crashes in its static destructors when the
+    interpreter that imported it exits ("free(): invalid pointer"), which would turn a passing test
+    run or CLI call into exit code 134. A forked multiprocessing child ends with os._exit and never
+    runs those destructors, so OMPL is only ever imported in such a child.
+    """
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+
+    def target():
+        try:
+            send.send(("ok", fn(*args, **kwargs)))
+        except BaseException as err:  # sent to the parent, re-raised there
+            send.send(("error", err))
+
+    child = ctx.Process(target=target, daemon=True)
+    child.start()
+    send.close()
+    try:
+        kind, value = receive.recv()
+    except EOFError:
+        child.join()
+        raise OMPLUnavailableError(f"the OMPL child process died (exit code {child.exitcode})") from None
+    child.join()
+    if kind == "error":
+        raise value
+    return value
+
+
+def _available_here() -> tuple[str, ...]:
     try:
         _, og, _ = _import_ompl()
     except OMPLUnavailableError:
         return ()
     return tuple(name for name, cls in PLANNERS.items() if hasattr(og, cls))
+
+
+@functools.lru_cache(maxsize=None)
+def available_planners() -> tuple[str, ...]:
+    """The names of :data:`PLANNERS` whose OMPL class the installed bindings expose."""
+    return _in_child(_available_here)
 
 
 @contextlib.contextmanager
@@ -215,6 +255,11 @@ def _new_state(ob, si, space, q):
     for k, v in enumerate(q):
         state[k] = float(v)
     return state
+
+
+def _raw(state):
+    """The ``State *`` of a 1.7 ScopedState (what SpaceInformation's methods take); 2.0 states as they are."""
+    return state.get() if hasattr(state, "get") else state
 
 
 def _read_state(state, n: int) -> np.ndarray:
@@ -286,26 +331,22 @@ def _joint_goal(problem, q_goal, is_valid):
                       respect_limits=True, strict=False)
     if result.converged and is_valid(result.q):
         return result.q.copy(), "ik_in_windows"
-    return q.copy(), "problem"  # invalid: OMPL reports it ("Invalid goal state")
+    return q.copy(), "problem"  # invalid: OMPL cannot reach it and returns an approximate path at best
 
 
 def _bounds(problem, q_goal):
     lower = np.asarray(problem.lower, float).copy()
     upper = np.asarray(problem.upper, float).copy()
     q0 = np.asarray(problem.q0, float)
-    for k in range(problem.nq):
+    for k in range(problem.nq):  # continuous joints: q0 +- pi, widened to hold the goal
         if not np.isfinite(lower[k]):
-            lower[k] = min(q0[k] - math.pi, q_goal[k] - 1e-6 if np.isfinite(q_goal[k]) else -math.inf)
+            lower[k] = min(q0[k] - math.pi, q_goal[k] - 1e-6)
         if not np.isfinite(upper[k]):
-            upper[k] = max(q0[k] + math.pi, q_goal[k] + 1e-6 if np.isfinite(q_goal[k]) else math.inf)
+            upper[k] = max(q0[k] + math.pi, q_goal[k] + 1e-6)
     return lower, upper
 
 
 # -- time parametrisation -----------------------------------------------------------------------------------
-def _segment_steps(duration: float, dt: float) -> int:
-    return max(1, math.ceil(duration / dt * (1.0 + _STEP_MARGIN) - 1e-12))
-
-
 def time_parametrize(waypoints, velocity_limit, dt: float, profile: str = "linear", acceleration_limit=5.0):
     """Piecewise-straight joint path -> (xs (K+1, nq), us (K, nq), segment durations (s)).
 
@@ -329,35 +370,52 @@ def time_parametrize(waypoints, velocity_limit, dt: float, profile: str = "linea
         if not np.any(dq):
             continue
         moving = dq != 0
-        # path speed limits of s in [0, 1]: ds/dt <= V, d2s/dt2 <= A
+        # limits of the path parameter s in [0, 1]: ds/dt <= V, d2s/dt2 <= A
         V = float(np.min(v[moving] / np.abs(dq[moving])))
-        if profile == "linear" or not np.isfinite(V):
-            t_min = 1.0 / V if np.isfinite(V) and V > 0 else 0.0
-            n = _segment_steps(t_min, dt)
-            s = np.arange(1, n + 1) / n
-        else:
-            A = float(np.min(a[moving] / np.abs(dq[moving])))
-            t_acc = V / A if V * V / A < 1.0 else math.sqrt(1.0 / A)
-            peak = min(V, A * t_acc)
-            t_min = 2 * t_acc + (1.0 - peak * t_acc) / peak if V * V / A < 1.0 else 2 * t_acc
-            n = _segment_steps(t_min, dt)
-            lam = t_min / (n * dt)  # <= 1: the profile is slowed down to whole steps
-            tau = lam * dt * np.arange(1, n + 1)  # profile time of the samples
-            s = np.where(tau < t_acc, 0.5 * A * tau**2,
-                         np.where(tau <= t_min - t_acc, 0.5 * A * t_acc**2 + peak * (tau - t_acc),
-                                  1.0 - 0.5 * A * np.maximum(t_min - tau, 0.0) ** 2))
-            s[-1] = 1.0
-        seg = qa + s[:, None] * dq
+        A = float(np.min(a[moving] / np.abs(dq[moving])))
+        trapezoid = profile == "trapezoid" and np.isfinite(V) and np.isfinite(A)
+        if not trapezoid:
+            t_min = 1.0 / V if np.isfinite(V) else 0.0
+            t_acc = peak = 0.0
+        elif V * V / A < 1.0:  # trapezoid: accelerate to V, cruise, decelerate
+            t_acc, peak = V / A, V
+            t_min = 2 * t_acc + (1.0 - V * t_acc) / V
+        else:  # triangle: V is never reached
+            t_acc = math.sqrt(1.0 / A)
+            peak, t_min = A * t_acc, 2 * t_acc
+        n = max(1, math.ceil(t_min / dt * (1.0 - 1e-12)))  # whole steps; 1e-12 absorbs the rounding of t_min / dt
+        seg = qa + _profile(n, dt, t_min, t_acc, peak, A, trapezoid)[:, None] * dq
         seg[-1] = qb  # exact waypoint
         xs.extend(seg)
         durations.append(n * dt)
     xs = np.array(xs).reshape(-1, nq)
-    us = np.diff(xs, axis=0) / dt
+    # mean velocity over each step; the clip only removes rounding (<= ~1e-12 relative), so the
+    # dynamics xs[i+1] = xs[i] + dt us[i] still hold to ~1e-14
+    us = np.clip(np.diff(xs, axis=0) / dt, -v, v)
     return xs, us, np.array(durations)
+
+
+def _profile(n, dt, t_min, t_acc, peak, A, trapezoid):
+    """s(t_k), k = 1..n, of a segment run in n steps (linear, or the trapezoid slowed to n dt)."""
+    if not trapezoid:
+        return np.arange(1, n + 1) / n
+    tau = (t_min / (n * dt)) * dt * np.arange(1, n + 1)  # profile time of the samples (factor <= 1)
+    s = np.where(tau < t_acc, 0.5 * A * tau**2,
+                 np.where(tau <= t_min - t_acc, 0.5 * A * t_acc**2 + peak * (tau - t_acc),
+                          1.0 - 0.5 * A * np.maximum(t_min - tau, 0.0) ** 2))
+    s[-1] = 1.0
+    return s
 
 
 # -- the planner ------------------------------------------------------------------------------------------------
 def plan_sampling(problem, planner: str = "rrt", time_budget: float = 5.0, seed: int = 0,
+                  goal_tolerance: float = 1e-3, shortcut: bool = True, **options) -> SamplingPlan:
+    """Plan ``problem`` with OMPL's RRT or EST, shortcut, and time-parametrise (see
+    :func:`_plan_sampling` for the options). OMPL runs in a forked child process (:func:`_in_child`)."""
+    return _in_child(_plan_sampling, problem, planner, time_budget, seed, goal_tolerance, shortcut, **options)
+
+
+def _plan_sampling(problem, planner: str = "rrt", time_budget: float = 5.0, seed: int = 0,
                   goal_tolerance: float = 1e-3, shortcut: bool = True, *, q_goal=None, resolution: float = 0.01,
                   clearance_margin: float = 0.0, extension_range: float | None = None, profile: str = "linear",
                   acceleration_limit=5.0, verbose: bool = False) -> SamplingPlan:
@@ -487,7 +545,7 @@ def plan_sampling(problem, planner: str = "rrt", time_budget: float = 5.0, seed:
                     waypoints = _path_waypoints(path, nq)
             if exact and np.any(waypoints[-1] != q_goal):
                 last = _new_state(ob, si, space, waypoints[-1])
-                if si.checkMotion(last, goal):
+                if si.checkMotion(_raw(last), _raw(goal)):
                     waypoints = np.vstack([waypoints, q_goal])
         else:
             raw = waypoints = q0[None].copy()
