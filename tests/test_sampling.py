@@ -3,8 +3,8 @@
 Seeded and short (budgets of 1-5 s; every run below stops at its first exact solution, well within
 its budget: panda_obstacle RRT seed 13 needs ~0.5 s (OMPL 2.0.1) / ~0.8 s (1.7.0), the others
 < 0.1 s on the development machine; RRT needs 1.5-7.5 s with most seeds on panda_obstacle).
-EST needs OMPL Python bindings that expose ``ompl.geometric.EST`` (the 1.7.0 wheel does, the 2.0.0 /
-2.0.1 wheels do not: ompl/ompl#1419); its tests are skipped otherwise, and a test checks the error.
+EST needs OMPL Python bindings that expose ``ompl.geometric.EST``: the 1.7.0 wheel the project pins
+does (the 2.0.0 / 2.0.1 wheels do not: ompl/ompl#1419), and a test checks that both planners are there.
 """
 
 import math
@@ -12,17 +12,17 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("ompl")
-
-from toolkit import Problem, Robot, Sphere  # noqa: E402
-from toolkit.problem.registry import load_problem  # noqa: E402
-from toolkit.sampling import (PLANNERS, OMPLUnavailableError, available_planners, ompl_version,  # noqa: E402
+from toolkit import Problem, Robot, Sphere
+from toolkit.problem.registry import load_problem
+from toolkit.sampling import (PLANNERS, available_planners, ompl_version,
                               plan_sampling, time_parametrize)
 
 AVAILABLE = available_planners()
-PLANNER_PARAMS = [pytest.param(name, marks=pytest.mark.skipif(
-    name not in AVAILABLE, reason=f"ompl {ompl_version()} has no Python binding for ompl.geometric.{PLANNERS[name]}"))
-    for name in PLANNERS]
+PLANNER_PARAMS = list(PLANNERS)
+
+
+def test_both_planners_are_bound():
+    assert set(AVAILABLE) == {"rrt", "est"}, f"ompl {ompl_version()} binds only {AVAILABLE}"
 
 # between two states checked by OMPL (joint-space step <= resolution = 0.01 rad) a link sphere moves
 # by at most ~ L * resolution with L ~ 1 m for these arms: sampled states may graze an obstacle by
@@ -259,12 +259,6 @@ def test_bad_options(fetch_reach, kw, match):
 def test_planner_names_are_case_insensitive(fetch_reach):
     plan = plan_sampling(fetch_reach, AVAILABLE[0].upper(), **FETCH_RUN)
     assert plan.planner == AVAILABLE[0] and plan.solved
-
-
-@pytest.mark.skipif("est" in AVAILABLE, reason="this OMPL exposes EST")
-def test_missing_est_binding_is_explained(fetch_reach):
-    with pytest.raises(OMPLUnavailableError, match=r"ompl\.geometric\.EST.*1419"):
-        plan_sampling(fetch_reach, "est", time_budget=1.0)
 
 
 # -- time parametrisation ---------------------------------------------------------------------------------
