@@ -46,7 +46,7 @@ class ILQROptions:
     mu0: float = 1e-6                # regularisation schedule (§3.6)
     mu_min: float = 1e-8
     mu_max: float = 1e6
-    max_inner: int = 20              # active-set re-solves per iteration
+    max_inner: int = 40              # active-set re-solves per iteration
     tau_mu: float = 1e-9             # release threshold on multipliers
     tau_rank: float = 5e-2           # relative singular-value cut of the row projection (§3.3): rows
                                      # within ~3 deg of dependence are merged (least squares)
@@ -150,7 +150,7 @@ class ProjectedILQR:
         up to mu_max gave a positive definite reduced Hessian.
         """
         o, rho = self.options, model.rho
-        block, released = 1, np.zeros_like(active)
+        block, cap, released = 1, np.inf, np.zeros_like(active)
         violated = rho < self.bound - self.row_tol
         for inner in range(1, o.max_inner + 1):
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
@@ -160,9 +160,15 @@ class ProjectedILQR:
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
             for i in np.flatnonzero(active.any(axis=1)):
                 lam[i, active[i]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
-            # grow the release block while released rows stay clear, shrink it when they come back
+            # release-block search: double the block while released rows stay clear; when some come
+            # back, the junction lies inside them, so cap the block at half of what came back per row
             came_back = released & (predicted < self.bound - self.row_tol)
-            block = max(1, block // 4) if came_back.any() else 2 * block
+            if came_back.any():
+                rows_back = max(1, int(np.count_nonzero(came_back.any(axis=0))))
+                cap = max(1, int(np.count_nonzero(came_back)) // (2 * rows_back))
+                block = cap
+            else:
+                block = int(min(2 * block, cap))
             new_active = active_set.update_active(active, lam, predicted, self.bound, self.row_tol, o.tau_mu,
                                                   block, violated)
             if np.array_equal(new_active, active):
