@@ -1,4 +1,5 @@
-"""The paper's planner end to end (NumPy backend), judged against Ipopt and the constraints.
+"""The paper's planner end to end (default backend: the generated C solver, itself checked against the
+NumPy reference iteration by iteration in test_codegen.py), judged against Ipopt and the constraints.
 
 Tolerances: joint windows 1e-6 rad in pin mode (design §3.9 b); obstacles 1e-4 m (the iLQR's
 obstacle tolerance; the rank cut of the projection merges nearly dependent sphere rows, which leaves
@@ -101,7 +102,7 @@ def test_bad_planner_options():
         toolkit.solve(pb, method="optimal-adapt", constraint_mode="penalty")
     with pytest.raises(TypeError, match="unknown option"):
         toolkit.solve(pb, method="optimal-adapt", tolerance=1)
-    with pytest.raises(ValueError, match="has backends python"):
+    with pytest.raises(ValueError, match="has backends c, python"):
         toolkit.solve(pb, method="optimal-adapt", backend="gpu")
     with pytest.raises(ValueError, match="estimated model unstable at dt = 0.05 s"):
         toolkit.solve(pb, method="optimal-adapt")

@@ -11,8 +11,9 @@ METHODS = PLANNER_METHODS + ("ipopt",)
 def solve(problem, method: str = "optimal-adapt", backend: str | None = None, **options) -> Result:
     """Solve ``problem`` with ``method``; returns the common :class:`~toolkit.result.Result`.
 
-    optimal-adapt / optimal-lqr / adapt: the paper's planner (backend "python"; options are the
-    fields of :class:`toolkit.planner.ilqr.ILQROptions`, e.g. constraint_mode="field").
+    optimal-adapt / optimal-lqr / adapt: the paper's planner, backend "c" (the generated C solver,
+    default) or "python" (the NumPy reference); options are the fields of
+    :class:`toolkit.planner.ilqr.ILQROptions`, e.g. constraint_mode="field".
     ipopt: direct transcription solved by Ipopt (backend "casadi"; options warm_start=(xs, us),
     ipopt={...}).
     """
@@ -27,8 +28,8 @@ def solve(problem, method: str = "optimal-adapt", backend: str | None = None, **
     if method in PLANNER_METHODS:
         from .planner.methods import plan
 
-        _check_backend(method, backend, ("python",))
-        return plan(problem, method, **options)
+        _check_backend(method, backend, ("c", "python"))
+        return plan(problem, method, backend=backend or "c", **options)
     raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
 
 

@@ -61,6 +61,8 @@ class ILQROptions:
                              f"got {self.constraint_mode!r}")
         if self.max_iter < 0:
             raise ValueError(f"max_iter must be >= 0, got {self.max_iter}")
+        if self.max_inner < 1:
+            raise ValueError(f"max_inner must be >= 1, got {self.max_inner}")
 
 
 @dataclass
@@ -171,8 +173,8 @@ class ProjectedILQR:
                 block = int(min(2 * block, cap))
             new_active = active_set.update_active(active, lam, predicted, self.bound, self.row_tol, o.tau_mu,
                                                   block, violated)
-            if np.array_equal(new_active, active):
-                break
+            if np.array_equal(new_active, active) or inner == o.max_inner:
+                break  # (out of re-solves: keep the rows the solution was computed with)
             released = active & ~new_active
             active = new_active
         return sol, active, mu, inner

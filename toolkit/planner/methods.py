@@ -31,10 +31,19 @@ def initial_path(problem, method: str):
     raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
 
 
-def plan(problem, method: str = "optimal-adapt", **options) -> Result:
-    """Plan with ``method`` (NumPy backend). options: fields of :class:`ILQROptions`."""
+BACKENDS = ("python", "c")
+
+
+def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) -> Result:
+    """Plan with ``method``. options: fields of :class:`ILQROptions`.
+
+    ``backend``: ``"c"`` (default: the generated C solver, :class:`toolkit.codegen.CSolver`; its build
+    time is in ``result.info["build_time_s"]``) or ``"python"`` (the NumPy reference, :class:`ProjectedILQR`).
+    """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; backends are: {', '.join(BACKENDS)}")
     unknown = set(options) - set(ILQROptions.__dataclass_fields__)
     if unknown:
         raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
@@ -49,7 +58,12 @@ def plan(problem, method: str = "optimal-adapt", **options) -> Result:
                         solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
                         ee_error=solved.ee_error(xs_ref), method=method, backend="python")
     else:
-        result = ProjectedILQR(solved, settings).solve(xs_ref, us_ref)
+        if backend == "c":
+            from ..codegen import CSolver
+
+            result = CSolver(solved, settings).solve(xs_ref, us_ref)
+        else:
+            result = ProjectedILQR(solved, settings).solve(xs_ref, us_ref)
         result.method = method
         result.solve_time += path_time
         result.info["initial_path_time_s"] = path_time

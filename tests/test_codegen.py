@@ -1,0 +1,282 @@
+"""The generated C backend (toolkit.codegen) against CasADi and against the NumPy reference.
+
+(a) every generated kernel equals its CasADi Function (and the problem's own Functions) at random
+    inputs to 1e-12;
+(b) the C solver repeats the NumPy solver iteration by iteration (same iterations, active-row
+    counts and inner solves; cost, merit, step, d1 to 1e-9 relative; final xs and gains to 1e-9);
+(c) statuses: converged, max_iterations, line_search_failed, infeasible_start.
+
+Libraries are cached (``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``), so only the first run compiles.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from toolkit.codegen import KERNELS, CSolver, build_library
+from toolkit.planner.ilqr import ILQROptions, ProjectedILQR
+from toolkit.planner.linearize import Linearizer
+from toolkit.planner.methods import initial_path, plan
+from toolkit.problem.registry import load_problem
+
+# (problem, load_problem overrides) of the iteration-by-iteration comparisons
+CASES = {
+    "fetch_reach": dict(dt=0.01),
+    "fetch_joint_limited": dict(dt=0.01),
+    "panda_obstacle": dict(dt=0.02, T=3.0),  # T = 5 s: see test_panda_obstacle_full_horizon (slow)
+}
+
+_problems, _numpy_results = {}, {}
+
+
+def solved_problem(name, **overrides):
+    """The problem tracking its Optimal-Adapt initial path, and that path (as plan() builds them)."""
+    key = (name, tuple(sorted(overrides.items())))
+    if key not in _problems:
+        problem = load_problem(name, **overrides)
+        xs_ref, us_ref = initial_path(problem, "optimal-adapt")
+        _problems[key] = (problem.with_reference(xs_ref, us_ref), xs_ref, us_ref)
+    return _problems[key]
+
+
+def numpy_result(name, options=(), **overrides):
+    key = (name, tuple(sorted(overrides.items())), tuple(sorted(options)))
+    if key not in _numpy_results:
+        problem, xs, us = solved_problem(name, **overrides)
+        _numpy_results[key] = ProjectedILQR(problem, ILQROptions(**dict(options))).solve(xs, us)
+    return _numpy_results[key]
+
+
+def rel(a, b):
+    return abs(a - b) / max(abs(b), 1e-300)
+
+
+def assert_same_run(c, p, rtol=1e-9):
+    """C result c against NumPy result p, iteration by iteration."""
+    assert c.backend == "c" and p.backend == "python"
+    assert c.status == p.status
+    assert c.iterations == p.iterations == len(c.history) == len(p.history)
+    for hc, hp in zip(c.history, p.history):
+        it = hp["iteration"]
+        assert hc.keys() == hp.keys()
+        assert hc["iteration"] == it
+        assert hc["active_rows"] == hp["active_rows"], f"iteration {it}"
+        assert hc["inner_solves"] == hp["inner_solves"], f"iteration {it}"
+        assert hc["step"] == hp["step"], f"iteration {it}"  # alpha is a power of 2: exact
+        assert rel(hc["regularization"], hp["regularization"]) <= 1e-15, f"iteration {it}"
+        for key in ("cost", "merit"):
+            assert rel(hc[key], hp[key]) <= rtol, f"iteration {it}: {key} {hc[key]!r} vs {hp[key]!r}"
+        if np.isnan(hp["d1"]):
+            assert np.isnan(hc["d1"])
+        else:
+            assert rel(hc["d1"], hp["d1"]) <= rtol, f"iteration {it}: d1 {hc['d1']!r} vs {hp['d1']!r}"
+        assert abs(hc["violation"] - hp["violation"]) <= 1e-12 + rtol * abs(hp["violation"]), f"iteration {it}"
+    assert np.max(np.abs(c.xs - p.xs)) <= rtol * max(1.0, np.max(np.abs(p.xs)))
+    assert np.max(np.abs(c.us - p.us)) <= rtol * max(1.0, np.max(np.abs(p.us)))
+    assert c.gains.shape == p.gains.shape
+    assert np.max(np.abs(c.gains - p.gains)) <= rtol * max(1.0, np.max(np.abs(p.gains)))
+    assert rel(c.cost, p.cost) <= rtol
+    assert abs(c.max_violation - p.max_violation) <= 1e-12 + rtol * p.max_violation
+    assert abs(c.ee_error - p.ee_error) <= 1e-9
+
+
+# -- (a) kernels --------------------------------------------------------------------------------
+
+def _random_inputs(f, rng):
+    args = []
+    for k in range(f.n_in()):
+        name, n = f.name_in(k), f.numel_in(k)
+        v = rng.uniform(0.1, 1.0, n) if name in ("sqrt_w",) else rng.normal(size=n)
+        if name == "obstacles":  # (cx, cy, cz, r) columns, radius positive
+            v = v.reshape(-1, 4)
+            v[:, 3] = np.abs(v[:, 3]) * 0.1
+            v = v.ravel()
+        args.append(v)
+    return args
+
+
+@pytest.mark.parametrize("name,overrides", [("fetch_joint_limited", dict(dt=0.01)),
+                                            ("panda_obstacle", dict(dt=0.02, T=3.0))])
+def test_kernels_match_casadi(name, overrides):
+    problem, _, _ = solved_problem(name, **overrides)
+    lib = build_library(problem)
+    rng = np.random.default_rng(1)
+    assert set(lib.sources.functions) == set(KERNELS)
+    for kernel in KERNELS:
+        ref = lib.sources.functions[kernel]
+        ext = ca.external(kernel, str(lib.path))
+        assert (ext.n_in(), ext.n_out()) == (ref.n_in(), ref.n_out())
+        for _ in range(5):
+            args = _random_inputs(ref, rng)
+            for a, b in zip(ext(*args) if ext.n_out() > 1 else [ext(*args)],
+                            ref(*args) if ref.n_out() > 1 else [ref(*args)]):
+                a, b = np.array(a), np.array(b)
+                assert a.shape == b.shape
+                assert np.max(np.abs(a - b), initial=0.0) <= 1e-12 * max(1.0, np.max(np.abs(b), initial=0.0)), kernel
+
+
+@pytest.mark.parametrize("name,overrides", [("fetch_joint_limited", dict(dt=0.01)),
+                                            ("panda_obstacle", dict(dt=0.02, T=3.0))])
+def test_kernels_are_the_problem_functions(name, overrides):
+    """The kernels' Functions reproduce the problem's Functions and the NumPy linearisation."""
+    problem, xs_ref, us_ref = solved_problem(name, **overrides)
+    funcs = build_library(problem).sources.functions
+    rng = np.random.default_rng(2)
+    xs = xs_ref + 0.05 * rng.normal(size=xs_ref.shape)
+    us = us_ref + 0.05 * rng.normal(size=us_ref.shape)
+    model = Linearizer(problem)(xs, us)
+    sqrt_w = problem.stage_weights()
+    nq = problem.nq
+
+    def close(a, b):
+        b = np.asarray(b, float)
+        a = np.asarray(a, float).reshape(b.shape)
+        assert np.max(np.abs(a - b), initial=0.0) <= 1e-12 * max(1.0, np.max(np.abs(b), initial=0.0))
+
+    for i in rng.choice(problem.N, 6, replace=False):
+        ins = (xs[i], us[i], problem.x_ref[i], problem.u_ref[i], sqrt_w[i], problem.goal)
+        l, q, Q, r, R, P = (np.array(o) for o in funcs["tk_stage_gn"](*ins))
+        close(q.ravel(), model.q[i])
+        close(Q.reshape(nq, nq).T, model.Q[i])  # the kernel's storage is row-major: CasADi sees M^T
+        close(r.ravel(), model.r[i])
+        close(R.reshape(nq, nq).T, model.R[i])
+        close(P.reshape(nq, nq).T, model.P[i])
+        close(l, problem.stage_cost(*ins))
+        close(funcs["tk_stage_cost"](*ins), problem.stage_cost(*ins))
+        cl = (xs[i], problem.lower, problem.upper, problem.obstacle_data)
+        rho, drho = (np.array(o) for o in funcs["tk_clearance_jac"](*cl))
+        close(rho.ravel(), model.rho[i])
+        close(drho.reshape(nq, problem.nc).T, model.drho[i])
+        close(np.array(funcs["tk_clearance"](*cl)).ravel(), problem.clearance(*cl))
+    phi, qN, QN = (np.array(o) for o in funcs["tk_terminal_gn"](xs[-1], problem.goal, problem.q_goal))
+    close(qN.ravel(), model.q_terminal)
+    close(QN.reshape(nq, nq).T, model.Q_terminal)
+    close(funcs["tk_terminal_cost"](xs[-1], problem.goal, problem.q_goal),
+          problem.terminal_cost(xs[-1], problem.goal, problem.q_goal))
+
+
+# -- (b) C against NumPy, iteration by iteration -------------------------------------------------
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_c_matches_numpy_iteration_by_iteration(name):
+    problem, xs, us = solved_problem(name, **CASES[name])
+    p = numpy_result(name, **CASES[name])
+    solver = CSolver(problem)
+    c = solver.solve(xs, us)
+    assert_same_run(c, p)
+    if name != "fetch_reach":
+        assert max(h["active_rows"] for h in c.history) > 0  # the constrained path was exercised
+    for key in ("time_linearize_s", "time_project_s", "time_backward_s", "time_forward_s", "build_time_s"):
+        assert c.info[key] >= 0.0
+    assert c.info["build_time_s"] == solver.build_time
+    # the workspace is reused: a second solve repeats the first exactly
+    c2 = solver.solve(xs, us)
+    assert np.array_equal(c2.xs, c.xs) and np.array_equal(c2.gains, c.gains)
+    assert [h["cost"] for h in c2.history] == [h["cost"] for h in c.history]
+
+
+def test_field_mode_matches_numpy():
+    name = "fetch_joint_limited"
+    problem, xs, us = solved_problem(name, **CASES[name])
+    opts = (("constraint_mode", "field"),)
+    p = numpy_result(name, options=opts, **CASES[name])
+    c = CSolver(problem, ILQROptions(**dict(opts))).solve(xs, us)
+    assert_same_run(c, p)
+
+
+def test_generic_structure_paths_match_numpy():
+    """The core compiled without the structure shortcuts (P = 0, constant / diagonal R) agrees too."""
+    name = "fetch_joint_limited"
+    problem, xs, us = solved_problem(name, **CASES[name])
+    solver = CSolver(problem, defines={"TK_P_ZERO": 0, "TK_R_CONST": 0, "TK_R_DIAG": 0})
+    assert solver._lib.tk_config_p_zero() == 0
+    assert_same_run(solver.solve(xs, us), numpy_result(name, **CASES[name]))
+
+
+def _coupled_cost(problem):
+    """The problem with extra stage residuals coupling u and x: P != 0, R non-diagonal and non-constant."""
+    other = problem.with_reference(problem.x_ref, problem.u_ref)
+    nq, dt = problem.nq, problem.dt
+    x, u, x_ref, u_ref = (ca.SX.sym(n, nq) for n in ("x", "u", "x_ref", "u_ref"))
+    sqrt_w, goal = ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3)
+    ins, names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
+    r = ca.vertcat(problem.stage_residual(*ins),
+                   np.sqrt(dt) * 0.3 * (u[0] + u[1] - x[2]), np.sqrt(dt) * 0.2 * u[0] * x[1])
+    other.stage_residual = ca.Function("stage_residual", ins, [r], names, ["r"])
+    other.stage_cost = ca.Function("stage_cost", ins, [0.5 * ca.sumsqr(r)], names, ["l"])
+    return other
+
+
+def test_coupled_stage_cost_matches_numpy():
+    """A stage cost with P != 0 and a state-dependent, non-diagonal R takes the generic paths."""
+    base, xs, us = solved_problem("fetch_joint_limited", **CASES["fetch_joint_limited"])
+    problem = _coupled_cost(base)
+    solver = CSolver(problem, ILQROptions(max_iter=4))
+    structure = solver.library.sources.structure
+    assert not structure["p_zero"] and structure["r_const"] is None and not structure["r_diag"]
+    p = ProjectedILQR(problem, ILQROptions(max_iter=4)).solve(xs, us)
+    assert max(h["active_rows"] for h in p.history) > 0
+    assert_same_run(solver.solve(xs, us), p)
+
+
+@pytest.mark.slow
+def test_panda_obstacle_full_horizon():
+    overrides = dict(dt=0.02)
+    problem, xs, us = solved_problem("panda_obstacle", **overrides)
+    assert_same_run(CSolver(problem).solve(xs, us), numpy_result("panda_obstacle", **overrides))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fetch_reach", "fetch_joint_limited"])
+def test_c_matches_numpy_at_1ms(name):
+    """The paper's dt = 1 ms (N = 5000); the NumPy run takes minutes."""
+    overrides = dict(dt=0.001)
+    problem, xs, us = solved_problem(name, **overrides)
+    assert_same_run(CSolver(problem).solve(xs, us), numpy_result(name, **overrides))
+
+
+# -- (c) statuses --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("options,status", [
+    (dict(max_iter=1), "max_iterations"),
+    (dict(max_iter=0), "max_iterations"),
+    (dict(alpha_min=2.0), "line_search_failed"),  # no step size is tried
+    (dict(), "converged"),
+])
+def test_statuses(options, status):
+    name = "fetch_joint_limited"
+    problem, xs, us = solved_problem(name, **CASES[name])
+    p = numpy_result(name, options=tuple(options.items()), **CASES[name])
+    c = CSolver(problem, ILQROptions(**options)).solve(xs, us)
+    assert p.status == status
+    assert_same_run(c, p)
+    if options.get("max_iter") == 0:
+        assert c.iterations == 0 and not np.any(c.gains)
+
+
+def test_infeasible_start():
+    base = load_problem("fetch_joint_limited", dt=0.01)
+    q0 = base.q0.copy()
+    q0[0] = 0.12  # shoulder pan outside its +-0.1 window
+    problem = load_problem("fetch_joint_limited", dt=0.01, q0=q0, allow_infeasible_start=True)
+    xs_ref, us_ref = initial_path(problem, "optimal-adapt")
+    problem = problem.with_reference(xs_ref, us_ref)
+    options = ILQROptions(max_iter=1)
+    p = ProjectedILQR(problem, options).solve(xs_ref, us_ref)
+    c = CSolver(problem, options).solve(xs_ref, us_ref)
+    assert p.status == "infeasible_start"
+    assert_same_run(c, p)
+
+
+# -- the plan() hook -----------------------------------------------------------------------------
+
+def test_plan_backend_c():
+    problem = load_problem("fetch_reach", dt=0.01)
+    c = plan(problem, "optimal-adapt", backend="c")
+    p = plan(problem, "optimal-adapt", backend="python")
+    assert c.backend == "c" and c.method == "optimal-adapt" and "initial_path_time_s" in c.info
+    assert_same_run(c, p)
+    with pytest.raises(ValueError, match="backend"):
+        plan(problem, "optimal-adapt", backend="fortran")

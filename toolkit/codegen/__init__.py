@@ -1,0 +1,21 @@
+"""Generated C backend of the projected constrained iLQR (design §10).
+
+- :mod:`toolkit.codegen.generate` -- the per-stage CasADi kernels of a problem (Gauss-Newton
+  blocks, terminal blocks, clearances and their Jacobian, stage and terminal cost) in one C file,
+  and ``problem_config.h`` with the dimensions;
+- ``toolkit/codegen/csrc/`` -- the hand-written solver core (``ilqr.c``: the iteration, active
+  set, projection, Riccati, line search; ``linalg.c``: Cholesky, one-sided Jacobi SVD);
+- :mod:`toolkit.codegen.build` -- compile and cache the shared library, and :class:`CSolver`, the
+  ctypes wrapper with the same ``solve`` as :class:`toolkit.planner.ilqr.ProjectedILQR`.
+
+Usage::
+
+    from toolkit.codegen import CSolver
+    result = CSolver(problem, ILQROptions()).solve(xs_init, us_init)   # result.backend == "c"
+"""
+
+from .build import CSolver, build_library, cache_root
+from .generate import KERNELS
+from .generate import generate as generate_sources  # the submodule keeps the name ``generate``
+
+__all__ = ["CSolver", "KERNELS", "build_library", "cache_root", "generate_sources"]

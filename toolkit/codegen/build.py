@@ -1,0 +1,291 @@
+"""Compile the generated C backend of a problem and call it from Python.
+
+:func:`build_library` generates the kernels (:mod:`.generate`), compiles them with the solver
+core of ``csrc/`` into one shared library and caches it; :class:`CSolver` loads it with ctypes
+and solves, returning the same :class:`toolkit.result.Result` as the NumPy backend
+(:class:`toolkit.planner.ilqr.ProjectedILQR`).
+
+Compiler and flags: the system C compiler (``$CC``, default ``cc``) with ``-O3 -fPIC -shared``
+and ``-lm``. No ``-march=native``: the library stays portable, and without FMA instructions the
+compiler cannot contract ``a*b + c``, so the arithmetic rounds like NumPy's (the tests compare the
+two backends iteration by iteration). ``-ffast-math`` is never used (it would break NaN checks and
+the reproducibility).
+
+Cache: ``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``, sub-folder ``codegen/<key>/`` with the sources
+and ``libtk_ilqr.so``. The key is a SHA-256 of the generated sources, the core sources, the flags
+and the compiler's version line, so any change rebuilds; builds go to a temporary folder that is
+renamed into place (safe for concurrent processes).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import generate as gen
+
+CFLAGS = ("-O3", "-fPIC", "-shared")
+"""Compiler flags (see the module docstring)."""
+
+LIBNAME = "libtk_ilqr.so"
+CORE_SOURCES = ("ilqr.c", "linalg.c")
+CORE_HEADERS = ("ilqr.h", "linalg.h")
+
+STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start"}
+
+
+def cache_root() -> Path:
+    """Where built libraries are kept: ``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``."""
+    root = os.environ.get("TOOLKIT_CACHE")
+    return Path(root).expanduser() if root else Path.home() / ".cache" / "toolkit"
+
+
+def compiler() -> str:
+    return os.environ.get("CC", "cc")
+
+
+def _compiler_version(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise RuntimeError(f"the C compiler {cc!r} is not usable ({exc}); set $CC") from exc
+    return out.splitlines()[0] if out else cc
+
+
+@dataclass
+class BuiltLibrary:
+    """A compiled backend: where it is and what it cost."""
+
+    path: Path
+    key: str
+    cached: bool               # True if the library was found in the cache
+    generate_time: float       # s, CasADi code generation
+    compile_time: float        # s, 0 when cached
+    sources: gen.GeneratedSources
+
+
+def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags=CFLAGS) -> BuiltLibrary:
+    """Generate, compile (unless cached) and return the shared library of ``problem``.
+
+    ``defines``: extra ``-D`` macros (e.g. ``{"TK_P_ZERO": 0}`` forces the generic-P code path).
+    """
+    t0 = time.perf_counter()
+    cc = compiler()
+    root = Path(cache_dir) if cache_dir is not None else cache_root()
+    work = Path(tempfile.mkdtemp(prefix="tk_gen_", dir=_ensure(root / "codegen")))
+    try:
+        sources = gen.generate(problem, work)
+        for name in CORE_SOURCES + CORE_HEADERS:
+            shutil.copy(gen.CSRC / name, work / name)
+        generate_time = time.perf_counter() - t0
+        dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
+        all_flags = tuple(flags) + dflags
+        h = hashlib.sha256()
+        for name in ("tk_kernels.c", "tk_kernels.h", "problem_config.h") + CORE_SOURCES + CORE_HEADERS:
+            h.update(name.encode() + b"\0" + (work / name).read_bytes() + b"\0")
+        h.update(" ".join(all_flags).encode() + b"\0" + _compiler_version(cc).encode())
+        key = h.hexdigest()[:24]
+        final = root / "codegen" / key
+        lib = final / LIBNAME
+        if lib.is_file():
+            return BuiltLibrary(lib, key, True, generate_time, 0.0, _relocated(sources, final))
+        t1 = time.perf_counter()
+        cmd = [cc, *all_flags, "-I", str(work), "-o", str(work / LIBNAME), str(work / "tk_kernels.c"),
+               *(str(work / s) for s in CORE_SOURCES), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling the C backend failed:\n{' '.join(cmd)}\n{proc.stderr}")
+        (work / "build_command.txt").write_text(" ".join(cmd) + "\n")
+        compile_time = time.perf_counter() - t1
+        try:
+            os.replace(work, final)  # atomic; fails if another process got there first
+            work = None
+        except OSError:
+            if not lib.is_file():
+                raise
+        return BuiltLibrary(lib, key, False, generate_time, compile_time, _relocated(sources, final))
+    finally:
+        if work is not None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _ensure(path: Path) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _relocated(sources: gen.GeneratedSources, directory: Path) -> gen.GeneratedSources:
+    sources.directory = directory
+    sources.files = [directory / f.name for f in sources.files]
+    return sources
+
+
+# -- ctypes mirror of ilqr.h -------------------------------------------------------------------
+
+_dp = ctypes.POINTER(ctypes.c_double)
+_ip = ctypes.POINTER(ctypes.c_int)
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_double) for n in ("tol", "w_h", "w_c", "w_U", "mu0", "mu_min", "mu_max", "tau_mu",
+                                               "tau_rank", "sigma_floor", "tau_rd", "alpha_min", "c1")] + \
+               [(n, ctypes.c_int) for n in ("mode", "max_iter", "max_inner", "max_mu_increases", "clip_velocity")]
+
+
+class _Data(ctypes.Structure):
+    _fields_ = [(n, _dp) for n in ("q0", "goal", "q_goal", "lower", "upper", "obstacles", "x_ref", "u_ref",
+                                   "sqrt_w", "velocity_limit", "row_tol", "rho_0", "rho_b", "eps_rho")]
+
+
+class _Output(ctypes.Structure):
+    _fields_ = [(n, _dp) for n in ("xs", "us", "K", "h_cost", "h_merit", "h_violation", "h_step",
+                                   "h_regularization", "h_d1")] + \
+               [("h_active_rows", _ip), ("h_inner_solves", _ip)] + \
+               [(n, ctypes.c_double) for n in ("cost", "time_linearize", "time_project", "time_backward",
+                                               "time_forward", "time_total")] + \
+               [(n, ctypes.c_int) for n in ("iterations", "status", "active_rows", "n_backward", "n_rollouts",
+                                            "n_backward_stages", "n_projected")]
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_dp if a.dtype == np.float64 else _ip)
+
+
+def load(path) -> ctypes.CDLL:
+    """Load a built library and declare the C API of ``ilqr.h``."""
+    lib = ctypes.CDLL(str(path))
+    lib.tk_create.restype = ctypes.c_void_p
+    lib.tk_create.argtypes = [ctypes.c_int]
+    lib.tk_destroy.restype = None
+    lib.tk_destroy.argtypes = [ctypes.c_void_p]
+    lib.tk_workspace_bytes.restype = ctypes.c_size_t
+    lib.tk_workspace_bytes.argtypes = [ctypes.c_int]
+    lib.tk_solve.restype = ctypes.c_int
+    lib.tk_solve.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Options), ctypes.POINTER(_Data), _dp,
+                             ctypes.POINTER(_Output)]
+    for name in ("tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_p_zero"):
+        getattr(lib, name).restype = ctypes.c_int
+    lib.tk_config_dt.restype = ctypes.c_double
+    return lib
+
+
+class CSolver:
+    """The generated C backend of the projected constrained iLQR for one problem.
+
+    ``CSolver(problem, options).solve(xs_init, us_init)`` returns the same :class:`Result` as
+    ``ProjectedILQR(problem, options).solve(xs_init, us_init)`` (``backend="c"``). Building is
+    done once, in the constructor (cached across processes); its cost is in ``build_info`` and
+    in ``result.info["build_time_s"]``, not in ``solve_time``.
+
+    The workspace for the problem's horizon is allocated once here; a solve allocates nothing
+    in C. The runtime data (q0, goal, q_goal, joint windows, obstacles, reference, weights over
+    time) are read from the problem at every solve, so a problem derived with
+    ``with_reference`` can reuse the library (the key depends on the generated code only).
+    """
+
+    def __init__(self, problem, options=None, *, cache_dir=None, defines: dict | None = None):
+        from ..planner.ilqr import ILQROptions
+
+        self.problem = problem
+        self.options = options or ILQROptions()
+        t0 = time.perf_counter()
+        self.library = build_library(problem, cache_dir=cache_dir, defines=defines)
+        self._lib = load(self.library.path)
+        lib = self._lib
+        if (lib.tk_config_nq(), lib.tk_config_nc()) != (problem.nq, problem.nc) or lib.tk_config_dt() != problem.dt:
+            raise RuntimeError("the loaded library does not match the problem (stale cache?)")
+        self._ws = lib.tk_create(problem.N)
+        if not self._ws:
+            raise MemoryError(f"tk_create({problem.N}) failed")
+        self.build_time = time.perf_counter() - t0
+        self.build_info = {"build_time_s": self.build_time, "generate_time_s": self.library.generate_time,
+                           "compile_time_s": self.library.compile_time, "cached": self.library.cached,
+                           "library": str(self.library.path),
+                           "workspace_bytes": int(lib.tk_workspace_bytes(problem.N))}
+
+    def __del__(self):
+        ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)
+        if ws and lib is not None:
+            lib.tk_destroy(ws)
+            self._ws = None
+
+    def _c_options(self) -> _Options:
+        from ..planner.lq import TAU_RD
+        from ..planner.projection import SIGMA_FLOOR
+
+        o = self.options
+        return _Options(tol=o.tol, w_h=o.w_h, w_c=o.w_c, w_U=o.w_U, mu0=o.mu0, mu_min=o.mu_min, mu_max=o.mu_max,
+                        tau_mu=o.tau_mu, tau_rank=o.tau_rank, sigma_floor=SIGMA_FLOOR, tau_rd=TAU_RD,
+                        alpha_min=o.alpha_min, c1=o.c1, mode=0 if o.constraint_mode == "pin" else 1,
+                        max_iter=o.max_iter, max_inner=o.max_inner, max_mu_increases=o.max_mu_increases,
+                        clip_velocity=int(bool(o.clip_velocity)))
+
+    def _row_data(self):
+        """Per-row tolerances and bands, as in ProjectedILQR.__init__."""
+        o, pb = self.options, self.problem
+        joint = np.array(pb.constraint_kinds) == "joint"
+        row_tol = np.where(joint, o.tol_joint, o.tol_obstacle).astype(float)
+        rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle).astype(float)
+        rho_b = np.full(pb.nc, float(o.rho_b))
+        return row_tol, rho_0, rho_b, rho_0 / 10
+
+    def solve(self, xs_init, us_init):
+        """Iterate from the rollout of ``us_init`` (``xs_init`` is checked for shape only, as in NumPy)."""
+        from ..result import Result
+
+        pb, o = self.problem, self.options
+        N, nq = pb.N, pb.nq
+        xs_init = np.asarray(xs_init, float)
+        if xs_init.shape != (N + 1, nq):
+            raise ValueError(f"xs_init must have shape {(N + 1, nq)}, got {xs_init.shape}")
+        us_init = np.ascontiguousarray(us_init, dtype=float)
+        if us_init.shape != (N, nq):
+            raise ValueError(f"us_init must have shape {(N, nq)}, got {us_init.shape}")
+        c = np.ascontiguousarray
+        row_tol, rho_0, rho_b, eps_rho = self._row_data()
+        keep = {  # keep the arrays alive during the call
+            "q0": c(pb.q0, float), "goal": c(pb.goal, float), "q_goal": c(pb.q_goal, float),
+            "lower": c(pb.lower, float), "upper": c(pb.upper, float),
+            "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
+            "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights(), float),
+            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if pb.nc else np.zeros(1)),
+            "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
+            "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),
+        }
+        data = _Data(**{k: _ptr(v) for k, v in keep.items()})
+        nh = max(o.max_iter, 1)
+        xs, us, K = np.zeros((N + 1, nq)), np.zeros((N, nq)), np.zeros((N, nq, nq))
+        hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization", "h_d1")}
+        hist_i = {k: np.zeros(nh, dtype=np.intc) for k in ("h_active_rows", "h_inner_solves")}
+        out = _Output(xs=_ptr(xs), us=_ptr(us), K=_ptr(K), **{k: _ptr(v) for k, v in hist.items()},
+                      **{k: _ptr(v) for k, v in hist_i.items()})
+        opts = self._c_options()
+        t0 = time.perf_counter()
+        self._lib.tk_solve(self._ws, ctypes.byref(opts), ctypes.byref(data), _ptr(us_init), ctypes.byref(out))
+        solve_time = time.perf_counter() - t0
+
+        history = [{"iteration": it, "cost": float(hist["h_cost"][it]), "merit": float(hist["h_merit"][it]),
+                    "violation": float(hist["h_violation"][it]), "active_rows": int(hist_i["h_active_rows"][it]),
+                    "step": float(hist["h_step"][it]), "regularization": float(hist["h_regularization"][it]),
+                    "inner_solves": int(hist_i["h_inner_solves"][it]), "d1": float(hist["h_d1"][it])}
+                   for it in range(out.iterations)]
+        info = {"constraint_mode": o.constraint_mode, "active_rows": int(out.active_rows),
+                "time_linearize_s": out.time_linearize, "time_project_s": out.time_project,
+                "time_backward_s": out.time_backward, "time_forward_s": out.time_forward,
+                "time_c_total_s": out.time_total, "backward_passes": int(out.n_backward),
+                "rollouts": int(out.n_rollouts), "backward_stages": int(out.n_backward_stages),
+                "projected_stages": int(out.n_projected), "c_cost": out.cost, **self.build_info}
+        result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=STATUSES[out.status], iterations=int(out.iterations),
+                        solve_time=solve_time, max_violation=pb.max_violation(xs, us), ee_error=pb.ee_error(xs),
+                        method="ilqr", backend="c", history=history, info=info)
+        result.gains = K
+        return result

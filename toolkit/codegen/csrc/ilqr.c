@@ -1,0 +1,1141 @@
+/* Projected constrained iLQR, C backend (see ilqr.h). Mirrors toolkit/planner/ilqr.py,
+ * active_set.py, lq.py and projection.py; the comments name the Python function each block
+ * follows. Specialised to x+ = x + dt u: A = I, B = dt I, b = 0 (design §1, §7). */
+#define _POSIX_C_SOURCE 199309L
+#include "ilqr.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "linalg.h"
+#include "tk_kernels.h"
+
+#define M TK_NQ
+#define MM (TK_NQ * TK_NQ)
+#define NC TK_NC
+#define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no rows */
+#define DT TK_DT
+#ifndef TK_R_CONST
+#define TK_R_CONST 0
+#endif
+#ifndef TK_R_DIAG
+#define TK_R_DIAG 0
+#endif
+#if TK_R_CONST
+#define STAGE_R(ws, i) (tk_R_const)  /* R does not depend on the stage (problem_config.h) */
+#else
+#define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * MM)
+#endif
+
+struct tk_workspace {
+    int N;
+    /* trajectories */
+    double *xs, *us, *xs_new, *us_new;
+    /* local model (linearize.py) */
+    double cost;
+    double *q, *Q, *r, *R, *P, qN[M], QN[MM];
+    double *rho, *drho, *rho_new, *rho0;
+    /* active set (active_set.py) */
+    unsigned char *active, *new_active, *prev_active, *released, *violated;
+    double *delta, *rho_target, *predicted, *lam;
+    /* projection per stage (projection.py) */
+    int *nrow, *rowidx, *rank, *freeidx, *supp, *nsupp;
+    unsigned char *sel, *proj_active;  /* Z is a column selection; active rows the projection used */
+    int proj_valid;                    /* projections of the current model exist (proj_active valid) */
+    int proj_hi;                       /* highest stage re-projected by the last project() (-1: none) */
+    double *scale, *Theta, *Gamma, *Z, *pinv;
+    /* backward pass (lq.py) */
+    double *S, *s, *K, *k, d1, d2, *d1i, *d2i;
+    int bw_valid;                      /* S, s, K, k of the stages are those of the current projections */
+    double bw_mu;                      /* ... computed with this mu */
+    /* linear forward pass */
+    double *dx, *du;
+    /* kernel work */
+    const double *arg[TK_SZ_ARG + 1];
+    double *res[TK_SZ_RES + 1];
+    long long iw[TK_SZ_IW + 1];
+    double w[TK_SZ_W + 1];
+    /* scratch of one projection */
+    double E[NCA * M], V[MM], sv[M], nrm[NCA * M + MM + M];
+    /* timings */
+    double t_lin, t_proj, t_bw, t_fw;
+    int n_backward, n_rollouts, n_backward_stages, n_projected;
+    const tk_options *opt;
+    const tk_data *data;
+};
+
+/* ------------------------------------------------------------------------------------------ */
+/* workspace                                                                                  */
+
+typedef struct {
+    char *base;
+    size_t off;
+} carver;
+
+static void *carve(carver *c, size_t bytes)
+{
+    size_t off = (c->off + 63) & ~(size_t)63;
+    c->off = off + bytes;
+    return c->base ? (void *)(c->base + off) : NULL;
+}
+
+static size_t layout(tk_workspace *ws, char *base, int N)
+{
+    carver c = {base, 0};
+    size_t N1 = (size_t)N + 1, Nn = (size_t)N, d = sizeof(double);
+    ws->xs = carve(&c, N1 * M * d);
+    ws->us = carve(&c, Nn * M * d);
+    ws->xs_new = carve(&c, N1 * M * d);
+    ws->us_new = carve(&c, Nn * M * d);
+    ws->q = carve(&c, Nn * M * d);
+    ws->Q = carve(&c, Nn * MM * d);
+    ws->r = carve(&c, Nn * M * d);
+    ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * MM) * d);
+    ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * MM) * d);
+    ws->rho = carve(&c, N1 * NCA * d);
+    ws->drho = carve(&c, N1 * NCA * M * d);
+    ws->rho_new = carve(&c, N1 * NCA * d);
+    ws->rho0 = carve(&c, NCA * d);
+    ws->active = carve(&c, N1 * NCA);
+    ws->new_active = carve(&c, N1 * NCA);
+    ws->prev_active = carve(&c, N1 * NCA);
+    ws->released = carve(&c, N1 * NCA);
+    ws->violated = carve(&c, N1 * NCA);
+    ws->delta = carve(&c, N1 * NCA * d);
+    ws->rho_target = carve(&c, N1 * NCA * d);
+    ws->predicted = carve(&c, N1 * NCA * d);
+    ws->lam = carve(&c, N1 * NCA * d);
+    ws->nrow = carve(&c, Nn * sizeof(int));
+    ws->rowidx = carve(&c, Nn * NCA * sizeof(int));
+    ws->rank = carve(&c, Nn * sizeof(int));
+    ws->scale = carve(&c, Nn * NCA * d);
+    ws->Theta = carve(&c, Nn * M * d);
+    ws->Gamma = carve(&c, Nn * MM * d);
+    ws->Z = carve(&c, Nn * MM * d);
+    ws->pinv = carve(&c, Nn * M * NCA * d);
+    ws->freeidx = carve(&c, Nn * M * sizeof(int));
+    ws->supp = carve(&c, Nn * M * sizeof(int));
+    ws->nsupp = carve(&c, Nn * sizeof(int));
+    ws->sel = carve(&c, Nn);
+    ws->proj_active = carve(&c, Nn * NCA);
+    ws->d1i = carve(&c, Nn * d);
+    ws->d2i = carve(&c, Nn * d);
+    ws->S = carve(&c, N1 * MM * d);
+    ws->s = carve(&c, N1 * M * d);
+    ws->K = carve(&c, Nn * MM * d);
+    ws->k = carve(&c, Nn * M * d);
+    ws->dx = carve(&c, N1 * M * d);
+    ws->du = carve(&c, Nn * M * d);
+    return c.off + 64;
+}
+
+size_t tk_workspace_bytes(int N)
+{
+    tk_workspace tmp;
+    return sizeof(tk_workspace) + layout(&tmp, NULL, N);
+}
+
+tk_workspace *tk_create(int N)
+{
+    if (N < 1) return NULL;
+    tk_workspace tmp;
+    size_t bytes = layout(&tmp, NULL, N);
+    /* one allocation: the struct, then the 64-byte aligned arrays */
+    char *block = calloc(1, sizeof(tk_workspace) + bytes + 64);
+    if (!block) return NULL;
+    tk_workspace *ws = (tk_workspace *)block;
+    char *base = block + sizeof(tk_workspace);
+    base = (char *)(((size_t)base + 63) & ~(size_t)63);
+    layout(ws, base, N);
+    ws->N = N;
+    return ws;
+}
+
+void tk_destroy(tk_workspace *ws) { free(ws); }
+int tk_horizon(const tk_workspace *ws) { return ws->N; }
+int tk_config_nq(void) { return TK_NQ; }
+int tk_config_nc(void) { return TK_NC; }
+int tk_config_nobs(void) { return TK_NOBS; }
+double tk_config_dt(void) { return TK_DT; }
+int tk_config_p_zero(void) { return TK_P_ZERO; }
+
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* problem evaluation (linearize.py, Problem.cost / clearances)                              */
+
+static void linearize(tk_workspace *ws)
+{
+    const tk_data *D = ws->data;
+    const int N = ws->N;
+    double cost = 0.0, l;
+    for (int i = 0; i < N; ++i) {
+        ws->arg[0] = ws->xs + i * M;
+        ws->arg[1] = ws->us + i * M;
+        ws->arg[2] = D->x_ref + i * M;
+        ws->arg[3] = D->u_ref + i * M;
+        ws->arg[4] = D->sqrt_w + 2 * i;
+        ws->arg[5] = D->goal;
+        ws->res[0] = &l;
+        ws->res[1] = ws->q + i * M;
+        ws->res[2] = ws->Q + i * MM;
+        ws->res[3] = ws->r + i * M;
+        ws->res[4] = TK_R_CONST ? NULL : ws->R + i * MM;
+        ws->res[5] = TK_P_ZERO ? NULL : ws->P + i * MM;
+        tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
+        cost += l;
+    }
+    ws->arg[0] = ws->xs + N * M;
+    ws->arg[1] = D->goal;
+    ws->arg[2] = D->q_goal;
+    ws->res[0] = &l;
+    ws->res[1] = ws->qN;
+    ws->res[2] = ws->QN;
+    tk_terminal_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
+    ws->cost = cost + l;
+    if (NC) {
+        for (int i = 0; i <= N; ++i) {
+            ws->arg[0] = ws->xs + i * M;
+            ws->arg[1] = D->lower;
+            ws->arg[2] = D->upper;
+            ws->arg[3] = D->obstacles;
+            ws->res[0] = ws->rho + i * NC;
+            ws->res[1] = ws->drho + i * NC * M;
+            tk_clearance_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
+        }
+    }
+    ws->proj_valid = 0;  /* a new model: every projection and backward stage is stale */
+    ws->bw_valid = 0;
+}
+
+/* cost and clearances (stages 1..N) of the trial (xs_new, us_new) */
+static double evaluate_trial(tk_workspace *ws)
+{
+    const tk_data *D = ws->data;
+    const int N = ws->N;
+    double cost = 0.0, l;
+    for (int i = 0; i < N; ++i) {
+        ws->arg[0] = ws->xs_new + i * M;
+        ws->arg[1] = ws->us_new + i * M;
+        ws->arg[2] = D->x_ref + i * M;
+        ws->arg[3] = D->u_ref + i * M;
+        ws->arg[4] = D->sqrt_w + 2 * i;
+        ws->arg[5] = D->goal;
+        ws->res[0] = &l;
+        tk_stage_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
+        cost += l;
+    }
+    ws->arg[0] = ws->xs_new + N * M;
+    ws->arg[1] = D->goal;
+    ws->arg[2] = D->q_goal;
+    ws->res[0] = &l;
+    tk_terminal_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
+    cost += l;
+    if (NC) {
+        for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
+        for (int i = 1; i <= N; ++i) {
+            ws->arg[0] = ws->xs_new + i * M;
+            ws->arg[1] = D->lower;
+            ws->arg[2] = D->upper;
+            ws->arg[3] = D->obstacles;
+            ws->res[0] = ws->rho_new + i * NC;
+            tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
+        }
+    }
+    return cost;
+}
+
+/* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i), clipped; x+ = x + dt u.
+ * With K == NULL: u_i = ū_i (clipped). Writes xs_new, us_new; returns 1 if all states are finite. */
+static int rollout(tk_workspace *ws, const double *us_nom, const double *K, const double *k, double alpha)
+{
+    const tk_data *D = ws->data;
+    const int N = ws->N;
+    double vmax[M], x[M], dxv[M], u[M];
+    for (int j = 0; j < M; ++j) {
+        vmax[j] = ws->opt->clip_velocity ? D->velocity_limit[j] : INFINITY;
+        x[j] = D->q0[j];
+        ws->xs_new[j] = x[j];
+    }
+    int finite = 1;
+    for (int i = 0; i < N; ++i) {
+        const double *ui = us_nom + i * M;
+        if (K) {
+            const double *xi = ws->xs + i * M, *Ki = K + i * MM, *ki = k + i * M;
+            for (int j = 0; j < M; ++j) dxv[j] = x[j] - xi[j];
+            for (int a = 0; a < M; ++a) {
+                double fb = 0.0;
+                for (int j = 0; j < M; ++j) fb += Ki[a * M + j] * dxv[j];
+                u[a] = (ui[a] + alpha * ki[a]) + fb;
+            }
+        } else {
+            for (int a = 0; a < M; ++a) u[a] = ui[a];
+        }
+        for (int a = 0; a < M; ++a) {
+            double v = u[a];
+            if (v < -vmax[a]) v = -vmax[a];
+            if (v > vmax[a]) v = vmax[a];
+            ws->us_new[i * M + a] = v;
+            x[a] = x[a] + DT * v;
+            ws->xs_new[(i + 1) * M + a] = x[a];
+            if (!isfinite(x[a])) finite = 0;
+        }
+    }
+    return finite;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* active set (active_set.py)                                                                 */
+
+static double bound_of(const tk_workspace *ws, int c)
+{
+    return ws->opt->mode == TK_MODE_PIN ? ws->data->rho_b[c] : ws->data->rho_0[c];
+}
+
+/* active_set.targets: delta for every row; rho_target = rho + delta */
+static void targets(tk_workspace *ws)
+{
+    const tk_data *D = ws->data;
+    const size_t n = (size_t)(ws->N + 1) * NC;
+    for (size_t ic = 0; ic < n; ++ic) {
+        const int c = (int)(ic % (NC ? NC : 1));
+        const double rho = ws->rho[ic];
+        double delta;
+        if (ws->opt->mode == TK_MODE_PIN) {
+            delta = D->rho_b[c] - rho;
+        } else {  /* field_target */
+            const double r0 = D->rho_0[c], eps = D->eps_rho[c];
+            const double rr = rho > eps ? rho : eps;
+            const double newton = rr * (r0 - rr) / (3 * r0 - 2 * rr);
+            delta = rho < eps ? (eps - rho) + newton : newton;
+            if (rho >= r0) delta = r0 - rho;
+        }
+        ws->delta[ic] = delta;
+        ws->rho_target[ic] = rho + delta;
+    }
+}
+
+/* max(0, v) with NumPy's NaN propagation (np.maximum) */
+static inline double pos_part(double v) { return v > 0.0 ? v : (v <= 0.0 ? 0.0 : v); }
+
+/* ProjectedILQR.merit */
+static double merit(const tk_workspace *ws, double cost, const double *rho, const unsigned char *active)
+{
+    const tk_options *o = ws->opt;
+    const size_t n1 = (size_t)(ws->N + 1) * NC;
+    double hard = 0.0, push = 0.0, pot = 0.0;
+    int any = 0;
+    for (size_t ic = NC; ic < n1; ++ic) hard += pos_part(-rho[ic]);
+    for (size_t ic = 0; ic < n1; ++ic)
+        if (active[ic]) {
+            any = 1;
+            push += fabs(rho[ic] - ws->rho_target[ic]);
+        }
+    double phi = cost + o->w_h * hard;
+    if (any) phi += o->w_c * push;
+    if (o->mode == TK_MODE_FIELD) {
+        for (size_t ic = NC; ic < n1; ++ic) {
+            const int c = (int)(ic % NCA);
+            const double r0 = ws->data->rho_0[c], eps = ws->data->eps_rho[c];
+            const double rr = rho[ic] > eps ? rho[ic] : eps;
+            if (rho[ic] < r0) pot += 0.5 * (1.0 / rr - 1.0 / r0) * (1.0 / rr - 1.0 / r0);
+        }
+        phi += o->w_U * pot;
+    }
+    return phi;
+}
+
+static double violation(const tk_workspace *ws, const double *rho)
+{
+    double v = 0.0;
+    const size_t n1 = (size_t)(ws->N + 1) * NC;
+    for (size_t ic = NC; ic < n1; ++ic) v = (-rho[ic] > v || isnan(rho[ic])) ? -rho[ic] : v;  /* np.max */
+    return v;
+}
+
+static int feasible(const tk_workspace *ws, const double *rho)
+{
+    const size_t n1 = (size_t)(ws->N + 1) * NC;
+    for (size_t ic = NC; ic < n1; ++ic) {
+        if (!(pos_part(-rho[ic]) <= ws->data->row_tol[ic % NCA])) return 0;
+    }
+    return 1;
+}
+
+/* active_set.update_active (block release at arc ends); writes ws->new_active */
+static void update_active(tk_workspace *ws, long block)
+{
+    const int N1 = ws->N + 1;
+    const unsigned char *act = ws->active, *vio = ws->violated;
+    unsigned char *nw = ws->new_active;
+    const double tau_mu = ws->opt->tau_mu;
+    for (int i = 0; i < N1; ++i)
+        for (int c = 0; c < NC; ++c) {
+            const size_t ic = (size_t)i * NC + c;
+            if (act[ic]) {
+                const int release = ws->lam[ic] < -tau_mu && !vio[ic];
+                nw[ic] = !release;
+            } else {
+                nw[ic] = ws->predicted[ic] < bound_of(ws, c) - ws->data->row_tol[c];
+            }
+        }
+    if (block > 1) {
+        for (int i = 0; i < N1; ++i)
+            for (int c = 0; c < NC; ++c) {
+                const size_t ic = (size_t)i * NC + c;
+                if (!(act[ic] && ws->lam[ic] < -tau_mu && !vio[ic])) continue;
+                const int prev = i > 0 && act[ic - NC], next = i + 1 < N1 && act[ic + NC];
+                const int step = (next && !prev) ? 1 : (prev && !next) ? -1 : 0;
+                if (step == 0) continue;
+                int j = i + step;
+                for (long b = 0; b < block - 1; ++b) {
+                    if (j < 0 || j >= N1) break;
+                    const size_t jc = (size_t)j * NC + c;
+                    if (!act[jc] || vio[jc]) break;
+                    nw[jc] = 0;
+                    j += step;
+                }
+            }
+    }
+    for (int c = 0; c < NC; ++c) nw[c] = 0;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* projection (lq.stack_stage_constraints + projection.project_constraints), A = I, B = dt I   */
+
+static void project_stage(tk_workspace *ws, int i)
+{
+    const tk_options *o = ws->opt;
+    const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
+    const double *C = ws->drho + (size_t)(i + 1) * NC * M;
+    const double *d = ws->delta + (size_t)(i + 1) * NC;
+    int *idx = ws->rowidx + (size_t)i * NCA;
+    double *scale = ws->scale + (size_t)i * NCA;
+    double *Theta = ws->Theta + (size_t)i * M, *Gamma = ws->Gamma + (size_t)i * MM;
+    double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NCA;  /* k x M (transposed) */
+    const double adt = fabs(DT);
+
+    /* candidate rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (§3.2) */
+    int kc = 0;
+    double fro2 = 0.0, rn[NCA];
+    for (int c = 0; c < NC; ++c)
+        if (act[c]) {
+            double n2 = 0.0;
+            for (int j = 0; j < M; ++j) {
+                const double e = C[c * M + j] * DT;
+                n2 += e * e;
+                fro2 += C[c * M + j] * C[c * M + j];
+            }
+            idx[kc] = c;
+            rn[kc++] = sqrt(n2);
+        }
+    int k = 0;
+    if (kc > 0) {
+        double ref = o->tau_rd * sqrt(fro2) * adt;  /* ||C||_F >= ||C||_2: passing this keeps the row */
+        int all = 1;
+        for (int j = 0; j < kc; ++j) all &= rn[j] > ref;
+        if (!all) {
+            for (int j = 0; j < kc; ++j)
+                for (int a = 0; a < M; ++a) ws->E[j * M + a] = C[idx[j] * M + a];
+            ref = o->tau_rd * tk_norm2(kc, M, ws->E, M, ws->nrm) * adt;
+        }
+        for (int j = 0; j < kc; ++j)
+            if (all || rn[j] > ref) {
+                idx[k] = idx[j];
+                rn[k++] = rn[j];
+            }
+    }
+    ws->nrow[i] = k;
+    if (k == 0) {
+        ws->rank[i] = 0;
+        ws->sel[i] = 1;
+        return;  /* unconstrained stage: Z = I, Theta = Gamma = 0 (handled in the backward pass) */
+    }
+    /* row scaling (§3.3 item 1): Es = E / ||E_j||, es = e / ||E_j|| */
+    double es[NCA];
+    for (int j = 0; j < k; ++j) {
+        scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
+        const int c = idx[j];
+        for (int a = 0; a < M; ++a) ws->E[j * M + a] = (C[c * M + a] * DT) / scale[j];
+        es[j] = d[c] / scale[j];
+    }
+    /* thin SVD by one-sided Jacobi: E <- Es V (orthogonal columns), V full */
+    const int sweeps = tk_jacobi_svd(k, M, ws->E, M, ws->V, ws->sv, 60);
+    ws->sel[i] = sweeps == 0;  /* no rotation: V = I, Z is a selection of columns of I */
+    double smax = 0.0;
+    for (int j = 0; j < M; ++j) smax = ws->sv[j] > smax ? ws->sv[j] : smax;
+    const double thr = o->tau_rank * (smax > o->sigma_floor ? smax : o->sigma_floor);
+    /* pinv = V_r Sigma_r^-1 U_r^T = sum_{sigma_j > thr} v_j (Es v_j)^T / sigma_j^2; Z = the other v_j */
+    int rank = 0, p = 0;
+    for (int j = 0; j < k; ++j)
+        for (int a = 0; a < M; ++a) pinv[j * M + a] = 0.0;
+    for (int col = 0; col < M; ++col) {
+        if (ws->sv[col] > thr) {
+            const double inv2 = 1.0 / (ws->sv[col] * ws->sv[col]);
+            for (int a = 0; a < M; ++a) {
+                const double va = ws->V[a * M + col] * inv2;
+                for (int j = 0; j < k; ++j) pinv[j * M + a] += va * ws->E[j * M + col];
+            }
+            ++rank;
+        }
+    }
+    int *F = ws->freeidx + (size_t)i * M;
+    for (int col = 0; col < M; ++col)
+        if (!(ws->sv[col] > thr)) {
+            for (int a = 0; a < M; ++a) Z[a * M + p] = ws->V[a * M + col];
+            F[p] = col;
+            ++p;
+        }
+    ws->rank[i] = rank;
+    /* Theta = pinv es; Gamma = -pinv Fs, Fs = C / scale (F = C A = C); the rows of C are
+     * structurally sparse (tk_drho_ptr/col: a joint row has one entry) */
+    double PF[MM];
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0;
+        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
+        Theta[a] = t;
+        for (int b = 0; b < M; ++b) PF[a * M + b] = 0.0;
+    }
+    for (int j = 0; j < k; ++j) {
+        const int c = idx[j];
+        for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
+            const int b = tk_drho_col[e];
+            const double f = C[c * M + b] / scale[j];
+            for (int a = 0; a < M; ++a) PF[a * M + b] += pinv[j * M + a] * f;
+        }
+    }
+    for (int a = 0; a < MM; ++a) Gamma[a] = -PF[a];
+    /* support of Gamma and Theta: the indices whose row or column is not zero */
+    int *T = ws->supp + (size_t)i * M, nt = 0;
+    for (int a = 0; a < M; ++a) {
+        int nz = Theta[a] != 0.0;
+        for (int b = 0; b < M; ++b) nz |= Gamma[a * M + b] != 0.0 || Gamma[b * M + a] != 0.0;
+        if (nz) T[nt++] = a;
+    }
+    ws->nsupp[i] = nt;
+}
+
+/* Re-project the stages whose active rows changed since the last projection of this model. */
+static void project(tk_workspace *ws)
+{
+    ws->proj_hi = -1;
+    for (int i = 0; i < ws->N; ++i) {
+        const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
+        unsigned char *used = ws->proj_active + (size_t)i * NCA;
+        if (ws->proj_valid && memcmp(act, used, NC) == 0) continue;
+        memcpy(used, act, NC);
+        project_stage(ws, i);
+        ++ws->n_projected;
+        ws->proj_hi = i;
+    }
+    ws->proj_valid = 1;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* backward Riccati pass (lq.backward_pass, §3.5-3.6)                                           */
+/*
+ * With A = I, B = dt I, b = 0 the stage quantities of §3.6 are those of the full input space,
+ *     Hu = R + dt^2 S',  Gu = P + dt S',  gu = r + dt s',
+ * seen through the substitution du = Theta + Gamma dx + Z v (§3.5):
+ *     H = Z^T Hu Z,  G = Z^T (Gu + Hu Gamma),  g = Z^T (gu + Hu Theta)
+ * (the matrices of lq.backward_pass, computed in fewer operations). Shat = Q_t + A_t^T S' A_t and
+ * shat = q_t + A_t^T s_plus only change on the support of Theta and Gamma (the pinned joints for
+ * joint-window rows). Joint-window rows give a selection Z (columns of I: the SVD needs no
+ * rotation), and the reduced matrices are then gathered, not multiplied. The stages above the
+ * highest re-projected one are reused (see solve_lq).
+ */
+
+/* Riccati core on the reduced stage, embedded in fixed-size M x M arrays: coordinates j with
+ * act[j] = 0 are padding (identity rows in H, zero rows in G and g), so every loop has the
+ * compile-time extent M and the padded rows of L, l come out exactly zero.
+ * With the Cholesky factor C of H + mu I: L = -(C C^T)^-1 G, l = -(C C^T)^-1 g, and since
+ * H L = -G - mu L, the regularised value function of §3.6,
+ *     S = Shat + L^T H L + L^T G + G^T L,   s = shat + L^T H l + L^T g + G^T l,
+ * reduces to
+ *     S = Shat + (G - mu L)^T L,   s = shat + (G - mu L)^T l,   l^T H l = -l^T g - mu l^T l,
+ * where Shat = Q_t + A_t^T S' A_t and shat = q_t + A_t^T s_plus. S is symmetrised as in NumPy.
+ * Returns 1 if H + mu I is not positive definite on the active coordinates. */
+static inline int riccati_core(double *C, const double *G, const double *g, const unsigned char *act,
+                               double mu, const double *Shat, const double *shat, double *S, double *s,
+                               double *L, double *l, double *d1, double *d2)
+{
+    double inv[M], Y[MM], y[M];
+    for (int j = 0; j < M; ++j)
+        if (act[j]) C[j * M + j] += mu;
+    /* Cholesky, lower triangle */
+    for (int j = 0; j < M; ++j) {
+        double d = C[j * M + j];
+        for (int k = 0; k < j; ++k) d -= C[j * M + k] * C[j * M + k];
+        if (!(d > 0.0)) return 1;  /* padding pivots are exactly 1 */
+        d = sqrt(d);
+        C[j * M + j] = d;
+        inv[j] = 1.0 / d;
+        for (int i = j + 1; i < M; ++i) {
+            double v = C[i * M + j];
+            for (int k = 0; k < j; ++k) v -= C[i * M + k] * C[j * M + k];
+            C[i * M + j] = v * inv[j];
+        }
+    }
+    /* Y = C^-1 G, y = C^-1 g (rows as vectors: M independent chains) */
+    for (int a = 0; a < M; ++a) {
+        double t = g[a], row[M];
+        for (int b = 0; b < M; ++b) row[b] = G[a * M + b];
+        for (int c = 0; c < a; ++c) {
+            const double cac = C[a * M + c];
+            t -= cac * y[c];
+            for (int b = 0; b < M; ++b) row[b] -= cac * Y[c * M + b];
+        }
+        y[a] = t * inv[a];
+        for (int b = 0; b < M; ++b) Y[a * M + b] = row[b] * inv[a];
+    }
+    /* L = -C^-T Y, l = -C^-T y */
+    for (int a = M - 1; a >= 0; --a) {
+        double t = -y[a], row[M];
+        for (int b = 0; b < M; ++b) row[b] = -Y[a * M + b];
+        for (int c = a + 1; c < M; ++c) {
+            const double cca = C[c * M + a];
+            t -= cca * l[c];
+            for (int b = 0; b < M; ++b) row[b] -= cca * L[c * M + b];
+        }
+        l[a] = t * inv[a];
+        for (int b = 0; b < M; ++b) L[a * M + b] = row[b] * inv[a];
+    }
+    /* X = (G - mu L)^T L, x = (G - mu L)^T l, accumulated as rows */
+    double X[MM], x[M], lg = 0.0, ll = 0.0;
+    for (int a = 0; a < M; ++a) {
+        x[a] = 0.0;
+        for (int b = 0; b < M; ++b) X[a * M + b] = 0.0;
+    }
+    for (int c = 0; c < M; ++c) {
+        lg += l[c] * g[c];
+        ll += l[c] * l[c];
+        for (int a = 0; a < M; ++a) {
+            const double gm = G[c * M + a] - mu * L[c * M + a];
+            x[a] += gm * l[c];
+            for (int b = 0; b < M; ++b) X[a * M + b] += gm * L[c * M + b];
+        }
+    }
+    /* written row by row (symmetric by construction: the sums commute), so that the next stage's
+     * loads of S' meet stores of the same width (a column scatter defeats store forwarding) */
+    for (int a = 0; a < M; ++a) {
+        for (int b = 0; b < M; ++b)
+            S[a * M + b] = 0.5 * (Shat[a * M + b] + Shat[b * M + a]) + 0.5 * (X[a * M + b] + X[b * M + a]);
+        s[a] = shat[a] + x[a];
+    }
+    *d1 = lg;
+    *d2 = 0.5 * (-lg - mu * ll);
+    return 0;
+}
+
+/* One backward stage; returns 1 if the reduced Hessian + mu I is not positive definite. */
+static int stage(tk_workspace *ws, int i, double mu)
+{
+    double C[MM], G[MM], g[M], Shat[MM], shat[M];
+    unsigned char act[M];
+    const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
+    const double *Q = ws->Q + (size_t)i * MM, *q = ws->q + (size_t)i * M;
+    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * M;
+#if !TK_P_ZERO
+    const double *P = ws->P + (size_t)i * MM;
+#endif
+    double *K = ws->K + (size_t)i * MM, *k = ws->k + (size_t)i * M;
+    double *S = ws->S + (size_t)i * MM, *s = ws->s + (size_t)i * M;
+    /* full input space: C = Hu = R + dt^2 S', G = Gu = P + dt S', g = gu = r + dt s';
+     * Shat = Q + S', shat = q + s' (the unconstrained A_t = I) */
+    for (int a = 0; a < M; ++a) {
+        act[a] = 1;
+        g[a] = r[a] + DT * sn[a];
+        shat[a] = q[a] + sn[a];
+        for (int b = 0; b < M; ++b) {
+            const double ds = DT * Sn[a * M + b];
+#if TK_R_DIAG
+            C[a * M + b] = ds * DT;
+#else
+            C[a * M + b] = R[a * M + b] + ds * DT;
+#endif
+#if TK_P_ZERO
+            G[a * M + b] = ds;
+#else
+            G[a * M + b] = P[a * M + b] + ds;
+#endif
+            Shat[a * M + b] = Q[a * M + b] + Sn[a * M + b];
+        }
+#if TK_R_DIAG
+        C[a * M + a] += R[a * M + a];
+#endif
+    }
+    if (ws->nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k, ws->d1i + i, ws->d2i + i);
+
+    /* constrained: du = Theta + Gamma dx + Z v; Theta and Gamma vanish outside the support T */
+    const int p = M - ws->rank[i];
+    const double *Th = ws->Theta + (size_t)i * M, *Ga = ws->Gamma + (size_t)i * MM;
+    const int *T = ws->supp + (size_t)i * M, nt = ws->nsupp[i];
+    unsigned char inT[M];
+    for (int a = 0; a < M; ++a) inT[a] = 0;
+    for (int c = 0; c < nt; ++c) inT[T[c]] = 1;
+    double At[MM], W[MM], sp[M], rth[M];  /* At, W: nt x nt and M x nt blocks on the support */
+    for (int cc = 0; cc < nt; ++cc)
+        for (int bb = 0; bb < nt; ++bb) At[cc * M + bb] = (cc == bb) + DT * Ga[T[cc] * M + T[bb]];
+    /* W = S' A_t on the columns T; sp = s' + S' (dt Theta); r_theta = r + R Theta on T */
+    for (int a = 0; a < M; ++a) {
+        double u = sn[a];
+        for (int cc = 0; cc < nt; ++cc) u += Sn[a * M + T[cc]] * (DT * Th[T[cc]]);
+        sp[a] = u;
+        for (int bb = 0; bb < nt; ++bb) {
+            double v = 0.0;
+            for (int cc = 0; cc < nt; ++cc) v += Sn[a * M + T[cc]] * At[cc * M + bb];
+            W[a * M + bb] = v;
+        }
+    }
+    for (int cc = 0; cc < nt; ++cc) {
+        double t = r[T[cc]];
+        for (int ee = 0; ee < nt; ++ee) t += R[T[cc] * M + T[ee]] * Th[T[ee]];
+        rth[cc] = t;
+    }
+    /* Shat = Q + A_t^T S' A_t + Gamma^T R Gamma (+ Gamma^T P + P^T Gamma);
+     * shat = q + Gamma^T r_theta (+ P^T Theta) + A_t^T sp */
+    for (int a = 0; a < M; ++a) {
+        if (!inT[a]) {
+            for (int bb = 0; bb < nt; ++bb) Shat[a * M + T[bb]] = Q[a * M + T[bb]] + W[a * M + bb];
+            shat[a] = q[a] + sp[a];
+        }
+    }
+    for (int aa = 0; aa < nt; ++aa) {
+        const int a = T[aa];
+        double row[M];
+        for (int b = 0; b < M; ++b) row[b] = 0.0;
+        for (int cc = 0; cc < nt; ++cc) {
+            const double atc = At[cc * M + aa];
+            for (int b = 0; b < M; ++b) row[b] += atc * Sn[T[cc] * M + b];
+        }
+        for (int bb = 0; bb < nt; ++bb) {
+            double v = 0.0;
+            for (int cc = 0; cc < nt; ++cc) v += At[cc * M + aa] * W[T[cc] * M + bb];
+            row[T[bb]] = v;
+        }
+        for (int bb = 0; bb < nt; ++bb) {
+            double v = 0.0;
+            for (int cc = 0; cc < nt; ++cc) {
+                double rg = 0.0;
+                for (int ee = 0; ee < nt; ++ee) rg += R[T[cc] * M + T[ee]] * Ga[T[ee] * M + T[bb]];
+                v += Ga[T[cc] * M + a] * rg;
+            }
+            row[T[bb]] += v;
+        }
+        for (int b = 0; b < M; ++b) Shat[a * M + b] = Q[a * M + b] + row[b];
+        double t = q[a], u = 0.0;
+        for (int cc = 0; cc < nt; ++cc) {
+            t += Ga[T[cc] * M + a] * rth[cc];
+            u += At[cc * M + aa] * sp[T[cc]];
+        }
+        shat[a] = t + u;
+    }
+#if !TK_P_ZERO
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0;
+        for (int cc = 0; cc < nt; ++cc) t += P[T[cc] * M + a] * Th[T[cc]];
+        shat[a] += t;
+    }
+    for (int aa = 0; aa < nt; ++aa) {
+        const int a = T[aa];
+        for (int b = 0; b < M; ++b) {
+            double v = 0.0;
+            for (int cc = 0; cc < nt; ++cc) v += Ga[T[cc] * M + a] * P[T[cc] * M + b];
+            Shat[a * M + b] += v;
+            Shat[b * M + a] += v;
+        }
+    }
+#endif
+    /* g += Hu Theta, G += Hu Gamma (columns T); C still holds Hu */
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0;
+        for (int cc = 0; cc < nt; ++cc) t += C[a * M + T[cc]] * Th[T[cc]];
+        g[a] += t;
+        for (int bb = 0; bb < nt; ++bb) {
+            double v = 0.0;
+            for (int cc = 0; cc < nt; ++cc) v += C[a * M + T[cc]] * Ga[T[cc] * M + T[bb]];
+            G[a * M + T[bb]] += v;
+        }
+    }
+    double L[MM], l[M];
+    if (ws->sel[i]) {
+        /* Z = columns F of I: the fixed coordinates become padding */
+        for (int a = 0; a < M; ++a) act[a] = 0;
+        const int *F = ws->freeidx + (size_t)i * M;
+        for (int j = 0; j < p; ++j) act[F[j]] = 1;
+        for (int a = 0; a < M; ++a)
+            if (!act[a]) {
+                g[a] = 0.0;
+                for (int b = 0; b < M; ++b) {
+                    G[a * M + b] = 0.0;
+                    C[a * M + b] = C[b * M + a] = 0.0;
+                }
+                C[a * M + a] = 1.0;
+            }
+        if (riccati_core(C, G, g, act, mu, Shat, shat, S, s, L, l, ws->d1i + i, ws->d2i + i)) return 1;
+        for (int a = 0; a < M; ++a) {
+            k[a] = Th[a] + l[a];
+            for (int b = 0; b < M; ++b) K[a * M + b] = Ga[a * M + b] + L[a * M + b];
+        }
+        return 0;
+    }
+    /* general Z: H = Z^T Hu Z, G = Z^T GG, g = Z^T gg in the first p coordinates */
+    const double *Z = ws->Z + (size_t)i * MM;
+    double HZ[MM], C2[MM], G2[MM], g2[M];
+    for (int a = 0; a < M; ++a) act[a] = a < p;
+    for (int a = 0; a < M; ++a)
+        for (int j = 0; j < M; ++j) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < M; ++c) v += C[a * M + c] * Z[c * M + j];
+            HZ[a * M + j] = v;
+        }
+    for (int j = 0; j < M; ++j) {
+        double t = 0.0;
+        if (j < p)
+            for (int c = 0; c < M; ++c) t += Z[c * M + j] * g[c];
+        g2[j] = t;
+        for (int b = 0; b < M; ++b) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < M; ++c) v += Z[c * M + j] * G[c * M + b];
+            G2[j * M + b] = v;
+        }
+    }
+    for (int j = 0; j < M; ++j)
+        for (int jj = 0; jj <= j; ++jj) {
+            double v = (double)(j == jj);
+            if (j < p && jj < p) {
+                double x = 0.0, w = 0.0;
+                for (int c = 0; c < M; ++c) {
+                    x += Z[c * M + j] * HZ[c * M + jj];
+                    w += Z[c * M + jj] * HZ[c * M + j];
+                }
+                v = 0.5 * (x + w);
+            }
+            C2[j * M + jj] = C2[jj * M + j] = v;
+        }
+    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l, ws->d1i + i, ws->d2i + i)) return 1;
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0, row[M];
+        for (int b = 0; b < M; ++b) row[b] = 0.0;
+        for (int j = 0; j < p; ++j) {
+            t += Z[a * M + j] * l[j];
+            for (int b = 0; b < M; ++b) row[b] += Z[a * M + j] * L[j * M + b];
+        }
+        k[a] = Th[a] + t;
+        for (int b = 0; b < M; ++b) K[a * M + b] = Ga[a * M + b] + row[b];
+    }
+    return 0;
+}
+
+/* Backward pass for stages hi..0 (stages above hi are still valid). Returns 1 on failure. */
+static int backward(tk_workspace *ws, double mu, int hi)
+{
+    const int N = ws->N;
+    if (hi >= N - 1) {
+        hi = N - 1;
+        double *S = ws->S + (size_t)N * MM, *s = ws->s + (size_t)N * M;
+        for (int a = 0; a < M; ++a) {
+            for (int b = 0; b < M; ++b) S[a * M + b] = 0.5 * (ws->QN[a * M + b] + ws->QN[b * M + a]);
+            s[a] = ws->qN[a];
+        }
+    }
+    for (int i = hi; i >= 0; --i) {
+        ++ws->n_backward_stages;
+#if defined(__GNUC__)
+        if (i >= 2) {  /* the sweep runs down in memory, which hardware prefetchers follow poorly */
+            const char *pq = (const char *)(ws->Q + (size_t)(i - 2) * MM);
+            for (size_t off = 0; off < sizeof(double) * MM; off += 64) __builtin_prefetch(pq + off);
+        }
+#endif
+        if (stage(ws, i, mu)) return 1;
+    }
+    double d1 = 0.0, d2 = 0.0;
+    for (int i = N - 1; i >= 0; --i) {
+        d1 += ws->d1i[i];
+        d2 += ws->d2i[i];
+    }
+    ws->d1 = d1;
+    ws->d2 = d2;
+    return 0;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* linear forward pass, multipliers (lq.forward_pass_linear, lq.row_multipliers)                */
+
+static void forward_and_multipliers(tk_workspace *ws)
+{
+    const int N = ws->N;
+    double *dx = ws->dx, *du = ws->du;
+    for (int a = 0; a < M; ++a) dx[a] = 0.0;
+    for (int i = 0; i < N; ++i) {
+        const double *Ki = ws->K + (size_t)i * MM, *ki = ws->k + (size_t)i * M, *x = dx + (size_t)i * M;
+        double *u = du + (size_t)i * M, *xn = dx + (size_t)(i + 1) * M;
+        for (int a = 0; a < M; ++a) {
+            double fb = 0.0;
+            for (int b = 0; b < M; ++b) fb += Ki[a * M + b] * x[b];
+            u[a] = ki[a] + fb;
+        }
+        for (int a = 0; a < M; ++a) xn[a] = x[a] + DT * u[a];
+    }
+    /* lam = -nu for the active rows (0 elsewhere, and for rows not enforced) */
+    const size_t n1 = (size_t)(N + 1) * NC;
+    for (size_t ic = 0; ic < n1; ++ic) ws->lam[ic] = 0.0;
+    for (int i = 0; i < N; ++i) {
+        const int k = ws->nrow[i];
+        if (!k) continue;
+        const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
+        const double *xn = dx + (size_t)(i + 1) * M, *u = du + (size_t)i * M;
+        const double *r = ws->r + (size_t)i * M, *R = STAGE_R(ws, i);
+        double grad[M];
+        for (int a = 0; a < M; ++a) {
+            double cs = sn[a];
+            for (int b = 0; b < M; ++b) cs += Sn[a * M + b] * xn[b];
+#if TK_R_DIAG
+            double t = r[a] + R[a * M + a] * u[a];
+#else
+            double t = r[a];
+            for (int b = 0; b < M; ++b) t += R[a * M + b] * u[b];
+#endif
+#if !TK_P_ZERO
+            const double *P = ws->P + (size_t)i * MM, *x = dx + (size_t)i * M;
+            for (int b = 0; b < M; ++b) t += P[a * M + b] * x[b];
+#endif
+            grad[a] = t + DT * cs;
+        }
+        const double *pinv = ws->pinv + (size_t)i * M * NCA;
+        const double *scale = ws->scale + (size_t)i * NCA;
+        const int *idx = ws->rowidx + (size_t)i * NCA;
+        for (int j = 0; j < k; ++j) {
+            double t = 0.0;
+            for (int a = 0; a < M; ++a) t += pinv[j * M + a] * grad[a];
+            const double nu = -t / scale[j];
+            ws->lam[(size_t)(i + 1) * NC + idx[j]] = -nu;
+        }
+    }
+    /* predicted clearances rho + drho dx, needed for the inactive rows only (active_set.update_active);
+     * drho rows are structurally sparse */
+    for (int i = 0; i <= N; ++i) {
+        double t[NCA];
+        tk_drho_times(ws->drho + (size_t)i * NC * M, dx + (size_t)i * M, t);
+        for (int c = 0; c < NC; ++c) {
+            const size_t ic = (size_t)i * NC + c;
+            if (!ws->active[ic]) ws->predicted[ic] = ws->rho[ic] + t[c];
+        }
+    }
+}
+
+/* ProjectedILQR._solve_lq: project, backward with the mu schedule, linear forward + multipliers.
+ * Returns 1 on success; *mu is updated. */
+static int solve_lq(tk_workspace *ws, double *mu)
+{
+    const tk_options *o = ws->opt;
+    double t0 = now();
+    project(ws);
+    double t1 = now();
+    ws->t_proj += t1 - t0;
+    int ok;
+    for (;;) {
+        ++ws->n_backward;
+        /* stages above the highest re-projected one are unchanged if mu is */
+        const int hi = ws->bw_valid && ws->bw_mu == *mu ? ws->proj_hi : ws->N - 1;
+        ok = !backward(ws, *mu, hi);
+        ws->bw_valid = ok;
+        ws->bw_mu = *mu;
+        if (ok || *mu >= o->mu_max) break;
+        double m2 = 10 * *mu;
+        m2 = m2 > o->mu_min ? m2 : o->mu_min;
+        *mu = m2 < o->mu_max ? m2 : o->mu_max;
+    }
+    double t2 = now();
+    ws->t_bw += t2 - t1;
+    if (ok) forward_and_multipliers(ws);
+    ws->t_fw += now() - t2;
+    return ok;
+}
+
+/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves. Returns success; sets *inner. */
+static int step(tk_workspace *ws, double *mu, int *inner_out)
+{
+    const tk_options *o = ws->opt;
+    const size_t n1 = (size_t)(ws->N + 1) * NC;
+    long block = 1, cap = -1;  /* cap < 0: no cap yet (np.inf) */
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int c = (int)(ic % NCA);
+        ws->released[ic] = 0;
+        ws->violated[ic] = ws->rho[ic] < bound_of(ws, c) - ws->data->row_tol[c];
+    }
+    int ok = 0, inner = 0;
+    for (inner = 1; inner <= o->max_inner; ++inner) {
+        ok = solve_lq(ws, mu);
+        if (!ok) break;
+        /* release-block search: double the block while released rows stay clear; when some come
+         * back, cap it at half of what came back per constraint row */
+        long n_back = 0;
+        int rows_back = 0;
+        unsigned char back_c[NCA];
+        for (int c = 0; c < NCA; ++c) back_c[c] = 0;
+        for (size_t ic = 0; ic < n1; ++ic) {
+            const int c = (int)(ic % NCA);
+            if (ws->released[ic] && ws->predicted[ic] < bound_of(ws, c) - ws->data->row_tol[c]) {
+                ++n_back;
+                back_c[c] = 1;
+            }
+        }
+        if (n_back > 0) {
+            for (int c = 0; c < NC; ++c) rows_back += back_c[c];
+            if (rows_back < 1) rows_back = 1;
+            cap = n_back / (2 * rows_back);
+            if (cap < 1) cap = 1;
+            block = cap;
+        } else {
+            block = 2 * block;
+            if (cap >= 0 && block > cap) block = cap;
+        }
+        update_active(ws, block);
+        /* out of re-solves: keep the rows the solution was computed with */
+        if (memcmp(ws->new_active, ws->active, n1) == 0 || inner == o->max_inner) break;
+        for (size_t ic = 0; ic < n1; ++ic) ws->released[ic] = ws->active[ic] && !ws->new_active[ic];
+        memcpy(ws->active, ws->new_active, n1);
+    }
+    if (inner > o->max_inner) inner = o->max_inner;
+    *inner_out = inner;
+    return ok;
+}
+
+/* ProjectedILQR.line_search: Armijo on the merit; on success xs_new/us_new/rho_new hold the step */
+static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *phi_out)
+{
+    const tk_options *o = ws->opt;
+    const size_t n1 = (size_t)(ws->N + 1) * NC;
+    double push = 0.0;
+    for (size_t ic = 0; ic < n1; ++ic)
+        if (ws->active[ic]) push += fabs(ws->delta[ic]);
+    push *= o->w_c;
+    double alpha = 1.0;
+    while (alpha >= o->alpha_min) {
+        ++ws->n_rollouts;
+        if (rollout(ws, ws->us, ws->K, ws->k, alpha)) {
+            const double cost = evaluate_trial(ws);
+            const double phi_new = merit(ws, cost, ws->rho_new, ws->active);
+            const double predicted = alpha * ws->d1 + alpha * alpha * ws->d2 - alpha * push;
+            if (isfinite(phi_new) && phi_new <= phi + o->c1 * (predicted < 0.0 ? predicted : 0.0)) {
+                *alpha_out = alpha;
+                *phi_out = phi_new;
+                return 1;
+            }
+        }
+        alpha /= 2;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* ProjectedILQR.solve                                                                          */
+
+int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const double *us_init, tk_output *out)
+{
+    const double t_start = now();
+    const int N = ws->N;
+    const size_t n1 = (size_t)(N + 1) * NC;
+    ws->opt = o;
+    ws->data = D;
+    ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
+    ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
+    memset(out->K, 0, sizeof(double) * (size_t)N * MM);
+
+    rollout(ws, us_init, NULL, NULL, 0.0);
+    memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
+    memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
+    double t0 = now();
+    linearize(ws);
+    ws->t_lin += now() - t0;
+    for (int c = 0; c < NC; ++c) ws->rho0[c] = ws->rho[c];
+    /* active_set.initial_active */
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int c = (int)(ic % NCA);
+        ws->active[ic] = ic >= (size_t)NC && ws->rho[ic] < bound_of(ws, c) + D->row_tol[c];
+    }
+    double mu = o->mu0;
+    int status = TK_MAX_ITERATIONS, it = 0;
+    for (it = 0; it < o->max_iter; ++it) {
+        targets(ws);
+        const double phi = merit(ws, ws->cost, ws->rho, ws->active);
+        memcpy(ws->prev_active, ws->active, n1);
+        int inner = 0;
+        int ok = step(ws, &mu, &inner);
+        int found = 0;
+        double alpha = 0.0, phi_new = 0.0;
+        for (int rep = 0; rep <= o->max_mu_increases; ++rep) {
+            if (!ok) break;
+            t0 = now();
+            found = line_search(ws, phi, &alpha, &phi_new);
+            ws->t_fw += now() - t0;
+            if (found) break;
+            double m2 = 10 * mu;
+            m2 = m2 > o->mu_min ? m2 : o->mu_min;
+            mu = m2 < o->mu_max ? m2 : o->mu_max;
+            ok = solve_lq(ws, &mu);
+        }
+        int nact = 0;
+        for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
+        out->h_cost[it] = ws->cost;
+        out->h_merit[it] = phi;
+        out->h_violation[it] = violation(ws, ws->rho);
+        out->h_active_rows[it] = nact;
+        out->h_step[it] = found ? alpha : 0.0;
+        out->h_regularization[it] = mu;
+        out->h_inner_solves[it] = inner;
+        out->h_d1[it] = ok ? ws->d1 : NAN;
+        const int feas = feasible(ws, ws->rho);
+        if (!found) {
+            const int stationary = ok && fabs(ws->d1) <= o->tol * (1 + fabs(ws->cost));
+            status = feas && stationary ? TK_CONVERGED : TK_LINE_SEARCH_FAILED;
+            ++it;
+            break;
+        }
+        memcpy(out->K, ws->K, sizeof(double) * (size_t)N * MM);
+        mu = mu / 10 > o->mu_min ? mu / 10 : o->mu_min;
+        memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
+        memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
+        const double d1 = ws->d1;
+        t0 = now();
+        linearize(ws);
+        ws->t_lin += now() - t0;
+        const int settled = memcmp(ws->active, ws->prev_active, n1) == 0;
+        const int small = fabs(phi - phi_new) <= o->tol * (1 + fabs(phi)) || fabs(d1) < 1e-12;
+        if (settled && small && feasible(ws, ws->rho_new)) {
+            status = TK_CONVERGED;
+            ++it;
+            break;
+        }
+    }
+    for (int c = 0; c < NC; ++c)
+        if (ws->rho0[c] < -D->row_tol[c]) status = TK_INFEASIBLE_START;
+    int nact = 0;
+    for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
+    memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * M);
+    memcpy(out->us, ws->us, sizeof(double) * (size_t)N * M);
+    out->cost = ws->cost;
+    out->iterations = it;
+    out->status = status;
+    out->active_rows = nact;
+    out->time_linearize = ws->t_lin;
+    out->time_project = ws->t_proj;
+    out->time_backward = ws->t_bw;
+    out->time_forward = ws->t_fw;
+    out->n_backward = ws->n_backward;
+    out->n_rollouts = ws->n_rollouts;
+    out->n_backward_stages = ws->n_backward_stages;
+    out->n_projected = ws->n_projected;
+    out->time_total = now() - t_start;
+    return status;
+}

@@ -1,0 +1,79 @@
+/* Projected constrained iLQR (design §3, §4), the C backend of toolkit.planner.ilqr.ProjectedILQR.
+ *
+ * The algorithm is the NumPy reference's, step for step (same activation, targets, primal-dual
+ * active set with block release, projection, regularised Riccati, merit line search, stopping
+ * rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
+ *
+ * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
+ * (TK_NQ, TK_NC, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
+ *
+ * Memory: tk_create(N) allocates the whole workspace in one block; tk_solve allocates nothing.
+ * Matrices are row-major; trajectories stage-major (xs[i * TK_NQ + j]).
+ */
+#ifndef TK_ILQR_H
+#define TK_ILQR_H
+
+#include <stddef.h>
+
+#include "problem_config.h"
+
+enum { TK_CONVERGED = 0, TK_MAX_ITERATIONS = 1, TK_LINE_SEARCH_FAILED = 2, TK_INFEASIBLE_START = 3 };
+enum { TK_MODE_PIN = 0, TK_MODE_FIELD = 1 };
+
+/* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions (same meaning and defaults). */
+typedef struct {
+    double tol, w_h, w_c, w_U, mu0, mu_min, mu_max, tau_mu, tau_rank, sigma_floor, tau_rd, alpha_min, c1;
+    int mode;              /* TK_MODE_PIN or TK_MODE_FIELD */
+    int max_iter, max_inner, max_mu_increases, clip_velocity;
+} tk_options;
+
+/* Runtime data of the problem (borrowed pointers, read only). */
+typedef struct {
+    const double *q0;              /* nq */
+    const double *goal;            /* 3 */
+    const double *q_goal;          /* nq */
+    const double *lower, *upper;   /* nq: joint windows */
+    const double *obstacles;       /* 4 * TK_NOBS: (cx, cy, cz, r) per obstacle */
+    const double *x_ref;           /* (N + 1) * nq */
+    const double *u_ref;           /* N * nq */
+    const double *sqrt_w;          /* N * 2: (sqrt w_x(t_i), sqrt w_p(t_i)) */
+    const double *velocity_limit;  /* nq, +inf allowed */
+    const double *row_tol;         /* nc: hard-violation tolerance per row (rad or m) */
+    const double *rho_0;           /* nc: potential-field band */
+    const double *rho_b;           /* nc: pin margin */
+    const double *eps_rho;         /* nc: tangent extension of the field target */
+} tk_data;
+
+/* Results (caller-owned buffers; history arrays hold max_iter entries). */
+typedef struct {
+    double *xs, *us, *K;                     /* (N+1)*nq, N*nq, N*nq*nq (gains of the last accepted step) */
+    double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_d1;
+    int *h_active_rows, *h_inner_solves;
+    double cost;                             /* J at the returned xs, us */
+    double time_linearize, time_project, time_backward, time_forward, time_total;  /* s, clock_gettime */
+    int iterations, status, active_rows;
+    int n_backward, n_rollouts;              /* backward passes (incl. mu retries), line-search rollouts */
+    int n_backward_stages, n_projected;      /* stages recomputed by the backward passes / re-projected */
+} tk_output;
+
+typedef struct tk_workspace tk_workspace;
+
+/* The workspace for horizon N (one allocation); NULL if N < 1 or out of memory. */
+tk_workspace *tk_create(int N);
+void tk_destroy(tk_workspace *ws);
+size_t tk_workspace_bytes(int N);
+int tk_horizon(const tk_workspace *ws);
+
+/* Solve from the rollout of us_init (N * nq) from q0 (the NumPy backend ignores xs_init likewise).
+ * Returns the status (also in out->status). */
+int tk_solve(tk_workspace *ws, const tk_options *opt, const tk_data *data, const double *us_init,
+             tk_output *out);
+
+/* Compile-time facts, for the wrapper's consistency checks. */
+int tk_config_nq(void);
+int tk_config_nc(void);
+int tk_config_nobs(void);
+double tk_config_dt(void);
+int tk_config_p_zero(void);
+
+#endif

@@ -1,0 +1,207 @@
+"""Generated part of the C backend: the per-stage kernels of one problem (design §10).
+
+Only what varies from problem to problem is generated; the solver core is the hand-written C of
+``toolkit/codegen/csrc/`` (``ilqr.c``, ``linalg.c``), specialised at compile time by the generated
+``problem_config.h``.
+
+One CasADi :class:`~casadi.CodeGenerator` emits ``tk_kernels.c`` + ``tk_kernels.h`` with the
+kernels below, built from the problem's own Functions (the same expressions the NumPy backend
+linearises, see :mod:`toolkit.planner.linearize`). Every output is dense and every matrix is
+written **row-major** (CasADi is column-major, so the generator emits the transpose):
+
+================== ====================================== ==========================================
+kernel             inputs                                 outputs
+================== ====================================== ==========================================
+tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, goal       l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
+                                                          P (nq, nq): Gauss-Newton blocks of
+                                                          l = 1/2 ||r_i||^2, P = J_u^T J_x
+tk_terminal_gn     x, goal, q_goal                        phi, q_N, Q_N
+tk_clearance_jac   x, lower, upper, obstacles             rho (nc), drho/dx (nc, nq)
+tk_clearance       x, lower, upper, obstacles             rho (nc)
+tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, goal       l (line search)
+tk_terminal_cost   x, goal, q_goal                        phi (line search)
+================== ====================================== ==========================================
+
+The dynamics are not generated: the C core uses the structure x+ = x + dt u (A = I, B = dt I,
+no defect), which :func:`check_dynamics` verifies on the problem's ``dynamics`` Function.
+``problem_config.h`` carries the dimensions (TK_NQ, TK_NC, TK_NOBS), dt, the kernels' work
+sizes, and the structure read off the CasADi sparsity patterns:
+
+- TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
+- TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
+  stored per stage; TK_R_DIAG: R is structurally diagonal;
+- tk_drho_ptr / tk_drho_col / tk_drho_times: the structurally non-zero columns of each clearance
+  row (a joint-window row has one), used for the predicted clearances and the projection.
+
+Every flag can be overridden with ``-D`` (``build_library(..., defines=...)``) to force the
+generic code path; the tests do so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_stage_cost",
+           "tk_terminal_cost")
+"""Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
+
+CSRC = Path(__file__).resolve().parent / "csrc"
+"""The hand-written solver core."""
+
+
+@dataclass
+class GeneratedSources:
+    """What :func:`generate` wrote: file paths and the facts the build and the wrapper need."""
+
+    directory: Path
+    files: list[Path]        # generated files (kernels .c/.h, problem_config.h)
+    functions: dict          # kernel name -> the CasADi Function that was generated
+    structure: dict          # see kernel_functions
+    nq: int
+    nc: int
+    n_obs: int
+    dt: float
+
+
+def check_dynamics(problem) -> None:
+    """Raise if the problem's dynamics are not x + dt u (the structure the C core is written for)."""
+    nq = problem.nq
+    x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
+    f = problem.dynamics(x, u)
+    A, B = ca.jacobian(f, x), ca.jacobian(f, u)
+    residual = ca.Function("residual", [x, u], [f - x - problem.dt * u, A, B])
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        xv, uv = rng.normal(size=nq), rng.normal(size=nq)
+        r, Av, Bv = (np.array(o) for o in residual(xv, uv))
+        if not (np.allclose(r, 0, atol=1e-12) and np.allclose(Av, np.eye(nq), atol=1e-14)
+                and np.allclose(Bv, problem.dt * np.eye(nq), atol=1e-14)):
+            raise NotImplementedError("the C backend is written for the dynamics x+ = x + dt u "
+                                      "(A = I, B = dt I); this problem's dynamics differ")
+    if not (A.is_constant() and B.is_constant()):
+        raise NotImplementedError("the C backend needs constant A = I, B = dt I")
+
+
+def kernel_functions(problem) -> tuple[dict, dict]:
+    """The CasADi Functions of the kernels (see the module table) and the structure the core uses:
+    ``p_zero`` (P structurally zero), ``r_const`` (R as a constant array, or None), ``r_diag`` (R
+    structurally diagonal) and ``drho_cols`` (structurally non-zero columns of each clearance row)."""
+    nq = problem.nq
+    x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
+    x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
+    sqrt_w, goal, q_goal = ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3), ca.SX.sym("q_goal", nq)
+    lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
+    obstacles = ca.SX.sym("obstacles", problem.obstacle_data.size)
+    opts = {"cse": True}
+
+    def dense_rowmajor(M):
+        # CasADi stores column-major: the transpose's storage is M row-major
+        return ca.densify(M.T)
+
+    stage_in, stage_names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
+    res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
+    Jx, Ju = ca.jacobian(res, x), ca.jacobian(res, u)
+    P = Ju.T @ Jx
+    p_zero = P.nnz() == 0 or all(ca.is_equal(P.nz[k], 0) for k in range(P.nnz()))
+    R = Ju.T @ Ju
+    r_const = np.array(ca.evalf(ca.densify(R))) if R.is_constant() else None
+    rows, cols = R.sparsity().get_triplet()
+    r_diag = all(a == b for a, b in zip(rows, cols))
+    funcs = {}
+    funcs["tk_stage_gn"] = ca.Function(
+        "tk_stage_gn", stage_in,
+        [ca.densify(0.5 * ca.sumsqr(res)), ca.densify(Jx.T @ res), dense_rowmajor(Jx.T @ Jx),
+         ca.densify(Ju.T @ res), dense_rowmajor(Ju.T @ Ju), dense_rowmajor(P)],
+        stage_names, ["l", "q", "Q", "r", "R", "P"], opts)
+    resN = problem.terminal_residual(x, goal, q_goal)
+    JN = ca.jacobian(resN, x)
+    funcs["tk_terminal_gn"] = ca.Function(
+        "tk_terminal_gn", [x, goal, q_goal],
+        [ca.densify(0.5 * ca.sumsqr(resN)), ca.densify(JN.T @ resN), dense_rowmajor(JN.T @ JN)],
+        ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N"], opts)
+    clear_in, clear_names = [x, lower, upper, obstacles], ["x", "lower", "upper", "obstacles"]
+    rho = problem.clearance(x, lower, upper, obstacles)
+    drho = problem.clearance_jacobian(x, lower, upper, obstacles)
+    funcs["tk_clearance_jac"] = ca.Function("tk_clearance_jac", clear_in, [ca.densify(rho), dense_rowmajor(drho)],
+                                            clear_names, ["rho", "drho"], opts)
+    funcs["tk_clearance"] = ca.Function("tk_clearance", clear_in, [ca.densify(rho)], clear_names, ["rho"], opts)
+    funcs["tk_stage_cost"] = ca.Function("tk_stage_cost", stage_in,
+                                         [ca.densify(problem.stage_cost(*stage_in))], stage_names, ["l"], opts)
+    funcs["tk_terminal_cost"] = ca.Function("tk_terminal_cost", [x, goal, q_goal],
+                                            [ca.densify(problem.terminal_cost(x, goal, q_goal))],
+                                            ["x", "goal", "q_goal"], ["phi"], opts)
+    rows, cols = drho.sparsity().get_triplet()
+    drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
+    structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols}
+    return funcs, structure
+
+
+def generate(problem, directory) -> GeneratedSources:
+    """Write ``tk_kernels.c``, ``tk_kernels.h`` and ``problem_config.h`` for ``problem`` into ``directory``."""
+    check_dynamics(problem)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    funcs, structure = kernel_functions(problem)
+    cg = ca.CodeGenerator("tk_kernels.c", {"with_header": True, "casadi_real": "double",
+                                            "casadi_int": "long long int"})
+    for name in KERNELS:
+        cg.add(funcs[name])
+    cg.generate(str(directory) + "/")
+    n_obs = problem.obstacle_data.size // 4
+    sz = {k: max(int(getattr(f, "sz_" + k)()) for f in funcs.values()) for k in ("arg", "res", "iw", "w")}
+    config = _config_header(problem, n_obs, structure, sz)
+    (directory / "problem_config.h").write_text(config)
+    files = [directory / "tk_kernels.c", directory / "tk_kernels.h", directory / "problem_config.h"]
+    return GeneratedSources(directory, files, funcs, structure, problem.nq, problem.nc, n_obs, problem.dt)
+
+
+def _config_header(problem, n_obs, structure, sz) -> str:
+    p_zero, r_const = structure["p_zero"], structure["r_const"]
+    ptr, col = [0], []
+    for cols in structure["drho_cols"]:
+        col += cols
+        ptr.append(len(col))
+    lines = [
+        "/* Generated by toolkit.codegen.generate: the dimensions and structure of one problem. */",
+        "#ifndef TK_PROBLEM_CONFIG_H",
+        "#define TK_PROBLEM_CONFIG_H",
+        f"#define TK_NQ {problem.nq}          /* state = input dimension (joint positions / velocities) */",
+        f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
+        f"#define TK_NOBS {n_obs}        /* obstacles (4 numbers each: centre, radius) */",
+        f"#define TK_DT {problem.dt!r}    /* x+ = x + dt u: A = I, B = dt I */",
+        "#ifndef TK_P_ZERO",
+        f"#define TK_P_ZERO {int(p_zero)}      /* cross Hessian P structurally zero */",
+        "#endif",
+        "#ifndef TK_R_CONST",
+        f"#define TK_R_CONST {int(r_const is not None)}     /* R = J_u^T J_u is a constant matrix (tk_R_const) */",
+        "#endif",
+        *(["#if TK_R_CONST",
+           "static const double tk_R_const[TK_NQ * TK_NQ] = {  /* row-major */",
+           *("    " + ", ".join(repr(float(v)) for v in row) + "," for row in r_const),
+           "};",
+           "#endif"] if r_const is not None else []),
+        "#ifndef TK_R_DIAG",
+        f"#define TK_R_DIAG {int(structure['r_diag'])}      /* R structurally diagonal */",
+        "#endif",
+        "/* structurally non-zero columns of the clearance rows: row c has tk_drho_col[tk_drho_ptr[c] ..] */",
+        f"static const int tk_drho_ptr[{len(ptr)}] = {{{', '.join(map(str, ptr))}}};",
+        f"static const int tk_drho_col[{max(len(col), 1)}] = {{{', '.join(map(str, col or [0]))}}};",
+        "/* out[c] = drho[c, :] x over the structural non-zeros (drho row-major nc x nq) */",
+        "static inline void tk_drho_times(const double *drho, const double *x, double *out)",
+        "{",
+        *(f"    out[{c}] = {' + '.join(f'drho[{c * problem.nq + j}] * x[{j}]' for j in cols) or '0.0'};"
+          for c, cols in enumerate(structure["drho_cols"])),
+        "    (void)drho; (void)x; (void)out;",
+        "}",
+        f"#define TK_SZ_ARG {sz['arg']}",
+        f"#define TK_SZ_RES {sz['res']}",
+        f"#define TK_SZ_IW {sz['iw']}",
+        f"#define TK_SZ_W {sz['w']}",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
