@@ -116,6 +116,20 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    from .bench import run
+
+    log = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if args.json else print
+    result = run(repeats=args.repeats, python=not args.no_python, ipopt=not args.no_ipopt,
+                 scale=not args.no_scaling, log=log)
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=2))
+        log(f"wrote {args.out}")
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="toolkit", description="Constrained trajectory planning for redundant robot arms (CasADi, Pinocchio).")
@@ -161,6 +175,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default=None, help="planner backend of the optimal methods")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
     p.set_defaults(run=_reproduce)
+
+    p = verbs.add_parser("bench", help="time the headline problem (N = 5000): C backend, NumPy backend, Ipopt")
+    p.add_argument("--repeats", type=int, default=5, help="C solves per problem (median reported)")
+    p.add_argument("--no-python", action="store_true", help="skip the NumPy backend (minutes at N = 5000)")
+    p.add_argument("--no-ipopt", action="store_true", help="skip Ipopt")
+    p.add_argument("--no-scaling", action="store_true", help="skip the scaling study in N")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the log goes to stderr)")
+    p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")
+    p.set_defaults(run=_bench)
     return parser
 
 

@@ -1,0 +1,149 @@
+"""``toolkit bench``: the paper's headline problem by the C backend, the NumPy backend and Ipopt.
+
+Fetch, T = 5 s, dt = 1 ms, N = 5000, unconstrained (fetch_reach) and with the shoulder pan held to
++-0.1 rad (fetch_joint_limited). Reported: median wall time of repeated solves (planner time
+includes the initial path; the C build is cached and excluded), iterations, cost, and the ratios
+against the C backend measured in the same run; the scaling of the C backend in N (500 to 20000 at
+dt = 1 ms, fitted exponent of t ~ N^p); the per-iteration time breakdown. Optionally Crocoddyl's
+FDDP on the unconstrained problem's LQ subproblem (needs the `bench` extra). Run single-threaded:
+OMP_NUM_THREADS=1.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from .problem.registry import load_problem
+from .reference import solve_ipopt
+from .solve import solve
+
+
+def _median_solve(problem, repeats: int, **kw):
+    runs = [solve(problem, **kw) for _ in range(repeats)]
+    return runs[0], statistics.median(r.solve_time for r in runs)
+
+
+def headline(repeats: int = 5, python: bool = True, ipopt: bool = True, dt: float = 0.001, log=print) -> list[dict]:
+    rows = []
+    for name in ("fetch_reach", "fetch_joint_limited"):
+        problem = load_problem(name, dt=dt)
+        solve(problem, backend="c")  # build (or load from cache) outside the timing
+        res_c, t_c = _median_solve(problem, repeats, backend="c")
+        row = {"problem": name, "N": problem.N, "dt": dt, "c": _entry(res_c, t_c, repeats)}
+        row["c"]["breakdown_per_iteration_s"] = {k[5:-2]: v / max(1, res_c.iterations)
+                                                 for k, v in res_c.info.items() if k.startswith("time_")}
+        row["c"]["lq_solves"] = int(sum(h["inner_solves"] for h in res_c.history))
+        if python:
+            res_p, t_p = _median_solve(problem, 1, backend="python")
+            row["python"] = _entry(res_p, t_p, 1)
+            row["python_over_c"] = t_p / t_c
+        if ipopt:
+            ip = solve_ipopt(res_c.problem, warm_start=res_c.reference)
+            row["ipopt"] = _entry(ip, ip.solve_time, 1)
+            row["ipopt"]["build_time_s"] = ip.info["build_time_s"]
+            row["ipopt_over_c"] = ip.solve_time / t_c
+            row["cost_gap_c_vs_ipopt"] = (res_c.cost - ip.cost) / abs(ip.cost)
+        rows.append(row)
+        log(_row_text(row))
+    return rows
+
+
+def scaling(Ns=(500, 1000, 2000, 5000, 10000, 20000), repeats: int = 3, dt: float = 0.001, log=print) -> dict:
+    """C backend time against N at fixed dt (T = N dt), both problems; exponent p of t ~ N^p."""
+    out = {}
+    for name in ("fetch_reach", "fetch_joint_limited"):
+        pts = []
+        for N in Ns:
+            problem = load_problem(name, dt=dt, T=N * dt)
+            solve(problem, backend="c")
+            res, t = _median_solve(problem, repeats, backend="c")
+            per_iteration = t / max(1, res.iterations)
+            pts.append({"N": N, "time_s": t, "iterations": res.iterations, "time_per_iteration_s": per_iteration,
+                        "lq_solves": int(sum(h["inner_solves"] for h in res.history)), "status": res.status})
+            log(f"  {name:<20} N={N:<6} {t * 1e3:8.1f} ms  {res.iterations:2d} it  {per_iteration * 1e3:7.2f} ms/it  "
+                f"{pts[-1]['lq_solves']:3d} LQ solves  {res.status}")
+        logN = np.log([p["N"] for p in pts])
+        out[name] = {"points": pts,
+                     "exponent_total": float(np.polyfit(logN, np.log([p["time_s"] for p in pts]), 1)[0]),
+                     "exponent_per_iteration": float(np.polyfit(logN, np.log([p["time_per_iteration_s"] for p in pts]), 1)[0])}
+        log(f"  {name}: t ~ N^{out[name]['exponent_total']:.2f} (per iteration N^{out[name]['exponent_per_iteration']:.2f})")
+    return out
+
+
+def crocoddyl_anchor(repeats: int = 5, dt: float = 0.001, log=print) -> dict | None:
+    """Crocoddyl's FDDP (C++ LQR action models) on the unconstrained headline problem's LQ subproblem.
+
+    The stage models are the Gauss-Newton quadratic of fetch_reach about the Adapt path (A = I,
+    B = dt I); FDDP solves that LQ problem, which is what one unconstrained iteration of our solver
+    solves. Compared with the time of one iteration of the C backend on the same problem.
+    """
+    try:
+        import crocoddyl
+    except ImportError:
+        log("  crocoddyl not installed (pip install -e '.[bench]'): anchor skipped")
+        return None
+    from .planner.linearize import Linearizer
+    from .planner.methods import initial_path
+
+    problem = load_problem("fetch_reach", dt=dt)
+    xs_ref, us_ref = initial_path(problem, "optimal-adapt")
+    solved = problem.with_reference(xs_ref, us_ref)
+    model = Linearizer(solved)(xs_ref, us_ref)
+    nq, N = solved.nq, solved.N
+    running = []
+    A, B, cross, f = np.eye(nq), dt * np.eye(nq), np.zeros((nq, nq)), np.zeros(nq)
+    for i in range(N):
+        running.append(crocoddyl.ActionModelLQR(A, B, model.Q[i], model.R[i], cross, f, model.q[i], model.r[i]))
+    terminal = crocoddyl.ActionModelLQR(A, B, model.Q_terminal, np.eye(nq), cross, f, model.q_terminal, np.zeros(nq))
+    shooting = crocoddyl.ShootingProblem(np.zeros(nq), running, terminal)
+    times = []
+    for _ in range(repeats):
+        fddp = crocoddyl.SolverFDDP(shooting)
+        fddp.setCallbacks([])
+        t0 = time.perf_counter()
+        fddp.solve([np.zeros(nq)] * (N + 1), [np.zeros(nq)] * N, 10)
+        times.append(time.perf_counter() - t0)
+    t = statistics.median(times)
+    log(f"  crocoddyl FDDP on the LQ subproblem (N = {N}): {t * 1e3:.1f} ms, {fddp.iter} iterations, "
+        f"cost {fddp.cost:.6g}")
+    return {"time_s": t, "iterations": int(fddp.iter), "cost": float(fddp.cost), "version": crocoddyl.__version__
+            if hasattr(crocoddyl, "__version__") else "unknown"}
+
+
+def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool = True, log=print) -> dict:
+    log(f"headline problem, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, median of {repeats} C solves")
+    out = {"machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
+           "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "headline": headline(repeats, python, ipopt, log=log)}
+    if scale:
+        log("scaling of the C backend in N (dt = 1 ms)")
+        out["scaling"] = scaling(log=log)
+    log("best-in-class DDP anchor")
+    out["crocoddyl"] = crocoddyl_anchor(log=log)
+    if out["crocoddyl"]:
+        reach = out["headline"][0]["c"]
+        out["crocoddyl"]["c_time_per_iteration_s"] = reach["time_s"] / max(1, reach["iterations"])
+    return out
+
+
+def _entry(res, t, repeats) -> dict:
+    return {"time_s": t, "repeats": repeats, "status": res.status, "iterations": res.iterations, "cost": res.cost,
+            "max_violation": res.max_violation, "ee_error": res.ee_error}
+
+
+def _row_text(row) -> str:
+    c = row["c"]
+    parts = [f"{row['problem']:<20} N={row['N']}  C {c['time_s'] * 1e3:7.1f} ms ({c['iterations']} it, "
+             f"{c['lq_solves']} LQ solves, cost {c['cost']:.6g})"]
+    if "python" in row:
+        parts.append(f"NumPy {row['python']['time_s']:7.2f} s (x{row['python_over_c']:.0f})")
+    if "ipopt" in row:
+        parts.append(f"Ipopt {row['ipopt']['time_s']:6.2f} s + build {row['ipopt']['build_time_s']:.1f} s "
+                     f"({row['ipopt']['iterations']} it, x{row['ipopt_over_c']:.0f}, gap {row['cost_gap_c_vs_ipopt']:.1e})")
+    b = c["breakdown_per_iteration_s"]
+    parts.append("per iteration: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in b.items()))
+    return "\n    ".join(parts)
