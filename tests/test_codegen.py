@@ -280,3 +280,19 @@ def test_plan_backend_c():
     assert_same_run(c, p)
     with pytest.raises(ValueError, match="backend"):
         plan(problem, "optimal-adapt", backend="fortran")
+
+
+def test_adapt_loop_in_c_matches_numpy():
+    """The C loop of the Adapt path (used by the C backend) equals the NumPy loop (1e-12)."""
+    from toolkit.codegen import CSolver
+    from toolkit.planner.adapt import adapt_path
+
+    problem = load_problem("fetch_joint_limited", dt=0.01)
+    solver = CSolver(problem)
+    for velocity_limit in (None, True):
+        ref = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt,
+                         velocity_limit=velocity_limit)
+        fast = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt,
+                          velocity_limit=velocity_limit, loop=solver.adapt_loop)
+        for a, b in ((ref.xs, fast.xs), (ref.us, fast.us), (ref.tau, fast.tau)):
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(a)))

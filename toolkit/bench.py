@@ -3,8 +3,8 @@
 Fetch, T = 5 s, dt = 1 ms, N = 5000, unconstrained (fetch_reach) and with the shoulder pan held to
 +-0.1 rad (fetch_joint_limited). Reported: median wall time of repeated solves (planner time
 includes the initial path; the C build is cached and excluded), iterations, cost, and the ratios
-against the C backend measured in the same run; the scaling of the C backend in N (500 to 20000 at
-dt = 1 ms, fitted exponent of t ~ N^p); the per-iteration time breakdown. Optionally Crocoddyl's
+against the C backend measured in the same run; the scaling of the C backend in N (500 to 20000 for
+the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p); the per-iteration time breakdown. Optionally Crocoddyl's
 FDDP on the unconstrained problem's LQ subproblem (needs the `bench` extra). Run single-threaded:
 OMP_NUM_THREADS=1.
 """
@@ -53,13 +53,13 @@ def headline(repeats: int = 5, python: bool = True, ipopt: bool = True, dt: floa
     return rows
 
 
-def scaling(Ns=(500, 1000, 2000, 5000, 10000, 20000), repeats: int = 3, dt: float = 0.001, log=print) -> dict:
-    """C backend time against N at fixed dt (T = N dt), both problems; exponent p of t ~ N^p."""
+def scaling(Ns=(500, 1000, 2000, 5000, 10000, 20000), repeats: int = 3, T: float = 5.0, log=print) -> dict:
+    """C backend time against N for the same motion (T = 5 s, dt = T / N); exponent p of t ~ N^p."""
     out = {}
     for name in ("fetch_reach", "fetch_joint_limited"):
         pts = []
         for N in Ns:
-            problem = load_problem(name, dt=dt, T=N * dt)
+            problem = load_problem(name, dt=T / N, T=T)
             solve(problem, backend="c")
             res, t = _median_solve(problem, repeats, backend="c")
             per_iteration = t / max(1, res.iterations)
@@ -120,7 +120,7 @@ def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool =
     out = {"machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "headline": headline(repeats, python, ipopt, log=log)}
     if scale:
-        log("scaling of the C backend in N (dt = 1 ms)")
+        log("scaling of the C backend in N (T = 5 s, dt = T / N)")
         out["scaling"] = scaling(log=log)
     log("best-in-class DDP anchor")
     out["crocoddyl"] = crocoddyl_anchor(log=log)

@@ -37,8 +37,8 @@ CFLAGS = ("-O3", "-fPIC", "-shared")
 """Compiler flags (see the module docstring)."""
 
 LIBNAME = "libtk_ilqr.so"
-CORE_SOURCES = ("ilqr.c", "linalg.c")
-CORE_HEADERS = ("ilqr.h", "linalg.h")
+CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
+CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
 
 STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start"}
 
@@ -175,6 +175,8 @@ def load(path) -> ctypes.CDLL:
     for name in ("tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_p_zero"):
         getattr(lib, name).restype = ctypes.c_int
     lib.tk_config_dt.restype = ctypes.c_double
+    lib.tk_adapt_path.restype = None
+    lib.tk_adapt_path.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double] + [_dp] * 11
     return lib
 
 
@@ -211,6 +213,17 @@ class CSolver:
                            "compile_time_s": self.library.compile_time, "cached": self.library.cached,
                            "library": str(self.library.path),
                            "workspace_bytes": int(lib.tk_workspace_bytes(problem.N))}
+
+    def adapt_loop(self, N, dt, x0, x_goal, gamma, decay, gain_in, tau_max, v_max):
+        """The Adapt path's loop in C (same arguments as :func:`toolkit.planner.adapt.adapt_loop`)."""
+        nq = len(x0)
+        c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        args = [c(x0), c(x_goal), c(gamma), c(decay), c(gain_in), c(tau_max)]
+        v = None if v_max is None else c(v_max)
+        xs, us, taus, scratch = np.empty((N + 1, nq)), np.empty((N, nq)), np.empty((N, nq)), np.empty(3 * nq)
+        self._lib.tk_adapt_path(N, nq, dt, *[_ptr(a) for a in args], None if v is None else _ptr(v),
+                                _ptr(xs), _ptr(us), _ptr(taus), _ptr(scratch))
+        return xs, us, taus
 
     def __del__(self):
         ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)

@@ -185,7 +185,7 @@ class AdaptPath:
 
 
 def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: AdaptGains | None = None,
-               tau_max=None, velocity_limit=None) -> AdaptPath:
+               tau_max=None, velocity_limit=None, loop=None) -> AdaptPath:
     """Simulate the adaptive law in closed loop on the estimated model (design §2.1-2.2).
 
     Parameters
@@ -197,6 +197,8 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
     tau_max : torque saturation (nq,) or scalar; default ``robot.effort_limit``; ``np.inf`` = none.
     velocity_limit : None/False = no velocity clipping (design §2); True = ``robot.velocity_limit``;
         or an array/scalar: the model velocity qd (= us) is clipped to +-velocity_limit.
+    loop : the simulation loop, :func:`adapt_loop` (default) or the C one of the generated backend
+        (``CSolver.adapt_loop``), which has the same arguments.
     """
     nq = robot.nq
     x0 = _vector(x0, nq, "x0")
@@ -224,11 +226,13 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
                          f"for {robot.joint_names[j]}; use dt < {2 * gains.m_hat[j] / gains.d_hat[j]:.3g} s "
                          "or a larger m_hat")
     gain_in = dt / gains.m_hat
+    xs, us, taus = (loop or adapt_loop)(N, dt, x0, x_goal, gains.gamma, decay, gain_in, tau_max, v_max)
+    return AdaptPath(xs=xs, us=us, tau=taus, x_goal=x_goal, dt=dt, gains=gains)
 
-    # AdaptiveLaw and the model step, inlined (tests check it against the class).
-    gamma, lo_v, hi_v = gains.gamma, None, None
-    if v_max is not None:
-        lo_v, hi_v = -v_max, v_max
+
+def adapt_loop(N, dt, x0, x_goal, gamma, decay, gain_in, tau_max, v_max):
+    """The closed loop of the law on the estimated model (design §2.1-2.2): xs, us, taus."""
+    nq = x0.size
     xs = np.empty((N + 1, nq))
     us = np.empty((N, nq))
     taus = np.empty((N, nq))
@@ -243,13 +247,13 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
         tau = gamma * (e * (e * e + e_dot * e_dot + integral * integral))
         tau = np.minimum(np.maximum(tau, -tau_max), tau_max)
         v = decay * v + gain_in * tau
-        if lo_v is not None:
-            v = np.minimum(np.maximum(v, lo_v), hi_v)
+        if v_max is not None:
+            v = np.minimum(np.maximum(v, -v_max), v_max)
         taus[i] = tau
         us[i] = v
         xs[i + 1] = xs[i] + dt * v
         e_prev = e
-    return AdaptPath(xs=xs, us=us, tau=taus, x_goal=x_goal, dt=dt, gains=gains)
+    return xs, us, taus
 
 
 def _vector(value, size: int, name: str, broadcast: bool = False) -> np.ndarray:

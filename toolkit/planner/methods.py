@@ -21,10 +21,12 @@ from .lqr import lqr_path
 METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
 
 
-def initial_path(problem, method: str):
-    """(xs, us) of the initial path of ``method`` toward the problem's joint goal."""
+def initial_path(problem, method: str, loop=None):
+    """(xs, us) of the initial path of ``method`` toward the problem's joint goal.
+
+    loop: the Adapt simulation loop (default NumPy; the C backend passes its own)."""
     if method in ("adapt", "optimal-adapt"):
-        path = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt)
+        path = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt, loop=loop)
         return path.xs, path.us
     if method == "optimal-lqr":
         return lqr_path(problem.q0, problem.q_goal, problem.N, problem.dt, u_max=problem.velocity_limit)
@@ -49,8 +51,13 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) 
         raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
                         f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
     settings = ILQROptions(**options)  # checked before any work
+    solver = None
+    if backend == "c" and method != "adapt":
+        from ..codegen import CSolver
+
+        solver = CSolver(problem, settings)  # built (or loaded from the cache) outside the timing
     t0 = time.perf_counter()
-    xs_ref, us_ref = initial_path(problem, method)
+    xs_ref, us_ref = initial_path(problem, method, loop=solver.adapt_loop if solver else None)
     solved = problem.with_reference(xs_ref, us_ref)
     path_time = time.perf_counter() - t0
     if method == "adapt":
@@ -58,10 +65,9 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) 
                         solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
                         ee_error=solved.ee_error(xs_ref), method=method, backend="python")
     else:
-        if backend == "c":
-            from ..codegen import CSolver
-
-            result = CSolver(solved, settings).solve(xs_ref, us_ref)
+        if solver is not None:
+            solver.problem = solved  # same generated code; the reference path is runtime data
+            result = solver.solve(xs_ref, us_ref)
         else:
             result = ProjectedILQR(solved, settings).solve(xs_ref, us_ref)
         result.method = method

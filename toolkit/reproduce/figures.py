@@ -87,7 +87,9 @@ def write_figures(examples: dict, trials: list, goal, out: Path) -> list[Path]:
         ax_r.bar(x + (n - 0.5) * width, rmse, width, label=experiment)
     for ax in (ax_s, ax_r):
         ax.set_xticks(x, [NAMES[m] for m in METHODS], fontsize=8)
-        ax.legend(fontsize=8)
+    ax_s.set_ylim(0, 115)
+    ax_s.legend(fontsize=8, loc="upper center", ncol=2)
+    ax_r.legend(fontsize=8, loc="upper left")
     ax_s.set_ylabel("success rate (%)")
     ax_r.set_ylabel("mean end-effector RMSE of successful plans (m)")
     paths.append(_save(fig, out / "performance.png", plt))
