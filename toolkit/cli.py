@@ -130,6 +130,41 @@ def _bench(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from .codegen.export import build_package, export_package, run_example
+    from .problem.registry import load_problem, parse_overrides
+
+    problem = load_problem(args.problem, **parse_overrides(args.set))
+    package = export_package(problem, args.out, method=args.method, name=Path(args.problem).stem,
+                             **parse_overrides(args.option))
+    summary = {"problem": args.problem, "method": args.method, "out": str(package.directory), "N": problem.N,
+               "dt": problem.dt, "export_time_s": package.export_time,
+               "files": [str(f.relative_to(package.directory)) for f in package.files]}
+    if args.build:
+        try:
+            built = build_package(package.directory)
+            run = run_example(built.executable)
+        except RuntimeError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        summary["build"] = {"executable": str(built.executable), "configure_time_s": built.configure_time,
+                            "build_time_s": built.build_time}
+        summary["example"] = {k: run[k] for k in ("status", "iterations", "cost", "solve_time_s",
+                                                  "heap_allocations_during_solve")}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{args.problem}: wrote a C package to {package.directory} ({len(package.files)} files, N = {problem.N}, "
+          f"dt = {problem.dt:g} s, {args.method}); build: cmake -S {package.directory} -B {package.directory}/build "
+          f"&& cmake --build {package.directory}/build")
+    if args.build:
+        e = summary["example"]
+        print(f"  built {built.executable} in {built.configure_time + built.build_time:.1f} s; example: {e['status']} "
+              f"in {e['iterations']} iterations, {1000 * e['solve_time_s']:.2f} ms, cost {e['cost']:.6g}, "
+              f"heap allocations during the solve: {e['heap_allocations_during_solve']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="toolkit", description="Constrained trajectory planning for redundant robot arms (CasADi, Pinocchio).")
@@ -184,6 +219,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object (the log goes to stderr)")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")
     p.set_defaults(run=_bench)
+
+    p = verbs.add_parser("export", help="write a standalone C package (CMake, no Python) that solves a problem")
+    p.add_argument("problem", help="a name in problems/ or a .py file defining make_problem")
+    p.add_argument("--out", required=True, metavar="DIR", help="the package folder")
+    p.add_argument("--method", default="optimal-adapt", help="optimal-adapt (default) or optimal-lqr")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a make_problem keyword")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a solver option (ILQROptions field) bundled in the package, e.g. --option max_iter=100")
+    p.add_argument("--build", action="store_true", help="also build the package with cmake and run its example")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_export)
     return parser
 
 

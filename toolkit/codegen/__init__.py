@@ -6,7 +6,9 @@
 - ``toolkit/codegen/csrc/`` -- the hand-written solver core (``ilqr.c``: the iteration, active
   set, projection, Riccati, line search; ``linalg.c``: Cholesky, one-sided Jacobi SVD);
 - :mod:`toolkit.codegen.build` -- compile and cache the shared library, and :class:`CSolver`, the
-  ctypes wrapper with the same ``solve`` as :class:`toolkit.planner.ilqr.ProjectedILQR`.
+  ctypes wrapper with the same ``solve`` as :class:`toolkit.planner.ilqr.ProjectedILQR`;
+- :mod:`toolkit.codegen.export` -- :func:`export_package`: a standalone C package of one problem
+  (kernels, core, ``planner.h`` API, the problem's data, CMakeLists.txt, an example).
 
 Usage::
 
@@ -15,7 +17,8 @@ Usage::
 """
 
 from .build import CSolver, build_library, cache_root
+from .export import build_package, export_package
 from .generate import KERNELS
 from .generate import generate as generate_sources  # the submodule keeps the name ``generate``
 
-__all__ = ["CSolver", "KERNELS", "build_library", "cache_root", "generate_sources"]
+__all__ = ["CSolver", "KERNELS", "build_library", "build_package", "cache_root", "export_package", "generate_sources"]

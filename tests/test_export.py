@@ -1,0 +1,304 @@
+"""The standalone C package (toolkit.codegen.export) against the Python C backend.
+
+Exports fetch_joint_limited at dt = 0.01, builds it with CMake in a temporary folder, runs the
+example, and checks:
+
+(a) trajectory, status, iterations and per-iteration history equal those of
+    plan(problem, "optimal-adapt", backend="c") (to 1e-9; they are bitwise equal on x86-64);
+(b) no heap call during the solves (malloc/calloc/realloc/free wrapped with -Wl,--wrap), and
+    repeated solves with one planner give bitwise the same trajectory;
+(c) an -fsanitize=address,undefined build runs clean (no error, no leak) and agrees;
+(d) under valgrind: no error, no leak, and the same number of heap blocks for 1 and 3 solves (so
+    the solve allocates nothing, not even inside the C library). Skipped without valgrind, unless
+    $TOOLKIT_REQUIRE_VALGRIND is set (then it fails);
+(e) the planner.h API: error codes, options, re-solves (a small C program linked to the package);
+(f) the data are exact (hex literals), the export is deterministic, and `toolkit export` writes the
+    same package.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from toolkit.codegen.export import build_package, c_double, export_package, run_example
+from toolkit.planner.methods import plan
+from toolkit.problem.registry import load_problem
+
+PROBLEM, OVERRIDES = "fetch_joint_limited", dict(dt=0.01)
+TOL = 1e-9
+
+needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None or shutil.which(os.environ.get("CC", "cc")) is None,
+                                 reason="cmake and a C compiler are needed to build the exported package")
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return load_problem(PROBLEM, **OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def python_result(problem):
+    return plan(problem, "optimal-adapt", backend="c")
+
+
+@pytest.fixture(scope="module")
+def package(problem, tmp_path_factory):
+    return export_package(problem, tmp_path_factory.mktemp("export") / "pkg", name=PROBLEM)
+
+
+@pytest.fixture(scope="module")
+def built(package, tmp_path_factory):
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is needed to build the exported package")
+    return build_package(package.directory, tmp_path_factory.mktemp("build"), count_allocs=True)
+
+
+def assert_agrees(out: dict, ref, tol=TOL) -> dict:
+    """The example's JSON against a Result of the Python C backend; returns the measured differences."""
+    assert out["status"] == ref.status
+    assert out["iterations"] == ref.iterations == len(out["history"])
+    xs, us = np.array(out["xs"], dtype=float), np.array(out["us"], dtype=float)
+    assert xs.shape == ref.xs.shape and us.shape == ref.us.shape
+    diff = {"xs": float(np.max(np.abs(xs - ref.xs))), "us": float(np.max(np.abs(us - ref.us))),
+            "cost": abs(out["cost"] - ref.info["c_cost"]) / abs(ref.info["c_cost"])}
+    assert diff["xs"] <= tol and diff["us"] <= tol and diff["cost"] <= tol, diff
+    for hc, hp in zip(out["history"], ref.history):
+        assert hc["active_rows"] == hp["active_rows"] and hc["inner_solves"] == hp["inner_solves"]
+        assert hc["step"] == hp["step"]
+        for key in ("cost", "merit"):
+            assert abs(hc[key] - hp[key]) <= tol * abs(hp[key]), (hc["iteration"], key)
+    return diff
+
+
+# -- (a), (b) ---------------------------------------------------------------------------------------
+
+@needs_cmake
+def test_example_reproduces_python_c_backend(built, python_result):
+    out = run_example(built.executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["problem"] == PROBLEM and out["N"] == 500 and out["dt"] == 0.01
+    diff = assert_agrees(out, python_result)
+    print(f"\nexported vs Python C backend: max |dxs| = {diff['xs']:.3g}, max |dus| = {diff['us']:.3g}, "
+          f"cost rel. {diff['cost']:.3g}; status {out['status']}, {out['iterations']} iterations; "
+          f"configure {built.configure_time:.2f} s, build {built.build_time:.2f} s, "
+          f"solve {1000 * out['solve_time_s']:.2f} ms")
+    assert python_result.status == "converged"
+
+
+@needs_cmake
+def test_solve_allocates_nothing_and_repeats(built):
+    out = run_example(built.executable, repeats=3)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["heap_allocations_during_solve"] == 0
+    assert out["heap_calls_before_solve"] >= 4  # the counter sees the set-up's calloc/malloc calls
+    assert out["repeats"] == 3 and out["repeat_identical"] is True
+
+
+# -- (c), (d) ---------------------------------------------------------------------------------------
+
+SANITIZER_MARKERS = ("AddressSanitizer", "LeakSanitizer", "UndefinedBehaviorSanitizer", "runtime error")
+
+
+@needs_cmake
+def test_sanitizer_build_is_clean(package, python_result, tmp_path):
+    asan = build_package(package.directory, tmp_path / "build-asan", sanitize=True, count_allocs=True)
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:abort_on_error=0",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    out = run_example(asan.executable, repeats=2, env=env)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert not any(m in out["_stderr"] for m in SANITIZER_MARKERS), out["_stderr"]
+    assert out["heap_allocations_during_solve"] == 0 and out["repeat_identical"] is True
+    diff = assert_agrees(out, python_result)
+    print(f"\nASan/UBSan build: clean; build {asan.build_time:.2f} s; max |dxs| = {diff['xs']:.3g}")
+
+
+def _valgrind(executable, repeats):
+    cmd = ["valgrind", "--error-exitcode=1", "--leak-check=full", "--show-leak-kinds=all",
+           "--errors-for-leak-kinds=all", str(executable), str(repeats)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    allocs = re.search(r"total heap usage: ([\d,]+) allocs, ([\d,]+) frees", proc.stderr)
+    assert allocs, proc.stderr
+    return proc, int(allocs.group(1).replace(",", "")), int(allocs.group(2).replace(",", ""))
+
+
+@needs_cmake
+def test_valgrind_no_error_no_leak(built, python_result):
+    if shutil.which("valgrind") is None:
+        if os.environ.get("TOOLKIT_REQUIRE_VALGRIND"):
+            pytest.fail("valgrind is not installed but $TOOLKIT_REQUIRE_VALGRIND is set")
+        pytest.skip("valgrind is not installed (set $TOOLKIT_REQUIRE_VALGRIND to make this a failure)")
+    one, allocs1, frees1 = _valgrind(built.executable, 1)
+    assert one.returncode == 0, one.stderr
+    assert "ERROR SUMMARY: 0 errors" in one.stderr, one.stderr
+    assert "All heap blocks were freed -- no leaks are possible" in one.stderr, one.stderr
+    assert allocs1 == frees1
+    assert_agrees(json.loads(one.stdout), python_result)
+    three, allocs3, _ = _valgrind(built.executable, 3)
+    assert three.returncode == 0, three.stderr
+    assert allocs3 == allocs1  # the two extra solves allocated nothing, C library included
+
+
+# -- (e) the API ------------------------------------------------------------------------------------
+
+API_TEST = r"""
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include "planner.h"
+#include "problem_data.h"
+
+#define CHECK(c) do { if (!(c)) { fprintf(stderr, "line %d: %s\n", __LINE__, #c); return 1; } } while (0)
+
+int main(void)
+{
+    const int N = TK_BUNDLED_N, nq = tk_planner_nq();
+    tk_planner_options opt;
+    tk_planner_default_options(&opt);
+    CHECK(opt.max_iter == 50 && opt.constraint_mode == TK_MODE_PIN && opt.tol == 1e-6);
+    CHECK(tk_planner_create(0, NULL) == NULL);
+    opt.max_inner = 0;
+    CHECK(tk_planner_create(N, &opt) == NULL);
+    CHECK(tk_planner_nc() == 8 && tk_planner_nobs() == 0 && tk_planner_dt() == 0.01 && nq == 7);
+    CHECK(strcmp(tk_planner_row_name(0), "shoulder_pan_joint>=lower") == 0 && tk_planner_row_name(8) == NULL);
+    CHECK(strcmp(tk_planner_joint_name(6), "wrist_roll_joint") == 0);
+
+    tk_planner *p = tk_planner_create(N, &tk_bundled_options);
+    CHECK(p && tk_planner_horizon(p) == N);
+    CHECK(tk_planner_status(p) == TK_PLANNER_NOT_SOLVED);
+    CHECK(tk_planner_solve(p) == TK_PLANNER_EUNSET);
+    double q[7];
+    memcpy(q, tk_bundled_q0, sizeof q);
+    q[2] = NAN;
+    CHECK(tk_planner_set_x0(p, q) == TK_PLANNER_EINVAL);
+    q[2] = 1.2;
+    q[0] = 10.0; /* outside the model's limits */
+    CHECK(tk_planner_set_x0(p, q) == TK_PLANNER_EINVAL);
+    double lo[7], hi[7];
+    memcpy(lo, tk_bundled_lower, sizeof lo);
+    memcpy(hi, tk_bundled_upper, sizeof hi);
+    lo[0] = 2.0, hi[0] = 3.0; /* empty after intersection with the model's limits */
+    CHECK(tk_planner_set_joint_windows(p, lo, hi) == TK_PLANNER_EINVAL);
+    lo[0] = 0.2, hi[0] = 0.1;
+    CHECK(tk_planner_set_joint_windows(p, lo, hi) == TK_PLANNER_EINVAL);
+    double v[7] = {1, 1, 1, 0, 1, 1, 1};
+    CHECK(tk_planner_set_velocity_limit(p, v) == TK_PLANNER_EINVAL);
+    CHECK(tk_planner_set_goal(p, NULL) == TK_PLANNER_EINVAL);
+    CHECK(tk_bundled_load(p) == TK_PLANNER_OK);
+
+    CHECK(tk_planner_solve(p) == TK_CONVERGED);
+    static double xs1[(TK_BUNDLED_N + 1) * 7];
+    memcpy(xs1, tk_planner_xs(p), sizeof xs1);
+    const int it1 = tk_planner_iterations(p);
+
+    opt = tk_bundled_options;
+    opt.max_iter = 51;
+    CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_ECAPACITY);
+    opt.max_iter = 3;
+    CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_OK);
+    CHECK(tk_planner_solve(p) == TK_MAX_ITERATIONS && tk_planner_iterations(p) == 3);
+    CHECK(strcmp(tk_planner_status_name(tk_planner_status(p)), "max_iterations") == 0);
+    printf("{\"xs3\": [");
+    for (int k = 0; k < (N + 1) * nq; ++k) printf(k ? ", %.17g" : "%.17g", tk_planner_xs(p)[k]);
+    printf("], \"cost3\": %.17g", tk_planner_cost(p));
+
+    /* back to the bundled options: the same solution as the first solve, bit for bit */
+    CHECK(tk_planner_set_options(p, &tk_bundled_options) == TK_PLANNER_OK);
+    CHECK(tk_planner_solve(p) == TK_CONVERGED && tk_planner_iterations(p) == it1);
+    CHECK(memcmp(xs1, tk_planner_xs(p), sizeof xs1) == 0);
+
+    /* a new start state: solves (the data persist), and the trajectory starts there */
+    memcpy(q, tk_bundled_q0, sizeof q);
+    q[1] += 0.05;
+    CHECK(tk_planner_set_x0(p, q) == TK_PLANNER_OK);
+    const int st = tk_planner_solve(p);
+    CHECK(st >= 0 && tk_planner_xs(p)[1] == q[1]);
+    printf(", \"status_moved_start\": \"%s\"}\n", tk_planner_status_name(st));
+    tk_planner_destroy(p);
+    tk_planner_destroy(NULL);
+    return 0;
+}
+"""
+
+
+@needs_cmake
+def test_planner_api(built, package, problem, tmp_path):
+    src = tmp_path / "api_test.c"
+    src.write_text(API_TEST)
+    exe = tmp_path / "api_test"
+    cc = os.environ.get("CC", "cc")
+    cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I",
+           str(package.directory / "src"), str(src), str(built.build_dir / "libtk_problem_data.a"),
+           str(built.build_dir / "libtk_planner.a"), "-lm", "-o", str(exe)]
+    comp = subprocess.run(cmd, capture_output=True, text=True)
+    assert comp.returncode == 0, comp.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout)
+    ref = plan(problem, "optimal-adapt", backend="c", max_iter=3)
+    assert ref.status == "max_iterations" and ref.iterations == 3
+    xs3 = np.array(out["xs3"]).reshape(ref.xs.shape)
+    assert np.max(np.abs(xs3 - ref.xs)) <= TOL
+    assert abs(out["cost3"] - ref.info["c_cost"]) <= TOL * abs(ref.info["c_cost"])
+
+
+# -- (f) data, determinism, CLI, errors ---------------------------------------------------------------
+
+def _c_array_values(text: str, name: str) -> np.ndarray:
+    body = re.search(rf"\b{name}\[[^\]]*\] = \{{(?:\s*/\*.*?\*/)?(.*?)\}};", text, re.S).group(1)
+    tokens = [t.strip() for t in body.replace("\n", " ").split(",") if t.strip()]
+    special = {"INFINITY": np.inf, "-INFINITY": -np.inf, "NAN": np.nan}
+    return np.array([special[t] if t in special else float.fromhex(t) for t in tokens])
+
+
+def test_data_are_exact(package, python_result):
+    pb = package.problem
+    text = (package.directory / "src" / "problem_data.c").read_text()
+    xs_ref, us_ref = package.reference
+    for name, value in [("tk_bundled_x_ref", pb.x_ref), ("tk_bundled_u_ref", pb.u_ref),
+                        ("tk_bundled_xs_init", xs_ref), ("tk_bundled_us_init", us_ref),
+                        ("tk_bundled_sqrt_w", pb.stage_weights()), ("tk_bundled_q0", pb.q0),
+                        ("tk_bundled_goal", pb.goal), ("tk_bundled_q_goal", pb.q_goal),
+                        ("tk_bundled_lower", pb.lower), ("tk_bundled_upper", pb.upper),
+                        ("tk_bundled_velocity_limit", pb.velocity_limit)]:
+        got = _c_array_values(text, name)
+        assert np.array_equal(got, np.ravel(value)), name  # bitwise (inf included)
+    assert c_double(0.1) == "0x1.999999999999ap-4" and c_double(-np.inf) == "-INFINITY"
+    assert np.array_equal(pb.x_ref, xs_ref) and np.array_equal(pb.u_ref, us_ref)  # Optimal-Adapt
+    # the bundled reference is the one plan(..., backend="c") tracks
+    assert np.array_equal(xs_ref, python_result.reference[0]) and np.array_equal(us_ref, python_result.reference[1])
+
+
+def test_cli_export_writes_the_same_package(package, tmp_path):
+    from toolkit.cli import main
+
+    out = tmp_path / "cli_pkg"
+    assert main(["export", PROBLEM, "--out", str(out), "--set", "dt=0.01", "--json"]) == 0
+    ours = json.loads((package.directory / "manifest.json").read_text())
+    theirs = json.loads((out / "manifest.json").read_text())
+    assert theirs["files"] == ours["files"]  # SHA-256 of every file: deterministic
+    for rel in ("CMakeLists.txt", "README.md", "main.c", "src/planner.h", "src/problem_data.c", "src/tk_kernels.c"):
+        assert (out / rel).is_file()
+    readme = (out / "README.md").read_text()
+    assert "cmake -S DIR -B DIR/build && cmake --build DIR/build" in readme
+    assert not re.search(r"@[A-Z_]+@", readme)
+
+
+def test_export_options_and_errors(problem, tmp_path):
+    pkg = export_package(problem, tmp_path / "opt", max_iter=7, constraint_mode="field")
+    text = (pkg.directory / "src" / "problem_data.c").read_text()
+    bundled = text[text.index("tk_bundled_options"):]
+    assert re.search(r"\.max_iter\s+= 7,", bundled) and re.search(r"\.constraint_mode\s+= TK_MODE_FIELD,", bundled)
+    manifest = json.loads((pkg.directory / "manifest.json").read_text())
+    assert manifest["options"]["max_iter"] == 7 and manifest["method"] == "optimal-adapt"
+    assert manifest["reference_backend"] in ("c", "python")
+    with pytest.raises(TypeError, match="unknown option"):
+        export_package(problem, tmp_path / "bad", max_iterations=3)
+    with pytest.raises(ValueError, match="cannot export method"):
+        export_package(problem, tmp_path / "bad", method="adapt")

@@ -1,0 +1,510 @@
+"""Export a problem as a standalone C package (no Python, no CasADi needed to build or run it).
+
+:func:`export_package` writes, into one folder::
+
+    CMakeLists.txt        C99, -O3, links m; options TK_SANITIZE, TK_COUNT_ALLOCS
+    README.md             build, run, API
+    manifest.json         what was exported (problem, method, options, files with SHA-256)
+    main.c                example: solve the bundled problem, print JSON (trajectory with %.17g)
+    alloc_count.c         heap-call counter of the example (-Wl,--wrap=malloc, ...)
+    src/tk_kernels.c/.h   the problem's CasADi kernels (toolkit.codegen.generate)
+    src/problem_config.h  dimensions and structure (toolkit.codegen.generate)
+    src/ilqr.c/.h, src/linalg.c/.h, ...  the solver core, copied from toolkit/codegen/csrc/
+                          (build.CORE_SOURCES, CORE_HEADERS)
+    src/planner.h/.c      the public API: create once, set data, solve (no allocation), read, destroy
+    src/planner_config.h  row structure, model limits, default options, names (used by planner.c)
+    src/problem_data.h/.c the exported problem's data as C arrays (exact: C99 hexadecimal floats)
+
+The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c")``:
+q0, goal, q_goal, joint windows, velocity limits, obstacles, the stage weights, the reference path
+(the method's initial path: Adapt for ``optimal-adapt``), the initial controls (the same path), and
+the options. Every double is written as a C99 hexadecimal literal (``float.hex``), so the compiled
+data equal the NumPy arrays bit for bit, and the example reproduces the Python C backend's
+trajectory exactly when compiled with the same flags (``-O3``, no FMA contraction).
+
+:func:`build_package` and :func:`run_example` configure, build and run a package with CMake (the
+tests and ``toolkit export --build`` use them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import generate as gen
+
+TEMPLATES = Path(__file__).resolve().parent / "export_templates"
+"""CMakeLists.txt, README.md, main.c, alloc_count.c, planner.h, planner.c with @NAME@ placeholders."""
+
+METHODS = ("optimal-adapt", "optimal-lqr")
+"""Methods that can be exported (those that end with the projected iLQR)."""
+
+
+def core_files() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(sources, headers) of the solver core, as the toolkit's own build compiles them."""
+    from . import build
+
+    return tuple(build.CORE_SOURCES), tuple(build.CORE_HEADERS)
+
+
+EXECUTABLE = "planner_example"
+
+
+@dataclass
+class ExportedPackage:
+    """What :func:`export_package` wrote."""
+
+    directory: Path
+    files: list[Path]        # every file written, relative paths in manifest.json
+    name: str                # problem label (C string tk_bundled_problem)
+    method: str
+    problem: object          # the problem tracking the method's initial path (as plan() solves it)
+    options: object          # the ILQROptions bundled as tk_bundled_options
+    reference: tuple         # (xs_ref, us_ref): reference path = initial nominal
+    export_time: float       # s (initial path, code generation, writing)
+
+
+@dataclass
+class BuiltPackage:
+    """What :func:`build_package` built."""
+
+    executable: Path
+    build_dir: Path
+    configure_time: float    # s, cmake -S -B
+    build_time: float        # s, cmake --build
+    options: dict = field(default_factory=dict)
+
+
+# -- C literals ----------------------------------------------------------------------------------
+
+def c_double(v) -> str:
+    """An exact C99 literal of the double ``v`` (hexadecimal float; INFINITY / NAN from math.h)."""
+    v = float(v)
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return float.hex(v)
+
+
+def c_string(s: str) -> str:
+    return json.dumps(str(s), ensure_ascii=True)  # a valid C string literal for ASCII text
+
+
+def _c_array(decl: str, values, per_line: int = 4, comment: bool = False) -> str:
+    """``decl = {...};`` with exact literals; small arrays get their decimal values as a comment."""
+    flat = np.asarray(values, dtype=float).ravel()
+    if flat.size == 0:
+        return f"{decl} = {{0}};  /* empty */\n"
+    lines = []
+    for k in range(0, flat.size, per_line):
+        lines.append("    " + ", ".join(c_double(v) for v in flat[k:k + per_line]) + ",")
+    note = f"  /* {', '.join(repr(float(v)) for v in flat)} */" if comment else ""
+    return f"{decl} = {{{note}\n" + "\n".join(lines) + "\n};\n"
+
+
+def _fill(template: str, values: dict) -> str:
+    text = (TEMPLATES / template).read_text()
+    for key, value in values.items():
+        text = text.replace(f"@{key}@", str(value))
+    left = re.findall(r"@[A-Z_]+@", text)
+    if left:
+        raise RuntimeError(f"template {template}: no value for {', '.join(sorted(set(left)))}")
+    return text
+
+
+# -- the pieces ----------------------------------------------------------------------------------
+
+def row_structure(problem) -> list[tuple[str, str, int, int]]:
+    """(name, kind, joint, side) of each clearance row, in the problem's order: joint-window rows
+    (joint index, side -1 lower / +1 upper) first, then obstacle rows (joint -1, side 0)."""
+    rows = []
+    for k in range(problem.nq):
+        if np.isfinite(problem.lower[k]):
+            rows.append((k, -1))
+        if np.isfinite(problem.upper[k]):
+            rows.append((k, +1))
+    rows += [(-1, 0)] * (problem.nc - len(rows))
+    out = [(n, kind, j, s) for n, kind, (j, s) in zip(problem.constraint_names, problem.constraint_kinds, rows)]
+    if len(out) != problem.nc or any((kind == "joint") != (j >= 0) for _, kind, j, _ in out):
+        raise RuntimeError("the problem's clearance rows are not joint windows followed by obstacle rows")
+    return out
+
+
+def _options_initializer(options) -> str:
+    from ..planner.lq import TAU_RD
+    from ..planner.projection import SIGMA_FLOOR
+
+    o = options
+    fields = [("constraint_mode", "TK_MODE_PIN" if o.constraint_mode == "pin" else "TK_MODE_FIELD"),
+              ("max_iter", str(int(o.max_iter)))]
+    for name in ("tol", "tol_joint", "tol_obstacle", "rho_b", "rho_0_joint", "rho_0_obstacle", "w_h", "w_c",
+                 "w_U", "mu0", "mu_min", "mu_max"):
+        fields.append((name, c_double(getattr(o, name))))
+    fields.append(("max_inner", str(int(o.max_inner))))
+    for name in ("tau_mu", "tau_rank", "alpha_min", "c1"):
+        fields.append((name, c_double(getattr(o, name))))
+    fields += [("max_mu_increases", str(int(o.max_mu_increases))), ("clip_velocity", str(int(bool(o.clip_velocity)))),
+               ("sigma_floor", c_double(SIGMA_FLOOR)), ("tau_rd", c_double(TAU_RD))]
+    width = max(len(n) for n, _ in fields)
+    readable = {**dataclasses.asdict(o), "sigma_floor": SIGMA_FLOOR, "tau_rd": TAU_RD}
+    return "{\n" + "\n".join(f"    .{n:<{width}} = {v}," + (f"  /* {readable[n]!r} */" if "0x" in v else "")
+                               for n, v in fields) + "\n}"
+
+
+def _planner_config(problem, rows, label) -> str:
+    from ..planner.ilqr import ILQROptions
+
+    robot = problem.robot
+    nca = max(problem.nc, 1)
+    kinds = list(rows) or [("(none)", "none", -1, 0)]
+    lines = [
+        "/* planner_config.h -- generated by toolkit.codegen.export: what planner.c needs to know about the",
+        f" * problem \"{_comment(label)}\" beyond problem_config.h. Included by planner.c only. */",
+        "#ifndef TK_PLANNER_CONFIG_H",
+        "#define TK_PLANNER_CONFIG_H",
+        "",
+        "#include <math.h>",
+        "",
+        "#include \"planner.h\"",
+        "",
+        f"/* the robot model \"{_comment(robot.name)}\": joint limits (rad) and velocity limits (rad/s) */",
+        _c_array("static const double tk_model_lower[TK_NQ]", robot.lower, comment=True).rstrip(),
+        _c_array("static const double tk_model_upper[TK_NQ]", robot.upper, comment=True).rstrip(),
+        _c_array("static const double tk_model_velocity_limit[TK_NQ]", robot.velocity_limit, comment=True).rstrip(),
+        "",
+        "static const char *const tk_joint_names[TK_NQ] = {",
+        *(f"    {c_string(n)}," for n in robot.joint_names),
+        "};",
+        "",
+        "/* clearance rows: name, joint (-1: obstacle row), side (-1: lower window, +1: upper, 0: obstacle) */",
+        f"static const char *const tk_row_names[{nca}] = {{",
+        *(f"    {c_string(n)}," for n, _, _, _ in kinds),
+        "};",
+        f"static const int tk_row_joint[{nca}] = {{{', '.join(str(j) for _, _, j, _ in kinds)}}};",
+        f"static const int tk_row_side[{nca}] = {{{', '.join(str(s) for _, _, _, s in kinds)}}};",
+        "",
+        "/* ILQROptions() */",
+        f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions())};",
+        "",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _comment(text: str) -> str:
+    return str(text).replace("*/", "* /")
+
+
+def _problem_data_h(problem, name, method) -> str:
+    N, nq = problem.N, problem.nq
+    return f"""/* problem_data.h -- the exported problem "{_comment(name)}" ({_comment(method)}): its data as C arrays.
+ *
+ * Generated by toolkit.codegen.export. Every value is the double the Python toolkit used
+ * (problem_data.c writes them as C99 hexadecimal literals: exact). tk_bundled_create() makes a
+ * planner for this problem, ready to solve; applications with their own data need only planner.h.
+ */
+#ifndef TK_PROBLEM_DATA_H
+#define TK_PROBLEM_DATA_H
+
+#include "planner.h"
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+#define TK_BUNDLED_N {N}       /* horizon: N = T / dt stages */
+#define TK_BUNDLED_NQ {nq}
+#define TK_BUNDLED_NC {problem.nc}
+#define TK_BUNDLED_NOBS {problem.obstacle_data.size // 4}
+
+extern const char tk_bundled_problem[];    /* problem name */
+extern const char tk_bundled_method[];     /* "optimal-adapt": reference = initial nominal = the Adapt path */
+extern const char tk_bundled_robot[];
+extern const double tk_bundled_T;          /* s, horizon (dt = TK_DT is compiled in) */
+
+extern const double tk_bundled_q0[TK_NQ];          /* start, rad */
+extern const double tk_bundled_goal[3];            /* end-effector goal, world, m */
+extern const double tk_bundled_q_goal[TK_NQ];      /* joint goal of the terminal cost (IK of the goal) */
+extern const double tk_bundled_lower[TK_NQ];       /* joint windows (model limits tightened), rad */
+extern const double tk_bundled_upper[TK_NQ];
+extern const double tk_bundled_velocity_limit[TK_NQ]; /* rad/s (INFINITY: none) */
+extern const double tk_bundled_obstacles[TK_NOBS > 0 ? 4 * TK_NOBS : 1]; /* (cx, cy, cz, r) per obstacle, m */
+extern const double tk_bundled_sqrt_w[TK_BUNDLED_N * 2];   /* (sqrt w_x(t_i), sqrt w_p(t_i)) per stage */
+extern const double tk_bundled_x_ref[(TK_BUNDLED_N + 1) * TK_NQ]; /* reference path, stage-major */
+extern const double tk_bundled_u_ref[TK_BUNDLED_N * TK_NQ];
+extern const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NQ]; /* initial nominal (the solver uses */
+extern const double tk_bundled_us_init[TK_BUNDLED_N * TK_NQ];       /* the rollout of us_init from q0) */
+
+/* Cost weights (design §5). w_x0, w_xmin, w_p0 enter through tk_bundled_sqrt_w; w_du, w_u, w_T, w_q
+ * are compiled into the kernels (tk_kernels.c) and listed for information. */
+typedef struct {{
+    double w_x0, w_xmin, w_p0, w_du, w_u, w_T, w_q;
+}} tk_bundled_weights_t;
+extern const tk_bundled_weights_t tk_bundled_weights;
+
+extern const tk_planner_options tk_bundled_options; /* the options of the export */
+
+/* Set every datum of the bundled problem on p (created with N = TK_BUNDLED_N): options, x0, goal,
+ * joint goal, windows, velocity limits, obstacles, stage weights, reference, initial controls.
+ * Returns TK_PLANNER_OK or the first setter's error. */
+int tk_bundled_load(tk_planner *p);
+
+/* tk_planner_create(TK_BUNDLED_N, &tk_bundled_options) + tk_bundled_load; NULL on failure. */
+tk_planner *tk_bundled_create(void);
+
+#ifdef __cplusplus
+}}
+#endif
+
+#endif
+"""
+
+
+def _problem_data_c(problem, name, method, options, xs_ref, us_ref) -> str:
+    w = problem.weights
+    obstacles = problem.obstacle_data
+    parts = [
+        f"/* problem_data.c -- generated by toolkit.codegen.export: the data of \"{_comment(name)}\" "
+        f"({_comment(method)}).",
+        f" * N = {problem.N}, dt = {problem.dt!r} s, T = {problem.T!r} s, robot {_comment(problem.robot.name)}.",
+        " * Doubles are C99 hexadecimal literals (float.hex: exact); small arrays show repr() values. */",
+        "#include \"problem_data.h\"",
+        "",
+        "#include <math.h>",
+        "",
+        f"const char tk_bundled_problem[] = {c_string(name)};",
+        f"const char tk_bundled_method[] = {c_string(method)};",
+        f"const char tk_bundled_robot[] = {c_string(problem.robot.name)};",
+        f"const double tk_bundled_T = {c_double(problem.T)};  /* {problem.T!r} */",
+        "",
+        _c_array("const double tk_bundled_q0[TK_NQ]", problem.q0, comment=True),
+        _c_array("const double tk_bundled_goal[3]", problem.goal, comment=True),
+        _c_array("const double tk_bundled_q_goal[TK_NQ]", problem.q_goal, comment=True),
+        _c_array("const double tk_bundled_lower[TK_NQ]", problem.lower, comment=True),
+        _c_array("const double tk_bundled_upper[TK_NQ]", problem.upper, comment=True),
+        _c_array("const double tk_bundled_velocity_limit[TK_NQ]", problem.velocity_limit, comment=True),
+        _c_array("const double tk_bundled_obstacles[TK_NOBS > 0 ? 4 * TK_NOBS : 1]", obstacles,
+                 comment=obstacles.size > 0),
+        "const tk_bundled_weights_t tk_bundled_weights = {",
+        *(f"    .{f.name:<6} = {c_double(getattr(w, f.name))},  /* {getattr(w, f.name)!r} */"
+          for f in dataclasses.fields(w)),
+        "};",
+        "",
+        f"const tk_planner_options tk_bundled_options = {_options_initializer(options)};",
+        "",
+        _c_array("const double tk_bundled_sqrt_w[TK_BUNDLED_N * 2]", problem.stage_weights()),
+        _c_array("const double tk_bundled_x_ref[(TK_BUNDLED_N + 1) * TK_NQ]", problem.x_ref, per_line=problem.nq),
+        _c_array("const double tk_bundled_u_ref[TK_BUNDLED_N * TK_NQ]", problem.u_ref, per_line=problem.nq),
+        _c_array("const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NQ]", xs_ref, per_line=problem.nq),
+        _c_array("const double tk_bundled_us_init[TK_BUNDLED_N * TK_NQ]", us_ref, per_line=problem.nq),
+        """int tk_bundled_load(tk_planner *p)
+{
+    int e;
+    if (!p || tk_planner_horizon(p) != TK_BUNDLED_N) return TK_PLANNER_EINVAL;
+    if ((e = tk_planner_set_options(p, &tk_bundled_options))) return e;
+    if ((e = tk_planner_set_x0(p, tk_bundled_q0))) return e;
+    if ((e = tk_planner_set_goal(p, tk_bundled_goal))) return e;
+    if ((e = tk_planner_set_joint_goal(p, tk_bundled_q_goal))) return e;
+    if ((e = tk_planner_set_joint_windows(p, tk_bundled_lower, tk_bundled_upper))) return e;
+    if ((e = tk_planner_set_velocity_limit(p, tk_bundled_velocity_limit))) return e;
+    if ((e = tk_planner_set_obstacles(p, tk_bundled_obstacles))) return e;
+    if ((e = tk_planner_set_stage_weights(p, tk_bundled_sqrt_w))) return e;
+    if ((e = tk_planner_set_reference(p, tk_bundled_x_ref, tk_bundled_u_ref))) return e;
+    return tk_planner_set_initial_controls(p, tk_bundled_us_init);
+}
+
+tk_planner *tk_bundled_create(void)
+{
+    tk_planner *p = tk_planner_create(TK_BUNDLED_N, &tk_bundled_options);
+    if (p && tk_bundled_load(p) != TK_PLANNER_OK) {
+        tk_planner_destroy(p);
+        return NULL;
+    }
+    return p;
+}
+""",
+    ]
+    return "\n".join(parts)
+
+
+# -- export --------------------------------------------------------------------------------------
+
+def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str | None = None,
+                   reference_backend: str | None = None, **options) -> ExportedPackage:
+    """Write the standalone C package of ``problem`` solved by ``method`` into ``out_dir``.
+
+    ``problem``: a :class:`toolkit.Problem`, or a name in problems/ or a .py path (loaded with
+    :func:`toolkit.problem.registry.load_problem`, no overrides). ``method``: ``optimal-adapt``
+    (default) or ``optimal-lqr``; its initial path becomes the reference and the initial nominal,
+    as in :func:`toolkit.planner.methods.plan`. ``options``: fields of
+    :class:`~toolkit.planner.ilqr.ILQROptions`, bundled as ``tk_bundled_options``. ``name``: the
+    problem's label in the package (default: the problem name, or ``<robot>_problem``).
+
+    ``reference_backend``: which implementation computes the Adapt initial path: ``"c"`` (the C
+    backend's loop, as ``plan(..., backend="c")``, the default of :func:`plan`; needs the C compiler
+    once, the library is cached), ``"python"`` (NumPy; no compiler), or None (default): ``"c"`` if the
+    C backend builds, else ``"python"``. The choice is recorded in manifest.json. (The two agree to
+    about 1e-12, bitwise on the bundled problems.)
+
+    Apart from that, only CasADi code generation runs. Existing files of the package are overwritten;
+    other files in ``out_dir`` are left alone.
+    """
+    from .. import __version__
+    from ..planner.ilqr import ILQROptions
+    from ..planner.methods import initial_path
+    from ..problem.registry import load_problem
+
+    import casadi as ca
+
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"cannot export method {method!r}; exportable methods are: {', '.join(METHODS)}")
+    unknown = set(options) - set(ILQROptions.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"unknown option(s): {', '.join(sorted(unknown))}; "
+                        f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
+    settings = ILQROptions(**options)
+    if isinstance(problem, (str, os.PathLike)):
+        label = name or Path(str(problem)).stem
+        problem = load_problem(str(problem))
+    else:
+        label = name or f"{problem.robot.name}_problem"
+    gen.check_dynamics(problem)
+
+    loop, reference_backend = _adapt_loop(problem, method, settings, reference_backend)
+    xs_ref, us_ref = initial_path(problem, method, loop=loop)
+    solved = problem.with_reference(xs_ref, us_ref)
+    rows = row_structure(solved)
+
+    out = Path(out_dir)
+    src = out / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    sources = gen.generate(solved, src)
+    written += sources.files
+    core_sources, core_headers = core_files()
+    for f in core_sources + core_headers:
+        shutil.copy(gen.CSRC / f, src / f)
+        written.append(src / f)
+
+    values = {"PROBLEM": label, "PROJECT": "tk_planner_" + re.sub(r"\W", "_", label), "METHOD": method,
+              "TOOLKIT_VERSION": __version__, "CASADI_VERSION": ca.__version__, "NQ": solved.nq, "NC": solved.nc,
+              "NOBS": solved.obstacle_data.size // 4, "DT": repr(solved.dt), "N": solved.N, "T": repr(solved.T),
+              "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
+              "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
+              "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
+              "OPTIONS": ", ".join(f"{k}={v!r}" for k, v in sorted(options.items())) or "the defaults",
+              "ROWS": "\n".join(f"| {c} | `{n}` | {kind} |" for c, (n, kind, _, _) in enumerate(rows))
+              or "| - | (none) | - |"}
+
+    def write(path: Path, text: str):
+        path.write_text(text)
+        written.append(path)
+
+    write(src / "planner.h", _fill("planner.h", values))
+    write(src / "planner.c", _fill("planner.c", values))
+    write(src / "planner_config.h", _planner_config(solved, rows, label))
+    write(src / "problem_data.h", _problem_data_h(solved, label, method))
+    write(src / "problem_data.c", _problem_data_c(solved, label, method, settings, xs_ref, us_ref))
+    for template in ("CMakeLists.txt", "main.c", "alloc_count.c", "README.md"):
+        write(out / template, _fill(template, values))
+
+    manifest = {
+        "problem": label, "method": method, "reference_backend": reference_backend,
+        "options": dataclasses.asdict(settings),
+        "options_given": {k: v for k, v in sorted(options.items())},
+        "description": solved.describe(), "constraint_rows": [n for n, *_ in rows],
+        "toolkit_version": __version__, "casadi_version": ca.__version__,
+        "structure": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in sources.structure.items()},
+        "files": {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in written},
+    }
+    write(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+    return ExportedPackage(out, written, label, method, solved, settings, (xs_ref, us_ref),
+                           time.perf_counter() - t0)
+
+
+def _adapt_loop(problem, method, settings, backend):
+    """(loop for initial_path, backend name) of the Adapt path, as plan() computes it."""
+    if backend not in (None, "c", "python"):
+        raise ValueError(f"reference_backend must be 'c', 'python' or None, got {backend!r}")
+    if method != "optimal-adapt" or backend == "python":
+        return None, "python"
+    from .build import CSolver
+
+    try:
+        solver = CSolver(problem, settings)
+    except RuntimeError:  # no usable C compiler
+        if backend == "c":
+            raise
+        return None, "python"
+    loop = getattr(solver, "adapt_loop", None)
+    if loop is None:  # a toolkit whose C backend has no Adapt loop: plan() uses NumPy's
+        return None, "python"
+    return loop, "c"
+
+
+# -- build and run ----------------------------------------------------------------------------------
+
+def build_package(directory, build_dir=None, *, sanitize: bool = False, count_allocs: bool | None = None,
+                  cmake: str | None = None, jobs: int | None = None, extra_args=()) -> BuiltPackage:
+    """Configure and build an exported package with CMake; returns the example's path and the times.
+
+    ``build_dir`` defaults to ``directory/build``; ``sanitize`` sets ``-DTK_SANITIZE=ON``;
+    ``count_allocs`` sets ``TK_COUNT_ALLOCS`` (None: the package's default, ON on Linux).
+    """
+    directory = Path(directory)
+    build_dir = Path(build_dir) if build_dir is not None else directory / "build"
+    cmake = cmake or shutil.which("cmake")
+    if not cmake:
+        raise RuntimeError("cmake not found on PATH")
+    args = [f"-DTK_SANITIZE={'ON' if sanitize else 'OFF'}"]
+    if count_allocs is not None:
+        args.append(f"-DTK_COUNT_ALLOCS={'ON' if count_allocs else 'OFF'}")
+    args += list(extra_args)
+    t0 = time.perf_counter()
+    _run([cmake, "-S", str(directory), "-B", str(build_dir), *args], "configuring")
+    t1 = time.perf_counter()
+    _run([cmake, "--build", str(build_dir), "--parallel", str(jobs or os.cpu_count() or 1)], "building")
+    t2 = time.perf_counter()
+    exe = build_dir / EXECUTABLE
+    if not exe.is_file():
+        raise RuntimeError(f"the build produced no {exe}")
+    return BuiltPackage(exe, build_dir, t1 - t0, t2 - t1, {"sanitize": sanitize, "count_allocs": count_allocs})
+
+
+def _run(cmd, what):
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what} the exported package failed ({' '.join(cmd)}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def run_example(executable, repeats: int = 1, prefix=(), env=None, timeout: float | None = 600) -> dict:
+    """Run the package's example (optionally under ``prefix``, e.g. valgrind) and parse its JSON.
+
+    The returned dict has the example's JSON plus ``_returncode`` and ``_stderr``; it raises if the
+    output is not JSON.
+    """
+    cmd = [*prefix, str(executable), str(int(repeats))]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
+    try:
+        out = json.loads(proc.stdout)
+    except json.JSONDecodeError as exc:
+        raise RuntimeError(f"{' '.join(cmd)} printed no JSON (exit {proc.returncode}):\n"
+                           f"{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}") from exc
+    out["_returncode"], out["_stderr"] = proc.returncode, proc.stderr
+    return out

@@ -1,0 +1,165 @@
+/* main.c -- example: solve the bundled problem "@PROBLEM@" and print the result as one JSON object.
+ *
+ *     planner_example [REPEATS]
+ *
+ * REPEATS (default 1) solves the same problem that many times with the same planner (to time it and
+ * to check the solves are repeatable). Printed: status, iterations, cost, timings, the per-iteration
+ * history, and the trajectory xs ((N + 1) x nq) and us (N x nq) with %.17g (round-trip exact).
+ * With TK_COUNT_ALLOCS (CMake option, GNU ld), "heap_allocations_during_solve" counts the calls of
+ * malloc / calloc / realloc / free made by the solver code during the solves, and
+ * "heap_calls_before_solve" those of the set-up (which shows the counter works); else both are null.
+ * Exit status: 0 if the solver ran (whatever its status), 2 on an API error.
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "planner.h"
+#include "problem_data.h"
+
+#ifdef TK_COUNT_ALLOCS
+long tk_heap_calls(void); /* alloc_count.c */
+#define HEAP_CALLS() tk_heap_calls()
+#else
+#define HEAP_CALLS() 0L
+#endif
+
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* a JSON number (%.17g round-trips doubles); null for NaN and inf, which JSON lacks */
+static void num(double v)
+{
+    if (isfinite(v))
+        printf("%.17g", v);
+    else
+        printf("null");
+}
+
+static void matrix(const char *name, const double *a, int rows, int cols)
+{
+    printf(",\n\"%s\": [", name);
+    for (int i = 0; i < rows; ++i) {
+        printf(i ? ",\n[" : "\n[");
+        for (int j = 0; j < cols; ++j) {
+            if (j) printf(", ");
+            num(a[(size_t)i * cols + j]);
+        }
+        printf("]");
+    }
+    printf("]");
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    const double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+int main(int argc, char **argv)
+{
+    const int repeats = argc > 1 ? atoi(argv[1]) : 1;
+    if (repeats < 1) {
+        fprintf(stderr, "usage: %s [REPEATS >= 1]\n", argv[0]);
+        return 2;
+    }
+    tk_planner *p = tk_bundled_create(); /* all allocations happen here */
+    if (!p) {
+        fprintf(stderr, "tk_bundled_create failed\n");
+        return 2;
+    }
+    const int N = tk_planner_horizon(p), nq = tk_planner_nq();
+    double *times = malloc(sizeof(double) * (size_t)repeats);
+    double *xs_first = malloc(sizeof(double) * (size_t)(N + 1) * nq);
+    if (!times || !xs_first) {
+        fprintf(stderr, "out of memory\n");
+        return 2;
+    }
+    int status = 0, identical = 1;
+    const long heap_calls_setup = HEAP_CALLS(); /* tk_bundled_create + the two buffers above: >= 4 */
+    long heap_calls = 0;
+    for (int r = 0; r < repeats; ++r) {
+        const long h0 = HEAP_CALLS();
+        const double t0 = now();
+        status = tk_planner_solve(p);
+        times[r] = now() - t0;
+        heap_calls += HEAP_CALLS() - h0;
+        if (status < 0) {
+            fprintf(stderr, "tk_planner_solve: %s\n", tk_planner_status_name(status));
+            return 2;
+        }
+        if (r == 0)
+            memcpy(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nq);
+        else if (memcmp(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nq) != 0)
+            identical = 0;
+    }
+    const double first_time = times[0];
+    qsort(times, (size_t)repeats, sizeof(double), cmp_double);
+    const tk_output *out = tk_planner_output(p);
+
+    printf("{\"problem\": \"%s\", \"method\": \"%s\", \"N\": %d, \"nq\": %d, \"nc\": %d, \"dt\": ", tk_bundled_problem,
+           tk_bundled_method, N, nq, tk_planner_nc());
+    num(tk_planner_dt());
+    printf(",\n\"status\": \"%s\", \"status_code\": %d, \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
+           status, tk_planner_iterations(p));
+    num(tk_planner_cost(p));
+    printf(", \"active_rows\": %d,\n\"solve_time_s\": ", out->active_rows);
+    num(first_time);
+    printf(", \"solve_time_median_s\": ");
+    num(times[repeats / 2]);
+    printf(", \"solve_time_min_s\": ");
+    num(times[0]);
+    printf(", \"repeats\": %d, \"repeat_identical\": %s,\n\"time_c_total_s\": ", repeats, identical ? "true" : "false");
+    num(out->time_total);
+    printf(", \"time_linearize_s\": ");
+    num(out->time_linearize);
+    printf(", \"time_project_s\": ");
+    num(out->time_project);
+    printf(", \"time_backward_s\": ");
+    num(out->time_backward);
+    printf(", \"time_forward_s\": ");
+    num(out->time_forward);
+    printf(",\n\"backward_passes\": %d, \"rollouts\": %d, \"workspace_bytes\": %lu,\n", out->n_backward,
+           out->n_rollouts, (unsigned long)tk_planner_bytes(N, tk_bundled_options.max_iter));
+#ifdef TK_COUNT_ALLOCS
+    printf("\"heap_allocations_during_solve\": %ld, \"heap_calls_before_solve\": %ld,\n", heap_calls,
+           heap_calls_setup);
+#else
+    (void)heap_calls;
+    (void)heap_calls_setup;
+    printf("\"heap_allocations_during_solve\": null, \"heap_calls_before_solve\": null,\n");
+#endif
+    printf("\"history\": [");
+    for (int it = 0; it < tk_planner_iterations(p); ++it) {
+        printf(it ? ",\n{" : "\n{");
+        printf("\"iteration\": %d, \"cost\": ", it);
+        num(out->h_cost[it]);
+        printf(", \"merit\": ");
+        num(out->h_merit[it]);
+        printf(", \"violation\": ");
+        num(out->h_violation[it]);
+        printf(", \"step\": ");
+        num(out->h_step[it]);
+        printf(", \"regularization\": ");
+        num(out->h_regularization[it]);
+        printf(", \"d1\": ");
+        num(out->h_d1[it]);
+        printf(", \"active_rows\": %d, \"inner_solves\": %d}", out->h_active_rows[it], out->h_inner_solves[it]);
+    }
+    printf("]");
+    matrix("xs", tk_planner_xs(p), N + 1, nq);
+    matrix("us", tk_planner_us(p), N, nq);
+    printf("}\n");
+
+    free(times);
+    free(xs_first);
+    tk_planner_destroy(p);
+    return 0;
+}

@@ -1,0 +1,169 @@
+/* planner.h -- public API of the exported trajectory planner (problem "@PROBLEM@").
+ *
+ * Exported by toolkit.codegen.export (toolkit @TOOLKIT_VERSION@, CasADi @CASADI_VERSION@).
+ *
+ * The solver is the projected constrained iLQR of the toolkit's C backend (ilqr.h), with the
+ * problem's CasADi kernels compiled in (tk_kernels.c). Fixed at export time: the robot, the
+ * dimensions (nq = @NQ@ joints, nc = @NC@ clearance rows per stage, @NOBS@ obstacles), dt = @DT@ s,
+ * the cost weights w_du, w_u, w_T, w_q, the link spheres, and which joint-window sides have a row.
+ * Given at run time: the horizon N, the start x0, the end-effector goal and joint goal, the joint
+ * windows, the velocity limits, the obstacle positions and radii, the time-varying weights, the
+ * reference path, the initial controls and the solver options.
+ *
+ * Usage (see main.c for a complete program):
+ *
+ *     tk_planner_options opt;
+ *     tk_planner_default_options(&opt);             // the defaults of toolkit ILQROptions()
+ *     tk_planner *p = tk_planner_create(N, &opt);   // every allocation happens here, once
+ *     tk_planner_set_x0(p, q0);
+ *     tk_planner_set_goal(p, goal);
+ *     tk_planner_set_joint_goal(p, q_goal);
+ *     tk_planner_set_joint_windows(p, lower, upper);
+ *     tk_planner_set_stage_weights(p, sqrt_w);
+ *     tk_planner_set_reference(p, x_ref, u_ref);
+ *     tk_planner_set_initial_controls(p, u_ref);    // Optimal-Adapt: the reference is also the start
+ *     int status = tk_planner_solve(p);             // allocates nothing
+ *     const double *xs = tk_planner_xs(p);          // (N + 1) x nq, stage-major
+ *     tk_planner_destroy(p);
+ *
+ * problem_data.h has the exported problem's own data and tk_bundled_create(), which does all of
+ * the above for it.
+ *
+ * Conventions: arrays are stage-major and row-major (xs[i * nq + j] is joint j at stage i); angles
+ * in rad, positions in m, velocities in rad/s, times in s. Setters copy their input (the caller's
+ * arrays may be freed afterwards) and return TK_PLANNER_OK or a negative error code, leaving the
+ * planner unchanged on error. A planner is not thread-safe; separate planners are independent
+ * (the kernels and the solver keep no global state).
+ *
+ * Memory: tk_planner_create makes two allocations (the planner with its data and output buffers,
+ * and the solver workspace, about tk_planner_bytes(N, max_iter) bytes in all); tk_planner_solve
+ * and the setters allocate nothing; tk_planner_destroy frees both.
+ */
+#ifndef TK_PLANNER_H
+#define TK_PLANNER_H
+
+#include <stddef.h>
+
+#include "ilqr.h" /* tk_output, TK_CONVERGED ..., TK_NQ, TK_NC, TK_NOBS, TK_DT */
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Error codes (negative; solver statuses are >= 0: TK_CONVERGED, TK_MAX_ITERATIONS,
+ * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START). */
+enum {
+    TK_PLANNER_OK = 0,
+    TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window */
+    TK_PLANNER_ENOMEM = -2,    /* tk_planner_create: out of memory */
+    TK_PLANNER_EUNSET = -3,    /* tk_planner_solve: some required data was never set */
+    TK_PLANNER_ECAPACITY = -4, /* tk_planner_set_options: max_iter above the capacity given at create */
+    TK_PLANNER_NOT_SOLVED = -5 /* tk_planner_status before the first successful solve */
+};
+
+/* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions, same names, meanings, units
+ * and defaults (tk_planner_default_options). */
+typedef struct {
+    int constraint_mode;     /* TK_MODE_PIN ("pin", mode B) or TK_MODE_FIELD ("field", mode F) */
+    int max_iter;            /* iterations */
+    double tol;              /* relative merit change |dPhi| <= tol (1 + |Phi|) */
+    double tol_joint;        /* hard violation allowed on joint rows, rad */
+    double tol_obstacle;     /* ... on obstacle rows, m */
+    double rho_b;            /* pin margin (mode B) */
+    double rho_0_joint;      /* potential-field band of joint rows, rad (mode F target, look-ahead) */
+    double rho_0_obstacle;   /* ... of obstacle rows, m */
+    double w_h;              /* merit weight of hard violations */
+    double w_c;              /* merit weight of the active rows' distance to their target */
+    double w_U;              /* merit weight of Khatib's potential (mode F) */
+    double mu0, mu_min, mu_max; /* regularisation schedule */
+    int max_inner;           /* active-set re-solves per iteration (>= 1) */
+    double tau_mu;           /* release threshold on multipliers */
+    double tau_rank;         /* relative singular-value cut of the row projection */
+    double alpha_min;        /* smallest line-search step */
+    double c1;               /* Armijo constant */
+    int max_mu_increases;    /* per failed line search */
+    int clip_velocity;       /* 1: clip the rollout's velocities at the velocity limits */
+    double sigma_floor;      /* constants of the NumPy reference (projection.SIGMA_FLOOR, */
+    double tau_rd;           /* lq.TAU_RD); not ILQROptions fields, change only for experiments */
+} tk_planner_options;
+
+/* The defaults of ILQROptions(). */
+void tk_planner_default_options(tk_planner_options *opt);
+
+/* Compile-time facts of this package. */
+int tk_planner_nq(void);                  /* joints (state = input dimension) */
+int tk_planner_nc(void);                  /* clearance rows per stage */
+int tk_planner_nobs(void);                /* obstacles */
+double tk_planner_dt(void);               /* s */
+const char *tk_planner_joint_name(int j); /* NULL if out of range */
+const char *tk_planner_row_name(int c);   /* e.g. "shoulder_pan_joint>=lower"; NULL if out of range */
+
+typedef struct tk_planner tk_planner;
+
+/* A planner for horizon N (N + 1 states, N controls), with options opt (NULL: the defaults).
+ * Histories are kept for up to max(opt->max_iter, 1) iterations: that is the capacity for later
+ * tk_planner_set_options calls. Defaults: velocity limits = the robot model's; everything else
+ * must be set before solving. Returns NULL if N < 1, opt is invalid, or out of memory. */
+tk_planner *tk_planner_create(int N, const tk_planner_options *opt);
+void tk_planner_destroy(tk_planner *p);  /* NULL is allowed */
+int tk_planner_horizon(const tk_planner *p);
+size_t tk_planner_bytes(int N, int max_iter);  /* heap memory of a planner, bytes */
+
+int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt);
+
+/* Start state (nq): finite and within the robot model's joint limits. A start outside the joint
+ * windows is accepted; the solve then reports TK_INFEASIBLE_START. */
+int tk_planner_set_x0(tk_planner *p, const double *q0);
+
+/* End-effector goal (3, world frame, m). */
+int tk_planner_set_goal(tk_planner *p, const double *goal);
+
+/* Joint goal of the terminal cost (nq): an IK solution of the goal (the Python Problem computes it
+ * with toolkit.planner.ik.solve_ik from q0). */
+int tk_planner_set_joint_goal(tk_planner *p, const double *q_goal);
+
+/* Joint windows lower, upper (nq each). Each window is intersected with the robot model's limits
+ * (as the Python Problem does); it must stay non-empty, and must be finite on the sides that have
+ * a clearance row (tk_planner_row_name). A side without a row is ignored. */
+int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const double *upper);
+
+/* Velocity limits (nq, > 0, +inf allowed). */
+int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax);
+
+/* Obstacles (4 * nobs numbers: centre x, y, z and radius of each sphere, m). */
+int tk_planner_set_obstacles(tk_planner *p, const double *obstacles);
+
+/* Time-varying weights sqrt_w (N x 2): (sqrt w_x(t_i), sqrt w_p(t_i)) at t_i = i dt, with
+ * w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4 (Problem.stage_weights()). */
+int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w);
+
+/* Reference path tracked by the cost: x_ref ((N + 1) x nq), u_ref (N x nq). The Optimal-Adapt
+ * method uses the Adapt path (toolkit.planner.adapt.adapt_path) for both. */
+int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u_ref);
+
+/* Initial controls (N x nq): the solve starts from their rollout from x0. */
+int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
+
+/* Solve. Returns the solver status (>= 0) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
+ * the windows, the stage weights, the reference, the initial controls or (nobs > 0) the obstacles
+ * were never set. No heap allocation; the run time is a few ms to a few hundred ms. */
+int tk_planner_solve(tk_planner *p);
+
+/* Results of the last solve (valid until the next solve or destroy). */
+const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nq joint positions */
+const double *tk_planner_us(const tk_planner *p);     /* N x nq joint velocities */
+const double *tk_planner_gains(const tk_planner *p);  /* N x nq x nq feedback gains K_i */
+int tk_planner_status(const tk_planner *p);           /* TK_PLANNER_NOT_SOLVED before a solve */
+const char *tk_planner_status_name(int status);       /* "converged", "max_iterations", ... */
+int tk_planner_iterations(const tk_planner *p);
+double tk_planner_cost(const tk_planner *p);          /* J at the returned xs, us */
+double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver */
+/* Everything else: per-iteration histories (cost, merit, violation, step, regularisation, d1,
+ * active rows, inner solves; tk_planner_iterations entries), phase timings and counters. */
+const tk_output *tk_planner_output(const tk_planner *p);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
