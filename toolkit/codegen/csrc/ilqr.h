@@ -17,6 +17,10 @@
 
 #include "problem_config.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 enum { TK_CONVERGED = 0, TK_MAX_ITERATIONS = 1, TK_LINE_SEARCH_FAILED = 2, TK_INFEASIBLE_START = 3 };
 enum { TK_MODE_PIN = 0, TK_MODE_FIELD = 1 };
 
@@ -75,5 +79,9 @@ int tk_config_nc(void);
 int tk_config_nobs(void);
 double tk_config_dt(void);
 int tk_config_p_zero(void);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif
