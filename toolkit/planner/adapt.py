@@ -61,6 +61,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import positive, vector
+
 __all__ = ["AdaptGains", "AdaptPath", "AdaptiveLaw", "adapt_path", "lam", "law"]
 
 DEFAULT_RATE = 5.0        # gamma_j / d_hat_j, s^-1 rad^-2
@@ -138,7 +140,7 @@ class AdaptGains:
         tau_min d_hat), gamma = rate d_hat (q0 default: robot.home)."""
         if not rate > 0 or not tau_min > 0:
             raise ValueError(f"rate and tau_min must be positive, got rate={rate!r}, tau_min={tau_min!r}")
-        q0 = robot.home if q0 is None else _vector(q0, robot.nq, "q0")
+        q0 = robot.home if q0 is None else vector(q0, robot.nq, "q0")
         M = np.diag(np.asarray(robot.mass_matrix()(q0), dtype=float)).copy()
         damping = np.nan_to_num(np.asarray(robot.damping, dtype=float), nan=0.0)
         effort = np.asarray(robot.effort_limit, dtype=float)
@@ -150,9 +152,9 @@ class AdaptGains:
         return cls(gamma=rate * d_hat, m_hat=m_hat, d_hat=d_hat)
 
     def checked(self, nq: int) -> "AdaptGains":
-        gamma = _vector(self.gamma, nq, "gains.gamma", broadcast=True)
-        m_hat = _vector(self.m_hat, nq, "gains.m_hat", broadcast=True)
-        d_hat = _vector(self.d_hat, nq, "gains.d_hat", broadcast=True)
+        gamma = vector(self.gamma, nq, "gains.gamma", broadcast=True)
+        m_hat = vector(self.m_hat, nq, "gains.m_hat", broadcast=True)
+        d_hat = vector(self.d_hat, nq, "gains.d_hat", broadcast=True)
         for name, arr, strict in (("gamma", gamma, False), ("m_hat", m_hat, True), ("d_hat", d_hat, False)):
             bad = np.flatnonzero(arr <= 0 if strict else arr < 0)
             if bad.size:
@@ -201,9 +203,9 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
         (``CSolver.adapt_loop``), which has the same arguments.
     """
     nq = robot.nq
-    x0 = _vector(x0, nq, "x0")
-    x_goal = _vector(x_goal, nq, "x_goal")
-    dt, T = _positive(dt, "dt"), _positive(T, "T")
+    x0 = vector(x0, nq, "x0")
+    x_goal = vector(x_goal, nq, "x_goal")
+    dt, T = positive(dt, "dt"), positive(T, "T")
     N = int(round(T / dt))
     if N < 1 or abs(N * dt - T) > 1e-9 * max(1.0, T):
         raise ValueError(f"T = {T:g} s is not a positive multiple of dt = {dt:g} s")
@@ -254,29 +256,3 @@ def adapt_loop(N, dt, x0, x_goal, gamma, decay, gain_in, tau_max, v_max):
         xs[i + 1] = xs[i] + dt * v
         e_prev = e
     return xs, us, taus
-
-
-def _vector(value, size: int, name: str, broadcast: bool = False) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
-    if broadcast and arr.ndim == 0:
-        arr = np.full(size, float(arr))
-    if arr.shape not in ((size,), (size, 1), (1, size)):
-        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
-    arr = arr.reshape(size).copy()
-    if not np.all(np.isfinite(arr)):
-        bad = [k for k in range(size) if not np.isfinite(arr[k])]
-        raise ValueError(f"{name} has non-finite entries at index {bad}: {arr.tolist()}")
-    return arr
-
-
-def _positive(value, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x <= 0:
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return x

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..checks import positive, vector
+
 __all__ = ["IKResult", "solve_ik", "ik_function"]
 
 _CACHE: "weakref.WeakKeyDictionary[object, dict[str, ca.Function]]" = weakref.WeakKeyDictionary()
@@ -75,30 +77,6 @@ def ik_function(robot, frame: str | None = None) -> ca.Function:
         J = robot.jacobian(key)(q)
         frames[key] = ca.Function(f"ik_pJ_{key}", [q], [p, J], ["q"], ["p", "J"])
     return frames[key]
-
-
-def _vector(value, size: int, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
-    if arr.shape not in ((size,), (size, 1), (1, size)):
-        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
-    arr = arr.reshape(size)
-    if not np.all(np.isfinite(arr)):
-        bad = [k for k in range(size) if not np.isfinite(arr[k])]
-        raise ValueError(f"{name} has non-finite entries at index {bad}: {arr.tolist()}")
-    return arr
-
-
-def _positive(value, name: str, allow_zero: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
-        raise ValueError(f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
-    return x
 
 
 def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
@@ -134,15 +112,15 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         ``result`` attribute holds the :class:`IKResult`.
     """
     nq = robot.nq
-    p_goal = _vector(p_goal, 3, "p_goal")
+    p_goal = vector(p_goal, 3, "p_goal")
     q_start = robot.home if q_start is None else q_start
-    q_start = _vector(q_start, nq, "q_start")
-    pull = _positive(pull, "pull", allow_zero=True)
+    q_start = vector(q_start, nq, "q_start")
+    pull = positive(pull, "pull", allow_zero=True)
     if pull > 1:
         raise ValueError(f"pull must be in [0, 1], got {pull!r}")
-    damping = _positive(damping, "damping")
-    tol = _positive(tol, "tol")
-    polish = _positive(polish, "polish", allow_zero=True)
+    damping = positive(damping, "damping")
+    tol = positive(tol, "tol")
+    polish = positive(polish, "polish", allow_zero=True)
     if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
     lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)

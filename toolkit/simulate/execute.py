@@ -60,6 +60,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..checks import positive, vector
 import pinocchio as pin
 
 from ..planner.adapt import DEFAULT_RATE, AdaptGains
@@ -106,13 +108,13 @@ class Friction:
         return cls(damping=np.zeros(robot.nq), coulomb=np.zeros(robot.nq))
 
     def checked(self, nq: int) -> "Friction":
-        damping = _vector(self.damping, nq, "friction.damping", broadcast=True)
-        coulomb = _vector(self.coulomb, nq, "friction.coulomb", broadcast=True)
+        damping = vector(self.damping, nq, "friction.damping", broadcast=True)
+        coulomb = vector(self.coulomb, nq, "friction.coulomb", broadcast=True)
         for name, arr in (("damping", damping), ("coulomb", coulomb)):
             if np.any(arr < 0):
                 j = int(np.flatnonzero(arr < 0)[0])
                 raise ValueError(f"friction.{name} must be non-negative; joint {j} has {arr[j]!r}")
-        v_eps = _positive(self.v_eps, "friction.v_eps")
+        v_eps = positive(self.v_eps, "friction.v_eps")
         return Friction(damping, coulomb, v_eps)
 
 
@@ -190,10 +192,10 @@ class TrackingController:
         """Default gains from diag M(q0)^-1, the effort limits and the control step dt (q0 default:
         robot.home); see the class doc."""
         for name, value in (("dt", dt), ("e_sat", e_sat), ("zeta", zeta)):
-            _positive(value, name)
+            positive(value, name)
         if not lambda_scale >= 0:
             raise ValueError(f"lambda_scale must be non-negative, got {lambda_scale!r}")
-        q0 = robot.home if q0 is None else _vector(q0, robot.nq, "q0")
+        q0 = robot.home if q0 is None else vector(q0, robot.nq, "q0")
         m = _apparent_inertia(robot.model, robot.model.createData(), robot.to_pinocchio(q0))
         effort = _effort(robot, missing=np.inf)
         omega = np.minimum(DEFAULT_OMEGA_DT / dt, np.sqrt(effort / (m * e_sat)))
@@ -219,7 +221,7 @@ class TrackingController:
     def checked(self, nq: int) -> "TrackingController":
         out = []
         for name in ("kp", "kd", "gamma"):
-            arr = _vector(getattr(self, name), nq, f"controller.{name}", broadcast=True)
+            arr = vector(getattr(self, name), nq, f"controller.{name}", broadcast=True)
             if np.any(arr < 0):
                 j = int(np.flatnonzero(arr < 0)[0])
                 raise ValueError(f"controller.{name} must be non-negative; joint {j} has {arr[j]!r}")
@@ -227,7 +229,7 @@ class TrackingController:
         caps = []
         for name in ("kappa_d", "kappa_p"):
             value = getattr(self, name)
-            caps.append(None if value is None else _positive(value, f"controller.{name}"))
+            caps.append(None if value is None else positive(value, f"controller.{name}"))
         return TrackingController(*out, gravity=bool(self.gravity), kappa_d=caps[0], kappa_p=caps[1])
 
 
@@ -284,11 +286,11 @@ class Execution:
 
     def ee_error(self, goal) -> float:
         """||ee(t_K) - goal||, m."""
-        return float(np.linalg.norm(self.ee[-1] - _vector(goal, 3, "goal")))
+        return float(np.linalg.norm(self.ee[-1] - vector(goal, 3, "goal")))
 
     def rmse_ee(self, goal) -> float:
         """RMS over the executed samples of ||ee(t_k) - goal||, m."""
-        d = self.ee - _vector(goal, 3, "goal")
+        d = self.ee - vector(goal, 3, "goal")
         return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
     def window_violation(self, lower, upper) -> float:
@@ -330,9 +332,9 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     Returns an :class:`Execution`. Raises ValueError naming the field on bad input.
     """
     nq = robot.nq
-    dt_plan = _positive(dt_plan, "dt_plan")
-    dt = _positive(dt_sim, "dt_sim")
-    extra_time = _nonnegative(extra_time, "extra_time")
+    dt_plan = positive(dt_plan, "dt_plan")
+    dt = positive(dt_sim, "dt_sim")
+    extra_time = positive(extra_time, "extra_time", allow_zero=True)
     xs = _matrix(xs_plan, nq, "xs_plan")
     N = xs.shape[0] - 1
     if N < 1:
@@ -350,10 +352,10 @@ def execute(robot, xs_plan, us_plan, dt_plan: float, *, dt_sim: float = 1e-3,
     elif isinstance(friction, Friction):
         fr = friction
     else:
-        fr = Friction.default(robot, fraction=_nonnegative(friction, "friction"))
+        fr = Friction.default(robot, fraction=positive(friction, "friction", allow_zero=True))
     fr = fr.checked(nq)
     sigma_q, sigma_v = _noise(noise)
-    v_init = np.zeros(nq) if v0 is None else _vector(v0, nq, "v0")
+    v_init = np.zeros(nq) if v0 is None else vector(v0, nq, "v0")
 
     # Reference at the simulation times.
     T_total = N * dt_plan + extra_time
@@ -616,21 +618,6 @@ def _matrix(value, ncol: int, name: str) -> np.ndarray:
     return arr
 
 
-def _vector(value, size: int, name: str, broadcast: bool = False) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
-    if broadcast and arr.ndim == 0:
-        arr = np.full(size, float(arr))
-    if arr.shape not in ((size,), (size, 1), (1, size)):
-        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
-    arr = arr.reshape(size).copy()
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
-    return arr
-
-
 def _bound(value, size: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
@@ -638,23 +625,3 @@ def _bound(value, size: int, name: str) -> np.ndarray:
     if arr.shape != (size,) or np.any(np.isnan(arr)):
         raise ValueError(f"{name} must be a scalar or shape ({size},) without NaN, got {value!r}")
     return arr
-
-
-def _positive(value, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x <= 0:
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return x
-
-
-def _nonnegative(value, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x < 0:
-        raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
-    return x
