@@ -116,6 +116,8 @@ def crocoddyl_anchor(repeats: int = 5, dt: float = 0.001, log=print) -> dict | N
 
 
 def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool = True, log=print) -> dict:
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     log(f"headline problem, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, median of {repeats} C solves")
     out = {"machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "headline": headline(repeats, python, ipopt, log=log)}
