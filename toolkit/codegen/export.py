@@ -372,11 +372,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     t0 = time.perf_counter()
     if method not in METHODS:
         raise ValueError(f"cannot export method {method!r}; exportable methods are: {', '.join(METHODS)}")
-    unknown = set(options) - set(ILQROptions.__dataclass_fields__)
-    if unknown:
-        raise TypeError(f"unknown option(s): {', '.join(sorted(unknown))}; "
-                        f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
-    settings = ILQROptions(**options)
+    settings = ILQROptions.from_options(options, "the exported planner")
     if isinstance(problem, (str, os.PathLike)):
         label = name or Path(str(problem)).stem
         problem = load_problem(str(problem))

@@ -64,6 +64,15 @@ class ILQROptions:
         if self.max_inner < 1:
             raise ValueError(f"max_inner must be >= 1, got {self.max_inner}")
 
+    @classmethod
+    def from_options(cls, options: dict, what: str = "the planner") -> "ILQROptions":
+        """Settings from keyword options; an unknown name is a TypeError listing the known ones."""
+        unknown = set(options) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"unknown option(s) for {what}: {', '.join(sorted(unknown))}; "
+                            f"options are: {', '.join(cls.__dataclass_fields__)}")
+        return cls(**options)
+
 
 @dataclass
 class _Timer:

@@ -46,11 +46,7 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) 
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; backends are: {', '.join(BACKENDS)}")
-    unknown = set(options) - set(ILQROptions.__dataclass_fields__)
-    if unknown:
-        raise TypeError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}; "
-                        f"options are: {', '.join(ILQROptions.__dataclass_fields__)}")
-    settings = ILQROptions(**options)  # checked before any work
+    settings = ILQROptions.from_options(options, f"method {method!r}")  # checked before any work
     solver = None
     if backend == "c" and method != "adapt":
         from ..codegen import CSolver
