@@ -24,7 +24,7 @@ import numpy as np
 
 from . import active_set
 from .linearize import Linearizer
-from .lq import LQProblem, assemble_solution, backward_pass, project_stages, stack_stage_constraints
+from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
 
 
@@ -139,19 +139,10 @@ class ProjectedILQR:
                          R=model.R, P=model.P, q_terminal=model.q_terminal, Q_terminal=model.Q_terminal, C=C, d=d)
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
-        t0 = time.perf_counter()
-        stages, dropped, infeasible = stack_stage_constraints(lq)
-        projections = project_stages(stages, tau_rank=self.options.tau_rank)
-        t0 = timer.add("project", t0)
-        while True:
-            bw = backward_pass(lq, projections, mu)
-            if bw.success or mu >= self.options.mu_max:
-                break
-            mu = min(max(10 * mu, self.options.mu_min), self.options.mu_max)
-        t0 = timer.add("backward", t0)
-        sol = assemble_solution(lq, stages, dropped, infeasible, projections, bw)
-        timer.add("forward", t0)
-        return sol, mu
+        o = self.options
+        sol = solve_lq_regularised(lq, mu, mu_min=o.mu_min, mu_max=o.mu_max, tau_rank=o.tau_rank,
+                                   timings=timer.totals)
+        return sol, sol.mu
 
     # -- the loop ----------------------------------------------------------------------------------
     def step(self, model, active, delta, mu, timer):

@@ -30,6 +30,7 @@ the same as for the original row C_i dx_i = d_i (the dynamics multiplier absorbs
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
@@ -593,18 +594,40 @@ def solve_lq_regularised(
     *,
     mu_min: float = 1e-8,
     mu_max: float = 1e6,
+    timings: dict | None = None,
     **kwargs,
 ) -> LQSolution:
     """:func:`solve_lq` with the mu schedule of §3.6: on failure mu <- max(10 mu, mu_min), retry.
 
-    The projection is computed once. Returns the last (failed) solution if mu exceeds mu_max.
+    The projection is computed once. Returns the last (failed) solution if mu exceeds mu_max
+    (``solution.mu`` is the mu of the last backward pass). ``timings``: a dict whose "project",
+    "backward" and "forward" entries are increased by the seconds spent in each phase.
     """
     tau_rd = kwargs.pop("tau_rd", TAU_RD)
     nullspace = kwargs.get("nullspace", "basis")
+    clock = _PhaseClock(timings)
     stages, dropped, infeasible_start = stack_stage_constraints(problem, tau_rd=tau_rd)
     projections = project_stages(stages, **kwargs)
+    clock.lap("project")
     while True:
         bw = backward_pass(problem, projections, mu, nullspace=nullspace)
         if bw.success or mu >= mu_max:
-            return assemble_solution(problem, stages, dropped, infeasible_start, projections, bw)
+            break
         mu = min(max(10.0 * mu, mu_min), mu_max)
+    clock.lap("backward")
+    solution = assemble_solution(problem, stages, dropped, infeasible_start, projections, bw)
+    clock.lap("forward")
+    return solution
+
+
+class _PhaseClock:
+    """Adds the time since the last lap to ``timings[phase]`` (nothing when timings is None)."""
+
+    def __init__(self, timings: dict | None):
+        self.timings, self.t = timings, time.perf_counter()
+
+    def lap(self, phase: str) -> None:
+        now = time.perf_counter()
+        if self.timings is not None:
+            self.timings[phase] = self.timings.get(phase, 0.0) + now - self.t
+        self.t = now
