@@ -234,6 +234,12 @@ class Problem:
         other.u_ref = _finite_array(u_ref, (self.N, self.nq), "u_ref")
         return other
 
+    def describe(self) -> dict:
+        return {"robot": self.robot.name, "goal": self.goal.tolist(), "T": self.T, "dt": self.dt, "N": self.N,
+                "nq": self.nq, "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},
+                "obstacles": [{"center": o.center.tolist(), "radius": o.radius} for o in self.obstacles],
+                "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights)}
+
 
 def _finite_vector(value, n: int, what: str) -> np.ndarray:
     return _finite_array(value, (n,), what)
