@@ -30,6 +30,7 @@ sizes, and the structure read off the CasADi sparsity patterns:
 - TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
 - TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
   stored per stage; TK_R_DIAG: R is structurally diagonal;
+- tk_drho_const: the clearance rows whose Jacobian is constant (joint windows, +-e_j);
 - tk_drho_ptr / tk_drho_col / tk_drho_times: the structurally non-zero columns of each clearance
   row (a joint-window row has one), used for the predicted clearances and the projection.
 
@@ -136,7 +137,9 @@ def kernel_functions(problem) -> tuple[dict, dict]:
                                             ["x", "goal", "q_goal"], ["phi"], opts)
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
-    structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols}
+    drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
+    structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
+                 "drho_const": drho_const}
     return funcs, structure
 
 
@@ -190,6 +193,9 @@ def _config_header(problem, n_obs, structure, sz) -> str:
         "/* structurally non-zero columns of the clearance rows: row c has tk_drho_col[tk_drho_ptr[c] ..] */",
         f"static const int tk_drho_ptr[{len(ptr)}] = {{{', '.join(map(str, ptr))}}};",
         f"static const int tk_drho_col[{max(len(col), 1)}] = {{{', '.join(map(str, col or [0]))}}};",
+        "/* rows whose Jacobian is a constant (joint-window rows): their projection survives a new model */",
+        f"static const unsigned char tk_drho_const[{max(problem.nc, 1)}] = "
+        f"{{{', '.join(str(int(v)) for v in structure['drho_const'] or [0])}}};",
         "/* out[c] = drho[c, :] x over the structural non-zeros (drho row-major nc x nq) */",
         "static inline void tk_drho_times(const double *drho, const double *x, double *out)",
         "{",

@@ -63,32 +63,82 @@ def initial_active(mode: str, rho: np.ndarray, rho_b: np.ndarray, rho_0: np.ndar
     return active
 
 
+MAX_JUNCTIONS = 64
+"""Secant samples kept between two inner solves (the C core has the same fixed capacity)."""
+
+
+def _arcs(column: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs (first, last) of True in a 1-D boolean array."""
+    edges = np.diff(np.concatenate(([0], column.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()))
+
+
 def update_active(active: np.ndarray, lam: np.ndarray, predicted: np.ndarray, bound: np.ndarray,
-                  tol: np.ndarray, tau_mu: float, block: int = 1, violated: np.ndarray | None = None) -> np.ndarray:
-    """Primal-dual active-set step with block release at arc ends.
+                  tol: np.ndarray, tau_mu: float, violated: np.ndarray, samples: list = ()) -> tuple:
+    """Primal-dual active-set step with a secant search for the arc junctions.
 
     Rows whose multiplier pulls (lam < -tau_mu) are released, rows the step would push past the
-    boundary are added. A state-constraint arc that starts (or ends) too early shows a negative
-    multiplier only at its junction row, so one-row releases shorten it by one stage per solve;
-    a junction release therefore takes ``block`` rows of the arc with it (the caller grows the block
-    while releases stick and shrinks it when released rows come back). Rows in ``violated`` (past
-    the boundary at the nominal) are never released: the step must push them back first.
+    boundary are added; rows in ``violated`` (past the boundary at the nominal) are never released:
+    the step must push them back first.
+
+    A state-constraint arc whose junction is misplaced shows it at the junction row a only: if the
+    arc is too long there, lam_a < 0 (one-row releases would shorten it by one stage per solve); if
+    it is too short, the rows just outside are predicted to cross. The junction multiplier lam_a is
+    close to linear in the junction's position (it is the jump of the pinned joint's velocity), so
+    each junction moves to the root of the secant through its last two samples (position, lam_a).
+    A junction with no sample yet takes the plain primal-dual step (release its pulling rows, or add
+    the whole crossing run next to it), which gives the second sample.
+
+    ``samples``: the list returned by the previous call; entries (row, inward, position, a, lam_a):
+    the junction of row ``row`` now at ``position`` was at ``a`` with multiplier ``lam_a``
+    (``inward`` = +1 for an arc start, -1 for an arc end). Returns (new active rows, samples).
     """
-    release = active & (lam < -tau_mu)
-    if violated is not None:  # a row violated at the nominal is being pushed back: its sign says nothing
-        release &= ~violated
-    new = np.where(active, ~release, predicted < bound - tol)
-    if block > 1:
-        N1 = active.shape[0]
-        for i, c in np.argwhere(release):
-            forward = i + 1 < N1 and active[i + 1, c] and not (i > 0 and active[i - 1, c])
-            backward = i > 0 and active[i - 1, c] and not (i + 1 < N1 and active[i + 1, c])
-            step = 1 if forward else -1 if backward else 0
-            j = i + step
-            for _ in range(block - 1):
-                if step == 0 or not (0 <= j < N1) or not active[j, c] or (violated is not None and violated[j, c]):
-                    break
-                new[j, c] = False
-                j += step
+    crossing = predicted < bound - tol
+    release = active & (lam < -tau_mu) & ~violated
+    new = np.where(active, ~release, crossing)
     new[0] = False
-    return new
+    N1, nc = active.shape
+    moves = []
+    for c in range(nc):
+        column = active[:, c]
+        for first, last in _arcs(column):
+            for inward, a in ((1, first), (-1, last)):
+                outside = a - inward
+                late = 1 <= outside < N1 and crossing[outside, c]      # the arc should extend outward
+                early = not late and lam[a, c] < -tau_mu and not violated[a, c]  # ... shrink inward
+                if not (late or early):
+                    continue
+                g, n = lam[a, c], 0
+                for row, inward_s, position, a_s, g_s in samples:
+                    if (row, inward_s, position) == (c, inward, a):
+                        slope = (g - g_s) / (a - a_s) if a != a_s else 0.0
+                        shift = -inward * g / slope if inward * slope > 0 else 0.0  # rows to move inward
+                        if (early and shift > 0) or (late and shift < 0):
+                            n = max(1, int(round(min(abs(shift), N1))))  # round: half to even, as C's nearbyint
+                        break
+                if n and early:  # release n rows from the junction inward
+                    j = a
+                    for _ in range(n):
+                        if not (0 <= j < N1 and column[j]) or violated[j, c]:
+                            break
+                        new[j, c] = False
+                        j += inward
+                elif n:  # late: of the crossing run outside the junction, add only the n nearest rows
+                    j, k = outside, 0
+                    while 1 <= j < N1 and crossing[j, c] and not column[j]:
+                        new[j, c] = k < n
+                        k, j = k + 1, j - inward
+                moves.append((c, inward, a, g))
+    out = []
+    for c, inward, a, g in moves[:MAX_JUNCTIONS]:  # where each moved junction is now
+        column, j = new[:, c], a
+        if column[a]:
+            while 0 <= j - inward < N1 and column[j - inward]:
+                j -= inward
+        else:
+            while 0 <= j < N1 and not column[j]:
+                j += inward
+            if not 0 <= j < N1:
+                continue  # the arc is gone
+        out.append((c, inward, j, a, g))
+    return new, out

@@ -152,8 +152,8 @@ class ProjectedILQR:
         up to mu_max gave a positive definite reduced Hessian.
         """
         o, rho = self.options, model.rho
-        block, cap, released = 1, np.inf, np.zeros_like(active)
         violated = rho < self.bound - self.row_tol
+        samples = []  # the junctions' secant samples (active_set.update_active)
         for inner in range(1, o.max_inner + 1):
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
             if not sol.success:
@@ -162,20 +162,10 @@ class ProjectedILQR:
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
             for i in np.flatnonzero(active.any(axis=1)):
                 lam[i, active[i]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
-            # release-block search: double the block while released rows stay clear; when some come
-            # back, the junction lies inside them, so cap the block at half of what came back per row
-            came_back = released & (predicted < self.bound - self.row_tol)
-            if came_back.any():
-                rows_back = max(1, int(np.count_nonzero(came_back.any(axis=0))))
-                cap = max(1, int(np.count_nonzero(came_back)) // (2 * rows_back))
-                block = cap
-            else:
-                block = int(min(2 * block, cap))
-            new_active = active_set.update_active(active, lam, predicted, self.bound, self.row_tol, o.tau_mu,
-                                                  block, violated)
+            new_active, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
+                                                           o.tau_mu, violated, samples)
             if np.array_equal(new_active, active) or inner == o.max_inner:
                 break  # (out of re-solves: keep the rows the solution was computed with)
-            released = active & ~new_active
             active = new_active
         return sol, active, mu, inner
 

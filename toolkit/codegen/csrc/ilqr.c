@@ -29,6 +29,14 @@
 #define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * MM)
 #endif
 
+/* one junction's secant sample (active_set.update_active): the junction of row c (inward = +1 at an
+ * arc start, -1 at an arc end) now at position was at a, with multiplier g */
+#define TK_MAX_JUNCTIONS 64 /* active_set.MAX_JUNCTIONS */
+typedef struct {
+    int c, inward, position, a;
+    double g;
+} tk_junction;
+
 struct tk_workspace {
     int N;
     /* trajectories */
@@ -38,12 +46,15 @@ struct tk_workspace {
     double *q, *Q, *r, *R, *P, qN[M], QN[MM];
     double *rho, *drho, *rho_new, *rho0;
     /* active set (active_set.py) */
-    unsigned char *active, *new_active, *prev_active, *released, *violated;
+    unsigned char *active, *new_active, *prev_active, *violated;
+    tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
+    int n_samples;
     double *delta, *rho_target, *predicted, *lam;
     /* projection per stage (projection.py) */
     int *nrow, *rowidx, *rank, *freeidx, *supp, *nsupp;
     unsigned char *sel, *proj_active;  /* Z is a column selection; active rows the projection used */
     int proj_valid;                    /* projections of the current model exist (proj_active valid) */
+    int proj_any;                      /* projections of an earlier model exist (proj_active valid) */
     int proj_hi;                       /* highest stage re-projected by the last project() (-1: none) */
     double *scale, *Theta, *Gamma, *Z, *pinv;
     /* backward pass (lq.py) */
@@ -101,7 +112,6 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->active = carve(&c, N1 * NCA);
     ws->new_active = carve(&c, N1 * NCA);
     ws->prev_active = carve(&c, N1 * NCA);
-    ws->released = carve(&c, N1 * NCA);
     ws->violated = carve(&c, N1 * NCA);
     ws->delta = carve(&c, N1 * NCA * d);
     ws->rho_target = carve(&c, N1 * NCA * d);
@@ -369,46 +379,100 @@ static int feasible(const tk_workspace *ws, const double *rho)
     return 1;
 }
 
-/* active_set.update_active (block release at arc ends); writes ws->new_active */
-static void update_active(tk_workspace *ws, long block)
+/* active_set.update_active: primal-dual step with the secant junction search; writes
+ * ws->new_active and replaces ws->samples */
+static void update_active(tk_workspace *ws)
 {
     const int N1 = ws->N + 1;
     const unsigned char *act = ws->active, *vio = ws->violated;
     unsigned char *nw = ws->new_active;
     const double tau_mu = ws->opt->tau_mu;
+#define CROSSING(i, c) (ws->predicted[(size_t)(i) * NC + (c)] < bound_of(ws, c) - ws->data->row_tol[c])
+#define AT(arr, i, c) ((arr)[(size_t)(i) * NC + (c)])
     for (int i = 0; i < N1; ++i)
         for (int c = 0; c < NC; ++c) {
             const size_t ic = (size_t)i * NC + c;
-            if (act[ic]) {
-                const int release = ws->lam[ic] < -tau_mu && !vio[ic];
-                nw[ic] = !release;
-            } else {
-                nw[ic] = ws->predicted[ic] < bound_of(ws, c) - ws->data->row_tol[c];
-            }
+            nw[ic] = act[ic] ? !(ws->lam[ic] < -tau_mu && !vio[ic]) : CROSSING(i, c);
         }
-    if (block > 1) {
-        for (int i = 0; i < N1; ++i)
-            for (int c = 0; c < NC; ++c) {
-                const size_t ic = (size_t)i * NC + c;
-                if (!(act[ic] && ws->lam[ic] < -tau_mu && !vio[ic])) continue;
-                const int prev = i > 0 && act[ic - NC], next = i + 1 < N1 && act[ic + NC];
-                const int step = (next && !prev) ? 1 : (prev && !next) ? -1 : 0;
-                if (step == 0) continue;
-                int j = i + step;
-                for (long b = 0; b < block - 1; ++b) {
-                    if (j < 0 || j >= N1) break;
-                    const size_t jc = (size_t)j * NC + c;
-                    if (!act[jc] || vio[jc]) break;
-                    nw[jc] = 0;
-                    j += step;
-                }
-            }
-    }
     for (int c = 0; c < NC; ++c) nw[c] = 0;
+    int n_moves = 0;
+    for (int c = 0; c < NC; ++c) {
+        for (int first = 0; first < N1; ++first) {
+            if (!AT(act, first, c) || (first > 0 && AT(act, first - 1, c))) continue;
+            int last = first;
+            while (last + 1 < N1 && AT(act, last + 1, c)) ++last;
+            for (int side = 0; side < 2; ++side) {
+                const int inward = side == 0 ? 1 : -1, a = side == 0 ? first : last, outside = a - inward;
+                const int late = outside >= 1 && outside < N1 && CROSSING(outside, c);
+                const int early = !late && AT(ws->lam, a, c) < -tau_mu && !AT(vio, a, c);
+                if (!late && !early) continue;
+                const double g = AT(ws->lam, a, c);
+                long n = 0;
+                for (int k = 0; k < ws->n_samples; ++k) {
+                    const tk_junction *sm = ws->samples + k;
+                    if (sm->c != c || sm->inward != inward || sm->position != a) continue;
+                    const double slope = a != sm->a ? (g - sm->g) / (double)(a - sm->a) : 0.0;
+                    const double shift = inward * slope > 0 ? (double)(-inward) * g / slope : 0.0;
+                    if ((early && shift > 0) || (late && shift < 0)) {
+                        double t = fabs(shift);
+                        if (t > N1) t = N1;
+                        n = (long)nearbyint(t);  /* half to even, as Python's round */
+                        if (n < 1) n = 1;
+                    }
+                    break;
+                }
+                if (n && early) {  /* release n rows from the junction inward */
+                    int j = a;
+                    for (long b = 0; b < n; ++b) {
+                        if (!(j >= 0 && j < N1 && AT(act, j, c)) || AT(vio, j, c)) break;
+                        AT(nw, j, c) = 0;
+                        j += inward;
+                    }
+                } else if (n) {  /* late: of the crossing run outside, add only the n nearest rows */
+                    int j = outside;
+                    for (long k = 0; j >= 1 && j < N1 && CROSSING(j, c) && !AT(act, j, c); ++k, j -= inward)
+                        AT(nw, j, c) = k < n;
+                }
+                if (n_moves < TK_MAX_JUNCTIONS)
+                    ws->moves[n_moves++] = (tk_junction){c, inward, 0, a, g};
+            }
+            first = last;
+        }
+    }
+    /* where each moved junction is now */
+    ws->n_samples = 0;
+    for (int k = 0; k < n_moves; ++k) {
+        tk_junction mv = ws->moves[k];
+        const int c = mv.c, inward = mv.inward;
+        int j = mv.a;
+        if (AT(nw, j, c)) {
+            while (j - inward >= 0 && j - inward < N1 && AT(nw, j - inward, c)) j -= inward;
+        } else {
+            while (j >= 0 && j < N1 && !AT(nw, j, c)) j += inward;
+            if (!(j >= 0 && j < N1)) continue;  /* the arc is gone */
+        }
+        mv.position = j;
+        ws->samples[ws->n_samples++] = mv;
+    }
+#undef CROSSING
+#undef AT
 }
 
 /* ------------------------------------------------------------------------------------------ */
 /* projection (lq.stack_stage_constraints + projection.project_constraints), A = I, B = dt I   */
+
+/* support of Gamma and Theta at stage i: the indices whose row or column is not zero */
+static void support(tk_workspace *ws, int i)
+{
+    const double *Theta = ws->Theta + (size_t)i * M, *Gamma = ws->Gamma + (size_t)i * MM;
+    int *T = ws->supp + (size_t)i * M, nt = 0;
+    for (int a = 0; a < M; ++a) {
+        int nz = Theta[a] != 0.0;
+        for (int b = 0; b < M; ++b) nz |= Gamma[a * M + b] != 0.0 || Gamma[b * M + a] != 0.0;
+        if (nz) T[nt++] = a;
+    }
+    ws->nsupp[i] = nt;
+}
 
 static void project_stage(tk_workspace *ws, int i)
 {
@@ -512,30 +576,51 @@ static void project_stage(tk_workspace *ws, int i)
         }
     }
     for (int a = 0; a < MM; ++a) Gamma[a] = -PF[a];
-    /* support of Gamma and Theta: the indices whose row or column is not zero */
-    int *T = ws->supp + (size_t)i * M, nt = 0;
-    for (int a = 0; a < M; ++a) {
-        int nz = Theta[a] != 0.0;
-        for (int b = 0; b < M; ++b) nz |= Gamma[a * M + b] != 0.0 || Gamma[b * M + a] != 0.0;
-        if (nz) T[nt++] = a;
-    }
-    ws->nsupp[i] = nt;
+    support(ws, i);
 }
 
-/* Re-project the stages whose active rows changed since the last projection of this model. */
+/* The same projection with new targets d (a new model whose active rows at stage i have constant
+ * Jacobians, so that the SVD, pinv, Z and Gamma are those already stored): Theta = pinv es. */
+static void retarget_stage(tk_workspace *ws, int i)
+{
+    const int k = ws->nrow[i];
+    if (k == 0) return;
+    const double *d = ws->delta + (size_t)(i + 1) * NC, *scale = ws->scale + (size_t)i * NCA;
+    const double *pinv = ws->pinv + (size_t)i * M * NCA;
+    const int *idx = ws->rowidx + (size_t)i * NCA;
+    double es[NCA], *Theta = ws->Theta + (size_t)i * M;
+    for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0;
+        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
+        Theta[a] = t;
+    }
+    support(ws, i);
+}
+
+/* Re-project the stages whose active rows changed since the last projection of this model; on a
+ * new model, a stage with the same active rows, all of constant Jacobian, only gets new targets. */
 static void project(tk_workspace *ws)
 {
     ws->proj_hi = -1;
     for (int i = 0; i < ws->N; ++i) {
         const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
         unsigned char *used = ws->proj_active + (size_t)i * NCA;
-        if (ws->proj_valid && memcmp(act, used, NC) == 0) continue;
+        if (ws->proj_any && memcmp(act, used, NC) == 0) {
+            if (ws->proj_valid) continue;
+            int constant = 1;
+            for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
+            if (constant) {
+                retarget_stage(ws, i);
+                continue;
+            }
+        }
         memcpy(used, act, NC);
         project_stage(ws, i);
         ++ws->n_projected;
         ws->proj_hi = i;
     }
-    ws->proj_valid = 1;
+    ws->proj_valid = ws->proj_any = 1;
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -967,43 +1052,18 @@ static int step(tk_workspace *ws, double *mu, int *inner_out)
 {
     const tk_options *o = ws->opt;
     const size_t n1 = (size_t)(ws->N + 1) * NC;
-    long block = 1, cap = -1;  /* cap < 0: no cap yet (np.inf) */
     for (size_t ic = 0; ic < n1; ++ic) {
         const int c = (int)(ic % NCA);
-        ws->released[ic] = 0;
         ws->violated[ic] = ws->rho[ic] < bound_of(ws, c) - ws->data->row_tol[c];
     }
+    ws->n_samples = 0;
     int ok = 0, inner = 0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
         ok = solve_lq(ws, mu);
         if (!ok) break;
-        /* release-block search: double the block while released rows stay clear; when some come
-         * back, cap it at half of what came back per constraint row */
-        long n_back = 0;
-        int rows_back = 0;
-        unsigned char back_c[NCA];
-        for (int c = 0; c < NCA; ++c) back_c[c] = 0;
-        for (size_t ic = 0; ic < n1; ++ic) {
-            const int c = (int)(ic % NCA);
-            if (ws->released[ic] && ws->predicted[ic] < bound_of(ws, c) - ws->data->row_tol[c]) {
-                ++n_back;
-                back_c[c] = 1;
-            }
-        }
-        if (n_back > 0) {
-            for (int c = 0; c < NC; ++c) rows_back += back_c[c];
-            if (rows_back < 1) rows_back = 1;
-            cap = n_back / (2 * rows_back);
-            if (cap < 1) cap = 1;
-            block = cap;
-        } else {
-            block = 2 * block;
-            if (cap >= 0 && block > cap) block = cap;
-        }
-        update_active(ws, block);
+        update_active(ws);
         /* out of re-solves: keep the rows the solution was computed with */
         if (memcmp(ws->new_active, ws->active, n1) == 0 || inner == o->max_inner) break;
-        for (size_t ic = 0; ic < n1; ++ic) ws->released[ic] = ws->active[ic] && !ws->new_active[ic];
         memcpy(ws->active, ws->new_active, n1);
     }
     if (inner > o->max_inner) inner = o->max_inner;
@@ -1050,6 +1110,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     ws->data = D;
     ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
     ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
+    ws->proj_any = 0;
     memset(out->K, 0, sizeof(double) * (size_t)N * MM);
 
     rollout(ws, us_init, NULL, NULL, 0.0);
