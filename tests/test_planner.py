@@ -35,6 +35,19 @@ def test_joint_limited_pin_mode_matches_ipopt(joint_limited):
     assert pb.x_ref[:, 0].min() < -0.3
 
 
+def test_running_out_of_re_solves_is_not_convergence(joint_limited):
+    """With one LQ solve per iteration the primal-dual rule is never settled inside an iteration: its
+    proposed rows carry over, and "converged" must still mean the optimum of the default run (the
+    active set it ends on is a KKT point), here to 1e-6 of the cost and 1e-3 rad on the path (the
+    valley is flat: Ipopt's path differs from ours by 2e-4 rad)."""
+    full = toolkit.solve(joint_limited, method="optimal-adapt")
+    one = toolkit.solve(joint_limited, method="optimal-adapt", max_inner=1, max_iter=100)
+    assert max(h["inner_solves"] for h in one.history) == 1
+    assert one.status == "converged"
+    assert abs(one.cost - full.cost) <= 1e-6 * full.cost
+    assert np.max(np.abs(one.xs - full.xs)) < 1e-3
+
+
 def test_joint_limited_field_mode_stays_inside_the_band(joint_limited):
     res = toolkit.solve(joint_limited, method="optimal-adapt", constraint_mode="field")
     assert res.status == "converged"

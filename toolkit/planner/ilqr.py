@@ -148,8 +148,10 @@ class ProjectedILQR:
     def step(self, model, active, delta, mu, timer):
         """LQ step with primal-dual active-set re-solves (design §3.3-3.7, §4.4).
 
-        Returns (solution, active rows, mu, inner solves); solution.success is False if no mu
-        up to mu_max gave a positive definite reduced Hessian.
+        Returns (solution, active rows of the solution, proposed rows, settled, mu, inner solves):
+        ``settled`` says the primal-dual rule kept the rows; when the ``max_inner`` re-solves run
+        out first, ``proposed`` holds the rule's next rows, where the next iteration starts.
+        solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian.
         """
         o, rho = self.options, model.rho
         violated = rho < self.bound - self.row_tol
@@ -162,12 +164,14 @@ class ProjectedILQR:
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
             for i in np.flatnonzero(active.any(axis=1)):
                 lam[i, active[i]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
-            new_active, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
-                                                           o.tau_mu, violated, samples)
-            if np.array_equal(new_active, active) or inner == o.max_inner:
-                break  # (out of re-solves: keep the rows the solution was computed with)
-            active = new_active
-        return sol, active, mu, inner
+            proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
+                                                         o.tau_mu, violated, samples)
+            if np.array_equal(proposed, active):
+                return sol, active, active, True, mu, inner
+            if inner == o.max_inner:
+                break  # out of re-solves: the step keeps the rows it was computed with
+            active = proposed
+        return sol, active, proposed if sol.success else active, False, mu, inner
 
     def line_search(self, xs, us, sol, phi, active, delta, rho_target):
         """Armijo backtracking on the merit (design §3.8). Returns (alpha, xs, us, cost, rho, phi) or None."""
@@ -203,7 +207,7 @@ class ProjectedILQR:
             rho_target = rho + delta
             phi = self.merit(model.cost, rho, active, rho_target)
             previous_active = active
-            sol, active, mu, inner = self.step(model, active, delta, mu, timer)
+            sol, active, proposed, rows_settled, mu, inner = self.step(model, active, delta, mu, timer)
             found = None
             for _ in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
@@ -223,14 +227,15 @@ class ProjectedILQR:
             if not found:
                 # no descent left: a stationary, feasible nominal is converged, anything else failed
                 stationary = sol.success and abs(sol.d1) <= o.tol * (1 + abs(model.cost))
-                status = CONVERGED if feasible and stationary else LINE_SEARCH_FAILED
+                status = CONVERGED if feasible and stationary and rows_settled else LINE_SEARCH_FAILED
                 break
             alpha, xs, us, _, rho_new, phi_new = found
             K, mu = sol.K, max(mu / 10, o.mu_min)
             t0 = time.perf_counter()
             model = self.linearize(xs, us)
             timer.add("linearize", t0)
-            settled = np.array_equal(active, previous_active)
+            settled = rows_settled and np.array_equal(active, previous_active)
+            active = proposed
             small_change = abs(phi - phi_new) <= o.tol * (1 + abs(phi)) or abs(sol.d1) < 1e-12
             if settled and small_change and np.all(np.maximum(0.0, -rho_new[1:]) <= self.row_tol):
                 status = CONVERGED

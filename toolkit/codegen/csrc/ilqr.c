@@ -1047,8 +1047,9 @@ static int solve_lq(tk_workspace *ws, double *mu)
     return ok;
 }
 
-/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves. Returns success; sets *inner. */
-static int step(tk_workspace *ws, double *mu, int *inner_out)
+/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves. Returns success; sets *inner
+ * and *settled; ws->active holds the rows of the solution, ws->new_active the proposed rows. */
+static int step(tk_workspace *ws, double *mu, int *inner_out, int *settled)
 {
     const tk_options *o = ws->opt;
     const size_t n1 = (size_t)(ws->N + 1) * NC;
@@ -1056,16 +1057,21 @@ static int step(tk_workspace *ws, double *mu, int *inner_out)
         const int c = (int)(ic % NCA);
         ws->violated[ic] = ws->rho[ic] < bound_of(ws, c) - ws->data->row_tol[c];
     }
-    ws->n_samples = 0;
+    ws->n_samples = 0;  /* secant samples belong to one model */
     int ok = 0, inner = 0;
+    *settled = 0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
         ok = solve_lq(ws, mu);
         if (!ok) break;
         update_active(ws);
-        /* out of re-solves: keep the rows the solution was computed with */
-        if (memcmp(ws->new_active, ws->active, n1) == 0 || inner == o->max_inner) break;
+        if (memcmp(ws->new_active, ws->active, n1) == 0) {
+            *settled = 1;
+            break;
+        }
+        if (inner == o->max_inner) break;  /* out of re-solves: the step keeps the rows it was computed with */
         memcpy(ws->active, ws->new_active, n1);
     }
+    if (!ok) memcpy(ws->new_active, ws->active, n1);
     if (inner > o->max_inner) inner = o->max_inner;
     *inner_out = inner;
     return ok;
@@ -1131,8 +1137,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         targets(ws);
         const double phi = merit(ws, ws->cost, ws->rho, ws->active);
         memcpy(ws->prev_active, ws->active, n1);
-        int inner = 0;
-        int ok = step(ws, &mu, &inner);
+        int inner = 0, rows_settled = 0;
+        int ok = step(ws, &mu, &inner, &rows_settled);
         int found = 0;
         double alpha = 0.0, phi_new = 0.0;
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {
@@ -1159,7 +1165,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         const int feas = feasible(ws, ws->rho);
         if (!found) {
             const int stationary = ok && fabs(ws->d1) <= o->tol * (1 + fabs(ws->cost));
-            status = feas && stationary ? TK_CONVERGED : TK_LINE_SEARCH_FAILED;
+            status = feas && stationary && rows_settled ? TK_CONVERGED : TK_LINE_SEARCH_FAILED;
             ++it;
             break;
         }
@@ -1171,7 +1177,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         t0 = now();
         linearize(ws);
         ws->t_lin += now() - t0;
-        const int settled = memcmp(ws->active, ws->prev_active, n1) == 0;
+        const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
+        memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
         const int small = fabs(phi - phi_new) <= o->tol * (1 + fabs(phi)) || fabs(d1) < 1e-12;
         if (settled && small && feasible(ws, ws->rho_new)) {
             status = TK_CONVERGED;
