@@ -692,11 +692,12 @@ static inline int riccati_core(double *C, const double *G, const double *g, cons
         l[a] = t * inv[a];
         for (int b = 0; b < M; ++b) L[a * M + b] = row[b] * inv[a];
     }
-    /* X = (G - mu L)^T L, x = (G - mu L)^T l, accumulated as rows */
+    /* X = (G - mu L)^T L (symmetric: G^T L = -G^T (H + mu I)^-1 G; only b <= a is formed),
+     * x = (G - mu L)^T l */
     double X[MM], x[M], lg = 0.0, ll = 0.0;
     for (int a = 0; a < M; ++a) {
         x[a] = 0.0;
-        for (int b = 0; b < M; ++b) X[a * M + b] = 0.0;
+        for (int b = 0; b <= a; ++b) X[a * M + b] = 0.0;
     }
     for (int c = 0; c < M; ++c) {
         lg += l[c] * g[c];
@@ -704,14 +705,13 @@ static inline int riccati_core(double *C, const double *G, const double *g, cons
         for (int a = 0; a < M; ++a) {
             const double gm = G[c * M + a] - mu * L[c * M + a];
             x[a] += gm * l[c];
-            for (int b = 0; b < M; ++b) X[a * M + b] += gm * L[c * M + b];
+            for (int b = 0; b <= a; ++b) X[a * M + b] += gm * L[c * M + b];
         }
     }
-    /* written row by row (symmetric by construction: the sums commute), so that the next stage's
-     * loads of S' meet stores of the same width (a column scatter defeats store forwarding) */
+    /* S = sym(Shat) + X, mirrored from the lower triangle */
     for (int a = 0; a < M; ++a) {
-        for (int b = 0; b < M; ++b)
-            S[a * M + b] = 0.5 * (Shat[a * M + b] + Shat[b * M + a]) + 0.5 * (X[a * M + b] + X[b * M + a]);
+        for (int b = 0; b <= a; ++b)
+            S[a * M + b] = S[b * M + a] = 0.5 * (Shat[a * M + b] + Shat[b * M + a]) + X[a * M + b];
         s[a] = shat[a] + x[a];
     }
     *d1 = lg;
