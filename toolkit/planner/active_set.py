@@ -17,7 +17,8 @@ Activation follows a primal-dual active-set rule on the LQ subproblem (our resol
 release of design §4.5, which freed 1-3 stages per iteration): a row is active in the next inner
 solve if it was active and its multiplier holds (lambda = -nu >= -tau_mu), or if it was inactive and
 the LQ step predicts it crosses its boundary (rho_b for "pin", rho_0 for "field"). Whole arcs enter
-and leave in one inner solve, so the outer iteration count does not grow with 1/dt.
+and leave in one inner solve, and the arc junctions are placed by a secant search on the junction
+multiplier (:func:`update_active`), so neither the outer iterations nor the inner solves grow with 1/dt.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 /* Projected constrained iLQR (design §3, §4), the C backend of toolkit.planner.ilqr.ProjectedILQR.
  *
  * The algorithm is the NumPy reference's, step for step (same activation, targets, primal-dual
- * active set with block release, projection, regularised Riccati, merit line search, stopping
- * rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
+ * active set with the secant junction search, projection, regularised Riccati, merit line search,
+ * stopping rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
  *
  * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
  * (TK_NQ, TK_NC, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
