@@ -21,6 +21,16 @@ def _task(args):
     return run_trial(*args)
 
 
+def _build_c_solver(goal, dt: float) -> None:
+    """Compile the generated C solver into the cache before the trials, so that its one-time build
+    (about 3 s) does not land in the first trial's planning time. Goals and windows are runtime
+    data: one library serves every trial."""
+    from ..codegen import CSolver
+    from .experiments import make_problem
+
+    CSolver(make_problem(goal, dt, PAPER_JOINT))
+
+
 def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out", workers: int = 2,
               dt: float = 0.01, backend: str | None = None, methods=METHODS, progress: bool = True,
               constraint_mode: str = "field") -> dict:
@@ -44,6 +54,8 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
             keep = g == 0
             tasks.append(("unconstrained", g, goal, method, dt, backend, None, seed, keep, constraint_mode))
             tasks.append(("constrained", g, goal, method, dt, backend, restricted, seed, keep, constraint_mode))
+    if backend in (None, "c") and {"optimal-adapt", "optimal-lqr"} & set(methods):
+        _build_c_solver(targets[0], dt)
     trials, examples = [], {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(_task, t): t for t in tasks}
