@@ -89,14 +89,14 @@ def test_joint_goal_and_reference_defaults(fetch):
 
 @pytest.mark.parametrize("kw, message", [
     (dict(goal=[3.0, 0.0, 1.0]), "out of reach"),
-    (dict(goal=[0.8, math.nan, 0.8]), "goal contains NaN"),
+    (dict(goal=[0.8, math.nan, 0.8]), "goal has non-finite entries (1), the first at index 1: nan"),
     (dict(goal=[0.8, 0.0]), "goal must have shape (3,)"),
     (dict(dt=0.0), "dt must be a positive number"),
     (dict(dt=-0.01), "dt must be a positive number"),
     (dict(T=1.0, dt=0.3), "T = 1.0 s is not a multiple of dt = 0.3 s"),
     (dict(T=math.nan), "T must be a positive number"),
     (dict(q0=[0, 0, 0, 3.0, 0, 0, 0]), "q0 is outside the joint limits: elbow_flex_joint = 3"),
-    (dict(q0=[0, 0, math.nan, 0, 0, 0, 0]), "q0 contains NaN"),
+    (dict(q0=[0, 0, math.nan, 0, 0, 0, 0]), "q0 has non-finite entries (1), the first at index 2: nan"),
     (dict(joint_limits={"shoulder": (-0.1, 0.1)}), "unknown joint 'shoulder' in joint_limits"),
     (dict(joint_limits={"shoulder_pan_joint": (0.1, -0.1)}), "is inverted or empty"),
     (dict(joint_limits={"shoulder_pan_joint": (0.1, 0.1)}), "is inverted or empty"),
@@ -113,12 +113,22 @@ def test_bad_input_names_the_field(fetch, kw, message):
 
 
 def test_bad_obstacle_and_unknown_keyword(fetch):
-    with pytest.raises(ValueError, match="Sphere radius must be a positive number"):
+    with pytest.raises(ValueError, match="Sphere radius must be positive and finite, got 0"):
         Sphere(center=[0, 0, 0], radius=0)
-    with pytest.raises(ValueError, match="Sphere center is"):
+    with pytest.raises(ValueError, match="Sphere center has non-finite entries"):
         Sphere(center=[0, math.inf, 0], radius=0.1)
     with pytest.raises(TypeError, match="unknown keyword.*w_goal"):
         make(fetch, w_goal=1.0)
+
+
+def test_bad_reference_path_names_the_entry(fetch):
+    pb = make(fetch)
+    x_ref = pb.x_ref.copy()
+    x_ref[5, 2] = math.nan
+    with pytest.raises(ValueError, match=r"x_ref has non-finite entries \(1\), the first at index \(5, 2\): nan"):
+        pb.with_reference(x_ref, pb.u_ref)
+    with pytest.raises(ValueError, match=r"u_ref must have shape \(100, 7\), got shape \(99, 7\)"):
+        pb.with_reference(pb.x_ref, pb.u_ref[1:])
 
 
 def test_infeasible_start_can_be_allowed(fetch):

@@ -7,21 +7,35 @@ import math
 import numpy as np
 
 
+def array(value, shape, name: str) -> np.ndarray:
+    """A finite float array of ``shape`` (a copy)."""
+    shape = tuple(shape)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of numbers of shape {shape}, got {value!r}") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
+    bad = np.argwhere(~np.isfinite(arr))
+    if len(bad):
+        where = tuple(int(k) for k in bad[0])
+        raise ValueError(f"{name} has non-finite entries ({len(bad)}), the first at index "
+                         f"{where[0] if len(where) == 1 else where}: {arr[where]}")
+    return arr.copy()
+
+
 def vector(value, size: int, name: str, broadcast: bool = False) -> np.ndarray:
-    """A finite float vector of ``size`` entries (a copy); a scalar is broadcast if ``broadcast``."""
+    """A finite float vector of ``size`` entries (a copy); a scalar is broadcast if ``broadcast``;
+    (size, 1) and (1, size) arrays are flattened."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be an array of {size} numbers, got {value!r}") from None
     if broadcast and arr.ndim == 0:
         arr = np.full(size, float(arr))
-    if arr.shape not in ((size,), (size, 1), (1, size)):
-        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
-    arr = arr.reshape(size).copy()
-    if not np.all(np.isfinite(arr)):
-        bad = [k for k in range(size) if not np.isfinite(arr[k])]
-        raise ValueError(f"{name} has non-finite entries at index {bad}: {arr.tolist()}")
-    return arr
+    if arr.shape in ((size, 1), (1, size)):
+        arr = arr.reshape(size)
+    return array(arr, (size,), name)
 
 
 def positive(value, name: str, allow_zero: bool = False) -> float:

@@ -14,21 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def _vector3(value, what: str) -> np.ndarray:
-    v = np.asarray(value, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f"{what} must have 3 coordinates, got shape {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{what} is {v.tolist()}: it contains NaN or inf")
-    return v
-
-
-def _radius(value, what: str) -> float:
-    r = float(value)
-    if not math.isfinite(r) or r <= 0:
-        raise ValueError(f"{what} must be a positive number of metres, got {value}")
-    return r
+from ..checks import positive, vector
 
 
 @dataclass(frozen=True)
@@ -39,8 +25,8 @@ class Sphere:
     radius: float
 
     def __init__(self, center, radius):
-        object.__setattr__(self, "center", _vector3(center, "Sphere center"))
-        object.__setattr__(self, "radius", _radius(radius, "Sphere radius"))
+        object.__setattr__(self, "center", vector(center, 3, "Sphere center"))
+        object.__setattr__(self, "radius", positive(radius, "Sphere radius"))
 
 
 @dataclass(frozen=True)
@@ -53,8 +39,8 @@ class LinkSphere:
 
     def __init__(self, frame: str, offset, radius):
         object.__setattr__(self, "frame", str(frame))
-        object.__setattr__(self, "offset", _vector3(offset, f"LinkSphere offset on {frame!r}"))
-        object.__setattr__(self, "radius", _radius(radius, f"LinkSphere radius on {frame!r}"))
+        object.__setattr__(self, "offset", vector(offset, 3, f"LinkSphere offset on {frame!r}"))
+        object.__setattr__(self, "radius", positive(radius, f"LinkSphere radius on {frame!r}"))
 
 
 # radius of the default link spheres per catalogue robot (m): the arms' link radii, rounded up
@@ -69,7 +55,7 @@ def default_link_spheres(robot, radius: float | None = None) -> list[LinkSphere]
     Spheres that no planned joint can move (e.g. on the first joint's axis) are left out: their
     rows would have a zero gradient.
     """
-    radius = LINK_RADIUS.get(robot.name, 0.05) if radius is None else _radius(radius, "link sphere radius")
+    radius = LINK_RADIUS.get(robot.name, 0.05) if radius is None else positive(radius, "link sphere radius")
     model = robot.model
     ee = model.frames[robot.frame_id(None)]
     spheres = []

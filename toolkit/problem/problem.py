@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..checks import array, vector
 from .geometry import LinkSphere, Sphere, default_link_spheres
 
 
@@ -57,9 +58,9 @@ class Problem:
                  allow_infeasible_start: bool = False, **weights):
         self.robot = robot
         self.nq = robot.nq
-        self.goal = _finite_vector(goal, 3, "goal")
+        self.goal = vector(goal, 3, "goal")
         self.T, self.dt, self.N = _horizon(T, dt)
-        self.q0 = robot.home.copy() if q0 is None else _finite_vector(q0, self.nq, "q0")
+        self.q0 = robot.home.copy() if q0 is None else vector(q0, self.nq, "q0")
         unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
         if unknown:
             raise TypeError(f"unknown keyword(s) {', '.join(sorted(unknown))}; cost weights are "
@@ -80,9 +81,9 @@ class Problem:
         self.allow_infeasible_start = allow_infeasible_start
         self._build_functions()
         self._check_start()
-        self.q_goal = self._joint_goal() if q_goal is None else _finite_vector(q_goal, self.nq, "q_goal")
-        self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else _finite_array(x_ref, (self.N + 1, self.nq), "x_ref")
-        self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else _finite_array(u_ref, (self.N, self.nq), "u_ref")
+        self.q_goal = self._joint_goal() if q_goal is None else vector(q_goal, self.nq, "q_goal")
+        self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
+        self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
 
     # -- construction helpers ------------------------------------------------------------------
     def _windows(self, joint_limits):
@@ -230,8 +231,8 @@ class Problem:
         """A copy tracking another reference path (e.g. the planner's initial path)."""
         other = object.__new__(Problem)
         other.__dict__.update(self.__dict__)
-        other.x_ref = _finite_array(x_ref, (self.N + 1, self.nq), "x_ref")
-        other.u_ref = _finite_array(u_ref, (self.N, self.nq), "u_ref")
+        other.x_ref = array(x_ref, (self.N + 1, self.nq), "x_ref")
+        other.u_ref = array(u_ref, (self.N, self.nq), "u_ref")
         return other
 
     def describe(self) -> dict:
@@ -239,22 +240,6 @@ class Problem:
                 "nq": self.nq, "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},
                 "obstacles": [{"center": o.center.tolist(), "radius": o.radius} for o in self.obstacles],
                 "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights)}
-
-
-def _finite_vector(value, n: int, what: str) -> np.ndarray:
-    return _finite_array(value, (n,), what)
-
-
-def _finite_array(value, shape, what: str) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be numbers, got {value!r}") from None
-    if a.shape != tuple(shape):
-        raise ValueError(f"{what} must have shape {tuple(shape)}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{what} contains NaN or inf: {a.tolist() if a.size <= 10 else '(array)'}")
-    return a.copy()
 
 
 def _horizon(T, dt):
