@@ -181,18 +181,39 @@ static double now(void)
 /* ------------------------------------------------------------------------------------------ */
 /* problem evaluation (linearize.py, Problem.cost / clearances)                              */
 
-static void linearize(tk_workspace *ws)
+/* The inputs of the generated kernels (the same for the value and the derivative variants). */
+static void stage_inputs(tk_workspace *ws, const double *xs, const double *us, int i)
 {
     const tk_data *D = ws->data;
+    ws->arg[0] = xs + i * M;
+    ws->arg[1] = us + i * M;
+    ws->arg[2] = D->x_ref + i * M;
+    ws->arg[3] = D->u_ref + i * M;
+    ws->arg[4] = D->sqrt_w + 2 * i;
+    ws->arg[5] = D->goal;
+}
+
+static void terminal_inputs(tk_workspace *ws, const double *x)
+{
+    ws->arg[0] = x;
+    ws->arg[1] = ws->data->goal;
+    ws->arg[2] = ws->data->q_goal;
+}
+
+static void clearance_inputs(tk_workspace *ws, const double *x)
+{
+    ws->arg[0] = x;
+    ws->arg[1] = ws->data->lower;
+    ws->arg[2] = ws->data->upper;
+    ws->arg[3] = ws->data->obstacles;
+}
+
+static void linearize(tk_workspace *ws)
+{
     const int N = ws->N;
     double cost = 0.0, l;
     for (int i = 0; i < N; ++i) {
-        ws->arg[0] = ws->xs + i * M;
-        ws->arg[1] = ws->us + i * M;
-        ws->arg[2] = D->x_ref + i * M;
-        ws->arg[3] = D->u_ref + i * M;
-        ws->arg[4] = D->sqrt_w + 2 * i;
-        ws->arg[5] = D->goal;
+        stage_inputs(ws, ws->xs, ws->us, i);
         ws->res[0] = &l;
         ws->res[1] = ws->q + i * M;
         ws->res[2] = ws->Q + i * MM;
@@ -202,9 +223,7 @@ static void linearize(tk_workspace *ws)
         tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
     }
-    ws->arg[0] = ws->xs + N * M;
-    ws->arg[1] = D->goal;
-    ws->arg[2] = D->q_goal;
+    terminal_inputs(ws, ws->xs + N * M);
     ws->res[0] = &l;
     ws->res[1] = ws->qN;
     ws->res[2] = ws->QN;
@@ -212,10 +231,7 @@ static void linearize(tk_workspace *ws)
     ws->cost = cost + l;
     if (NC) {
         for (int i = 0; i <= N; ++i) {
-            ws->arg[0] = ws->xs + i * M;
-            ws->arg[1] = D->lower;
-            ws->arg[2] = D->upper;
-            ws->arg[3] = D->obstacles;
+            clearance_inputs(ws, ws->xs + i * M);
             ws->res[0] = ws->rho + i * NC;
             ws->res[1] = ws->drho + i * NC * M;
             tk_clearance_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
@@ -228,33 +244,22 @@ static void linearize(tk_workspace *ws)
 /* cost and clearances (stages 1..N) of the trial (xs_new, us_new) */
 static double evaluate_trial(tk_workspace *ws)
 {
-    const tk_data *D = ws->data;
     const int N = ws->N;
     double cost = 0.0, l;
     for (int i = 0; i < N; ++i) {
-        ws->arg[0] = ws->xs_new + i * M;
-        ws->arg[1] = ws->us_new + i * M;
-        ws->arg[2] = D->x_ref + i * M;
-        ws->arg[3] = D->u_ref + i * M;
-        ws->arg[4] = D->sqrt_w + 2 * i;
-        ws->arg[5] = D->goal;
+        stage_inputs(ws, ws->xs_new, ws->us_new, i);
         ws->res[0] = &l;
         tk_stage_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
     }
-    ws->arg[0] = ws->xs_new + N * M;
-    ws->arg[1] = D->goal;
-    ws->arg[2] = D->q_goal;
+    terminal_inputs(ws, ws->xs_new + N * M);
     ws->res[0] = &l;
     tk_terminal_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
     cost += l;
     if (NC) {
         for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
         for (int i = 1; i <= N; ++i) {
-            ws->arg[0] = ws->xs_new + i * M;
-            ws->arg[1] = D->lower;
-            ws->arg[2] = D->upper;
-            ws->arg[3] = D->obstacles;
+            clearance_inputs(ws, ws->xs_new + i * M);
             ws->res[0] = ws->rho_new + i * NC;
             tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
@@ -474,15 +479,34 @@ static void support(tk_workspace *ws, int i)
     ws->nsupp[i] = nt;
 }
 
+/* Theta = pinv es, es = d / scale, from the stored pinv and row scales and the current targets d;
+ * then the support. The end of a projection, and all of it on a new model whose active rows at
+ * stage i have constant Jacobians (the SVD, pinv, Z and Gamma stored are still theirs). */
+static void stage_targets(tk_workspace *ws, int i)
+{
+    const int k = ws->nrow[i];
+    if (k == 0) return;
+    const double *d = ws->delta + (size_t)(i + 1) * NC, *scale = ws->scale + (size_t)i * NCA;
+    const double *pinv = ws->pinv + (size_t)i * M * NCA;
+    const int *idx = ws->rowidx + (size_t)i * NCA;
+    double es[NCA], *Theta = ws->Theta + (size_t)i * M;
+    for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
+    for (int a = 0; a < M; ++a) {
+        double t = 0.0;
+        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
+        Theta[a] = t;
+    }
+    support(ws, i);
+}
+
 static void project_stage(tk_workspace *ws, int i)
 {
     const tk_options *o = ws->opt;
     const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
     const double *C = ws->drho + (size_t)(i + 1) * NC * M;
-    const double *d = ws->delta + (size_t)(i + 1) * NC;
     int *idx = ws->rowidx + (size_t)i * NCA;
     double *scale = ws->scale + (size_t)i * NCA;
-    double *Theta = ws->Theta + (size_t)i * M, *Gamma = ws->Gamma + (size_t)i * MM;
+    double *Gamma = ws->Gamma + (size_t)i * MM;
     double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NCA;  /* k x M (transposed) */
     const double adt = fabs(DT);
 
@@ -522,13 +546,11 @@ static void project_stage(tk_workspace *ws, int i)
         ws->sel[i] = 1;
         return;  /* unconstrained stage: Z = I, Theta = Gamma = 0 (handled in the backward pass) */
     }
-    /* row scaling (§3.3 item 1): Es = E / ||E_j||, es = e / ||E_j|| */
-    double es[NCA];
+    /* row scaling (§3.3 item 1): Es = E / ||E_j|| (es = e / ||E_j|| in stage_targets) */
     for (int j = 0; j < k; ++j) {
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
         for (int a = 0; a < M; ++a) ws->E[j * M + a] = (C[c * M + a] * DT) / scale[j];
-        es[j] = d[c] / scale[j];
     }
     /* thin SVD by one-sided Jacobi: E <- Es V (orthogonal columns), V full */
     const int sweeps = tk_jacobi_svd(k, M, ws->E, M, ws->V, ws->sv, 60);
@@ -558,15 +580,10 @@ static void project_stage(tk_workspace *ws, int i)
             ++p;
         }
     ws->rank[i] = rank;
-    /* Theta = pinv es; Gamma = -pinv Fs, Fs = C / scale (F = C A = C); the rows of C are
-     * structurally sparse (tk_drho_ptr/col: a joint row has one entry) */
+    /* Gamma = -pinv Fs, Fs = C / scale (F = C A = C); the rows of C are structurally sparse
+     * (tk_drho_ptr/col: a joint row has one entry) */
     double PF[MM];
-    for (int a = 0; a < M; ++a) {
-        double t = 0.0;
-        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
-        Theta[a] = t;
-        for (int b = 0; b < M; ++b) PF[a * M + b] = 0.0;
-    }
+    for (int a = 0; a < MM; ++a) PF[a] = 0.0;
     for (int j = 0; j < k; ++j) {
         const int c = idx[j];
         for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
@@ -576,26 +593,7 @@ static void project_stage(tk_workspace *ws, int i)
         }
     }
     for (int a = 0; a < MM; ++a) Gamma[a] = -PF[a];
-    support(ws, i);
-}
-
-/* The same projection with new targets d (a new model whose active rows at stage i have constant
- * Jacobians, so that the SVD, pinv, Z and Gamma are those already stored): Theta = pinv es. */
-static void retarget_stage(tk_workspace *ws, int i)
-{
-    const int k = ws->nrow[i];
-    if (k == 0) return;
-    const double *d = ws->delta + (size_t)(i + 1) * NC, *scale = ws->scale + (size_t)i * NCA;
-    const double *pinv = ws->pinv + (size_t)i * M * NCA;
-    const int *idx = ws->rowidx + (size_t)i * NCA;
-    double es[NCA], *Theta = ws->Theta + (size_t)i * M;
-    for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
-    for (int a = 0; a < M; ++a) {
-        double t = 0.0;
-        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
-        Theta[a] = t;
-    }
-    support(ws, i);
+    stage_targets(ws, i);
 }
 
 /* Re-project the stages whose active rows changed since the last projection of this model; on a
@@ -611,7 +609,7 @@ static void project(tk_workspace *ws)
             int constant = 1;
             for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
             if (constant) {
-                retarget_stage(ws, i);
+                stage_targets(ws, i);
                 continue;
             }
         }
