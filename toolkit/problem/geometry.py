@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..checks import positive, vector
+from ..checks import array, positive
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class Sphere:
     radius: float
 
     def __init__(self, center, radius):
-        object.__setattr__(self, "center", vector(center, 3, "Sphere center"))
+        object.__setattr__(self, "center", array(center, (3,), "Sphere center"))
         object.__setattr__(self, "radius", positive(radius, "Sphere radius"))
 
 
@@ -39,7 +39,7 @@ class LinkSphere:
 
     def __init__(self, frame: str, offset, radius):
         object.__setattr__(self, "frame", str(frame))
-        object.__setattr__(self, "offset", vector(offset, 3, f"LinkSphere offset on {frame!r}"))
+        object.__setattr__(self, "offset", array(offset, (3,), f"LinkSphere offset on {frame!r}"))
         object.__setattr__(self, "radius", positive(radius, f"LinkSphere radius on {frame!r}"))
 
 

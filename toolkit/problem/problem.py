@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..checks import array, vector
+from ..checks import array
 from .geometry import LinkSphere, Sphere, default_link_spheres
 
 
@@ -58,9 +58,9 @@ class Problem:
                  allow_infeasible_start: bool = False, **weights):
         self.robot = robot
         self.nq = robot.nq
-        self.goal = vector(goal, 3, "goal")
+        self.goal = array(goal, (3,), "goal")
         self.T, self.dt, self.N = _horizon(T, dt)
-        self.q0 = robot.home.copy() if q0 is None else vector(q0, self.nq, "q0")
+        self.q0 = robot.home.copy() if q0 is None else array(q0, (self.nq,), "q0")
         unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
         if unknown:
             raise TypeError(f"unknown keyword(s) {', '.join(sorted(unknown))}; cost weights are "
@@ -81,7 +81,7 @@ class Problem:
         self.allow_infeasible_start = allow_infeasible_start
         self._build_functions()
         self._check_start()
-        self.q_goal = self._joint_goal() if q_goal is None else vector(q_goal, self.nq, "q_goal")
+        self.q_goal = self._joint_goal() if q_goal is None else array(q_goal, (self.nq,), "q_goal")
         self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
         self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
 
