@@ -115,6 +115,12 @@ def test_bad_planner_options():
         toolkit.solve(pb, method="optimal-adapt", constraint_mode="penalty")
     with pytest.raises(TypeError, match="unknown option"):
         toolkit.solve(pb, method="optimal-adapt", tolerance=1)
+    with pytest.raises(ValueError, match="max_inner must be an integer, got 2.5"):
+        toolkit.solve(pb, method="optimal-adapt", max_inner=2.5)
+    with pytest.raises(ValueError, match="max_inner must be >= 1, got 0"):
+        toolkit.solve(pb, method="optimal-adapt", max_inner=0)
+    with pytest.raises(ValueError, match="tol must be a finite number, got nan"):
+        toolkit.solve(pb, method="optimal-adapt", tol=float("nan"))
     with pytest.raises(ValueError, match="has backends c, python"):
         toolkit.solve(pb, method="optimal-adapt", backend="gpu")
     with pytest.raises(ValueError, match="estimated model unstable at dt = 0.05 s"):

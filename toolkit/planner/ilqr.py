@@ -17,6 +17,7 @@ solver never returns NaN.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -59,10 +60,17 @@ class ILQROptions:
         if self.constraint_mode not in active_set.MODES:
             raise ValueError(f"constraint_mode must be one of {', '.join(active_set.MODES)}, "
                              f"got {self.constraint_mode!r}")
-        if self.max_iter < 0:
-            raise ValueError(f"max_iter must be >= 0, got {self.max_iter}")
-        if self.max_inner < 1:
-            raise ValueError(f"max_inner must be >= 1, got {self.max_inner}")
+        for name, lowest in (("max_iter", 0), ("max_inner", 1), ("max_mu_increases", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+            if value < lowest:
+                raise ValueError(f"{name} must be >= {lowest}, got {value}")
+        for name, kind in self.__annotations__.items():
+            if kind == "float":
+                value = getattr(self, name)
+                if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                    raise ValueError(f"{name} must be a finite number, got {value!r}")
 
     @classmethod
     def from_options(cls, options: dict, what: str = "the planner") -> "ILQROptions":
