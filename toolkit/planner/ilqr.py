@@ -213,9 +213,11 @@ class ProjectedILQR:
             rho = model.rho
             delta = active_set.targets(o.constraint_mode, rho, self.rho_b, self.rho_0, self.eps_rho)
             rho_target = rho + delta
-            phi = self.merit(model.cost, rho, active, rho_target)
             previous_active = active
             sol, active, proposed, rows_settled, mu, inner = self.step(model, active, delta, mu, timer)
+            # Phi(0) with the rows the step was computed with: the line search's predicted change
+            # counts their distance to target, so Phi(0) must count it too (§3.8)
+            phi = self.merit(model.cost, rho, active, rho_target)
             found = None
             for _ in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:

@@ -1133,10 +1133,11 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     int status = TK_MAX_ITERATIONS, it = 0;
     for (it = 0; it < o->max_iter; ++it) {
         targets(ws);
-        const double phi = merit(ws, ws->cost, ws->rho, ws->active);
         memcpy(ws->prev_active, ws->active, n1);
         int inner = 0, rows_settled = 0;
         int ok = step(ws, &mu, &inner, &rows_settled);
+        /* Phi(0) with the rows of the step, as the line search's predicted change counts them */
+        const double phi = merit(ws, ws->cost, ws->rho, ws->active);
         int found = 0;
         double alpha = 0.0, phi_new = 0.0;
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {
