@@ -166,6 +166,9 @@ def test_c_matches_numpy_iteration_by_iteration(name):
     solver = CSolver(problem)
     c = solver.solve(xs, us)
     assert_same_run(c, p)
+    # the C core's own evaluation of the returned trajectory against the problem's Functions
+    assert rel(c.cost, problem.cost(c.xs, c.us)) <= 1e-12
+    assert abs(c.max_violation - problem.max_violation(c.xs, c.us)) <= 1e-15
     if name != "fetch_reach":
         assert max(h["active_rows"] for h in c.history) > 0  # the constrained path was exercised
     for key in ("time_linearize_s", "time_project_s", "time_backward_s", "time_forward_s", "build_time_s"):

@@ -67,7 +67,7 @@ def assert_agrees(out: dict, ref, tol=TOL) -> dict:
     xs, us = np.array(out["xs"], dtype=float), np.array(out["us"], dtype=float)
     assert xs.shape == ref.xs.shape and us.shape == ref.us.shape
     diff = {"xs": float(np.max(np.abs(xs - ref.xs))), "us": float(np.max(np.abs(us - ref.us))),
-            "cost": abs(out["cost"] - ref.info["c_cost"]) / abs(ref.info["c_cost"])}
+            "cost": abs(out["cost"] - ref.cost) / abs(ref.cost)}
     assert diff["xs"] <= tol and diff["us"] <= tol and diff["cost"] <= tol, diff
     for hc, hp in zip(out["history"], ref.history):
         assert hc["active_rows"] == hp["active_rows"] and hc["inner_solves"] == hp["inner_solves"]
@@ -245,7 +245,7 @@ def test_planner_api(built, package, problem, tmp_path):
     assert ref.status == "max_iterations" and ref.iterations == 3
     xs3 = np.array(out["xs3"]).reshape(ref.xs.shape)
     assert np.max(np.abs(xs3 - ref.xs)) <= TOL
-    assert abs(out["cost3"] - ref.info["c_cost"]) <= TOL * abs(ref.info["c_cost"])
+    assert abs(out["cost3"] - ref.cost) <= TOL * abs(ref.cost)
 
 
 # -- (f) data, determinism, CLI, errors ---------------------------------------------------------------

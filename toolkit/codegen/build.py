@@ -150,7 +150,7 @@ class _Output(ctypes.Structure):
     _fields_ = [(n, _dp) for n in ("xs", "us", "K", "h_cost", "h_merit", "h_violation", "h_step",
                                    "h_regularization", "h_d1")] + \
                [("h_active_rows", _ip), ("h_inner_solves", _ip)] + \
-               [(n, ctypes.c_double) for n in ("cost", "time_linearize", "time_project", "time_backward",
+               [(n, ctypes.c_double) for n in ("cost", "max_violation", "time_linearize", "time_project", "time_backward",
                                                "time_forward", "time_total")] + \
                [(n, ctypes.c_int) for n in ("iterations", "status", "active_rows", "n_backward", "n_rollouts",
                                             "n_backward_stages", "n_projected")]
@@ -296,9 +296,11 @@ class CSolver:
                 "time_backward_s": out.time_backward, "time_forward_s": out.time_forward,
                 "time_c_total_s": out.time_total, "backward_passes": int(out.n_backward),
                 "rollouts": int(out.n_rollouts), "backward_stages": int(out.n_backward_stages),
-                "projected_stages": int(out.n_projected), "c_cost": out.cost, **self.build_info}
-        result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=STATUSES[out.status], iterations=int(out.iterations),
-                        solve_time=solve_time, max_violation=pb.max_violation(xs, us), ee_error=pb.ee_error(xs),
+                "projected_stages": int(out.n_projected), **self.build_info}
+        # cost and violation as the C core evaluated them (the generated kernels of the problem's own
+        # expressions; tests/test_codegen.py checks them against Problem.cost and max_violation)
+        result = Result(xs=xs, us=us, cost=out.cost, status=STATUSES[out.status], iterations=int(out.iterations),
+                        solve_time=solve_time, max_violation=out.max_violation, ee_error=pb.ee_error(xs),
                         method="ilqr", backend="c", history=history, info=info)
         result.gains = K
         return result

@@ -384,6 +384,26 @@ static int feasible(const tk_workspace *ws, const double *rho)
     return 1;
 }
 
+/* Problem.max_violation at (xs, us): clearance rows over stages 1..N, velocity limits, dynamics, x_0 */
+static double max_violation(const tk_workspace *ws)
+{
+    const int N = ws->N;
+    const double *xs = ws->xs, *us = ws->us, *vmax = ws->data->velocity_limit;
+    double v = violation(ws, ws->rho);
+    for (int i = 0; i < N; ++i)
+        for (int j = 0; j < M; ++j) {
+            const double speed = fabs(us[i * M + j]) - vmax[j];
+            const double defect = fabs(xs[(i + 1) * M + j] - xs[i * M + j] - DT * us[i * M + j]);
+            v = speed > v || isnan(speed) ? speed : v;
+            v = defect > v || isnan(defect) ? defect : v;
+        }
+    for (int j = 0; j < M; ++j) {
+        const double start = fabs(xs[j] - ws->data->q0[j]);
+        v = start > v || isnan(start) ? start : v;
+    }
+    return v;
+}
+
 /* active_set.update_active: primal-dual step with the secant junction search; writes
  * ws->new_active and replaces ws->samples */
 static void update_active(tk_workspace *ws)
@@ -1192,6 +1212,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * M);
     memcpy(out->us, ws->us, sizeof(double) * (size_t)N * M);
     out->cost = ws->cost;
+    out->max_violation = max_violation(ws);  /* ws->rho is at ws->xs: the last linearisation's */
     out->iterations = it;
     out->status = status;
     out->active_rows = nact;

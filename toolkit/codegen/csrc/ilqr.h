@@ -54,6 +54,7 @@ typedef struct {
     double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_d1;
     int *h_active_rows, *h_inner_solves;
     double cost;                             /* J at the returned xs, us */
+    double max_violation;                    /* rows over stages 1..N, velocity limits, dynamics, x_0 */
     double time_linearize, time_project, time_backward, time_forward, time_total;  /* s, clock_gettime */
     int iterations, status, active_rows;
     int n_backward, n_rollouts;              /* backward passes (incl. mu retries), line-search rollouts */
