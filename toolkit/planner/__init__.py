@@ -4,6 +4,7 @@ Submodules (import them explicitly; this package imports nothing heavy):
 
 - :mod:`toolkit.planner.methods` -- the methods by name (optimal-adapt, optimal-lqr, adapt): initial
   path, then the projected iLQR; :func:`~toolkit.planner.methods.plan`.
+- :mod:`toolkit.planner.coarse` -- the coarse start: solve on a coarser grid first (our addition).
 - :mod:`toolkit.planner.ik` -- damped least-squares IK for the joint goal (design §2.3).
 - :mod:`toolkit.planner.adapt` -- the adaptive initial path (design §2.1-2.2).
 - :mod:`toolkit.planner.lqr` -- velocity-LQR baseline: closed-form gain and rollout (design §6).

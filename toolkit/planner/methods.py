@@ -5,7 +5,8 @@
   the tracked reference (the paper's method).
 - ``optimal-lqr``: the same solver and cost with the velocity-LQR path (design §6).
 
-The optimal methods solve ``problem.with_reference(initial path)``: the returned result carries that
+On fine grids the optimal methods start from a solve on a coarser grid (:mod:`.coarse`, option
+``coarse_dt``). The optimal methods solve ``problem.with_reference(initial path)``: the returned result carries that
 problem as ``result.problem`` so that Ipopt can be run on the very same problem.
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 import time
 
 from ..result import CONVERGED, Result
+from . import coarse
 from .adapt import adapt_path
 from .ilqr import ILQROptions, ProjectedILQR
 from .lqr import lqr_path
@@ -36,22 +38,34 @@ def initial_path(problem, method: str, loop=None):
 BACKENDS = ("python", "c")
 
 
-def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) -> Result:
+def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: float | None = coarse.COARSE_DT,
+         **options) -> Result:
     """Plan with ``method``. options: fields of :class:`ILQROptions`.
 
     ``backend``: ``"c"`` (default: the generated C solver, :class:`toolkit.codegen.CSolver`; its build
     time is in ``result.info["build_time_s"]``) or ``"python"`` (the NumPy reference, :class:`ProjectedILQR`).
+
+    ``coarse_dt``: the coarse start (:mod:`.coarse`): the optimal methods first solve the problem on a
+    grid of step <= coarse_dt (the largest whole multiple of dt that divides the horizon) and start the
+    solve on the problem's own grid from that solution. None or 0: no coarse start; nor when dt >
+    coarse_dt / 2. The result is the fine solve's; ``result.info`` has the coarse solve's factor, dt,
+    status, iterations, history and time (included in ``solve_time``).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; backends are: {', '.join(BACKENDS)}")
     settings = ILQROptions.from_options(options, f"method {method!r}")  # checked before any work
-    solver = None
+    factor = coarse.factor(problem.N, problem.dt, coarse_dt)
+    factor = 1 if method == "adapt" else factor
+    coarse_problem = problem.coarsened(factor) if factor > 1 else None
+    solver = coarse_solver = None
     if backend == "c" and method != "adapt":
         from ..codegen import CSolver
 
-        solver = CSolver(problem, settings)  # built (or loaded from the cache) outside the timing
+        # built (or loaded from the cache) outside the timing; dt is compiled in, so each grid has its own
+        solver = CSolver(problem, settings)
+        coarse_solver = CSolver(coarse_problem, settings) if coarse_problem else None
     t0 = time.perf_counter()
     xs_ref, us_ref = initial_path(problem, method, loop=solver.adapt_loop if solver else None)
     solved = problem.with_reference(xs_ref, us_ref)
@@ -61,14 +75,30 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", **options) 
                         solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
                         ee_error=solved.ee_error(xs_ref), method=method, backend="python")
     else:
-        if solver is not None:
-            solver.problem = solved  # same generated code; the reference path is runtime data
-            result = solver.solve(xs_ref, us_ref)
-        else:
-            result = ProjectedILQR(solved, settings).solve(xs_ref, us_ref)
+        xs_init, us_init, coarse_info, coarse_time = xs_ref, us_ref, {}, 0.0
+        if coarse_problem:
+            t1 = time.perf_counter()
+            coarse_solved = coarse_problem.with_reference(*coarse.restrict(xs_ref, us_ref, factor))
+            rc = _solve(coarse_solver, coarse_solved, settings, coarse_solved.x_ref, coarse_solved.u_ref)
+            xs_init, us_init = coarse.prolong(problem.q0, problem.dt, rc.us, factor)
+            coarse_time = time.perf_counter() - t1
+            coarse_info = {"coarse_factor": factor, "coarse_dt": coarse_solved.dt, "coarse_N": coarse_solved.N,
+                           "coarse_status": rc.status, "coarse_iterations": rc.iterations,
+                           "coarse_cost": rc.cost, "coarse_time_s": coarse_time, "coarse_history": rc.history}
+        result = _solve(solver, solved, settings, xs_init, us_init)
         result.method = method
-        result.solve_time += path_time
+        result.solve_time += path_time + coarse_time
         result.info["initial_path_time_s"] = path_time
+        result.info.update(coarse_info)
     result.problem = solved
     result.reference = (xs_ref, us_ref)
     return result
+
+
+def _solve(solver, problem, settings, xs_init, us_init) -> Result:
+    """The projected iLQR on ``problem``: the C solver given (same generated code; the reference is
+    runtime data) or, without one, the NumPy reference."""
+    if solver is not None:
+        solver.problem = problem
+        return solver.solve(xs_init, us_init)
+    return ProjectedILQR(problem, settings).solve(xs_init, us_init)

@@ -235,6 +235,24 @@ class Problem:
         other.u_ref = array(u_ref, (self.N, self.nq), "u_ref")
         return other
 
+    def coarsened(self, factor: int) -> "Problem":
+        """The same problem on the grid dt * factor (N / factor stages): same robot, goal, windows,
+        obstacles, weights, limits and joint goal; the reference is sampled at the coarse knots
+        (positions) and averaged over each block of ``factor`` stages (velocities)."""
+        if isinstance(factor, bool) or not isinstance(factor, (int, np.integer)) or factor < 1:
+            raise ValueError(f"factor must be a positive integer, got {factor!r}")
+        if self.N % factor:
+            raise ValueError(f"factor {factor} does not divide the horizon N = {self.N}")
+        from ..planner.coarse import restrict
+
+        x_ref, u_ref = restrict(self.x_ref, self.u_ref, factor)
+        coarse = Problem(self.robot, self.goal, self.T, self.dt * factor, q0=self.q0, joint_limits=self.joint_limits,
+                         obstacles=self.obstacles, link_spheres=self.link_spheres, q_goal=self.q_goal,
+                         x_ref=x_ref, u_ref=u_ref, allow_infeasible_start=self.allow_infeasible_start,
+                         **dataclasses.asdict(self.weights))
+        coarse.velocity_limit = self.velocity_limit.copy()
+        return coarse
+
     def describe(self) -> dict:
         return {"robot": self.robot.name, "goal": self.goal.tolist(), "T": self.T, "dt": self.dt, "N": self.N,
                 "nq": self.nq, "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},

@@ -22,13 +22,18 @@ def _task(args):
 
 
 def _build_c_solver(goal, dt: float) -> None:
-    """Compile the generated C solver into the cache before the trials, so that its one-time build
-    (about 3 s) does not land in the first trial's planning time. Goals and windows are runtime
-    data: one library serves every trial."""
+    """Compile the generated C solvers (the trials' grid and the coarse start's) into the cache before
+    the trials, so that their one-time build (about 3 s each) does not land in the first trial's
+    planning time. Goals and windows are runtime data: one library per grid serves every trial."""
     from ..codegen import CSolver
+    from ..planner import coarse
     from .experiments import make_problem
 
-    CSolver(make_problem(goal, dt, PAPER_JOINT))
+    problem = make_problem(goal, dt, PAPER_JOINT)
+    CSolver(problem)
+    factor = coarse.factor(problem.N, problem.dt, coarse.COARSE_DT)
+    if factor > 1:
+        CSolver(problem.coarsened(factor))
 
 
 def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out", workers: int = 2,
