@@ -2,9 +2,11 @@
 
 Fetch, T = 5 s, dt = 1 ms, N = 5000, unconstrained (fetch_reach) and with the shoulder pan held to
 +-0.1 rad (fetch_joint_limited). Reported: median wall time of repeated solves (planner time
-includes the initial path; the C build is cached and excluded), iterations, cost, and the ratios
-against the C backend measured in the same run; the scaling of the C backend in N (500 to 20000 for
-the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p); the per-iteration time breakdown. Optionally Crocoddyl's
+includes the initial path and the coarse start; the C builds are cached and excluded), iterations,
+cost, and the ratios against the C backend measured in the same run; the C backend also without the
+coarse start (the solver alone on the fine grid); the scaling of the C backend in N (500 to 20000
+for the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p), with and without the coarse
+start; the per-iteration time breakdown. Optionally Crocoddyl's
 FDDP on the unconstrained problem's LQ subproblem (needs the `bench` extra). Run single-threaded:
 OMP_NUM_THREADS=1.
 """
@@ -24,22 +26,38 @@ from .solve import solve
 
 
 def _median_solve(problem, repeats: int, **kw):
+    """(first result, median solve_time, all results) of ``repeats`` solves."""
     runs = [solve(problem, **kw) for _ in range(repeats)]
-    return runs[0], statistics.median(r.solve_time for r in runs)
+    return runs[0], statistics.median(r.solve_time for r in runs), runs
+
+
+def _c_entry(res, t, runs) -> dict:
+    entry = _entry(res, t, len(runs))
+    entry["lq_solves"] = int(sum(h["inner_solves"] for h in res.history))
+    entry["breakdown_per_iteration_s"] = {k[5:-2]: v / max(1, res.iterations)
+                                          for k, v in res.info.items() if k.startswith("time_")}
+    if "coarse_factor" in res.info:
+        entry["coarse"] = {"factor": res.info["coarse_factor"], "dt": res.info["coarse_dt"], "N": res.info["coarse_N"],
+                           "status": res.info["coarse_status"], "iterations": res.info["coarse_iterations"],
+                           "lq_solves": int(sum(h["inner_solves"] for h in res.info["coarse_history"])),
+                           "time_s": statistics.median(r.info["coarse_time_s"] for r in runs)}
+    return entry
 
 
 def headline(repeats: int = 5, python: bool = True, ipopt: bool = True, dt: float = 0.001, log=print) -> list[dict]:
+    """Per problem: the C backend as plan() runs it (with the coarse start) and without the coarse
+    start (``c_direct``: the paper's pipeline, Adapt path then the iLQR on the fine grid), the NumPy
+    backend (with the coarse start) and Ipopt on the same problem."""
     rows = []
     for name in ("fetch_reach", "fetch_joint_limited"):
         problem = load_problem(name, dt=dt)
-        solve(problem, backend="c")  # build (or load from cache) outside the timing
-        res_c, t_c = _median_solve(problem, repeats, backend="c")
-        row = {"problem": name, "N": problem.N, "dt": dt, "c": _entry(res_c, t_c, repeats)}
-        row["c"]["breakdown_per_iteration_s"] = {k[5:-2]: v / max(1, res_c.iterations)
-                                                 for k, v in res_c.info.items() if k.startswith("time_")}
-        row["c"]["lq_solves"] = int(sum(h["inner_solves"] for h in res_c.history))
+        solve(problem, backend="c")  # build (or load from cache) both grids' libraries outside the timing
+        res_c, t_c, runs_c = _median_solve(problem, repeats, backend="c")
+        res_d, t_d, runs_d = _median_solve(problem, repeats, backend="c", coarse_dt=None)
+        row = {"problem": name, "N": problem.N, "dt": dt, "c": _c_entry(res_c, t_c, runs_c),
+               "c_direct": _c_entry(res_d, t_d, runs_d), "direct_over_c": t_d / t_c}
         if python:
-            res_p, t_p = _median_solve(problem, 1, backend="python")
+            res_p, t_p, _ = _median_solve(problem, 1, backend="python")
             row["python"] = _entry(res_p, t_p, 1)
             row["python_over_c"] = t_p / t_c
         if ipopt:
@@ -48,30 +66,35 @@ def headline(repeats: int = 5, python: bool = True, ipopt: bool = True, dt: floa
             row["ipopt"]["build_time_s"] = ip.info["build_time_s"]
             row["ipopt_over_c"] = ip.solve_time / t_c
             row["cost_gap_c_vs_ipopt"] = (res_c.cost - ip.cost) / abs(ip.cost)
+            row["cost_gap_c_direct_vs_ipopt"] = (res_d.cost - ip.cost) / abs(ip.cost)
         rows.append(row)
         log(_row_text(row))
     return rows
 
 
 def scaling(Ns=(500, 1000, 2000, 5000, 10000, 20000), repeats: int = 3, T: float = 5.0, log=print) -> dict:
-    """C backend time against N for the same motion (T = 5 s, dt = T / N); exponent p of t ~ N^p."""
+    """C backend time against N for the same motion (T = 5 s, dt = T / N), with the coarse start (as
+    plan() runs it; its coarse grid stays at 10 ms, 500 stages) and without it (the solver alone);
+    exponent p of t ~ N^p."""
     out = {}
     for name in ("fetch_reach", "fetch_joint_limited"):
-        pts = []
-        for N in Ns:
-            problem = load_problem(name, dt=T / N, T=T)
-            solve(problem, backend="c")
-            res, t = _median_solve(problem, repeats, backend="c")
-            per_iteration = t / max(1, res.iterations)
-            pts.append({"N": N, "time_s": t, "iterations": res.iterations, "time_per_iteration_s": per_iteration,
-                        "lq_solves": int(sum(h["inner_solves"] for h in res.history)), "status": res.status})
-            log(f"  {name:<20} N={N:<6} {t * 1e3:8.1f} ms  {res.iterations:2d} it  {per_iteration * 1e3:7.2f} ms/it  "
-                f"{pts[-1]['lq_solves']:3d} LQ solves  {res.status}")
-        logN = np.log([p["N"] for p in pts])
-        out[name] = {"points": pts,
-                     "exponent_total": float(np.polyfit(logN, np.log([p["time_s"] for p in pts]), 1)[0]),
-                     "exponent_per_iteration": float(np.polyfit(logN, np.log([p["time_per_iteration_s"] for p in pts]), 1)[0])}
-        log(f"  {name}: t ~ N^{out[name]['exponent_total']:.2f} (per iteration N^{out[name]['exponent_per_iteration']:.2f})")
+        for label, kw in (("", {}), ("_direct", {"coarse_dt": None})):
+            pts = []
+            for N in Ns:
+                problem = load_problem(name, dt=T / N, T=T)
+                solve(problem, backend="c", **kw)
+                res, t, _ = _median_solve(problem, repeats, backend="c", **kw)
+                per_iteration = t / max(1, res.iterations)
+                pts.append({"N": N, "time_s": t, "iterations": res.iterations, "time_per_iteration_s": per_iteration,
+                            "coarse_iterations": res.info.get("coarse_iterations", 0),
+                            "lq_solves": int(sum(h["inner_solves"] for h in res.history)), "status": res.status})
+                log(f"  {name + label:<27} N={N:<6} {t * 1e3:8.1f} ms  {res.iterations:2d} it "
+                    f"(+{pts[-1]['coarse_iterations']:2d} coarse)  {pts[-1]['lq_solves']:3d} LQ solves  {res.status}")
+            logN = np.log([p["N"] for p in pts])
+            fit = {"points": pts, "exponent_total": float(np.polyfit(logN, np.log([p["time_s"] for p in pts]), 1)[0]),
+                   "exponent_per_iteration": float(np.polyfit(logN, np.log([p["time_per_iteration_s"] for p in pts]), 1)[0])}
+            out[name + label] = fit
+            log(f"  {name + label}: t ~ N^{fit['exponent_total']:.2f} (per iteration N^{fit['exponent_per_iteration']:.2f})")
     return out
 
 
@@ -127,8 +150,9 @@ def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool =
     log("best-in-class DDP anchor")
     out["crocoddyl"] = crocoddyl_anchor(log=log)
     if out["crocoddyl"]:
-        reach = out["headline"][0]["c"]
+        reach = out["headline"][0]["c_direct"]
         out["crocoddyl"]["c_time_per_iteration_s"] = reach["time_s"] / max(1, reach["iterations"])
+        out["crocoddyl"]["c_time_s"] = out["headline"][0]["c"]["time_s"]
     return out
 
 
@@ -138,14 +162,22 @@ def _entry(res, t, repeats) -> dict:
 
 
 def _row_text(row) -> str:
-    c = row["c"]
-    parts = [f"{row['problem']:<20} N={row['N']}  C {c['time_s'] * 1e3:7.1f} ms ({c['iterations']} it, "
-             f"{c['lq_solves']} LQ solves, cost {c['cost']:.6g})"]
+    def c_text(label, c):
+        text = (f"{label} {c['time_s'] * 1e3:7.1f} ms ({c['iterations']} it, {c['lq_solves']} LQ solves, "
+                f"cost {c['cost']:.10g})")
+        if "coarse" in c:
+            k = c["coarse"]
+            text += (f" after a coarse solve of {k['time_s'] * 1e3:.1f} ms (dt {k['dt'] * 1e3:g} ms, N {k['N']}, "
+                     f"{k['iterations']} it, {k['lq_solves']} LQ solves)")
+        b = c["breakdown_per_iteration_s"]
+        return text + "\n      per iteration: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in b.items())
+
+    parts = [f"{row['problem']:<20} N={row['N']}", c_text("C           ", row["c"]),
+             c_text("C, no coarse", row["c_direct"]) + f"  (x{row['direct_over_c']:.2f})"]
     if "python" in row:
         parts.append(f"NumPy {row['python']['time_s']:7.2f} s (x{row['python_over_c']:.0f})")
     if "ipopt" in row:
         parts.append(f"Ipopt {row['ipopt']['time_s']:6.2f} s + build {row['ipopt']['build_time_s']:.1f} s "
-                     f"({row['ipopt']['iterations']} it, x{row['ipopt_over_c']:.0f}, gap {row['cost_gap_c_vs_ipopt']:.1e})")
-    b = c["breakdown_per_iteration_s"]
-    parts.append("per iteration: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in b.items()))
+                     f"({row['ipopt']['iterations']} it, x{row['ipopt_over_c']:.0f}, gap {row['cost_gap_c_vs_ipopt']:.1e},"
+                     f" no coarse {row['cost_gap_c_direct_vs_ipopt']:.1e})")
     return "\n    ".join(parts)

@@ -241,15 +241,16 @@ class ProjectedILQR:
                 break
             alpha, xs, us, _, rho_new, phi_new = found
             K, mu = sol.K, max(mu / 10, o.mu_min)
-            t0 = time.perf_counter()
-            model = self.linearize(xs, us)
-            timer.add("linearize", t0)
             settled = rows_settled and np.array_equal(active, previous_active)
             active = proposed
             small_change = abs(phi - phi_new) <= o.tol * (1 + abs(phi)) or abs(sol.d1) < 1e-12
             if settled and small_change and np.all(np.maximum(0.0, -rho_new[1:]) <= self.row_tol):
                 status = CONVERGED
                 break
+            if it + 1 < o.max_iter:  # the model of the next iteration (none after the last)
+                t0 = time.perf_counter()
+                model = self.linearize(xs, us)
+                timer.add("linearize", t0)
 
         if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol):
             status = INFEASIBLE_START  # rows at x_0 cannot be influenced (design §3.2)

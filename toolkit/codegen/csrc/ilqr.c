@@ -1096,7 +1096,7 @@ static int step(tk_workspace *ws, double *mu, int *inner_out, int *settled)
 }
 
 /* ProjectedILQR.line_search: Armijo on the merit; on success xs_new/us_new/rho_new hold the step */
-static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *phi_out)
+static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *phi_out, double *cost_out)
 {
     const tk_options *o = ws->opt;
     const size_t n1 = (size_t)(ws->N + 1) * NC;
@@ -1114,6 +1114,7 @@ static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *
             if (isfinite(phi_new) && phi_new <= phi + o->c1 * (predicted < 0.0 ? predicted : 0.0)) {
                 *alpha_out = alpha;
                 *phi_out = phi_new;
+                *cost_out = cost;
                 return 1;
             }
         }
@@ -1159,11 +1160,11 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         /* Phi(0) with the rows of the step, as the line search's predicted change counts them */
         const double phi = merit(ws, ws->cost, ws->rho, ws->active);
         int found = 0;
-        double alpha = 0.0, phi_new = 0.0;
+        double alpha = 0.0, phi_new = 0.0, cost_new = 0.0;
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {
             if (!ok) break;
             t0 = now();
-            found = line_search(ws, phi, &alpha, &phi_new);
+            found = line_search(ws, phi, &alpha, &phi_new, &cost_new);
             ws->t_fw += now() - t0;
             if (found) break;
             double m2 = 10 * mu;
@@ -1192,17 +1193,20 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         mu = mu / 10 > o->mu_min ? mu / 10 : o->mu_min;
         memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
         memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
-        const double d1 = ws->d1;
-        t0 = now();
-        linearize(ws);
-        ws->t_lin += now() - t0;
+        ws->cost = cost_new;  /* the trial's evaluation, until (unless) the next model replaces it */
+        if (NC) memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
         const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
         memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
-        const int small = fabs(phi - phi_new) <= o->tol * (1 + fabs(phi)) || fabs(d1) < 1e-12;
+        const int small = fabs(phi - phi_new) <= o->tol * (1 + fabs(phi)) || fabs(ws->d1) < 1e-12;
         if (settled && small && feasible(ws, ws->rho_new)) {
             status = TK_CONVERGED;
             ++it;
             break;
+        }
+        if (it + 1 < o->max_iter) {  /* the model of the next iteration (none after the last) */
+            t0 = now();
+            linearize(ws);
+            ws->t_lin += now() - t0;
         }
     }
     for (int c = 0; c < NC; ++c)
