@@ -4,7 +4,8 @@ Exports fetch_joint_limited at dt = 0.01, builds it with CMake in a temporary fo
 example, and checks:
 
 (a) trajectory, status, iterations and per-iteration history equal those of
-    plan(problem, "optimal-adapt", backend="c") (to 1e-9; they are bitwise equal on x86-64);
+    plan(problem, "optimal-adapt", backend="c", coarse_dt=None) (to 1e-9; they are bitwise equal on
+    x86-64; the package has no coarse start, and at dt = 0.01 plan() has none either);
 (b) no heap call during the solves (malloc/calloc/realloc/free wrapped with -Wl,--wrap), and
     repeated solves with one planner give bitwise the same trajectory;
 (c) an -fsanitize=address,undefined build runs clean (no error, no leak) and agrees;
@@ -45,7 +46,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def python_result(problem):
-    return plan(problem, "optimal-adapt", backend="c")
+    return plan(problem, "optimal-adapt", backend="c", coarse_dt=None)
 
 
 @pytest.fixture(scope="module")
@@ -241,7 +242,7 @@ def test_planner_api(built, package, problem, tmp_path):
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
-    ref = plan(problem, "optimal-adapt", backend="c", max_iter=3)
+    ref = plan(problem, "optimal-adapt", backend="c", coarse_dt=None, max_iter=3)
     assert ref.status == "max_iterations" and ref.iterations == 3
     xs3 = np.array(out["xs3"]).reshape(ref.xs.shape)
     assert np.max(np.abs(xs3 - ref.xs)) <= TOL

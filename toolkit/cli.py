@@ -95,6 +95,10 @@ def _validate(args) -> int:
                             ("max_violation", "max violation", ".2e"), ("ee_error", "final ee error (m)", ".2e"),
                             ("solve_time_s", "solve time (s)", ".3f")]:
         print(f"  {label:<22}{format(p[key], fmt):>24}{format(i[key], fmt):>16}")
+    if "coarse_factor" in p:
+        print(f"  planner's coarse start: {p['coarse_iterations']} iterations ({p['coarse_status']}) on a "
+              f"{p['coarse_dt'] * 1e3:g} ms grid (N = {p['coarse_N']}) in {p['coarse_time_s'] * 1e3:.1f} ms, "
+              "included in its solve time")
     print(f"  cost gap (J_planner - J_ipopt)/|J_ipopt| = {summary['cost_gap']:.3e}")
     print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad; speedup t_ipopt/t_planner = "
           f"{summary['speedup']:.2f}")

@@ -15,7 +15,8 @@
     src/planner_config.h  row structure, model limits, default options, names (used by planner.c)
     src/problem_data.h/.c the exported problem's data as C arrays (exact: C99 hexadecimal floats)
 
-The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c")``:
+The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c",
+coarse_dt=None)`` (the package solves on its own grid: dt is compiled in, so it has no coarse start):
 q0, goal, q_goal, joint windows, velocity limits, obstacles, the stage weights, the reference path
 (the method's initial path: Adapt for ``optimal-adapt``), the initial controls (the same path), and
 the options. Every double is written as a C99 hexadecimal literal (``float.hex``), so the compiled
