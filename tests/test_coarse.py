@@ -63,7 +63,7 @@ def test_coarsened_problem():
     assert c.constraint_names == fine.constraint_names
     assert np.array_equal(c.x_ref, fine.x_ref[::5])
     assert np.allclose(c.u_ref, fine.u_ref.reshape(-1, 5, fine.nq).mean(axis=1), atol=1e-15)
-    assert np.allclose(c.stage_weights(), fine.stage_weights()[::5], atol=1e-15)  # same weights at the knots
+    assert np.array_equal(c.stage_weights(), fine.stage_weights()[::5])  # the same weights at the knots, bitwise
     for bad in (0, 3, 2.0):
         with pytest.raises(ValueError, match="factor"):
             fine.coarsened(bad)

@@ -1,11 +1,12 @@
 """The standalone C package (toolkit.codegen.export) against the Python C backend.
 
-Exports fetch_joint_limited at dt = 0.01, builds it with CMake in a temporary folder, runs the
-example, and checks:
+Exports fetch_joint_limited at dt = 5 ms (N = 1000; the package holds the coarse start's 10 ms grid
+too), builds it with CMake in a temporary folder, runs the example, and checks:
 
-(a) trajectory, status, iterations and per-iteration history equal those of
-    plan(problem, "optimal-adapt", backend="c", coarse_dt=None) (to 1e-9; they are bitwise equal on
-    x86-64; the package has no coarse start, and at dt = 0.01 plan() has none either);
+(a) trajectory, status, iterations and per-iteration history, of the coarse solve and of the solve
+    on the package's grid, equal those of plan(problem, "optimal-adapt", backend="c") (to 1e-9; they
+    are bitwise equal on x86-64); without the coarse start (coarse_start = 0), those of
+    plan(..., coarse_dt=None);
 (b) no heap call during the solves (malloc/calloc/realloc/free wrapped with -Wl,--wrap), and
     repeated solves with one planner give bitwise the same trajectory;
 (c) an -fsanitize=address,undefined build runs clean (no error, no leak) and agrees;
@@ -32,7 +33,7 @@ from toolkit.codegen.export import build_package, c_double, export_package, run_
 from toolkit.planner.methods import plan
 from toolkit.problem.registry import load_problem
 
-PROBLEM, OVERRIDES = "fetch_joint_limited", dict(dt=0.01)
+PROBLEM, OVERRIDES = "fetch_joint_limited", dict(dt=0.005)
 TOL = 1e-9
 
 needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None or shutil.which(os.environ.get("CC", "cc")) is None,
@@ -46,7 +47,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def python_result(problem):
-    return plan(problem, "optimal-adapt", backend="c", coarse_dt=None)
+    return plan(problem, "optimal-adapt", backend="c")
 
 
 @pytest.fixture(scope="module")
@@ -70,12 +71,26 @@ def assert_agrees(out: dict, ref, tol=TOL) -> dict:
     diff = {"xs": float(np.max(np.abs(xs - ref.xs))), "us": float(np.max(np.abs(us - ref.us))),
             "cost": abs(out["cost"] - ref.cost) / abs(ref.cost)}
     assert diff["xs"] <= tol and diff["us"] <= tol and diff["cost"] <= tol, diff
-    for hc, hp in zip(out["history"], ref.history):
+    _same_history(out["history"], ref.history, tol)
+    if "coarse_factor" in ref.info:  # the coarse start: its solve too
+        coarse = out["coarse"]
+        assert coarse is not None and out["coarse_factor"] == ref.info["coarse_factor"]
+        assert (coarse["N"], coarse["status"]) == (ref.info["coarse_N"], ref.info["coarse_status"])
+        assert coarse["iterations"] == ref.info["coarse_iterations"]
+        assert abs(coarse["cost"] - ref.info["coarse_cost"]) <= tol * abs(ref.info["coarse_cost"])
+        _same_history(coarse["history"], ref.info["coarse_history"], tol)
+    else:
+        assert out.get("coarse") is None
+    return diff
+
+
+def _same_history(hs_c, hs_p, tol):
+    assert len(hs_c) == len(hs_p)
+    for hc, hp in zip(hs_c, hs_p):
         assert hc["active_rows"] == hp["active_rows"] and hc["inner_solves"] == hp["inner_solves"]
         assert hc["step"] == hp["step"]
         for key in ("cost", "merit"):
             assert abs(hc[key] - hp[key]) <= tol * abs(hp[key]), (hc["iteration"], key)
-    return diff
 
 
 # -- (a), (b) ---------------------------------------------------------------------------------------
@@ -84,7 +99,8 @@ def assert_agrees(out: dict, ref, tol=TOL) -> dict:
 def test_example_reproduces_python_c_backend(built, python_result):
     out = run_example(built.executable)
     assert out["_returncode"] == 0, out["_stderr"]
-    assert out["problem"] == PROBLEM and out["N"] == 500 and out["dt"] == 0.01
+    assert out["problem"] == PROBLEM and out["N"] == 1000 and out["dt"] == 0.005
+    assert out["coarse_factor"] == 2 and out["coarse"]["N"] == 500 and out["coarse"]["dt"] == 0.01
     diff = assert_agrees(out, python_result)
     print(f"\nexported vs Python C backend: max |dxs| = {diff['xs']:.3g}, max |dus| = {diff['us']:.3g}, "
           f"cost rel. {diff['cost']:.3g}; status {out['status']}, {out['iterations']} iterations; "
@@ -166,7 +182,11 @@ int main(void)
     CHECK(tk_planner_create(0, NULL) == NULL);
     opt.max_inner = 0;
     CHECK(tk_planner_create(N, &opt) == NULL);
-    CHECK(tk_planner_nc() == 8 && tk_planner_nobs() == 0 && tk_planner_dt() == 0.01 && nq == 7);
+    CHECK(tk_planner_nc() == 8 && tk_planner_nobs() == 0 && tk_planner_dt() == 0.005 && nq == 7);
+    CHECK(tk_planner_coarse_factor() == 2 && opt.coarse_start == 1);
+    opt.coarse_start = 2;
+    CHECK(tk_planner_create(N, &opt) == NULL);
+    opt.coarse_start = 1;
     CHECK(strcmp(tk_planner_row_name(0), "shoulder_pan_joint>=lower") == 0 && tk_planner_row_name(8) == NULL);
     CHECK(strcmp(tk_planner_joint_name(6), "wrist_roll_joint") == 0);
 
@@ -193,7 +213,9 @@ int main(void)
     CHECK(tk_planner_set_goal(p, NULL) == TK_PLANNER_EINVAL);
     CHECK(tk_bundled_load(p) == TK_PLANNER_OK);
 
+    CHECK(tk_planner_coarse_output(p) == NULL); /* no solve yet */
     CHECK(tk_planner_solve(p) == TK_CONVERGED);
+    CHECK(tk_planner_coarse_output(p) != NULL && tk_planner_coarse_output(p)->status == TK_CONVERGED);
     static double xs1[(TK_BUNDLED_N + 1) * 7];
     memcpy(xs1, tk_planner_xs(p), sizeof xs1);
     const int it1 = tk_planner_iterations(p);
@@ -208,6 +230,15 @@ int main(void)
     printf("{\"xs3\": [");
     for (int k = 0; k < (N + 1) * nq; ++k) printf(k ? ", %.17g" : "%.17g", tk_planner_xs(p)[k]);
     printf("], \"cost3\": %.17g", tk_planner_cost(p));
+
+    /* without the coarse start: plan(..., coarse_dt=None) */
+    opt = tk_bundled_options;
+    opt.coarse_start = 0;
+    CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_OK);
+    CHECK(tk_planner_solve(p) == TK_CONVERGED && tk_planner_coarse_output(p) == NULL);
+    printf(", \"xs_direct\": [");
+    for (int k = 0; k < (N + 1) * nq; ++k) printf(k ? ", %.17g" : "%.17g", tk_planner_xs(p)[k]);
+    printf("], \"iterations_direct\": %d", tk_planner_iterations(p));
 
     /* back to the bundled options: the same solution as the first solve, bit for bit */
     CHECK(tk_planner_set_options(p, &tk_bundled_options) == TK_PLANNER_OK);
@@ -234,19 +265,22 @@ def test_planner_api(built, package, problem, tmp_path):
     src.write_text(API_TEST)
     exe = tmp_path / "api_test"
     cc = os.environ.get("CC", "cc")
-    cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I",
-           str(package.directory / "src"), str(src), str(built.build_dir / "libtk_problem_data.a"),
-           str(built.build_dir / "libtk_planner.a"), "-lm", "-o", str(exe)]
+    cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
+           "-I", str(package.directory / "src"), "-I", str(package.directory / "src" / "problem"), str(src),
+           str(built.build_dir / "libtk_problem_data.a"), str(built.build_dir / "libtk_planner.a"), "-lm", "-o", str(exe)]
     comp = subprocess.run(cmd, capture_output=True, text=True)
     assert comp.returncode == 0, comp.stderr
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
-    ref = plan(problem, "optimal-adapt", backend="c", coarse_dt=None, max_iter=3)
+    ref = plan(problem, "optimal-adapt", backend="c", max_iter=3)
     assert ref.status == "max_iterations" and ref.iterations == 3
     xs3 = np.array(out["xs3"]).reshape(ref.xs.shape)
     assert np.max(np.abs(xs3 - ref.xs)) <= TOL
     assert abs(out["cost3"] - ref.cost) <= TOL * abs(ref.cost)
+    direct = plan(problem, "optimal-adapt", backend="c", coarse_dt=None)
+    assert out["iterations_direct"] == direct.iterations
+    assert np.max(np.abs(np.array(out["xs_direct"]).reshape(direct.xs.shape) - direct.xs)) <= TOL
 
 
 # -- (f) data, determinism, CLI, errors ---------------------------------------------------------------
@@ -280,11 +314,12 @@ def test_cli_export_writes_the_same_package(package, tmp_path):
     from toolkit.cli import main
 
     out = tmp_path / "cli_pkg"
-    assert main(["export", PROBLEM, "--out", str(out), "--set", "dt=0.01", "--json"]) == 0
+    assert main(["export", PROBLEM, "--out", str(out), "--set", "dt=0.005", "--json"]) == 0
     ours = json.loads((package.directory / "manifest.json").read_text())
     theirs = json.loads((out / "manifest.json").read_text())
     assert theirs["files"] == ours["files"]  # SHA-256 of every file: deterministic
-    for rel in ("CMakeLists.txt", "README.md", "main.c", "src/planner.h", "src/problem_data.c", "src/tk_kernels.c"):
+    for rel in ("CMakeLists.txt", "README.md", "main.c", "src/planner.h", "src/problem_data.c", "src/problem/tk_kernels.c",
+                "src/coarse/tk_kernels.c", "src/coarse/problem_config.h"):
         assert (out / rel).is_file()
     readme = (out / "README.md").read_text()
     assert "cmake -S DIR -B DIR/build && cmake --build DIR/build" in readme
@@ -299,6 +334,12 @@ def test_export_options_and_errors(problem, tmp_path):
     manifest = json.loads((pkg.directory / "manifest.json").read_text())
     assert manifest["options"]["max_iter"] == 7 and manifest["method"] == "optimal-adapt"
     assert manifest["reference_backend"] in ("c", "python")
+    assert manifest["coarse_start"] == {"factor": 2, "dt": 0.01}
+    # no coarse grid: a package with the problem's kernels only
+    none = export_package(problem, tmp_path / "none", coarse_dt=None)
+    assert not (none.directory / "src" / "coarse").exists()
+    assert json.loads((none.directory / "manifest.json").read_text())["coarse_start"] is None
+    assert "#define TK_PLANNER_COARSE_FACTOR 1" in (none.directory / "src" / "planner_config.h").read_text()
     with pytest.raises(TypeError, match="unknown option"):
         export_package(problem, tmp_path / "bad", max_iterations=3)
     with pytest.raises(ValueError, match="cannot export method"):

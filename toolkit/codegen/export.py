@@ -7,16 +7,17 @@
     manifest.json         what was exported (problem, method, options, files with SHA-256)
     main.c                example: solve the bundled problem, print JSON (trajectory with %.17g)
     alloc_count.c         heap-call counter of the example (-Wl,--wrap=malloc, ...)
-    src/tk_kernels.c/.h   the problem's CasADi kernels (toolkit.codegen.generate)
-    src/problem_config.h  dimensions and structure (toolkit.codegen.generate)
+    src/problem/          the problem's CasADi kernels tk_kernels.c/.h and problem_config.h
+                          (dimensions and structure; toolkit.codegen.generate)
+    src/coarse/           the same for the coarse start's grid, C names tkc_ (if it has one)
     src/ilqr.c/.h, src/linalg.c/.h, ...  the solver core, copied from toolkit/codegen/csrc/
                           (build.CORE_SOURCES, CORE_HEADERS)
     src/planner.h/.c      the public API: create once, set data, solve (no allocation), read, destroy
     src/planner_config.h  row structure, model limits, default options, names (used by planner.c)
     src/problem_data.h/.c the exported problem's data as C arrays (exact: C99 hexadecimal floats)
 
-The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c",
-coarse_dt=None)`` (the package solves on its own grid: dt is compiled in, so it has no coarse start):
+The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c")``,
+coarse start included (the package holds the coarse grid's kernels as a second set, ``src/coarse``):
 q0, goal, q_goal, joint windows, velocity limits, obstacles, the stage weights, the reference path
 (the method's initial path: Adapt for ``optimal-adapt``), the initial controls (the same path), and
 the options. Every double is written as a C99 hexadecimal literal (``float.hex``), so the compiled
@@ -44,6 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from . import generate as gen
+from ..planner import coarse
+from ..planner.coarse import COARSE_DT
 
 TEMPLATES = Path(__file__).resolve().parent / "export_templates"
 """CMakeLists.txt, README.md, main.c, alloc_count.c, planner.h, planner.c with @NAME@ placeholders."""
@@ -143,7 +146,7 @@ def row_structure(problem) -> list[tuple[str, str, int, int]]:
     return out
 
 
-def _options_initializer(options) -> str:
+def _options_initializer(options, coarse_start: bool) -> str:
     from ..planner.lq import TAU_RD
     from ..planner.projection import SIGMA_FLOOR
 
@@ -157,14 +160,15 @@ def _options_initializer(options) -> str:
     for name in ("tau_mu", "tau_rank", "alpha_min", "c1"):
         fields.append((name, c_double(getattr(o, name))))
     fields += [("max_mu_increases", str(int(o.max_mu_increases))), ("clip_velocity", str(int(bool(o.clip_velocity)))),
-               ("sigma_floor", c_double(SIGMA_FLOOR)), ("tau_rd", c_double(TAU_RD))]
+               ("sigma_floor", c_double(SIGMA_FLOOR)), ("tau_rd", c_double(TAU_RD)),
+               ("coarse_start", str(int(coarse_start)))]
     width = max(len(n) for n, _ in fields)
     readable = {**dataclasses.asdict(o), "sigma_floor": SIGMA_FLOOR, "tau_rd": TAU_RD}
     return "{\n" + "\n".join(f"    .{n:<{width}} = {v}," + (f"  /* {readable[n]!r} */" if "0x" in v else "")
                                for n, v in fields) + "\n}"
 
 
-def _planner_config(problem, rows, label) -> str:
+def _planner_config(problem, rows, label, factor: int) -> str:
     from ..planner.ilqr import ILQROptions
 
     robot = problem.robot
@@ -196,8 +200,11 @@ def _planner_config(problem, rows, label) -> str:
         f"static const int tk_row_joint[{nca}] = {{{', '.join(str(j) for _, _, j, _ in kinds)}}};",
         f"static const int tk_row_side[{nca}] = {{{', '.join(str(s) for _, _, _, s in kinds)}}};",
         "",
+        "/* the coarse start: factor of the coarse grid (1: none in this package), its dt = factor * TK_DT */",
+        f"#define TK_PLANNER_COARSE_FACTOR {factor}",
+        "",
         "/* ILQROptions() */",
-        f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions())};",
+        f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",
         "",
         "#endif",
         "",
@@ -274,7 +281,7 @@ tk_planner *tk_bundled_create(void);
 """
 
 
-def _problem_data_c(problem, name, method, options, xs_ref, us_ref) -> str:
+def _problem_data_c(problem, name, method, options, xs_ref, us_ref, factor: int) -> str:
     w = problem.weights
     obstacles = problem.obstacle_data
     parts = [
@@ -304,7 +311,7 @@ def _problem_data_c(problem, name, method, options, xs_ref, us_ref) -> str:
           for f in dataclasses.fields(w)),
         "};",
         "",
-        f"const tk_planner_options tk_bundled_options = {_options_initializer(options)};",
+        f"const tk_planner_options tk_bundled_options = {_options_initializer(options, factor > 1)};",
         "",
         _c_array("const double tk_bundled_sqrt_w[TK_BUNDLED_N * 2]", problem.stage_weights()),
         _c_array("const double tk_bundled_x_ref[(TK_BUNDLED_N + 1) * TK_NQ]", problem.x_ref, per_line=problem.nq),
@@ -344,7 +351,8 @@ tk_planner *tk_bundled_create(void)
 # -- export --------------------------------------------------------------------------------------
 
 def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str | None = None,
-                   reference_backend: str | None = None, **options) -> ExportedPackage:
+                   reference_backend: str | None = None, coarse_dt: float | None = COARSE_DT,
+                   **options) -> ExportedPackage:
     """Write the standalone C package of ``problem`` solved by ``method`` into ``out_dir``.
 
     ``problem``: a :class:`toolkit.Problem`, or a name in problems/ or a .py path (loaded with
@@ -359,6 +367,12 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     once, the library is cached), ``"python"`` (NumPy; no compiler), or None (default): ``"c"`` if the
     C backend builds, else ``"python"``. The choice is recorded in manifest.json. (The two agree to
     about 1e-12, bitwise on the bundled problems.)
+
+    ``coarse_dt``: the coarse start, as in :func:`~toolkit.planner.methods.plan`. When the problem's
+    grid admits one (factor f >= 2), the package also holds the kernels of the grid f * dt
+    (``src/coarse/``, C names ``tkc_``, against which the core is compiled a second time) and
+    ``tk_planner_solve`` first solves there, as ``plan()`` does; ``coarse_start = 0`` in the options
+    turns it off at run time. None or 0: no coarse grid in the package.
 
     Apart from that, only CasADi code generation runs. Existing files of the package are overwritten;
     other files in ``out_dir`` are left alone.
@@ -391,8 +405,11 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     src.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
 
-    sources = gen.generate(solved, src)
+    sources = gen.generate(solved, src / "problem")
     written += sources.files
+    factor = coarse.factor(solved.N, solved.dt, coarse_dt)
+    if factor > 1:
+        written += gen.generate(solved.coarsened(factor), src / "coarse", prefix="tkc_").files
     core_sources, core_headers = core_files()
     for f in core_sources + core_headers:
         shutil.copy(gen.CSRC / f, src / f)
@@ -403,6 +420,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "NOBS": solved.obstacle_data.size // 4, "DT": repr(solved.dt), "N": solved.N, "T": repr(solved.T),
               "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
               "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
+              "COARSE_FACTOR": factor, "COARSE_DT": repr(solved.dt * factor),
+              "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
               "OPTIONS": ", ".join(f"{k}={v!r}" for k, v in sorted(options.items())) or "the defaults",
               "ROWS": "\n".join(f"| {c} | `{n}` | {kind} |" for c, (n, kind, _, _) in enumerate(rows))
@@ -414,14 +433,15 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
     write(src / "planner.h", _fill("planner.h", values))
     write(src / "planner.c", _fill("planner.c", values))
-    write(src / "planner_config.h", _planner_config(solved, rows, label))
+    write(src / "planner_config.h", _planner_config(solved, rows, label, factor))
     write(src / "problem_data.h", _problem_data_h(solved, label, method))
-    write(src / "problem_data.c", _problem_data_c(solved, label, method, settings, xs_ref, us_ref))
+    write(src / "problem_data.c", _problem_data_c(solved, label, method, settings, xs_ref, us_ref, factor))
     for template in ("CMakeLists.txt", "main.c", "alloc_count.c", "README.md"):
         write(out / template, _fill(template, values))
 
     manifest = {
         "problem": label, "method": method, "reference_backend": reference_backend,
+        "coarse_start": {"factor": factor, "dt": solved.dt * factor} if factor > 1 else None,
         "options": dataclasses.asdict(settings),
         "options_given": {k: v for k, v in sorted(options.items())},
         "description": solved.describe(), "constraint_rows": [n for n, *_ in rows],
@@ -432,6 +452,15 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     write(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     return ExportedPackage(out, written, label, method, solved, settings, (xs_ref, us_ref),
                            time.perf_counter() - t0)
+
+
+_COARSE_CMAKE = """
+# the coarse start: the solver core compiled a second time, against the coarse grid's kernels
+# (src/coarse: its problem_config.h renames the core's public names to tkc_), linked into tk_planner
+add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/ilqr.c)
+target_include_directories(tk_coarse PRIVATE src/coarse src)
+target_sources(tk_planner PRIVATE $<TARGET_OBJECTS:tk_coarse>)
+"""
 
 
 def _adapt_loop(problem, method, settings, backend):

@@ -87,8 +87,9 @@ def check_dynamics(problem) -> None:
         raise NotImplementedError("the C backend needs constant A = I, B = dt I")
 
 
-def kernel_functions(problem) -> tuple[dict, dict]:
-    """The CasADi Functions of the kernels (see the module table) and the structure the core uses:
+def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
+    """The CasADi Functions of the kernels (see the module table), keyed by their names in KERNELS and
+    named with ``prefix`` in place of ``tk_``, and the structure the core uses:
     ``p_zero`` (P structurally zero), ``r_const`` (R as a constant array, or None), ``r_diag`` (R
     structurally diagonal) and ``drho_cols`` (structurally non-zero columns of each clearance row)."""
     nq = problem.nq
@@ -114,25 +115,25 @@ def kernel_functions(problem) -> tuple[dict, dict]:
     r_diag = all(a == b for a, b in zip(rows, cols))
     funcs = {}
     funcs["tk_stage_gn"] = ca.Function(
-        "tk_stage_gn", stage_in,
+        prefix + "stage_gn", stage_in,
         [ca.densify(0.5 * ca.sumsqr(res)), ca.densify(Jx.T @ res), dense_rowmajor(Jx.T @ Jx),
          ca.densify(Ju.T @ res), dense_rowmajor(Ju.T @ Ju), dense_rowmajor(P)],
         stage_names, ["l", "q", "Q", "r", "R", "P"], opts)
     resN = problem.terminal_residual(x, goal, q_goal)
     JN = ca.jacobian(resN, x)
     funcs["tk_terminal_gn"] = ca.Function(
-        "tk_terminal_gn", [x, goal, q_goal],
+        prefix + "terminal_gn", [x, goal, q_goal],
         [ca.densify(0.5 * ca.sumsqr(resN)), ca.densify(JN.T @ resN), dense_rowmajor(JN.T @ JN)],
         ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N"], opts)
     clear_in, clear_names = [x, lower, upper, obstacles], ["x", "lower", "upper", "obstacles"]
     rho = problem.clearance(x, lower, upper, obstacles)
     drho = problem.clearance_jacobian(x, lower, upper, obstacles)
-    funcs["tk_clearance_jac"] = ca.Function("tk_clearance_jac", clear_in, [ca.densify(rho), dense_rowmajor(drho)],
+    funcs["tk_clearance_jac"] = ca.Function(prefix + "clearance_jac", clear_in, [ca.densify(rho), dense_rowmajor(drho)],
                                             clear_names, ["rho", "drho"], opts)
-    funcs["tk_clearance"] = ca.Function("tk_clearance", clear_in, [ca.densify(rho)], clear_names, ["rho"], opts)
-    funcs["tk_stage_cost"] = ca.Function("tk_stage_cost", stage_in,
+    funcs["tk_clearance"] = ca.Function(prefix + "clearance", clear_in, [ca.densify(rho)], clear_names, ["rho"], opts)
+    funcs["tk_stage_cost"] = ca.Function(prefix + "stage_cost", stage_in,
                                          [ca.densify(problem.stage_cost(*stage_in))], stage_names, ["l"], opts)
-    funcs["tk_terminal_cost"] = ca.Function("tk_terminal_cost", [x, goal, q_goal],
+    funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, goal, q_goal],
                                             [ca.densify(problem.terminal_cost(x, goal, q_goal))],
                                             ["x", "goal", "q_goal"], ["phi"], opts)
     rows, cols = drho.sparsity().get_triplet()
@@ -143,26 +144,38 @@ def kernel_functions(problem) -> tuple[dict, dict]:
     return funcs, structure
 
 
-def generate(problem, directory) -> GeneratedSources:
-    """Write ``tk_kernels.c``, ``tk_kernels.h`` and ``problem_config.h`` for ``problem`` into ``directory``."""
+def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
+    """Write ``tk_kernels.c``, ``tk_kernels.h`` and ``problem_config.h`` for ``problem`` into ``directory``.
+
+    ``prefix``: the kernels' C names start with it instead of ``tk_``. With another prefix,
+    ``problem_config.h`` also renames the core's public names (tk_create ... tk_solve, the workspace
+    type) to that prefix, so that the core compiled against this set links beside the core compiled
+    against the problem's own set (the exported package's coarse start, :mod:`.export`)."""
     check_dynamics(problem)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    funcs, structure = kernel_functions(problem)
-    cg = ca.CodeGenerator("tk_kernels.c", {"with_header": True, "casadi_real": "double",
-                                            "casadi_int": "long long int"})
+    funcs, structure = kernel_functions(problem, prefix)
+    cg_opts = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"}
+    if prefix != "tk_":  # CasADi's helpers are named after the file (tk_kernels_...) unless prefixed
+        cg_opts["prefix"] = prefix + "kernels"
+    cg = ca.CodeGenerator("tk_kernels.c", cg_opts)
     for name in KERNELS:
         cg.add(funcs[name])
     cg.generate(str(directory) + "/")
     n_obs = problem.obstacle_data.size // 4
     sz = {k: max(int(getattr(f, "sz_" + k)()) for f in funcs.values()) for k in ("arg", "res", "iw", "w")}
-    config = _config_header(problem, n_obs, structure, sz)
+    config = _config_header(problem, n_obs, structure, sz, prefix)
     (directory / "problem_config.h").write_text(config)
     files = [directory / "tk_kernels.c", directory / "tk_kernels.h", directory / "problem_config.h"]
     return GeneratedSources(directory, files, funcs, structure, problem.nq, problem.nc, n_obs, problem.dt)
 
 
-def _config_header(problem, n_obs, structure, sz) -> str:
+CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
+              "tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
+"""The public names of the solver core (ilqr.h), renamed for a kernel set with another prefix."""
+
+
+def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
     p_zero, r_const = structure["p_zero"], structure["r_const"]
     ptr, col = [0], []
     for cols in structure["drho_cols"]:
@@ -172,6 +185,8 @@ def _config_header(problem, n_obs, structure, sz) -> str:
         "/* Generated by toolkit.codegen.generate: the dimensions and structure of one problem. */",
         "#ifndef TK_PROBLEM_CONFIG_H",
         "#define TK_PROBLEM_CONFIG_H",
+        *([f"/* the core compiled against this set takes the prefix {prefix} (kernels and public names) */",
+           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)] if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* state = input dimension (joint positions / velocities) */",
         f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
         f"#define TK_NOBS {n_obs}        /* obstacles (4 numbers each: centre, radius) */",

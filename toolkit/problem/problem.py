@@ -191,8 +191,11 @@ class Problem:
         return self.dt * np.arange(self.N + 1)
 
     def stage_weights(self) -> np.ndarray:
-        """(N, 2) sqrt of the time-varying weights (w_x(t_i), w_p(t_i)), design §5."""
-        t, w = self.times[:-1] / self.T, self.weights
+        """(N, 2) sqrt of the time-varying weights (w_x(t_i), w_p(t_i)), design §5.
+
+        t_i / T = i / N, computed as that ratio of integers, so that a coarser grid's weights are
+        exactly this grid's at the coarse knots (Problem.coarsened, the exported coarse start)."""
+        t, w = np.arange(self.N) / self.N, self.weights
         return np.sqrt(np.column_stack([w.w_x0 * (1 - t) + w.w_xmin, w.w_p0 * t ** 4]))
 
     def clearances(self, xs) -> np.ndarray:

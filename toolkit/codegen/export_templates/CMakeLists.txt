@@ -38,14 +38,14 @@ endif()
 
 # the solver: generated kernels + hand-written core + the planner.h API
 add_library(tk_planner STATIC
-  src/tk_kernels.c
+  src/problem/tk_kernels.c
 @CORE_SOURCES@
   src/planner.c)
-target_include_directories(tk_planner PUBLIC src)
+target_include_directories(tk_planner PUBLIC src src/problem)
 if(UNIX)
   target_link_libraries(tk_planner PUBLIC m)
 endif()
-
+@COARSE_CMAKE@
 # the exported problem's data (problem_data.h): optional for applications with their own data
 add_library(tk_problem_data STATIC src/problem_data.c)
 target_link_libraries(tk_problem_data PUBLIC tk_planner)

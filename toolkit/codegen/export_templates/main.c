@@ -4,7 +4,8 @@
  *
  * REPEATS (default 1) solves the same problem that many times with the same planner (to time it and
  * to check the solves are repeatable). Printed: status, iterations, cost, timings, the per-iteration
- * history, and the trajectory xs ((N + 1) x nq) and us (N x nq) with %.17g (round-trip exact).
+ * history, the coarse start's solve (or null), and the trajectory xs ((N + 1) x nq) and us (N x nq)
+ * with %.17g (round-trip exact).
  * With TK_COUNT_ALLOCS (CMake option, GNU ld), "heap_allocations_during_solve" counts the calls of
  * malloc / calloc / realloc / free made by the solver code during the solves, and
  * "heap_calls_before_solve" those of the set-up (which shows the counter works); else both are null.
@@ -53,6 +54,29 @@ static void matrix(const char *name, const double *a, int rows, int cols)
             num(a[(size_t)i * cols + j]);
         }
         printf("]");
+    }
+    printf("]");
+}
+
+/* the per-iteration history of one solve, as a JSON array */
+static void history(const tk_output *out)
+{
+    printf("[");
+    for (int it = 0; it < out->iterations; ++it) {
+        printf(it ? ",\n{" : "\n{");
+        printf("\"iteration\": %d, \"cost\": ", it);
+        num(out->h_cost[it]);
+        printf(", \"merit\": ");
+        num(out->h_merit[it]);
+        printf(", \"violation\": ");
+        num(out->h_violation[it]);
+        printf(", \"step\": ");
+        num(out->h_step[it]);
+        printf(", \"regularization\": ");
+        num(out->h_regularization[it]);
+        printf(", \"d1\": ");
+        num(out->h_d1[it]);
+        printf(", \"active_rows\": %d, \"inner_solves\": %d}", out->h_active_rows[it], out->h_inner_solves[it]);
     }
     printf("]");
 }
@@ -136,24 +160,25 @@ int main(int argc, char **argv)
     (void)heap_calls_setup;
     printf("\"heap_allocations_during_solve\": null, \"heap_calls_before_solve\": null,\n");
 #endif
-    printf("\"history\": [");
-    for (int it = 0; it < tk_planner_iterations(p); ++it) {
-        printf(it ? ",\n{" : "\n{");
-        printf("\"iteration\": %d, \"cost\": ", it);
-        num(out->h_cost[it]);
-        printf(", \"merit\": ");
-        num(out->h_merit[it]);
-        printf(", \"violation\": ");
-        num(out->h_violation[it]);
-        printf(", \"step\": ");
-        num(out->h_step[it]);
-        printf(", \"regularization\": ");
-        num(out->h_regularization[it]);
-        printf(", \"d1\": ");
-        num(out->h_d1[it]);
-        printf(", \"active_rows\": %d, \"inner_solves\": %d}", out->h_active_rows[it], out->h_inner_solves[it]);
+    /* the coarse start (plan()'s): its grid's solve, or null */
+    const tk_output *coarse = tk_planner_coarse_output(p);
+    printf("\"coarse_factor\": %d, \"coarse\": ", tk_planner_coarse_factor());
+    if (coarse) {
+        printf("{\"N\": %d, \"dt\": ", N / tk_planner_coarse_factor());
+        num(tk_planner_dt() * tk_planner_coarse_factor());
+        printf(", \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(coarse->status),
+               coarse->iterations);
+        num(coarse->cost);
+        printf(", \"time_c_total_s\": ");
+        num(coarse->time_total);
+        printf(", \"history\": ");
+        history(coarse);
+        printf("},\n");
+    } else {
+        printf("null,\n");
     }
-    printf("]");
+    printf("\"history\": ");
+    history(out);
     matrix("xs", tk_planner_xs(p), N + 1, nq);
     matrix("us", tk_planner_us(p), N, nq);
     printf("}\n");

@@ -10,6 +10,17 @@
 #define NQ TK_NQ
 #define NCA (TK_NC > 0 ? TK_NC : 1)
 #define NOBSA (TK_NOBS > 0 ? 4 * TK_NOBS : 1)
+#define COARSE TK_PLANNER_COARSE_FACTOR
+
+typedef struct tkc_workspace tkc_workspace_t; /* the coarse grid's workspace (opaque) */
+
+#if COARSE > 1
+/* the solver core compiled against the coarse grid's kernels (src/coarse: names tkc_) */
+tkc_workspace_t *tkc_create(int N);
+void tkc_destroy(tkc_workspace_t *ws);
+size_t tkc_workspace_bytes(int N);
+int tkc_solve(tkc_workspace_t *ws, const tk_options *opt, const tk_data *data, const double *us_init, tk_output *out);
+#endif
 
 enum { SET_X0 = 1, SET_GOAL = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
        SET_REFERENCE = 64, SET_INITIAL = 128 };
@@ -27,6 +38,12 @@ struct tk_planner {
     double q0[NQ], goal[3], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], obstacles[NOBSA];
     double row_tol[NCA], rho_0[NCA], rho_b[NCA], eps_rho[NCA];
     double *x_ref, *u_ref, *sqrt_w, *us_init; /* in the same block, after the struct */
+    /* the coarse start: Nc = N / COARSE stages (0: none), its workspace, data and results */
+    int Nc, coarse_done;
+    tkc_workspace_t *cws;
+    tk_data cdata;
+    tk_output cout;
+    double *cx_ref, *cu_ref, *csqrt_w, *cus_init, *us_start; /* us_start: the prolonged solution (N x nq) */
 };
 
 void tk_planner_default_options(tk_planner_options *opt)
@@ -38,6 +55,7 @@ int tk_planner_nq(void) { return TK_NQ; }
 int tk_planner_nc(void) { return TK_NC; }
 int tk_planner_nobs(void) { return TK_NOBS; }
 double tk_planner_dt(void) { return TK_DT; }
+int tk_planner_coarse_factor(void) { return COARSE; }
 const char *tk_planner_joint_name(int j) { return j >= 0 && j < TK_NQ ? tk_joint_names[j] : NULL; }
 const char *tk_planner_row_name(int c) { return c >= 0 && c < TK_NC ? tk_row_names[c] : NULL; }
 
@@ -54,26 +72,59 @@ static size_t take(layout_t *l, size_t bytes)
     return off;
 }
 
+/* the arrays of one solve: its data (reference, weights, initial controls) and its output */
 typedef struct {
-    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[6], hi[2], total;
+    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[6], hi[2];
+} solve_offsets_t;
+
+typedef struct {
+    solve_offsets_t fine, coarse;
+    size_t us_start, total;
 } offsets_t;
+
+static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
+{
+    const size_t N1 = (size_t)N + 1, Nn = (size_t)N, d = sizeof(double), H = (size_t)capacity;
+    solve_offsets_t o;
+    o.x_ref = take(l, N1 * NQ * d);
+    o.u_ref = take(l, Nn * NQ * d);
+    o.sqrt_w = take(l, Nn * 2 * d);
+    o.us_init = take(l, Nn * NQ * d);
+    o.xs = take(l, N1 * NQ * d);
+    o.us = take(l, Nn * NQ * d);
+    o.K = take(l, Nn * NQ * NQ * d);
+    for (int k = 0; k < 6; ++k) o.h[k] = take(l, H * d);
+    for (int k = 0; k < 2; ++k) o.hi[k] = take(l, H * sizeof(int));
+    return o;
+}
+
+/* stages of the coarse grid for horizon N (0: no coarse start) */
+static int coarse_horizon(int N) { return COARSE > 1 && N % COARSE == 0 && N / COARSE >= 2 ? N / COARSE : 0; }
 
 static offsets_t offsets(int N, int capacity)
 {
     layout_t l = {sizeof(struct tk_planner)};
-    const size_t N1 = (size_t)N + 1, Nn = (size_t)N, d = sizeof(double), H = (size_t)capacity;
     offsets_t o;
-    o.x_ref = take(&l, N1 * NQ * d);
-    o.u_ref = take(&l, Nn * NQ * d);
-    o.sqrt_w = take(&l, Nn * 2 * d);
-    o.us_init = take(&l, Nn * NQ * d);
-    o.xs = take(&l, N1 * NQ * d);
-    o.us = take(&l, Nn * NQ * d);
-    o.K = take(&l, Nn * NQ * NQ * d);
-    for (int k = 0; k < 6; ++k) o.h[k] = take(&l, H * d);
-    for (int k = 0; k < 2; ++k) o.hi[k] = take(&l, H * sizeof(int));
+    o.fine = solve_offsets(&l, N, capacity);
+    const int Nc = coarse_horizon(N);
+    if (Nc) {
+        o.coarse = solve_offsets(&l, Nc, capacity);
+        o.us_start = take(&l, (size_t)N * NQ * sizeof(double));
+    }
     o.total = l.off;
     return o;
+}
+
+static void bind_output(tk_output *out, char *base, const solve_offsets_t *o)
+{
+    out->xs = (double *)(base + o->xs);
+    out->us = (double *)(base + o->us);
+    out->K = (double *)(base + o->K);
+    double **h[6] = {&out->h_cost, &out->h_merit, &out->h_violation, &out->h_step, &out->h_regularization,
+                     &out->h_d1};
+    for (int k = 0; k < 6; ++k) *h[k] = (double *)(base + o->h[k]);
+    out->h_active_rows = (int *)(base + o->hi[0]);
+    out->h_inner_solves = (int *)(base + o->hi[1]);
 }
 
 static int capacity_of(const tk_planner_options *opt) { return opt->max_iter > 1 ? opt->max_iter : 1; }
@@ -81,13 +132,17 @@ static int capacity_of(const tk_planner_options *opt) { return opt->max_iter > 1
 static int valid_options(const tk_planner_options *o)
 {
     return (o->constraint_mode == TK_MODE_PIN || o->constraint_mode == TK_MODE_FIELD) && o->max_iter >= 0
-           && o->max_inner >= 1 && o->max_mu_increases >= 0;
+           && o->max_inner >= 1 && o->max_mu_increases >= 0 && (o->coarse_start == 0 || o->coarse_start == 1);
 }
 
 size_t tk_planner_bytes(int N, int max_iter)
 {
     if (N < 1) return 0;
-    return offsets(N, max_iter > 1 ? max_iter : 1).total + tk_workspace_bytes(N);
+    size_t bytes = offsets(N, max_iter > 1 ? max_iter : 1).total + tk_workspace_bytes(N);
+#if COARSE > 1
+    if (coarse_horizon(N)) bytes += tkc_workspace_bytes(coarse_horizon(N));
+#endif
+    return bytes;
 }
 
 static void apply_options(tk_planner *p, const tk_planner_options *o)
@@ -140,18 +195,28 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->N = N;
     p->capacity = capacity;
     p->status = TK_PLANNER_NOT_SOLVED;
-    p->x_ref = (double *)(base + o.x_ref);
-    p->u_ref = (double *)(base + o.u_ref);
-    p->sqrt_w = (double *)(base + o.sqrt_w);
-    p->us_init = (double *)(base + o.us_init);
-    p->out.xs = (double *)(base + o.xs);
-    p->out.us = (double *)(base + o.us);
-    p->out.K = (double *)(base + o.K);
-    double **h[6] = {&p->out.h_cost, &p->out.h_merit, &p->out.h_violation, &p->out.h_step,
-                     &p->out.h_regularization, &p->out.h_d1};
-    for (int k = 0; k < 6; ++k) *h[k] = (double *)(base + o.h[k]);
-    p->out.h_active_rows = (int *)(base + o.hi[0]);
-    p->out.h_inner_solves = (int *)(base + o.hi[1]);
+    p->x_ref = (double *)(base + o.fine.x_ref);
+    p->u_ref = (double *)(base + o.fine.u_ref);
+    p->sqrt_w = (double *)(base + o.fine.sqrt_w);
+    p->us_init = (double *)(base + o.fine.us_init);
+    bind_output(&p->out, base, &o.fine);
+    p->Nc = coarse_horizon(N);
+#if COARSE > 1
+    if (p->Nc) {
+        p->cws = tkc_create(p->Nc);
+        if (!p->cws) {
+            tk_destroy(p->ws);
+            free(block);
+            return NULL;
+        }
+        p->cx_ref = (double *)(base + o.coarse.x_ref);
+        p->cu_ref = (double *)(base + o.coarse.u_ref);
+        p->csqrt_w = (double *)(base + o.coarse.sqrt_w);
+        p->cus_init = (double *)(base + o.coarse.us_init);
+        p->us_start = (double *)(base + o.us_start);
+        bind_output(&p->cout, base, &o.coarse);
+    }
+#endif
     for (int j = 0; j < NQ; ++j) p->vmax[j] = tk_model_velocity_limit[j];
     p->data.q0 = p->q0;
     p->data.goal = p->goal;
@@ -167,6 +232,10 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->data.rho_0 = p->rho_0;
     p->data.rho_b = p->rho_b;
     p->data.eps_rho = p->eps_rho;
+    p->cdata = p->data; /* the coarse grid's: the same except the reference and the weights */
+    p->cdata.x_ref = p->cx_ref;
+    p->cdata.u_ref = p->cu_ref;
+    p->cdata.sqrt_w = p->csqrt_w;
     apply_options(p, opt);
     return p;
 }
@@ -175,6 +244,9 @@ void tk_planner_destroy(tk_planner *p)
 {
     if (!p) return;
     tk_destroy(p->ws);
+#if COARSE > 1
+    tkc_destroy(p->cws);
+#endif
     free(p);
 }
 
@@ -297,11 +369,50 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init)
 
 /* -- solve and results -------------------------------------------------------------------------- */
 
+#if COARSE > 1
+/* the mean of us over block i of COARSE stages, joint j (numpy's mean: the sum in order, then / COARSE) */
+static double block_mean(const double *us, int i, int j)
+{
+    double sum = us[(size_t)i * COARSE * NQ + j];
+    for (int k = 1; k < COARSE; ++k) sum += us[((size_t)i * COARSE + k) * NQ + j];
+    return sum / COARSE;
+}
+
+/* coarse.restrict and Problem.coarsened: positions and weights at the coarse knots, velocities
+ * (reference and initial controls) averaged over each block */
+static void restrict_to_coarse(tk_planner *p)
+{
+    const int Nc = p->Nc;
+    for (int i = 0; i <= Nc; ++i)
+        memcpy(p->cx_ref + (size_t)i * NQ, p->x_ref + (size_t)i * COARSE * NQ, NQ * sizeof(double));
+    for (int i = 0; i < Nc; ++i) {
+        p->csqrt_w[2 * i] = p->sqrt_w[2 * (size_t)i * COARSE];
+        p->csqrt_w[2 * i + 1] = p->sqrt_w[2 * (size_t)i * COARSE + 1];
+        for (int j = 0; j < NQ; ++j) {
+            p->cu_ref[(size_t)i * NQ + j] = block_mean(p->u_ref, i, j);
+            p->cus_init[(size_t)i * NQ + j] = block_mean(p->us_init, i, j);
+        }
+    }
+}
+#endif
+
 int tk_planner_solve(tk_planner *p)
 {
     if (!p) return TK_PLANNER_EINVAL;
     if ((p->set & SET_REQUIRED) != SET_REQUIRED) return TK_PLANNER_EUNSET;
-    p->status = tk_solve(p->ws, &p->opt, &p->data, p->us_init, &p->out);
+    const double *us_init = p->us_init;
+    p->coarse_done = 0;
+#if COARSE > 1
+    if (p->Nc && p->popt.coarse_start) { /* plan()'s coarse start (toolkit.planner.coarse) */
+        restrict_to_coarse(p);
+        tkc_solve(p->cws, &p->opt, &p->cdata, p->cus_init, &p->cout);
+        for (int i = 0; i < p->N; ++i) /* coarse.prolong: each velocity held over its block */
+            memcpy(p->us_start + (size_t)i * NQ, p->cout.us + (size_t)(i / COARSE) * NQ, NQ * sizeof(double));
+        us_init = p->us_start;
+        p->coarse_done = 1;
+    }
+#endif
+    p->status = tk_solve(p->ws, &p->opt, &p->data, us_init, &p->out);
     return p->status;
 }
 
@@ -311,8 +422,13 @@ const double *tk_planner_gains(const tk_planner *p) { return p ? p->out.K : NULL
 int tk_planner_status(const tk_planner *p) { return p ? p->status : TK_PLANNER_EINVAL; }
 int tk_planner_iterations(const tk_planner *p) { return p && p->status >= 0 ? p->out.iterations : 0; }
 double tk_planner_cost(const tk_planner *p) { return p && p->status >= 0 ? p->out.cost : NAN; }
-double tk_planner_solve_time(const tk_planner *p) { return p && p->status >= 0 ? p->out.time_total : NAN; }
+double tk_planner_solve_time(const tk_planner *p)
+{
+    if (!p || p->status < 0) return NAN;
+    return p->out.time_total + (p->coarse_done ? p->cout.time_total : 0.0);
+}
 const tk_output *tk_planner_output(const tk_planner *p) { return p ? &p->out : NULL; }
+const tk_output *tk_planner_coarse_output(const tk_planner *p) { return p && p->coarse_done ? &p->cout : NULL; }
 
 const char *tk_planner_status_name(int status)
 {

@@ -36,8 +36,9 @@
  * (the kernels and the solver keep no global state).
  *
  * Memory: tk_planner_create makes two allocations (the planner with its data and output buffers,
- * and the solver workspace, about tk_planner_bytes(N, max_iter) bytes in all); tk_planner_solve
- * and the setters allocate nothing; tk_planner_destroy frees both.
+ * and the solver workspace), three with the coarse start (its workspace), about
+ * tk_planner_bytes(N, max_iter) bytes in all; tk_planner_solve and the setters allocate nothing;
+ * tk_planner_destroy frees them.
  */
 #ifndef TK_PLANNER_H
 #define TK_PLANNER_H
@@ -85,6 +86,8 @@ typedef struct {
     int clip_velocity;       /* 1: clip the rollout's velocities at the velocity limits */
     double sigma_floor;      /* constants of the NumPy reference (projection.SIGMA_FLOOR, */
     double tau_rd;           /* lq.TAU_RD); not ILQROptions fields, change only for experiments */
+    int coarse_start;        /* 1: solve on the coarse grid first (plan()'s coarse start), when this
+                                package has one (tk_planner_coarse_factor() > 1) and it divides N */
 } tk_planner_options;
 
 /* The defaults of ILQROptions(). */
@@ -95,6 +98,7 @@ int tk_planner_nq(void);                  /* joints (state = input dimension) */
 int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
 double tk_planner_dt(void);               /* s */
+int tk_planner_coarse_factor(void);       /* coarse start's grid: factor * dt (1: the package has none) */
 const char *tk_planner_joint_name(int j); /* NULL if out of range */
 const char *tk_planner_row_name(int c);   /* e.g. "shoulder_pan_joint>=lower"; NULL if out of range */
 
@@ -146,7 +150,15 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
 
 /* Solve. Returns the solver status (>= 0) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
  * the windows, the stage weights, the reference, the initial controls or (nobs > 0) the obstacles
- * were never set. No heap allocation; the run time is a few ms to a few hundred ms. */
+ * were never set. No heap allocation; the run time is a few ms to a few hundred ms.
+ *
+ * With the coarse start (options.coarse_start, a package with tk_planner_coarse_factor() = f > 1
+ * and N divisible by f, N / f >= 2), the problem is first solved on the grid f * dt, as
+ * toolkit.planner.methods.plan() does: reference and weights sampled at the coarse knots
+ * (velocities averaged over each block of f stages), started from the initial controls averaged
+ * likewise; the coarse solution, each velocity repeated over its block, is then the initial
+ * controls of the solve on the package's own grid. The results below are that solve's;
+ * tk_planner_coarse_output has the coarse solve's. */
 int tk_planner_solve(tk_planner *p);
 
 /* Results of the last solve (valid until the next solve or destroy). */
@@ -157,10 +169,13 @@ int tk_planner_status(const tk_planner *p);           /* TK_PLANNER_NOT_SOLVED b
 const char *tk_planner_status_name(int status);       /* "converged", "max_iterations", ... */
 int tk_planner_iterations(const tk_planner *p);
 double tk_planner_cost(const tk_planner *p);          /* J at the returned xs, us */
-double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver */
+double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver (both grids) */
 /* Everything else: per-iteration histories (cost, merit, violation, step, regularisation, d1,
  * active rows, inner solves; tk_planner_iterations entries), phase timings and counters. */
 const tk_output *tk_planner_output(const tk_planner *p);
+/* The coarse solve of the last tk_planner_solve (its xs, us on the coarse grid, status, histories);
+ * NULL if that solve had no coarse start. */
+const tk_output *tk_planner_coarse_output(const tk_planner *p);
 
 #ifdef __cplusplus
 }
