@@ -326,6 +326,19 @@ def test_cli_export_writes_the_same_package(package, tmp_path):
     assert not re.search(r"@[A-Z_]+@", readme)
 
 
+@needs_cmake
+def test_package_without_coarse_grid(problem, tmp_path):
+    """coarse_dt=None: the problem's kernels only; the example reproduces plan(..., coarse_dt=None)."""
+    none = export_package(problem, tmp_path / "none", coarse_dt=None)
+    assert not (none.directory / "src" / "coarse").exists()
+    assert json.loads((none.directory / "manifest.json").read_text())["coarse_start"] is None
+    assert "#define TK_PLANNER_COARSE_FACTOR 1" in (none.directory / "src" / "planner_config.h").read_text()
+    out = run_example(build_package(none.directory, tmp_path / "build").executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["coarse_factor"] == 1 and out["coarse"] is None
+    assert_agrees(out, plan(problem, "optimal-adapt", backend="c", coarse_dt=None))
+
+
 def test_export_options_and_errors(problem, tmp_path):
     pkg = export_package(problem, tmp_path / "opt", max_iter=7, constraint_mode="field")
     text = (pkg.directory / "src" / "problem_data.c").read_text()
@@ -335,11 +348,6 @@ def test_export_options_and_errors(problem, tmp_path):
     assert manifest["options"]["max_iter"] == 7 and manifest["method"] == "optimal-adapt"
     assert manifest["reference_backend"] in ("c", "python")
     assert manifest["coarse_start"] == {"factor": 2, "dt": 0.01}
-    # no coarse grid: a package with the problem's kernels only
-    none = export_package(problem, tmp_path / "none", coarse_dt=None)
-    assert not (none.directory / "src" / "coarse").exists()
-    assert json.loads((none.directory / "manifest.json").read_text())["coarse_start"] is None
-    assert "#define TK_PLANNER_COARSE_FACTOR 1" in (none.directory / "src" / "planner_config.h").read_text()
     with pytest.raises(TypeError, match="unknown option"):
         export_package(problem, tmp_path / "bad", max_iterations=3)
     with pytest.raises(ValueError, match="cannot export method"):

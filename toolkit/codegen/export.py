@@ -168,7 +168,7 @@ def _options_initializer(options, coarse_start: bool) -> str:
                                for n, v in fields) + "\n}"
 
 
-def _planner_config(problem, rows, label, factor: int) -> str:
+def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
     from ..planner.ilqr import ILQROptions
 
     robot = problem.robot
@@ -202,6 +202,7 @@ def _planner_config(problem, rows, label, factor: int) -> str:
         "",
         "/* the coarse start: factor of the coarse grid (1: none in this package), its dt = factor * TK_DT */",
         f"#define TK_PLANNER_COARSE_FACTOR {factor}",
+        f"#define TK_PLANNER_COARSE_DT {c_double(coarse_dt)}  /* {coarse_dt!r} s: the coarse set's TK_DT */",
         "",
         "/* ILQROptions() */",
         f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",
@@ -408,8 +409,9 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     sources = gen.generate(solved, src / "problem")
     written += sources.files
     factor = coarse.factor(solved.N, solved.dt, coarse_dt)
+    coarse_grid = solved.coarsened(factor) if factor > 1 else solved
     if factor > 1:
-        written += gen.generate(solved.coarsened(factor), src / "coarse", prefix="tkc_").files
+        written += gen.generate(coarse_grid, src / "coarse", prefix="tkc_").files
     core_sources, core_headers = core_files()
     for f in core_sources + core_headers:
         shutil.copy(gen.CSRC / f, src / f)
@@ -420,7 +422,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "NOBS": solved.obstacle_data.size // 4, "DT": repr(solved.dt), "N": solved.N, "T": repr(solved.T),
               "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
               "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
-              "COARSE_FACTOR": factor, "COARSE_DT": repr(solved.dt * factor),
+              "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),
               "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
               "OPTIONS": ", ".join(f"{k}={v!r}" for k, v in sorted(options.items())) or "the defaults",
@@ -433,7 +435,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
     write(src / "planner.h", _fill("planner.h", values))
     write(src / "planner.c", _fill("planner.c", values))
-    write(src / "planner_config.h", _planner_config(solved, rows, label, factor))
+    write(src / "planner_config.h", _planner_config(solved, rows, label, factor, coarse_grid.dt))
     write(src / "problem_data.h", _problem_data_h(solved, label, method))
     write(src / "problem_data.c", _problem_data_c(solved, label, method, settings, xs_ref, us_ref, factor))
     for template in ("CMakeLists.txt", "main.c", "alloc_count.c", "README.md"):
@@ -441,7 +443,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
     manifest = {
         "problem": label, "method": method, "reference_backend": reference_backend,
-        "coarse_start": {"factor": factor, "dt": solved.dt * factor} if factor > 1 else None,
+        "coarse_start": {"factor": factor, "dt": coarse_grid.dt} if factor > 1 else None,
         "options": dataclasses.asdict(settings),
         "options_given": {k: v for k, v in sorted(options.items())},
         "description": solved.describe(), "constraint_rows": [n for n, *_ in rows],

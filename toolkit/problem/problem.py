@@ -249,7 +249,10 @@ class Problem:
         from ..planner.coarse import restrict
 
         x_ref, u_ref = restrict(self.x_ref, self.u_ref, factor)
-        coarse = Problem(self.robot, self.goal, self.T, self.dt * factor, q0=self.q0, joint_limits=self.joint_limits,
+        # dt as T / N of the coarse grid: the same double as a problem stated on that grid (and its
+        # compiled C library, keyed by the generated code, dt included, is the same one)
+        coarse = Problem(self.robot, self.goal, self.T, self.T / (self.N // factor), q0=self.q0,
+                         joint_limits=self.joint_limits,
                          obstacles=self.obstacles, link_spheres=self.link_spheres, q_goal=self.q_goal,
                          x_ref=x_ref, u_ref=u_ref, allow_infeasible_start=self.allow_infeasible_start,
                          **dataclasses.asdict(self.weights))

@@ -21,19 +21,22 @@ def _task(args):
     return run_trial(*args)
 
 
-def _build_c_solver(goal, dt: float) -> None:
-    """Compile the generated C solvers (the trials' grid and the coarse start's) into the cache before
-    the trials, so that their one-time build (about 3 s each) does not land in the first trial's
-    planning time. Goals and windows are runtime data: one library per grid serves every trial."""
+def _build_c_solvers(goal, dt: float, restricted_joints) -> None:
+    """Compile the generated C solvers into the cache before the trials, so that their one-time
+    builds (about 3 s each) do not land in a trial's planning time. Goals and windows are runtime
+    data, but which rows exist is not: a window on a joint without model limits (Fetch's continuous
+    rolls) adds rows, so each restricted joint, and no restriction, is built, on the trials' grid and
+    on the coarse start's."""
     from ..codegen import CSolver
     from ..planner import coarse
     from .experiments import make_problem
 
-    problem = make_problem(goal, dt, PAPER_JOINT)
-    CSolver(problem)
-    factor = coarse.factor(problem.N, problem.dt, coarse.COARSE_DT)
-    if factor > 1:
-        CSolver(problem.coarsened(factor))
+    for joint in {None, *restricted_joints}:
+        problem = make_problem(goal, dt, joint)
+        CSolver(problem)
+        factor = coarse.factor(problem.N, problem.dt, coarse.COARSE_DT)
+        if factor > 1:
+            CSolver(problem.coarsened(factor))
 
 
 def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out", workers: int = 2,
@@ -53,14 +56,14 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
     targets = make_goals(goals, seed)
     nq = 7
     tasks = []
-    for g, goal in enumerate(targets):
-        restricted = (PAPER_JOINT + g) % nq  # rotate over the joints; the example goal (g = 0) gets joint 1
+    restricted_joints = [(PAPER_JOINT + g) % nq for g in range(goals)]  # rotate; the example goal gets joint 1
+    for g, (goal, restricted) in enumerate(zip(targets, restricted_joints)):
         for method in methods:
             keep = g == 0
             tasks.append(("unconstrained", g, goal, method, dt, backend, None, seed, keep, constraint_mode))
             tasks.append(("constrained", g, goal, method, dt, backend, restricted, seed, keep, constraint_mode))
     if backend in (None, "c") and {"optimal-adapt", "optimal-lqr"} & set(methods):
-        _build_c_solver(targets[0], dt)
+        _build_c_solvers(targets[0], dt, set(restricted_joints))
     trials, examples = [], {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(_task, t): t for t in tasks}

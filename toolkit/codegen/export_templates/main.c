@@ -165,7 +165,7 @@ int main(int argc, char **argv)
     printf("\"coarse_factor\": %d, \"coarse\": ", tk_planner_coarse_factor());
     if (coarse) {
         printf("{\"N\": %d, \"dt\": ", N / tk_planner_coarse_factor());
-        num(tk_planner_dt() * tk_planner_coarse_factor());
+        num(tk_planner_coarse_dt());
         printf(", \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(coarse->status),
                coarse->iterations);
         num(coarse->cost);

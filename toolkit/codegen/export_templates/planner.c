@@ -56,6 +56,7 @@ int tk_planner_nc(void) { return TK_NC; }
 int tk_planner_nobs(void) { return TK_NOBS; }
 double tk_planner_dt(void) { return TK_DT; }
 int tk_planner_coarse_factor(void) { return COARSE; }
+double tk_planner_coarse_dt(void) { return TK_PLANNER_COARSE_DT; }
 const char *tk_planner_joint_name(int j) { return j >= 0 && j < TK_NQ ? tk_joint_names[j] : NULL; }
 const char *tk_planner_row_name(int c) { return c >= 0 && c < TK_NC ? tk_row_names[c] : NULL; }
 

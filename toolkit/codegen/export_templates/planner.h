@@ -99,6 +99,7 @@ int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
 double tk_planner_dt(void);               /* s */
 int tk_planner_coarse_factor(void);       /* coarse start's grid: factor * dt (1: the package has none) */
+double tk_planner_coarse_dt(void);        /* s: its step, T / (N / factor) of the exported problem */
 const char *tk_planner_joint_name(int j); /* NULL if out of range */
 const char *tk_planner_row_name(int c);   /* e.g. "shoulder_pan_joint>=lower"; NULL if out of range */
 
