@@ -273,6 +273,27 @@ def test_infeasible_start():
     assert_same_run(c, p)
 
 
+# -- the in-process library memo ------------------------------------------------------------------
+
+def test_library_reused_without_generating_again(monkeypatch):
+    """A problem with the same Functions, dimensions and dt reuses the library built before in this
+    process (no code generation); other defines, or changed Functions, are built (or found) anew."""
+    from toolkit.codegen import build as build_module
+
+    problem, _, _ = solved_problem("fetch_joint_limited", **CASES["fetch_joint_limited"])
+    first = build_library(problem)
+    same = load_problem("fetch_joint_limited", **CASES["fetch_joint_limited"])  # another instance
+    calls = []
+    real = build_module.gen.generate
+    monkeypatch.setattr(build_module.gen, "generate", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = build_library(same)
+    assert calls == [] and again.path == first.path and again.cached and again.compile_time == 0.0
+    # no false sharing (these may have been built earlier in the session: only their paths are checked)
+    assert build_library(same, defines={"TK_P_ZERO": 0}).path != first.path
+    assert build_library(_coupled_cost(same)).path != first.path
+    assert build_library(load_problem("fetch_joint_limited", dt=0.02)).path != first.path
+
+
 # -- the plan() hook -----------------------------------------------------------------------------
 
 def test_plan_backend_c():

@@ -20,6 +20,7 @@ renamed into place (safe for concurrent processes).
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import os
 import shutil
@@ -73,21 +74,55 @@ class BuiltLibrary:
     sources: gen.GeneratedSources
 
 
+_BUILT: dict[str, BuiltLibrary] = {}
+"""Libraries built or found in this process, by the fingerprint of everything generate() reads."""
+
+PROBLEM_FUNCTIONS = ("stage_residual", "terminal_residual", "stage_cost", "terminal_cost", "clearance",
+                     "clearance_jacobian", "dynamics")
+"""The problem's CasADi Functions that the generated code is made of (generate.kernel_functions)."""
+
+
+def _fingerprint(problem, root: Path, cc: str, flags) -> str:
+    """What the generated code and the build depend on: the problem's Functions (serialised), its
+    dimensions and dt, the core sources, flags, compiler and cache folder. Cheaper than generating
+    (a few ms against about 30 ms for Fetch), so repeated plans skip the code generation."""
+    h = hashlib.sha256()
+    for name in PROBLEM_FUNCTIONS:
+        h.update(getattr(problem, name).serialize().encode() + b"\0")
+    h.update(repr((problem.nq, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
+                   str(root))).encode())
+    for name in CORE_SOURCES + CORE_HEADERS:
+        h.update((gen.CSRC / name).read_bytes())
+    return h.hexdigest()
+
+
 def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags=CFLAGS) -> BuiltLibrary:
     """Generate, compile (unless cached) and return the shared library of ``problem``.
 
     ``defines``: extra ``-D`` macros (e.g. ``{"TK_P_ZERO": 0}`` forces the generic-P code path).
+    Within one process, a problem whose Functions, dimensions and dt were built before reuses that
+    library without generating its code again.
     """
     t0 = time.perf_counter()
     cc = compiler()
     root = Path(cache_dir) if cache_dir is not None else cache_root()
+    dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
+    fingerprint = _fingerprint(problem, root, cc, tuple(flags) + dflags)
+    known = _BUILT.get(fingerprint)
+    if known is not None and known.path.is_file():
+        return dataclasses.replace(known, cached=True, generate_time=time.perf_counter() - t0, compile_time=0.0)
+    built = _build(problem, root, cc, dflags, flags, t0)
+    _BUILT[fingerprint] = built
+    return built
+
+
+def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibrary:
     work = Path(tempfile.mkdtemp(prefix="tk_gen_", dir=_ensure(root / "codegen")))
     try:
         sources = gen.generate(problem, work)
         for name in CORE_SOURCES + CORE_HEADERS:
             shutil.copy(gen.CSRC / name, work / name)
         generate_time = time.perf_counter() - t0
-        dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
         all_flags = tuple(flags) + dflags
         h = hashlib.sha256()
         for name in ("tk_kernels.c", "tk_kernels.h", "problem_config.h") + CORE_SOURCES + CORE_HEADERS:
