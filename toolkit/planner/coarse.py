@@ -1,4 +1,4 @@
-"""Coarse start of the projected iLQR (our addition to the paper's method; docs/method.md §6).
+"""Coarse start of the projected iLQR (our addition to the paper's method; docs/method.md, "The coarse start").
 
 On a fine grid (dt = 1 ms, N = 5000) most of the solver's iterations are spent far from the
 optimum, where the grid's resolution buys nothing: they pull the path to the goal and find the
@@ -10,8 +10,9 @@ velocity passes through the coarse knots exactly and moves linearly between them
 (boxes, convex) hold at every fine stage where they held at the knots.
 
 The fine solve is the unchanged solver from a better start: its result is the fine problem's optimum
-and meets the same stopping rule (design §3.9); only the junctions of the pinned arcs move, by less
-than one coarse stage, in its active-set search.
+and meets the same stopping rule (design §3.9). With joint windows its active-set search only moves
+the junctions of the pinned arcs, by less than one coarse stage (2 fine iterations on Fetch); with
+obstacles, whose rows are nonlinear between the knots, it takes more (7 on panda_obstacle).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import math
 
 import numpy as np
 
-COARSE_DT = 0.01  # s: the coarse grid's step by default (docs/method.md §6 measures 5 to 50 ms)
+COARSE_DT = 0.01  # s: the coarse grid's step by default (docs/method.md measures 5 to 50 ms)
 
 
 def factor(N: int, dt: float, coarse_dt: float | None) -> int:
