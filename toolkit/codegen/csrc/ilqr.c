@@ -1216,7 +1216,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * M);
     memcpy(out->us, ws->us, sizeof(double) * (size_t)N * M);
     out->cost = ws->cost;
-    out->max_violation = max_violation(ws);  /* ws->rho is at ws->xs: the last linearisation's */
+    out->max_violation = max_violation(ws);  /* ws->rho is at ws->xs (last model or accepted trial) */
     out->iterations = it;
     out->status = status;
     out->active_rows = nact;
