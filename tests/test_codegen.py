@@ -306,6 +306,34 @@ def test_plan_backend_c():
         plan(problem, "optimal-adapt", backend="fortran")
 
 
+@pytest.mark.parametrize("name", ["fetch_joint_limited", "panda_obstacle"])
+def test_evaluate_matches_problem(name):
+    """CSolver.evaluate (the C kernels) against Problem.cost and Problem.max_violation, on a seeded
+    trajectory that breaks windows, velocity limits and the dynamics."""
+    problem, xs, us = solved_problem(name, **CASES[name])
+    rng = np.random.default_rng(3)
+    xs2 = xs + 0.3 * rng.normal(size=xs.shape)
+    us2 = us + 3.0 * rng.normal(size=us.shape)
+    solver = CSolver(problem)
+    for a, b in ((xs, us), (xs2, us2)):
+        cost, violation = solver.evaluate(a, b)
+        assert rel(cost, problem.cost(a, b)) <= 1e-12
+        assert abs(violation - problem.max_violation(a, b)) <= 1e-12 * max(1.0, violation)
+    assert solver.evaluate(xs2, us2)[1] > 0.1
+    with pytest.raises(ValueError, match="shapes"):
+        solver.evaluate(xs[:-1], us)
+
+
+def test_adapt_method_runs_the_c_loop():
+    """method="adapt" with the C backend uses the library's Adapt loop (as Optimal-Adapt does)."""
+    problem = load_problem("fetch_joint_limited", dt=0.01)
+    c = plan(problem, "adapt", backend="c")
+    p = plan(problem, "adapt", backend="python")
+    assert (c.backend, p.backend) == ("c", "python") and c.iterations == p.iterations == 0
+    assert np.max(np.abs(c.xs - p.xs)) <= 1e-12 and np.max(np.abs(c.us - p.us)) <= 1e-12
+    assert rel(c.cost, p.cost) <= 1e-12
+
+
 def test_adapt_loop_in_c_matches_numpy():
     """The C loop of the Adapt path (used by the C backend) equals the NumPy loop (1e-12)."""
     from toolkit.codegen import CSolver

@@ -207,6 +207,8 @@ def load(path) -> ctypes.CDLL:
     lib.tk_solve.restype = ctypes.c_int
     lib.tk_solve.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Options), ctypes.POINTER(_Data), _dp,
                              ctypes.POINTER(_Output)]
+    lib.tk_evaluate.restype = None
+    lib.tk_evaluate.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Data), _dp, _dp, _dp, _dp]
     for name in ("tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_p_zero"):
         getattr(lib, name).restype = ctypes.c_int
     lib.tk_config_dt.restype = ctypes.c_double
@@ -286,6 +288,33 @@ class CSolver:
         rho_b = np.full(pb.nc, float(o.rho_b))
         return row_tol, rho_0, rho_b, rho_0 / 10
 
+    def _data(self):
+        """The tk_data of the problem, and the arrays it points into (keep them alive during the call)."""
+        pb, c = self.problem, np.ascontiguousarray
+        row_tol, rho_0, rho_b, eps_rho = self._row_data()
+        keep = {
+            "q0": c(pb.q0, float), "goal": c(pb.goal, float), "q_goal": c(pb.q_goal, float),
+            "lower": c(pb.lower, float), "upper": c(pb.upper, float),
+            "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
+            "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights(), float),
+            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if pb.nc else np.zeros(1)),
+            "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
+            "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),
+        }
+        return _Data(**{k: _ptr(v) for k, v in keep.items()}), keep
+
+    def evaluate(self, xs, us) -> tuple[float, float]:
+        """(Problem.cost, Problem.max_violation) of (xs, us), by the C core's kernels."""
+        pb = self.problem
+        xs, us = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(us, dtype=float)
+        if xs.shape != (pb.N + 1, pb.nq) or us.shape != (pb.N, pb.nq):
+            raise ValueError(f"xs, us must have shapes {(pb.N + 1, pb.nq)}, {(pb.N, pb.nq)}; got {xs.shape}, {us.shape}")
+        data, _arrays = self._data()
+        cost, violation = ctypes.c_double(), ctypes.c_double()
+        self._lib.tk_evaluate(self._ws, ctypes.byref(data), _ptr(xs), _ptr(us), ctypes.byref(cost),
+                              ctypes.byref(violation))
+        return cost.value, violation.value
+
     def solve(self, xs_init, us_init):
         """Iterate from the rollout of ``us_init`` (``xs_init`` is checked for shape only, as in NumPy)."""
         from ..result import Result
@@ -298,18 +327,7 @@ class CSolver:
         us_init = np.ascontiguousarray(us_init, dtype=float)
         if us_init.shape != (N, nq):
             raise ValueError(f"us_init must have shape {(N, nq)}, got {us_init.shape}")
-        c = np.ascontiguousarray
-        row_tol, rho_0, rho_b, eps_rho = self._row_data()
-        keep = {  # keep the arrays alive during the call
-            "q0": c(pb.q0, float), "goal": c(pb.goal, float), "q_goal": c(pb.q_goal, float),
-            "lower": c(pb.lower, float), "upper": c(pb.upper, float),
-            "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
-            "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights(), float),
-            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if pb.nc else np.zeros(1)),
-            "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
-            "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),
-        }
-        data = _Data(**{k: _ptr(v) for k, v in keep.items()})
+        data, _arrays = self._data()  # _arrays keeps the memory alive during the call
         nh = max(o.max_iter, 1)
         xs, us, K = np.zeros((N + 1, nq)), np.zeros((N, nq)), np.zeros((N, nq, nq))
         hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization", "h_d1")}

@@ -171,7 +171,7 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
 
 
 CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
-              "tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
+              "tk_evaluate", "tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
 """The public names of the solver core (ilqr.h), renamed for a kernel set with another prefix."""
 
 

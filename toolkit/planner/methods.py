@@ -60,10 +60,11 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     factor = 1 if method == "adapt" else factor
     coarse_problem = problem.coarsened(factor) if factor > 1 else None
     solver = coarse_solver = None
-    if backend == "c" and method != "adapt":
+    if backend == "c":
         from ..codegen import CSolver
 
-        # built (or loaded from the cache) outside the timing; dt is compiled in, so each grid has its own
+        # built (or loaded from the cache) outside the timing; dt is compiled in, so each grid has its
+        # own. The adapt method uses the library's Adapt loop, the one inside Optimal-Adapt.
         solver = CSolver(problem, settings)
         coarse_solver = CSolver(coarse_problem, settings) if coarse_problem else None
     t0 = time.perf_counter()
@@ -71,9 +72,13 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     solved = problem.with_reference(xs_ref, us_ref)
     path_time = time.perf_counter() - t0
     if method == "adapt":
-        result = Result(xs=xs_ref, us=us_ref, cost=solved.cost(xs_ref, us_ref), status=CONVERGED, iterations=0,
-                        solve_time=path_time, max_violation=solved.max_violation(xs_ref, us_ref),
-                        ee_error=solved.ee_error(xs_ref), method=method, backend="python")
+        if solver is not None:  # evaluated by the C kernels, as the optimal methods' results are
+            solver.problem = solved
+            cost, violation = solver.evaluate(xs_ref, us_ref)
+        else:
+            cost, violation = solved.cost(xs_ref, us_ref), solved.max_violation(xs_ref, us_ref)
+        result = Result(xs=xs_ref, us=us_ref, cost=cost, status=CONVERGED, iterations=0, solve_time=path_time,
+                        max_violation=violation, ee_error=solved.ee_error(xs_ref), method=method, backend=backend)
     else:
         xs_init, us_init, coarse_info, coarse_time = xs_ref, us_ref, {}, 0.0
         if coarse_problem:

@@ -62,7 +62,7 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
             keep = g == 0
             tasks.append(("unconstrained", g, goal, method, dt, backend, None, seed, keep, constraint_mode))
             tasks.append(("constrained", g, goal, method, dt, backend, restricted, seed, keep, constraint_mode))
-    if backend in (None, "c") and {"optimal-adapt", "optimal-lqr"} & set(methods):
+    if backend in (None, "c") and {"optimal-adapt", "optimal-lqr", "adapt"} & set(methods):
         _build_c_solvers(targets[0], dt, set(restricted_joints))
     trials, examples = [], {}
     with ProcessPoolExecutor(max_workers=workers) as pool:

@@ -1124,6 +1124,28 @@ static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *
 }
 
 /* ------------------------------------------------------------------------------------------ */
+/* Problem.cost and Problem.max_violation of a given trajectory                                 */
+
+void tk_evaluate(tk_workspace *ws, const tk_data *D, const double *xs, const double *us, double *cost,
+                 double *max_viol)
+{
+    const int N = ws->N;
+    ws->data = D;
+    memcpy(ws->xs, xs, sizeof(double) * (size_t)(N + 1) * M);
+    memcpy(ws->us, us, sizeof(double) * (size_t)N * M);
+    memcpy(ws->xs_new, xs, sizeof(double) * (size_t)(N + 1) * M);
+    memcpy(ws->us_new, us, sizeof(double) * (size_t)N * M);
+    if (NC) {  /* row 0 at x_0, as linearize() would give it */
+        clearance_inputs(ws, xs);
+        ws->res[0] = ws->rho0;
+        tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
+    }
+    *cost = evaluate_trial(ws);
+    if (NC) memcpy(ws->rho, ws->rho_new, sizeof(double) * (size_t)(N + 1) * NC);
+    *max_viol = max_violation(ws);
+}
+
+/* ------------------------------------------------------------------------------------------ */
 /* ProjectedILQR.solve                                                                          */
 
 int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const double *us_init, tk_output *out)

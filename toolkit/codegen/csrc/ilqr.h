@@ -74,6 +74,12 @@ int tk_horizon(const tk_workspace *ws);
 int tk_solve(tk_workspace *ws, const tk_options *opt, const tk_data *data, const double *us_init,
              tk_output *out);
 
+/* J and the largest violation (Problem.cost, Problem.max_violation) of the trajectory xs
+ * ((N + 1) * nq), us (N * nq) under data, with the problem's kernels; no solve. Overwrites the
+ * workspace's trajectory (a later tk_solve starts afresh). */
+void tk_evaluate(tk_workspace *ws, const tk_data *data, const double *xs, const double *us, double *cost,
+                 double *max_violation);
+
 /* Compile-time facts, for the wrapper's consistency checks. */
 int tk_config_nq(void);
 int tk_config_nc(void);
