@@ -47,3 +47,13 @@ def positive(value, name: str, allow_zero: bool = False) -> float:
     if not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
         raise ValueError(f"{name} must be {'non-negative' if allow_zero else 'positive'} and finite, got {value!r}")
     return x
+
+
+def is_integer(value) -> bool:
+    """An int (Python or NumPy), not a bool: options and counts, where 2.0 or True is a mistake."""
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer))
+
+
+def is_number(value) -> bool:
+    """A finite real number (int, float or NumPy), not a bool and not a string."""
+    return not isinstance(value, bool) and isinstance(value, (int, float, np.number)) and math.isfinite(value)

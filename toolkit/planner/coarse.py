@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from .. import checks
+
 COARSE_DT = 0.01  # s: the coarse grid's step by default (docs/method.md measures 5 to 50 ms)
 
 
@@ -29,8 +31,7 @@ def factor(N: int, dt: float, coarse_dt: float | None) -> int:
     divides N and leaves at least 2 coarse stages (1: no coarse solve, also when coarse_dt is None or 0)."""
     if coarse_dt is None:
         return 1
-    if isinstance(coarse_dt, bool) or not isinstance(coarse_dt, (int, float, np.number)) \
-            or not math.isfinite(coarse_dt) or coarse_dt < 0:
+    if not checks.is_number(coarse_dt) or coarse_dt < 0:
         raise ValueError(f"coarse_dt must be a number of seconds >= 0 (0 or None: no coarse start), got {coarse_dt!r}")
     largest = min(N // 2, int(math.floor(coarse_dt / dt * (1 + 1e-9))))
     return next((f for f in range(largest, 1, -1) if N % f == 0), 1)

@@ -17,13 +17,13 @@ solver never returns NaN.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import active_set
+from .. import checks
 from .linearize import Linearizer
 from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
@@ -62,14 +62,14 @@ class ILQROptions:
                              f"got {self.constraint_mode!r}")
         for name, lowest in (("max_iter", 0), ("max_inner", 1), ("max_mu_increases", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            if not checks.is_integer(value):
                 raise ValueError(f"{name} must be an integer, got {value!r}")
             if value < lowest:
                 raise ValueError(f"{name} must be >= {lowest}, got {value}")
         for name, kind in self.__annotations__.items():
             if kind == "float":
                 value = getattr(self, name)
-                if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                if not checks.is_number(value):
                     raise ValueError(f"{name} must be a finite number, got {value!r}")
 
     @classmethod

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .. import checks
 from ..checks import array
 from .geometry import LinkSphere, Sphere, default_link_spheres
 
@@ -242,7 +243,7 @@ class Problem:
         """The same problem on the grid dt * factor (N / factor stages): same robot, goal, windows,
         obstacles, weights, limits and joint goal; the reference is sampled at the coarse knots
         (positions) and averaged over each block of ``factor`` stages (velocities)."""
-        if isinstance(factor, bool) or not isinstance(factor, (int, np.integer)) or factor < 1:
+        if not checks.is_integer(factor) or factor < 1:
             raise ValueError(f"factor must be a positive integer, got {factor!r}")
         if self.N % factor:
             raise ValueError(f"factor {factor} does not divide the horizon N = {self.N}")
