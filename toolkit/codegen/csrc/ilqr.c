@@ -241,25 +241,25 @@ static void linearize(tk_workspace *ws)
     ws->bw_valid = 0;
 }
 
-/* cost and clearances (stages 1..N) of the trial (xs_new, us_new) */
-static double evaluate_trial(tk_workspace *ws)
+/* cost of (xs, us), and its clearances (stages 1..N; row 0 from rho0) into ws->rho_new */
+static double evaluate_trial(tk_workspace *ws, const double *xs, const double *us)
 {
     const int N = ws->N;
     double cost = 0.0, l;
     for (int i = 0; i < N; ++i) {
-        stage_inputs(ws, ws->xs_new, ws->us_new, i);
+        stage_inputs(ws, xs, us, i);
         ws->res[0] = &l;
         tk_stage_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
     }
-    terminal_inputs(ws, ws->xs_new + N * M);
+    terminal_inputs(ws, xs + N * M);
     ws->res[0] = &l;
     tk_terminal_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
     cost += l;
     if (NC) {
         for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
         for (int i = 1; i <= N; ++i) {
-            clearance_inputs(ws, ws->xs_new + i * M);
+            clearance_inputs(ws, xs + i * M);
             ws->res[0] = ws->rho_new + i * NC;
             tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
@@ -384,12 +384,13 @@ static int feasible(const tk_workspace *ws, const double *rho)
     return 1;
 }
 
-/* Problem.max_violation at (xs, us): clearance rows over stages 1..N, velocity limits, dynamics, x_0 */
-static double max_violation(const tk_workspace *ws)
+/* Problem.max_violation at (xs, us) with clearances rho: rows over stages 1..N, velocity limits,
+ * dynamics, x_0 */
+static double max_violation(const tk_workspace *ws, const double *xs, const double *us, const double *rho)
 {
     const int N = ws->N;
-    const double *xs = ws->xs, *us = ws->us, *vmax = ws->data->velocity_limit;
-    double v = violation(ws, ws->rho);
+    const double *vmax = ws->data->velocity_limit;
+    double v = violation(ws, rho);
     for (int i = 0; i < N; ++i)
         for (int j = 0; j < M; ++j) {
             const double speed = fabs(us[i * M + j]) - vmax[j];
@@ -1108,7 +1109,7 @@ static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *
     while (alpha >= o->alpha_min) {
         ++ws->n_rollouts;
         if (rollout(ws, ws->us, ws->K, ws->k, alpha)) {
-            const double cost = evaluate_trial(ws);
+            const double cost = evaluate_trial(ws, ws->xs_new, ws->us_new);
             const double phi_new = merit(ws, cost, ws->rho_new, ws->active);
             const double predicted = alpha * ws->d1 + alpha * alpha * ws->d2 - alpha * push;
             if (isfinite(phi_new) && phi_new <= phi + o->c1 * (predicted < 0.0 ? predicted : 0.0)) {
@@ -1129,20 +1130,14 @@ static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *
 void tk_evaluate(tk_workspace *ws, const tk_data *D, const double *xs, const double *us, double *cost,
                  double *max_viol)
 {
-    const int N = ws->N;
     ws->data = D;
-    memcpy(ws->xs, xs, sizeof(double) * (size_t)(N + 1) * M);
-    memcpy(ws->us, us, sizeof(double) * (size_t)N * M);
-    memcpy(ws->xs_new, xs, sizeof(double) * (size_t)(N + 1) * M);
-    memcpy(ws->us_new, us, sizeof(double) * (size_t)N * M);
     if (NC) {  /* row 0 at x_0, as linearize() would give it */
         clearance_inputs(ws, xs);
         ws->res[0] = ws->rho0;
         tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
     }
-    *cost = evaluate_trial(ws);
-    if (NC) memcpy(ws->rho, ws->rho_new, sizeof(double) * (size_t)(N + 1) * NC);
-    *max_viol = max_violation(ws);
+    *cost = evaluate_trial(ws, xs, us);
+    *max_viol = max_violation(ws, xs, us, ws->rho_new);
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -1238,7 +1233,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * M);
     memcpy(out->us, ws->us, sizeof(double) * (size_t)N * M);
     out->cost = ws->cost;
-    out->max_violation = max_violation(ws);  /* ws->rho is at ws->xs (last model or accepted trial) */
+    out->max_violation = max_violation(ws, ws->xs, ws->us, ws->rho);  /* rho: last model or accepted trial */
     out->iterations = it;
     out->status = status;
     out->active_rows = nact;

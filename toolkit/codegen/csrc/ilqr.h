@@ -75,8 +75,8 @@ int tk_solve(tk_workspace *ws, const tk_options *opt, const tk_data *data, const
              tk_output *out);
 
 /* J and the largest violation (Problem.cost, Problem.max_violation) of the trajectory xs
- * ((N + 1) * nq), us (N * nq) under data, with the problem's kernels; no solve. Overwrites the
- * workspace's trajectory (a later tk_solve starts afresh). */
+ * ((N + 1) * nq), us (N * nq) under data, with the problem's kernels; no solve. Uses the
+ * workspace's scratch (a later tk_solve starts afresh). */
 void tk_evaluate(tk_workspace *ws, const tk_data *data, const double *xs, const double *us, double *cost,
                  double *max_violation);
 
