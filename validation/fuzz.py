@@ -1,0 +1,305 @@
+"""The fuzz harness: seeded random problems nobody tuned, the planner against Ipopt on each.
+
+    OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 [--seed 0] [--workers 2]
+    OMP_NUM_THREADS=1 python validation/fuzz.py --seed 0 --case 17      # replay one case alone
+
+Case ``index`` of seed ``seed`` is drawn from ``numpy.random.default_rng([seed, index])`` alone, so
+it replays without the others. Each case: a catalogue robot (in turn), N = 100..200 stages of
+dt = 10 or 20 ms, a start at home or random inside the limits, an end-effector goal that is the
+position of a random configuration inside the limits, 0-3 joint windows containing the start (some
+0.05 rad half-width) and 0-2 obstacle spheres near the straight end-effector path.
+
+Solved by ``toolkit.solve`` (Optimal-Adapt, C backend) and by Ipopt on the very problem the planner
+solved (its reference path included), from the same initial path (what ``validate`` does). Then:
+
+- ``stationary``: Ipopt started at the planner's solution. A point that satisfies the problem's
+  optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL`` (relative)
+  above the cost Ipopt reaches from there. Run for every case the planner calls converged and every
+  case whose cost is above Ipopt's; a case above Ipopt's that is stationary is a different local
+  minimum, not a defect.
+- every ``numpy_every``-th case is solved by the NumPy reference too: C and NumPy must agree.
+
+Prints a table and a summary, writes validation/results/fuzz_<seed>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+ROBOTS = ("fetch", "panda", "xarm7", "talos_arm", "tiago", "kinova", "ur5")
+GAP_TOL = 1e-4      # planner cost within this (relative) of Ipopt's counts as the same optimum
+POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at most this: stationary
+                    # (10x the planner's relative stopping tolerance, 1e-6 on the merit)
+AGREE_TOL = 1e-9    # C and NumPy costs (relative) when both converge
+
+
+@dataclass
+class Case:
+    seed: int
+    index: int
+    robot: str
+    N: int
+    dt: float
+    q0: np.ndarray
+    goal: np.ndarray
+    windows: dict = field(default_factory=dict)
+    spheres: list = field(default_factory=list)   # (center, radius)
+    start: str = "home"
+
+    def describe(self) -> dict:
+        return {"seed": self.seed, "index": self.index, "robot": self.robot, "N": self.N, "dt": self.dt,
+                "start": self.start, "q0": self.q0.tolist(), "goal": self.goal.tolist(),
+                "windows": {k: list(v) for k, v in self.windows.items()},
+                "spheres": [{"center": list(c), "radius": r} for c, r in self.spheres]}
+
+    def problem(self):
+        from toolkit import Problem, Sphere
+
+        return Problem(_robot(self.robot), goal=self.goal, T=self.N * self.dt, dt=self.dt, q0=self.q0,
+                       joint_limits=self.windows, obstacles=[Sphere(c, r) for c, r in self.spheres])
+
+
+_ROBOTS: dict = {}
+
+
+def _robot(name: str):
+    from toolkit import Robot
+
+    if name not in _ROBOTS:
+        _ROBOTS[name] = Robot.load(name)
+    return _ROBOTS[name]
+
+
+def _random_configuration(rng, robot, around) -> np.ndarray:
+    """Uniform inside the model's limits; continuous joints within pi of ``around``."""
+    lo = np.where(np.isfinite(robot.lower), robot.lower, around - np.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, around + np.pi)
+    return rng.uniform(lo, hi)
+
+
+def make_case(seed: int, index: int) -> Case:
+    """Case ``index`` of ``seed``, drawn from its own generator (replays alone)."""
+    from toolkit.problem.geometry import default_link_spheres
+
+    rng = np.random.default_rng([seed, index])
+    name = ROBOTS[index % len(ROBOTS)]
+    robot = _robot(name)
+    N, dt = int(rng.integers(100, 201)), float(rng.choice([0.01, 0.02]))
+    start = "home" if rng.random() < 0.5 else "random"
+    q0 = robot.home.copy() if start == "home" else _random_configuration(rng, robot, robot.home)
+    goal = _ee(robot, _random_configuration(rng, robot, q0))
+
+    windows = {}
+    for j in rng.choice(robot.nq, size=int(rng.integers(0, 4)), replace=False):
+        if rng.random() < 0.3:
+            lo, hi = q0[j] - 0.05, q0[j] + 0.05
+        else:
+            lo, hi = q0[j] - rng.uniform(0.05, 1.0), q0[j] + rng.uniform(0.05, 1.0)
+        windows[robot.joint_names[j]] = (float(lo), float(hi))
+
+    spheres = []
+    n_spheres = int(rng.integers(0, 3))
+    if n_spheres:
+        links = default_link_spheres(robot)
+        centres0 = _link_centres(robot, links, q0)
+        p0 = _ee(robot, q0)
+        for _ in range(n_spheres):
+            for _attempt in range(20):  # near the straight path, clear of the start and of the goal
+                s = rng.uniform(0.3, 0.7)
+                offset = rng.normal(size=3)
+                offset *= rng.uniform(0.05, 0.2) / np.linalg.norm(offset)
+                c, r = p0 + s * (goal - p0) + offset, float(rng.uniform(0.04, 0.1))
+                clear_start = np.min(np.linalg.norm(centres0 - c, axis=1) - [l.radius for l in links]) - r > 0.02
+                if clear_start and np.linalg.norm(goal - c) > r + 0.1:
+                    spheres.append((c.tolist(), r))
+                    break
+    return Case(seed, index, name, N, dt, q0, goal, windows, spheres, start)
+
+
+def _ee(robot, q) -> np.ndarray:
+    return np.array(robot.fk()(q)[0]).ravel()
+
+
+def _link_centres(robot, links, q) -> np.ndarray:
+    out = []
+    for s in links:
+        p, R = robot.fk(s.frame)(q)
+        out.append(np.array(p).ravel() + np.array(R) @ s.offset)
+    return np.array(out)
+
+
+def _finite(*values) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, options: dict | None = None) -> dict:
+    """Solve one case by the planner and by Ipopt; the record of the table and the JSON."""
+    import toolkit
+    from toolkit.reference import solve_ipopt
+
+    case = make_case(seed, index)
+    record = {"case": case.describe()}
+    try:
+        problem = case.problem()
+    except ValueError as err:  # a statement the toolkit refuses, with its reason
+        record["refused"] = str(err)
+        return record
+    record["nc"] = problem.nc
+    record["joint_goal"] = {k: v for k, v in problem.joint_goal_info.items()} if hasattr(problem, "joint_goal_info") else {}
+    t0 = time.perf_counter()
+    try:
+        planner = toolkit.solve(problem, method="optimal-adapt", backend="c", **(options or {}))
+    except Exception as err:  # noqa: BLE001 - the harness reports every failure as data
+        record["planner_error"] = f"{type(err).__name__}: {err}"
+        record["traceback"] = traceback.format_exc()
+        return record
+    record["planner_wall_s"] = time.perf_counter() - t0
+    solved = planner.problem
+    record["planner"] = _summary(planner)
+    ipopt = solve_ipopt(solved, warm_start=planner.reference)
+    record["ipopt"] = _summary(ipopt)
+    record["cost_gap"] = (planner.cost - ipopt.cost) / max(abs(ipopt.cost), 1e-12)
+    record["max_state_diff"] = float(np.max(np.abs(planner.xs - ipopt.xs)))
+    if polish and (planner.status == "converged" or record["cost_gap"] > GAP_TOL):
+        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us))
+        record["polish"] = _summary(polished)
+        record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
+        record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
+        record["stationary"] = polished.status == "converged" and record["polish_drop"] <= POLISH_TOL
+    if numpy_every and index % numpy_every == 0:
+        reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
+        record["numpy"] = _summary(reference)
+        record["c_vs_numpy"] = {
+            "cost_rel": abs(reference.cost - planner.cost) / max(abs(planner.cost), 1e-12),
+            "max_state_diff": float(np.max(np.abs(reference.xs - planner.xs))),
+            "same_status": reference.status == planner.status,
+            "same_iterations": reference.iterations == planner.iterations}
+    return record
+
+
+def _summary(result) -> dict:
+    out = {"status": result.status, "iterations": result.iterations, "cost": float(result.cost),
+           "max_violation": float(result.max_violation), "ee_error": float(result.ee_error),
+           "solve_time_s": float(result.solve_time),
+           "nan": not (np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
+                       and _finite(float(result.cost)))}
+    if "ik" in result.info:
+        out["ik"] = result.info["ik"]
+    return out
+
+
+def _safe_run(args) -> dict:
+    seed, index, numpy_every, polish, options = args
+    try:
+        return run_case(seed, index, numpy_every, polish, options)
+    except Exception as err:  # noqa: BLE001
+        return {"case": {"seed": seed, "index": index}, "harness_error": f"{type(err).__name__}: {err}",
+                "traceback": traceback.format_exc()}
+
+
+def summarise(records: list[dict]) -> dict:
+    """The acceptance counts of the issue over the records."""
+    solved = [r for r in records if "planner" in r]
+    both = [r for r in solved if r["ipopt"]["status"] == "converged"]
+    converged = [r for r in both if r["planner"]["status"] == "converged"]
+    within = [r for r in both if r["cost_gap"] <= GAP_TOL]
+    above = [r for r in both if r["cost_gap"] > GAP_TOL]
+    bad_converged = [r["case"]["index"] for r in solved if r["planner"]["status"] == "converged"
+                     and (r["planner"]["max_violation"] > 1e-4 or r.get("stationary") is False)]
+    numpy = [r for r in solved if "numpy" in r]
+    agree = [r for r in numpy if r["c_vs_numpy"]["same_status"]
+             and (r["planner"]["status"] != "converged" or r["c_vs_numpy"]["cost_rel"] <= AGREE_TOL)]
+    statuses: dict = {}
+    for r in solved:
+        statuses[r["planner"]["status"]] = statuses.get(r["planner"]["status"], 0) + 1
+    return {
+        "cases": len(records), "refused": sum("refused" in r for r in records),
+        "errors": [r["case"]["index"] for r in records if "planner_error" in r or "harness_error" in r],
+        "planner_statuses": statuses,
+        "ipopt_converged": len(both),
+        "planner_converged_where_ipopt_converged": len(converged),
+        "converged_rate": len(converged) / len(both) if both else float("nan"),
+        "cost_within_gap_tol": len(within),
+        "within_rate": len(within) / len(both) if both else float("nan"),
+        "above_ipopt": [{"index": r["case"]["index"], "gap": r["cost_gap"], "stationary": r.get("stationary")}
+                        for r in above],
+        "converged_but_infeasible_or_not_stationary": bad_converged,
+        "nan": sum(r["planner"]["nan"] for r in solved),
+        "numpy_cases": len(numpy), "numpy_agree": len(agree),
+        "numpy_disagree": [r["case"]["index"] for r in numpy if r not in agree],
+        "median_planner_time_s": float(np.median([r["planner"]["solve_time_s"] for r in solved])) if solved else None,
+        "median_ipopt_time_s": float(np.median([r["ipopt"]["solve_time_s"] for r in solved])) if solved else None,
+    }
+
+
+HEADER = (f"{'case':>5} {'robot':<10}{'N':>4}{'dt':>5}{'win':>4}{'obs':>4} {'planner':<19}{'it':>4}"
+          f"{'gap':>10}{'viol':>9}{'ee mm':>8}{'t ms':>7} {'ipopt':<11}{'t s':>6} {'stat':<5}{'numpy':<6}")
+
+
+def row(r: dict) -> str:
+    c = r["case"]
+    head = f"{c['index']:>5} {c.get('robot', '?'):<10}"
+    if "planner" not in r:
+        what = r.get("refused") or r.get("planner_error") or r.get("harness_error")
+        return head + f"  -- {what}"
+    p, i = r["planner"], r["ipopt"]
+    stat = {True: "yes", False: "NO", None: "-"}[r.get("stationary")]
+    numpy = "-" if "numpy" not in r else ("same" if r["c_vs_numpy"]["same_status"]
+                                          and r["c_vs_numpy"]["cost_rel"] <= 1e-6 else "DIFF")
+    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c['windows']):>4}{len(c['spheres']):>4} {p['status']:<19}"
+            f"{p['iterations']:>4}{r['cost_gap']:>10.1e}{p['max_violation']:>9.1e}{1e3 * p['ee_error']:>8.2f}"
+            f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--case", type=int, action="append", default=None, help="replay these cases only")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--numpy-every", type=int, default=10, help="every k-th case also by NumPy (0: none)")
+    parser.add_argument("--no-polish", action="store_true", help="skip Ipopt from the planner's solution")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="planner option")
+    parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json)")
+    args = parser.parse_args(argv)
+    options = {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.option)}
+    indices = args.case if args.case is not None else list(range(args.cases))
+    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options) for k in indices]
+    print(HEADER, flush=True)
+    records = []
+    t0 = time.perf_counter()
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            for r in pool.map(_safe_run, jobs):
+                records.append(r)
+                print(row(r), flush=True)
+    else:
+        for job in jobs:
+            records.append(_safe_run(job))
+            print(row(records[-1]), flush=True)
+    summary = summarise(records)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    print(json.dumps(summary, indent=1))
+    out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"fuzz_{args.seed}.json"
+    if args.case is None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"seed": args.seed, "options": options, "summary": summary, "cases": records},
+                                  indent=1, default=float))
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
