@@ -1,6 +1,7 @@
 /* planner.c -- the API of planner.h over the solver core (ilqr.h). Exported by toolkit.codegen.export. */
 #include "planner.h"
 
+#include <limits.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -130,10 +131,44 @@ static void bind_output(tk_output *out, char *base, const solve_offsets_t *o)
 
 static int capacity_of(const tk_planner_options *opt) { return opt->max_iter > 1 ? opt->max_iter : 1; }
 
-static int valid_options(const tk_planner_options *o)
+/* finite and >= lo (NaN fails every comparison) */
+static int finite_from(double v, double lo) { return isfinite(v) && v >= lo; }
+/* finite and > lo */
+static int finite_above(double v, double lo) { return isfinite(v) && v > lo; }
+
+/* The ranges documented in planner.h, field by field in the struct's order, then the relations.
+ * NULL: valid. */
+const char *tk_planner_options_error(const tk_planner_options *o)
 {
-    return (o->constraint_mode == TK_MODE_PIN || o->constraint_mode == TK_MODE_FIELD) && o->max_iter >= 0
-           && o->max_inner >= 1 && o->max_mu_increases >= 0 && (o->coarse_start == 0 || o->coarse_start == 1);
+    if (!o) return "opt: NULL";
+    if (o->constraint_mode != TK_MODE_PIN && o->constraint_mode != TK_MODE_FIELD)
+        return "constraint_mode: must be TK_MODE_PIN or TK_MODE_FIELD";
+    if (o->max_iter < 0) return "max_iter: must be >= 0";
+    if (!finite_from(o->tol, 0.0)) return "tol: must be finite and >= 0";
+    if (!finite_from(o->tol_joint, 0.0)) return "tol_joint: must be finite and >= 0";
+    if (!finite_from(o->tol_obstacle, 0.0)) return "tol_obstacle: must be finite and >= 0";
+    if (!finite_from(o->rho_b, 0.0)) return "rho_b: must be finite and >= 0";
+    if (!finite_above(o->rho_0_joint, 0.0)) return "rho_0_joint: must be finite and > 0";
+    if (!finite_above(o->rho_0_obstacle, 0.0)) return "rho_0_obstacle: must be finite and > 0";
+    if (!finite_from(o->w_h, 0.0)) return "w_h: must be finite and >= 0";
+    if (!finite_from(o->w_c, 0.0)) return "w_c: must be finite and >= 0";
+    if (!finite_from(o->w_U, 0.0)) return "w_U: must be finite and >= 0";
+    if (!finite_above(o->mu0, 0.0)) return "mu0: must be finite and > 0";
+    if (!finite_above(o->mu_min, 0.0)) return "mu_min: must be finite and > 0";
+    if (!finite_above(o->mu_max, 0.0)) return "mu_max: must be finite and > 0";
+    if (o->max_inner < 1) return "max_inner: must be >= 1";
+    if (!finite_from(o->tau_mu, 0.0)) return "tau_mu: must be finite and >= 0";
+    if (!(o->tau_rank > 0.0 && o->tau_rank < 1.0)) return "tau_rank: must be in (0, 1)";
+    if (!(o->alpha_min > 0.0 && o->alpha_min <= 1.0)) return "alpha_min: must be in (0, 1]";
+    if (!(o->c1 > 0.0 && o->c1 < 1.0)) return "c1: must be in (0, 1)";
+    if (o->max_mu_increases < 0 || o->max_mu_increases == INT_MAX) return "max_mu_increases: must be in [0, INT_MAX)";
+    if (o->clip_velocity != 0 && o->clip_velocity != 1) return "clip_velocity: must be 0 or 1";
+    if (!finite_from(o->sigma_floor, 0.0)) return "sigma_floor: must be finite and >= 0";
+    if (!(o->tau_rd >= 0.0 && o->tau_rd < 1.0)) return "tau_rd: must be in [0, 1)";
+    if (o->coarse_start != 0 && o->coarse_start != 1) return "coarse_start: must be 0 or 1";
+    if (!(o->mu_min <= o->mu_max)) return "mu_max: must be >= mu_min";
+    if (!(o->mu0 >= o->mu_min && o->mu0 <= o->mu_max)) return "mu0: must be in [mu_min, mu_max]";
+    return NULL;
 }
 
 size_t tk_planner_bytes(int N, int max_iter)
@@ -181,7 +216,7 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
 {
     if (N < 1) return NULL;
     if (!opt) opt = &tk_default_options;
-    if (!valid_options(opt)) return NULL;
+    if (tk_planner_options_error(opt)) return NULL;
     const int capacity = capacity_of(opt);
     const offsets_t o = offsets(N, capacity);
     char *block = calloc(1, o.total);
@@ -255,9 +290,16 @@ int tk_planner_horizon(const tk_planner *p) { return p ? p->N : 0; }
 
 int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt)
 {
-    if (!p || !opt || !valid_options(opt)) return TK_PLANNER_EINVAL;
+    if (!p || !opt || tk_planner_options_error(opt)) return TK_PLANNER_EINVAL;
     if (opt->max_iter > p->capacity) return TK_PLANNER_ECAPACITY;
-    apply_options(p, opt);
+    apply_options(p, opt); /* only now: an invalid set changes nothing */
+    return TK_PLANNER_OK;
+}
+
+int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt)
+{
+    if (!p || !opt) return TK_PLANNER_EINVAL;
+    *opt = p->popt;
     return TK_PLANNER_OK;
 }
 

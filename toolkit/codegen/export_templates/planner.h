@@ -55,7 +55,8 @@ extern "C" {
  * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START). */
 enum {
     TK_PLANNER_OK = 0,
-    TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window */
+    TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window,
+                                  an option outside its range (tk_planner_options) */
     TK_PLANNER_ENOMEM = -2,    /* tk_planner_create: out of memory */
     TK_PLANNER_EUNSET = -3,    /* tk_planner_solve: some required data was never set */
     TK_PLANNER_ECAPACITY = -4, /* tk_planner_set_options: max_iter above the capacity given at create */
@@ -63,35 +64,64 @@ enum {
 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions, same names, meanings, units
- * and defaults (tk_planner_default_options). */
+ * and defaults (tk_planner_default_options).
+ *
+ * Valid values are given next to each field ("valid: ..."). Every field is checked, also those the
+ * chosen constraint_mode does not use; "finite" excludes NaN and +-inf, and -0.0 counts as 0.
+ * ILQROptions itself asks only for integers and finite numbers (and max_iter >= 0, max_inner >= 1,
+ * max_mu_increases >= 0); the ranges below go further and also reject values that make no sense for
+ * the solver (a negative tolerance or weight, a zero regularisation, a step, cut or Armijo constant
+ * outside its interval), which would otherwise show only as a failed or endless solve.
+ * tk_planner_create and tk_planner_set_options reject an invalid set (NULL / TK_PLANNER_EINVAL) and
+ * then change nothing; tk_planner_options_error names the first offending field. */
 typedef struct {
-    int constraint_mode;     /* TK_MODE_PIN ("pin", mode B) or TK_MODE_FIELD ("field", mode F) */
-    int max_iter;            /* iterations */
-    double tol;              /* relative merit change |dPhi| <= tol (1 + |Phi|) */
-    double tol_joint;        /* hard violation allowed on joint rows, rad */
-    double tol_obstacle;     /* ... on obstacle rows, m */
-    double rho_b;            /* pin margin (mode B) */
-    double rho_0_joint;      /* potential-field band of joint rows, rad (mode F target, look-ahead) */
-    double rho_0_obstacle;   /* ... of obstacle rows, m */
-    double w_h;              /* merit weight of hard violations */
-    double w_c;              /* merit weight of the active rows' distance to their target */
-    double w_U;              /* merit weight of Khatib's potential (mode F) */
-    double mu0, mu_min, mu_max; /* regularisation schedule */
-    int max_inner;           /* active-set re-solves per iteration (>= 1) */
-    double tau_mu;           /* release threshold on multipliers */
-    double tau_rank;         /* relative singular-value cut of the row projection */
-    double alpha_min;        /* smallest line-search step */
-    double c1;               /* Armijo constant */
-    int max_mu_increases;    /* per failed line search */
-    int clip_velocity;       /* 1: clip the rollout's velocities at the velocity limits */
-    double sigma_floor;      /* constants of the NumPy reference (projection.SIGMA_FLOOR, */
-    double tau_rd;           /* lq.TAU_RD); not ILQROptions fields, change only for experiments */
+    int constraint_mode;     /* TK_MODE_PIN ("pin", mode B) or TK_MODE_FIELD ("field", mode F).
+                                valid: TK_MODE_PIN or TK_MODE_FIELD */
+    int max_iter;            /* iterations. valid: >= 0 (0: no iteration, the initial rollout is
+                                returned), and <= the capacity fixed at create (TK_PLANNER_ECAPACITY) */
+    double tol;              /* relative merit change |dPhi| <= tol (1 + |Phi|). valid: finite, >= 0
+                                (0: stop only on an unchanged merit or a vanishing descent) */
+    double tol_joint;        /* hard violation allowed on joint rows, rad. valid: finite, >= 0
+                                (0: no violation tolerated) */
+    double tol_obstacle;     /* ... on obstacle rows, m. valid: finite, >= 0 */
+    double rho_b;            /* pin margin (mode B), rad or m. valid: finite, >= 0 (a negative margin
+                                would pin rows inside the violated region) */
+    double rho_0_joint;      /* potential-field band of joint rows, rad (mode F target, look-ahead).
+                                valid: finite, > 0 (the field divides by it) */
+    double rho_0_obstacle;   /* ... of obstacle rows, m. valid: finite, > 0 */
+    double w_h;              /* merit weight of hard violations. valid: finite, >= 0 */
+    double w_c;              /* merit weight of the active rows' distance to their target. valid: finite, >= 0 */
+    double w_U;              /* merit weight of Khatib's potential (mode F). valid: finite, >= 0 */
+    double mu0, mu_min, mu_max; /* regularisation schedule: start, floor, ceiling. valid: each finite
+                                   and > 0 (mu = 0 never grows: the retry loop would not end), and
+                                   mu_min <= mu0 <= mu_max */
+    int max_inner;           /* active-set re-solves per iteration. valid: >= 1 */
+    double tau_mu;           /* release threshold on multipliers (a row is released when its
+                                multiplier < -tau_mu). valid: finite, >= 0 */
+    double tau_rank;         /* relative singular-value cut of the row projection. valid: 0 < tau_rank < 1
+                                (0 keeps numerically dependent rows, >= 1 drops every row) */
+    double alpha_min;        /* smallest line-search step (steps 1, 1/2, ... >= alpha_min are tried).
+                                valid: 0 < alpha_min <= 1 (0: the halving never ends; > 1: no step) */
+    double c1;               /* Armijo constant. valid: 0 < c1 < 1 */
+    int max_mu_increases;    /* per failed line search. valid: 0 <= max_mu_increases < INT_MAX */
+    int clip_velocity;       /* 1: clip the rollout's velocities at the velocity limits. valid: 0 or 1 */
+    double sigma_floor;      /* sigma_floor and tau_rd: constants of the NumPy reference (projection.
+                                SIGMA_FLOOR, lq.TAU_RD); not ILQROptions fields, change only for
+                                experiments. Norm floor of the row scaling. valid: finite, >= 0 */
+    double tau_rd;           /* relative-degree test of the rows. valid: 0 <= tau_rd < 1 (>= 1 drops
+                                every row) */
     int coarse_start;        /* 1: solve on the coarse grid first (plan()'s coarse start), when this
-                                package has one (tk_planner_coarse_factor() > 1) and it divides N */
+                                package has one (tk_planner_coarse_factor() > 1) and it divides N.
+                                valid: 0 or 1 */
 } tk_planner_options;
 
-/* The defaults of ILQROptions(). */
+/* The defaults of ILQROptions() (valid: tk_planner_options_error gives NULL for them). */
 void tk_planner_default_options(tk_planner_options *opt);
+
+/* NULL if opt is a valid option set (the ranges of tk_planner_options), else a static message naming
+ * the first invalid field, e.g. "c1: must be in (0, 1)" (the field's name, then ": "). A NULL opt
+ * gives "opt: NULL". Checks neither max_iter against a planner's capacity nor anything else. */
+const char *tk_planner_options_error(const tk_planner_options *opt);
 
 /* Compile-time facts of this package. */
 int tk_planner_nq(void);                  /* joints (state = input dimension) */
@@ -108,13 +138,20 @@ typedef struct tk_planner tk_planner;
 /* A planner for horizon N (N + 1 states, N controls), with options opt (NULL: the defaults).
  * Histories are kept for up to max(opt->max_iter, 1) iterations: that is the capacity for later
  * tk_planner_set_options calls. Defaults: velocity limits = the robot model's; everything else
- * must be set before solving. Returns NULL if N < 1, opt is invalid, or out of memory. */
+ * must be set before solving. Returns NULL if N < 1, opt is invalid (tk_planner_options_error), or
+ * out of memory. */
 tk_planner *tk_planner_create(int N, const tk_planner_options *opt);
 void tk_planner_destroy(tk_planner *p);  /* NULL is allowed */
 int tk_planner_horizon(const tk_planner *p);
 size_t tk_planner_bytes(int N, int max_iter);  /* heap memory of a planner, bytes */
 
+/* Replace the options. TK_PLANNER_EINVAL if p or opt is NULL or opt is invalid (any field outside
+ * its range in tk_planner_options; tk_planner_options_error says which), TK_PLANNER_ECAPACITY if
+ * opt->max_iter exceeds the capacity; on either error the planner keeps its previous options. */
 int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt);
+
+/* Copy the planner's current options into *opt. TK_PLANNER_OK, or TK_PLANNER_EINVAL if p or opt is NULL. */
+int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt);
 
 /* Start state (nq): finite and within the robot model's joint limits. A start outside the joint
  * windows is accepted; the solve then reports TK_INFEASIBLE_START. */
