@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -43,25 +44,112 @@ def _robot(args) -> int:
 
 def _key_value(text: str) -> tuple[str, float]:
     key, sep, value = text.partition("=")
-    if not sep:
-        raise SystemExit(f"error: expected JOINT=VALUE, got {text!r}")
+    if not sep or not key:
+        raise ValueError(f"--lock expects JOINT=VALUE, got {text!r}")
     try:
         return key, float(value)
     except ValueError:
-        raise SystemExit(f"error: value of {key!r} is {value!r}, not a number") from None
+        raise ValueError(f"--lock {text}: the value of {key!r} is {value!r}, not a number") from None
+
+
+# -- checks of the inputs, before any work ------------------------------------------------------
+
+def _raw(pairs: list[str]) -> dict:
+    """KEY -> the KEY=VALUE text as typed (the last one of a repeated KEY)."""
+    return {pair.partition("=")[0]: pair for pair in pairs}
+
+
+def _named(flag: str, keys, raw: dict, reason: str) -> str:
+    """``--set dt=abc: reason``: the message of a wrong KEY=VALUE, with the input as typed."""
+    shown = " ".join(f"{flag} {raw.get(k, k)}" for k in keys)
+    return f"{shown}: {reason}" if shown else reason
+
+
+def _load(args):
+    """The problem of ``args.problem`` with ``--set`` (checked before make_problem runs: keywords,
+    number types, at most registry.MAX_STAGES stages); errors name the --set input or the file."""
+    from .problem.registry import OverrideError, load_checked, parse_overrides
+
+    try:
+        return load_checked(args.problem, parse_overrides(args.set))
+    except OverrideError as err:
+        raise ValueError(_named("--set", err.keys, _raw(args.set), err.reason)) from None
+
+
+def _planner_options(args) -> dict:
+    """``--option KEY=VALUE`` (fields of ILQROptions, checked by name and value) and ``--coarse-dt``."""
+    from .planner.ilqr import ILQROptions
+    from .problem.registry import parse_overrides
+
+    options = parse_overrides(args.option, "--option")
+    raw = _raw(args.option)
+    if getattr(args, "method", None) == "ipopt" and (options or args.coarse_dt is not None):
+        raise ValueError("--option and --coarse-dt set the planner's options; method 'ipopt' takes none")
+    fields = list(ILQROptions.__dataclass_fields__)
+    for key in options:
+        if key not in fields:
+            hint = " (use --coarse-dt)" if key == "coarse_dt" else ""
+            raise ValueError(_named("--option", [key], raw, f"unknown planner option {key!r}{hint}; "
+                                    f"options are: {', '.join(fields)}"))
+    try:
+        ILQROptions(**options)
+    except (ValueError, TypeError) as err:
+        named = [k for k in options if re.search(rf"(?<!\w){re.escape(k)}(?!\w)", str(err))]
+        raise ValueError(_named("--option", named or list(options), raw, str(err))) from None
+    if args.coarse_dt is not None:
+        options["coarse_dt"] = args.coarse_dt
+    return options
+
+
+def _seconds(text: str) -> float:
+    """argparse type of --coarse-dt: a number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0 (0: no coarse start), got {text!r}")
+    return value
+
+
+def _check_out(args, check) -> None:
+    try:
+        check()
+    except ValueError as err:
+        raise ValueError(f"--out: {err}") from None
+
+
+def _write(args, write) -> tuple[list[str], str | None]:
+    """Run ``write()`` (checked beforehand, so this rarely fails): (files, error message or None);
+    on an error the caller still prints the solve's summary, so the result is not lost."""
+    try:
+        return [str(p) for p in write()], None
+    except OSError as err:
+        return [], f"--out {args.out}: writing failed after the solve: {err}"
 
 
 def _solve(args) -> int:
-    from .output import write_solution
-    from .problem.registry import load_problem, parse_overrides
+    from .output import check_output_dir, solution_names, write_solution
     from .solve import solve
 
-    problem = load_problem(args.problem, **parse_overrides(args.set))
-    result = solve(problem, method=args.method, backend=args.backend)
+    options = _planner_options(args)
+    if args.out:  # before the solve, whose result would be lost
+        _check_out(args, lambda: check_output_dir(args.out, solution_names()))
+    problem = _load(args)
+    result = solve(problem, method=args.method, backend=args.backend, **options)
     summary = {"problem": args.problem, **result.to_json(problem)}
+    failed = None
     if args.out:
         solved = getattr(result, "problem", problem)
-        summary["files"] = [str(p) for p in write_solution(solved, result, args.out, summary)]
+        summary["files"], failed = _write(args, lambda: write_solution(solved, result, args.out, summary))
+    code = _print_solve(args, problem, result, summary)
+    if failed:
+        print(f"error: {failed}", file=sys.stderr)
+        return 2
+    return code
+
+
+def _print_solve(args, problem, result, summary) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
@@ -74,19 +162,30 @@ def _solve(args) -> int:
 
 
 def _validate(args) -> int:
-    from .output import write_solution
-    from .problem.registry import load_problem, parse_overrides
+    from .output import check_output_dir, solution_names, write_solution
     from .validate import json_part, validate
 
-    problem = load_problem(args.problem, **parse_overrides(args.set))
-    report = validate(problem, method=args.method, backend=args.backend)
+    options = _planner_options(args)
+    if args.out:  # before the two solves
+        _check_out(args, lambda: check_output_dir(args.out, solution_names("ipopt")))
+    problem = _load(args)
+    report = validate(problem, method=args.method, backend=args.backend, **options)
     summary = {"problem": args.problem, **json_part(report)}
+    failed = None
     if args.out:
-        summary["files"] = [str(p) for p in write_solution(report["problem"], report["planner_result"], args.out,
-                                                           summary, compare=report["ipopt_result"])]
+        summary["files"], failed = _write(args, lambda: write_solution(
+            report["problem"], report["planner_result"], args.out, summary, compare=report["ipopt_result"]))
+    _print_validate(args, problem, summary)
+    if failed:
+        print(f"error: {failed}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _print_validate(args, problem, summary) -> None:
     if args.json:
         print(json.dumps(summary))
-        return 0
+        return
     p, i = summary["planner"], summary["ipopt"]
     print(f"{args.problem}: N = {problem.N}, dt = {problem.dt:g} s, {problem.nc} constraint rows per stage")
     print(f"  {'':<22}{'planner':>24}{'ipopt':>16}")
@@ -104,12 +203,13 @@ def _validate(args) -> int:
           f"{summary['speedup']:.2f}")
     for f in summary.get("files", []):
         print(f"  wrote {f}")
-    return 0
 
 
 def _reproduce(args) -> int:
+    from .output import check_output_dir
     from .reproduce import reproduce
 
+    _check_out(args, lambda: check_output_dir(args.out))
     result = reproduce(goals=args.goals, seed=args.seed, out=args.out, workers=args.workers, dt=args.dt,
                        backend=args.backend, progress=not args.json)
     if args.json:
@@ -122,7 +222,10 @@ def _reproduce(args) -> int:
 
 def _bench(args) -> int:
     from .bench import run
+    from .output import check_output_file
 
+    if args.out:  # before the minutes of timing
+        _check_out(args, lambda: check_output_file(args.out))
     log = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if args.json else print
     result = run(repeats=args.repeats, python=not args.no_python, ipopt=not args.no_ipopt,
                  scale=not args.no_scaling, log=log)
@@ -136,14 +239,17 @@ def _bench(args) -> int:
 
 def _export(args) -> int:
     from .codegen.export import build_package, export_package, run_example
-    from .problem.registry import load_problem, parse_overrides
 
-    problem = load_problem(args.problem, **parse_overrides(args.set))
-    package = export_package(problem, args.out, method=args.method, name=Path(args.problem).stem,
-                             **parse_overrides(args.option))
+    options = _planner_options(args)
+    before = _export_folder(args.out, args.force)
+    problem = _load(args)
+    package = export_package(problem, args.out, method=args.method, name=Path(args.problem).stem, **options)
+    files = [str(f.relative_to(package.directory)) for f in package.files]
     summary = {"problem": args.problem, "method": args.method, "out": str(package.directory), "N": problem.N,
-               "dt": problem.dt, "export_time_s": package.export_time,
-               "files": [str(f.relative_to(package.directory)) for f in package.files]}
+               "dt": problem.dt, "export_time_s": package.export_time, "files": files}
+    if before:
+        summary["replaced"] = sorted(set(before) & set(files))
+        summary["kept"] = sorted(set(before) - set(files))
     if args.build:
         try:
             built = build_package(package.directory)
@@ -161,6 +267,9 @@ def _export(args) -> int:
     print(f"{args.problem}: wrote a C package to {package.directory} ({len(package.files)} files, N = {problem.N}, "
           f"dt = {problem.dt:g} s, {args.method}); build: cmake -S {package.directory} -B {package.directory}/build "
           f"&& cmake --build {package.directory}/build")
+    if before:
+        print(f"  replaced {len(summary['replaced'])} files of the folder{_some(summary['replaced'])}; "
+              f"kept {len(summary['kept'])} other files{_grouped(summary['kept'])}")
     if args.build:
         e = summary["example"]
         print(f"  built {built.executable} in {built.configure_time + built.build_time:.1f} s; example: {e['status']} "
@@ -169,8 +278,52 @@ def _export(args) -> int:
     return 0
 
 
+def _export_folder(out: str, force: bool) -> list[str]:
+    """The files already in the export folder (relative paths), checked before any work: an existing
+    file is an error, and so is a non-empty folder without ``--force``."""
+    folder = Path(out).expanduser()
+    if not folder.exists():
+        return []
+    if not folder.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    entries = sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir())
+    if entries and not force:
+        raise ValueError(f"--out {out}: the folder is not empty ({len(entries)} entries{_some(entries)}); pass "
+                         "--force to write the package over it (its files are replaced, others are kept)")
+    return [str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() or p.is_symlink()]
+
+
+def _some(names: list[str], n: int = 5) -> str:
+    return f": {', '.join(names[:n])}{', ...' if len(names) > n else ''}" if names else ""
+
+
+def _grouped(paths: list[str]) -> str:
+    """Paths grouped by their top-level folder: ``build/ (120 files), notes.txt``."""
+    groups: dict[str, int] = {}
+    for p in paths:
+        top, sep, _ = p.partition("/")
+        groups[top + sep] = groups.get(top + sep, 0) + 1
+    return _some([f"{g} ({n} file{'s' if n != 1 else ''})" if g.endswith("/") else g for g, n in groups.items()])
+
+
+class _UsageError(Exception):
+    """A command-line syntax error (argparse's), reported in one line by main()."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse prints the usage and exits; main() prints one line instead
+        raise _UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def _add_planner_options(p) -> None:
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a planner option (field of toolkit.planner.ilqr.ILQROptions), e.g. --option max_iter=200")
+    p.add_argument("--coarse-dt", type=_seconds, default=None, metavar="SECONDS",
+                   help="grid step of the coarse start (default 0.01 s, as plan(); 0: no coarse start)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="toolkit", description="Constrained trajectory planning for redundant robot arms (CasADi, Pinocchio).")
     verbs = parser.add_subparsers(dest="verb", required=True)
 
@@ -194,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a make_problem keyword; VALUE is JSON if it parses, e.g. --set dt=0.01")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR", help="write trajectory.npz, result.json and trajectory.png")
+    _add_planner_options(p)
     p.set_defaults(run=_solve)
 
     p = verbs.add_parser("validate", help="solve with the planner and with Ipopt on the same problem; compare")
@@ -203,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a make_problem keyword")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR", help="write both trajectories, result.json and a plot")
+    _add_planner_options(p)
     p.set_defaults(run=_validate)
 
     p = verbs.add_parser("reproduce", help="the paper's two experiments: goals x five methods, executed in simulation")
@@ -231,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a make_problem keyword")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="a solver option (ILQROptions field) bundled in the package, e.g. --option max_iter=100")
+    p.add_argument("--coarse-dt", type=_seconds, default=None, metavar="SECONDS",
+                   help="grid step of the bundled coarse start (default 0.01 s; 0: none in the package)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a non-empty --out folder (the package's files are replaced, others kept)")
     p.add_argument("--build", action="store_true", help="also build the package with cmake and run its example")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_export)
@@ -238,12 +397,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one verb; a wrong input (usage, a value, a file, an output path, memory) is one line
+    ``error: ...`` on stderr and exit status 2."""
     try:
+        args = build_parser().parse_args(argv)
         return args.run(args)
-    except (ValueError, FileNotFoundError, TypeError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    except (_UsageError, ValueError, TypeError, OSError) as err:
+        return _error(str(err))
+    except MemoryError as err:
+        return _error(f"out of memory: {err}" if str(err) else "out of memory")
+
+
+def _error(message: str) -> int:
+    print("error: " + " ".join(message.split()), file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

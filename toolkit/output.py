@@ -8,14 +8,57 @@ x/y/z and the joint angles over time.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
 
+def solution_names(compare_method: str | None = None) -> list[str]:
+    """The files :func:`write_solution` writes (``compare_method``: the method of its ``compare``)."""
+    return ["trajectory.npz"] + ([f"trajectory_{compare_method}.npz"] if compare_method else []) + \
+        ["result.json", "trajectory.png"]
+
+
+def check_output_dir(out_dir, names=()) -> Path:
+    """Check, without writing anything, that ``out_dir`` can be created (or is a folder) and that
+    the files ``names`` can be written in it: ValueError naming the path otherwise. For use before
+    a long computation whose result would go there."""
+    out = Path(out_dir).expanduser()
+    if out.exists():
+        if not out.is_dir():
+            raise ValueError(f"output folder {out} exists and is not a folder")
+        for name in names:
+            if (out / name).is_dir():
+                raise ValueError(f"output folder {out}: {name} is a folder, cannot write the file {name}")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise ValueError(f"output folder {out} is not writable")
+        return out
+    parent = out.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"output folder {out} cannot be created: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {out} cannot be created: {parent} is not writable")
+    return out
+
+
+def check_output_file(path) -> Path:
+    """Check, without writing anything, that the file ``path`` can be written: ValueError naming it."""
+    path = Path(path).expanduser()
+    if path.is_dir():
+        raise ValueError(f"output file {path} is a folder")
+    check_output_dir(path.absolute().parent)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"output file {path} is not writable")
+    return path
+
+
 def write_solution(problem, result, out_dir, summary: dict | None = None, compare=None) -> list[Path]:
     """Write trajectory.npz, result.json and trajectory.png; ``compare``: a second result (e.g. Ipopt)
-    drawn dashed in the plot and saved as trajectory_<method>.npz."""
+    drawn dashed in the plot and saved as trajectory_<method>.npz. (:func:`check_output_dir` checks
+    the folder beforehand.)"""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = [_write_npz(problem, result, out / "trajectory.npz")]

@@ -388,6 +388,9 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     t0 = time.perf_counter()
     if method not in METHODS:
         raise ValueError(f"cannot export method {method!r}; exportable methods are: {', '.join(METHODS)}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():  # before any work
+        raise ValueError(f"export folder {out} exists and is not a folder")
     settings = ILQROptions.from_options(options, "the exported planner")
     if isinstance(problem, (str, os.PathLike)):
         label = name or Path(str(problem)).stem
@@ -401,7 +404,6 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     solved = problem.with_reference(xs_ref, us_ref)
     rows = row_structure(solved)
 
-    out = Path(out_dir)
     src = out / "src"
     src.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
