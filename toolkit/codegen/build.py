@@ -11,22 +11,31 @@ compiler cannot contract ``a*b + c``, so the arithmetic rounds like NumPy's (the
 two backends iteration by iteration). ``-ffast-math`` is never used (it would break NaN checks and
 the reproducibility).
 
-Cache: ``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``, sub-folder ``codegen/<key>/`` with the sources
-and ``libtk_ilqr.so``. The key is a SHA-256 of the generated sources, the core sources, the flags
-and the compiler's version line, so any change rebuilds; builds go to a temporary folder that is
-renamed into place (safe for concurrent processes).
+Cache: ``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``, sub-folder ``codegen/<key>/`` with the sources,
+``libtk_ilqr.so`` and ``manifest.json`` (the key, the library's byte size and SHA-256). The key is a
+SHA-256 of the generated sources, the core sources, the flags and the compiler's version line, so
+any change rebuilds. Before a cached library is used, its bytes are read (not mapped) and checked
+against the manifest; a truncated, corrupt or foreign library, or a missing or foreign manifest, is
+rebuilt with a warning. Code is generated in a private temporary folder, so a cache hit writes
+nothing into the cache (it may be read-only). A new entry is staged in the cache and renamed into
+place (safe for concurrent processes); a faulty one is repaired by atomic file replacements, the
+manifest last. When the cache cannot be written, the library is built in the private folder and
+used from there for this process (with a warning; the folder is removed at exit).
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import dataclasses
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +47,8 @@ CFLAGS = ("-O3", "-fPIC", "-shared")
 """Compiler flags (see the module docstring)."""
 
 LIBNAME = "libtk_ilqr.so"
+MANIFEST = "manifest.json"
+"""Beside the library in a cache entry: the entry's key and the library's byte size and SHA-256."""
 CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
 CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
 
@@ -109,7 +120,8 @@ def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags
     dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
     fingerprint = _fingerprint(problem, root, cc, tuple(flags) + dflags)
     known = _BUILT.get(fingerprint)
-    if known is not None and known.path.is_file():
+    # checked again: the file may have been damaged since (hashing the ~100 kB takes well under 1 ms)
+    if known is not None and _fault(known.path.parent, known.key) is None:
         return dataclasses.replace(known, cached=True, generate_time=time.perf_counter() - t0, compile_time=0.0)
     built = _build(problem, root, cc, dflags, flags, t0)
     _BUILT[fingerprint] = built
@@ -117,7 +129,10 @@ def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags
 
 
 def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibrary:
-    work = Path(tempfile.mkdtemp(prefix="tk_gen_", dir=_ensure(root / "codegen")))
+    codegen = root / "codegen"
+    # generated outside the cache, so that a cache hit writes nothing there (it may be read-only)
+    work = Path(tempfile.mkdtemp(prefix="tk_gen_"))
+    keep_work = False
     try:
         sources = gen.generate(problem, work)
         for name in CORE_SOURCES + CORE_HEADERS:
@@ -129,10 +144,13 @@ def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibra
             h.update(name.encode() + b"\0" + (work / name).read_bytes() + b"\0")
         h.update(" ".join(all_flags).encode() + b"\0" + _compiler_version(cc).encode())
         key = h.hexdigest()[:24]
-        final = root / "codegen" / key
-        lib = final / LIBNAME
-        if lib.is_file():
-            return BuiltLibrary(lib, key, True, generate_time, 0.0, _relocated(sources, final))
+        final = codegen / key
+        fault = _fault(final, key)
+        if fault is None:
+            return BuiltLibrary(final / LIBNAME, key, True, generate_time, 0.0, _relocated(sources, final))
+        if final.exists():
+            warnings.warn(f"the cached C library {final / LIBNAME} is unusable ({fault}); rebuilding it",
+                          RuntimeWarning, stacklevel=3)
         t1 = time.perf_counter()
         cmd = [cc, *all_flags, "-I", str(work), "-o", str(work / LIBNAME), str(work / "tk_kernels.c"),
                *(str(work / s) for s in CORE_SOURCES), "-lm"]
@@ -140,22 +158,79 @@ def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibra
         if proc.returncode != 0:
             raise RuntimeError(f"compiling the C backend failed:\n{' '.join(cmd)}\n{proc.stderr}")
         (work / "build_command.txt").write_text(" ".join(cmd) + "\n")
+        _write_manifest(work, key)
         compile_time = time.perf_counter() - t1
         try:
-            os.replace(work, final)  # atomic; fails if another process got there first
-            work = None
-        except OSError:
-            if not lib.is_file():
-                raise
-        return BuiltLibrary(lib, key, False, generate_time, compile_time, _relocated(sources, final))
+            _install(work, final, key)
+        except OSError as exc:  # read-only (or full) cache: this process uses its own build
+            warnings.warn(f"cannot write the cache entry {final} ({exc}); this process uses the library built "
+                          f"in {work / LIBNAME} (removed at exit)", RuntimeWarning, stacklevel=3)
+            keep_work = True
+            atexit.register(shutil.rmtree, work, True)
+            return BuiltLibrary(work / LIBNAME, key, False, generate_time, compile_time, sources)
+        return BuiltLibrary(final / LIBNAME, key, False, generate_time, compile_time, _relocated(sources, final))
     finally:
-        if work is not None:
+        if not keep_work:
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _ensure(path: Path) -> Path:
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+def _digest(path: Path) -> tuple[int, str]:
+    """Byte size and SHA-256 of a file, by plain reads. A library is never mapped to be checked:
+    ctypes maps it, and touching a page past the end of a truncated file kills the process (SIGBUS)."""
+    h, size = hashlib.sha256(), 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return size, h.hexdigest()
+
+
+def _write_manifest(directory: Path, key: str) -> None:
+    size, digest = _digest(directory / LIBNAME)
+    manifest = {"key": key, "library": LIBNAME, "size": size, "sha256": digest}
+    (directory / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+
+
+def _fault(entry: Path, key: str) -> str | None:
+    """Why the library of the cache entry ``entry`` must not be loaded, or None when its bytes are
+    those its manifest records for ``key``."""
+    try:
+        manifest = json.loads((entry / MANIFEST).read_text())
+        size, digest = _digest(entry / LIBNAME)
+    except FileNotFoundError as exc:
+        return f"{Path(exc.filename or '?').name} is missing"
+    except (OSError, ValueError) as exc:
+        return f"unreadable: {exc}"
+    if not isinstance(manifest, dict) or manifest.get("key") != key:
+        return f"{MANIFEST} belongs to another build"
+    if size != manifest.get("size"):
+        return f"{size} bytes, {manifest.get('size')} when built"
+    if digest != manifest.get("sha256"):
+        return "its SHA-256 is not the one recorded when it was built"
+    return None
+
+
+def _install(work: Path, final: Path, key: str) -> None:
+    """Copy the build in ``work`` into the cache entry ``final`` (raises OSError if the cache cannot
+    be written). Files are only ever replaced by rename, never rewritten in place: a process that
+    has the old library loaded keeps its pages."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix="tk_stage_", dir=final.parent))  # same file system as final
+    try:
+        shutil.copytree(work, stage, dirs_exist_ok=True)
+        try:
+            os.replace(stage, final)  # atomic: a new entry appears complete, manifest included
+            return
+        except OSError:
+            pass  # the entry exists: another process just installed it, or it is faulty
+        if _fault(final, key) is None:
+            return
+        # repair: each replace is atomic, and the manifest goes last so that it never vouches for a
+        # library that is not in place yet (a reader meanwhile sees a mismatch and builds its own)
+        for name in sorted(os.listdir(stage), key=lambda n: n == MANIFEST):
+            os.replace(stage / name, final / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _relocated(sources: gen.GeneratedSources, directory: Path) -> gen.GeneratedSources:
