@@ -157,7 +157,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["refused"] = str(err)
         return record
     record["nc"] = problem.nc
-    record["joint_goal"] = {k: v for k, v in problem.joint_goal_info.items()} if hasattr(problem, "joint_goal_info") else {}
+    record["joint_goal"] = problem.joint_goal_info
     t0 = time.perf_counter()
     try:
         planner = toolkit.solve(problem, method="optimal-adapt", backend="c", **(options or {}))
@@ -195,8 +195,6 @@ def _summary(result) -> dict:
            "solve_time_s": float(result.solve_time),
            "nan": not (np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
                        and _finite(float(result.cost)))}
-    if "ik" in result.info:
-        out["ik"] = result.info["ik"]
     return out
 
 

@@ -25,10 +25,13 @@ e = p_goal - p(q) and J = dp/dq (3 x nq) at q:
   Gauss-Newton steps reach ``tol`` in one or two iterations instead of fighting the O(|dq_null|^2)
   error each nullspace step adds.
 
-Joint limits are **not** enforced by default: [BVJ] lets the Adapt path break them, and design §2.3
-asks for no clamping. With ``respect_limits=True`` the iterate is kept inside [lower, upper]: a joint
-at a bound whose step points outward is frozen (its Jacobian column and nullspace row are removed)
-and the step is recomputed; what remains is clipped.
+Joint limits are **not** enforced by default (design §2.3 asks for no clamping). With
+``respect_limits=True`` the iterate is kept inside [lower, upper], the robot's limits or the bounds
+given (a problem passes its joint windows, :meth:`toolkit.Problem.joint_goal`): a joint at a bound
+whose step points outward is frozen (its Jacobian column and nullspace row are removed) and the step
+is recomputed; what remains is clipped. The answer for an unbounded continuous joint is the
+equivalent angle nearest q_start (the same pose; the joint goal of a path must not turn the joint
+by whole turns).
 
 Out-of-reach goals: the iteration stops when |e| no longer decreases; with ``strict=True`` (default)
 a ``ValueError`` names the goal and the miss distance, with ``strict=False`` the result comes back
@@ -56,7 +59,7 @@ class IKResult:
 
     q: joint configuration found (nq,). error: |p_goal - p(q)| in metres. iterations: iterations
     used (Jacobian evaluations). converged: error < tol. p: end-effector position at q (3,).
-    message: one line for logs (the reason for stopping).
+    message: one line for logs (the reason for stopping). accepted: q passed ``accept``.
     """
 
     q: np.ndarray
@@ -65,6 +68,7 @@ class IKResult:
     converged: bool
     p: np.ndarray = field(default_factory=lambda: np.zeros(3))
     message: str = ""
+    accepted: bool = True
 
 
 def ik_function(robot, frame: str | None = None) -> ca.Function:
@@ -81,7 +85,8 @@ def ik_function(robot, frame: str | None = None) -> ca.Function:
 
 def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
              max_iter: int = 200, respect_limits: bool = False, strict: bool = True,
-             frame: str | None = None, polish: float = 1e-3, restarts: int = 3) -> IKResult:
+             frame: str | None = None, polish: float = 1e-3, restarts: int = 3, lower=None,
+             upper=None, accept=None) -> IKResult:
     """Joint configuration whose end-effector (or ``frame``) position is ``p_goal``.
 
     Parameters
@@ -93,13 +98,17 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     damping : lower bound of the DLS damping lambda, metres (lambda^2 is added to J J^T).
     tol : convergence threshold on |p_goal - p(q)|, metres.
     max_iter : maximum number of iterations.
-    respect_limits : keep q inside [robot.lower, robot.upper] (q_start must be inside, to 1e-9).
+    respect_limits : keep q inside [lower, upper] (q_start must be inside, to 1e-9).
+    lower, upper : (nq,) bounds for ``respect_limits`` (default the robot's limits; +-inf: none).
     strict : if True, raise ``ValueError`` when the goal is not reached; if False, return the
         result with ``converged=False``.
     frame : frame to place (default: ``robot.ee_frame``).
     polish : |e| below which the nullspace pull is switched off, metres.
     restarts : if the run from q_start fails, try up to this many seeded random starts (inside the
         limits) before giving up; the best run is returned. 0 = only q_start.
+    accept : optional predicate on q (e.g. clear of the obstacles). A run whose q fails it does not
+        end the search: the restarts go on, and the best accepted run (smallest error) is returned,
+        or, if none is accepted, the best run (``IKResult.accepted`` says which).
 
     Returns
     -------
@@ -123,7 +132,10 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     polish = positive(polish, "polish", allow_zero=True)
     if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
-    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    lower = np.asarray(robot.lower if lower is None else lower, float).reshape(-1)
+    upper = np.asarray(robot.upper if upper is None else upper, float).reshape(-1)
+    if lower.shape != (nq,) or upper.shape != (nq,) or not np.all(lower <= upper):  # NaN fails too
+        raise ValueError(f"IK bounds must be {nq} pairs lower <= upper, got lower {lower} and upper {upper}")
     if respect_limits:
         outside = np.flatnonzero((q_start < lower - 1e-9) | (q_start > upper + 1e-9))
         if outside.size:
@@ -135,21 +147,33 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
 
     q0 = np.clip(q_start, lower, upper) if respect_limits else q_start.copy()
-    best = _iterate(fun, p_goal, q0, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+    turn = np.asarray(robot.continuous, bool) & ~np.isfinite(lower) & ~np.isfinite(upper)
+
+    def run(q):
+        result = _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+        # continuous joints without bounds: the equivalent angle nearest q_start (same pose)
+        turns = np.where(turn, np.round((result.q - q_start) / (2 * np.pi)), 0.0)
+        result.q -= 2 * np.pi * turns
+        result.accepted = accept is None or bool(accept(result.q))
+        return result
+
+    def rank(result):  # accepted first, then the smallest error
+        return (not result.accepted, result.error)
+
+    best = run(q0)
     total = best.iterations
-    if not best.converged and restarts:
+    if not (best.converged and best.accepted) and restarts:
         # Local minima of |e| (folded arms) are escaped from seeded random configurations; the pull
         # still targets q_start. Seeds: uniform inside the limits (continuous joints: q_start +- pi).
         rng = np.random.default_rng(0)
         lo = np.where(np.isfinite(lower), lower, q_start - np.pi)
         up = np.where(np.isfinite(upper), upper, q_start + np.pi)
         for _ in range(restarts):
-            trial = _iterate(fun, p_goal, rng.uniform(lo, up), q_start, lower, upper, pull, damping, tol,
-                             max_iter, respect_limits, polish)
+            trial = run(rng.uniform(lo, up))
             total += trial.iterations
-            if trial.error < best.error:
+            if rank(trial) < rank(best):
                 best = trial
-            if best.converged:
+            if best.converged and best.accepted:
                 break
     best.iterations = total
     if strict and not best.converged:

@@ -95,6 +95,11 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
         result.solve_time += path_time + coarse_time
         result.info["initial_path_time_s"] = path_time
         result.info.update(coarse_info)
+    goal_info = problem.joint_goal_info
+    result.info["joint_goal"] = goal_info
+    if goal_info.get("source") == "ik":
+        result.info["joint_goal_reached"] = goal_info["reached"]
+        result.info["joint_goal_error_m"] = goal_info["error_m"]
     result.problem = solved
     result.reference = (xs_ref, us_ref)
     return result

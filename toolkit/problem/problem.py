@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -82,7 +83,10 @@ class Problem:
         self.allow_infeasible_start = allow_infeasible_start
         self._build_functions()
         self._check_start()
-        self.q_goal = self._joint_goal() if q_goal is None else array(q_goal, (self.nq,), "q_goal")
+        if q_goal is None:
+            self.q_goal, self.joint_goal_info = self.joint_goal()
+        else:
+            self.q_goal, self.joint_goal_info = array(q_goal, (self.nq,), "q_goal"), {"source": "given"}
         self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
         self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
 
@@ -109,10 +113,50 @@ class Problem:
             lower[k], upper[k] = new_lo, new_hi
         return lower, upper
 
-    def _joint_goal(self) -> np.ndarray:
-        from ..planner.ik import solve_ik  # IK reports an unreachable goal with the miss distance
+    def joint_goal(self) -> tuple[np.ndarray, dict]:
+        """The joint goal of the terminal cost and of the initial paths, and how it was found.
 
-        return solve_ik(self.robot, self.goal, self.q0).q
+        IK of the goal from q0 (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows and
+        the model's limits, clear of the obstacles (seeded restarts until a clear configuration
+        reaches the goal), continuous joints at the equivalent angle nearest q0. A goal that no
+        configuration inside the model's limits reaches is refused (ValueError with the miss
+        distance); one that the windows keep out of reach gives the closest configuration inside
+        them, with a warning and ``reached=False`` in the report. Report keys: source, reached,
+        error_m, clear (of the obstacles), binding (windows and limits at which q_goal sits).
+        """
+        from ..planner.ik import solve_ik
+
+        robot, obstacle_rows = self.robot, np.array(self.constraint_kinds) == "obstacle"
+
+        def clear(q):
+            return not obstacle_rows.any() or bool(np.all(self.clearances(q)[obstacle_rows] >= 0.0))
+
+        lower = np.minimum(self.lower, self.q0)  # q0 may sit outside with allow_infeasible_start
+        upper = np.maximum(self.upper, self.q0)
+        ik = solve_ik(robot, self.goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
+                      restarts=8, accept=clear)
+        windowed = bool(self.joint_limits)
+        if not ik.converged:
+            # reachable at all inside the model's limits? (otherwise the goal is bad input)
+            free = ik if not windowed else solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper),
+                                                    respect_limits=True, strict=False, restarts=8)
+            if not free.converged:
+                solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
+                         restarts=8)  # raises, naming the goal and the miss distance
+        at = np.abs(ik.q - lower) < 1e-9, np.abs(ik.q - upper) < 1e-9
+        binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}"
+                   + (" (window)" if name in self.joint_limits else " (model limit)")
+                   for side in (0, 1) for k, name in enumerate(robot.joint_names) if at[side][k]]
+        info = {"source": "ik", "reached": bool(ik.converged), "error_m": float(ik.error), "clear": ik.accepted,
+                "binding": binding}
+        if not ik.converged:
+            warnings.warn(f"the goal cannot be reached within the joint windows: the closest configuration "
+                          f"inside them leaves the end effector {ik.error:.4g} m away "
+                          f"(at {', '.join(binding) or 'no bound'}); planning toward it", stacklevel=3)
+        elif not ik.accepted:
+            warnings.warn("no configuration found that reaches the goal clear of the obstacles; the joint goal "
+                          "touches an obstacle", stacklevel=3)
+        return ik.q, info
 
     def _check_start(self):
         robot, q0 = self.robot, self.q0
@@ -258,6 +302,7 @@ class Problem:
                          x_ref=x_ref, u_ref=u_ref, allow_infeasible_start=self.allow_infeasible_start,
                          **dataclasses.asdict(self.weights))
         coarse.velocity_limit = self.velocity_limit.copy()
+        coarse.joint_goal_info = self.joint_goal_info
         return coarse
 
     def describe(self) -> dict:
