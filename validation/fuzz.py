@@ -144,7 +144,8 @@ def _finite(*values) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 
-def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, options: dict | None = None) -> dict:
+def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, options: dict | None = None,
+             backend: str = "c") -> dict:
     """Solve one case by the planner and by Ipopt; the record of the table and the JSON."""
     import toolkit
     from toolkit.reference import solve_ipopt
@@ -160,7 +161,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["joint_goal"] = problem.joint_goal_info
     t0 = time.perf_counter()
     try:
-        planner = toolkit.solve(problem, method="optimal-adapt", backend="c", **(options or {}))
+        planner = toolkit.solve(problem, method="optimal-adapt", backend=backend, **(options or {}))
     except Exception as err:  # noqa: BLE001 - the harness reports every failure as data
         record["planner_error"] = f"{type(err).__name__}: {err}"
         record["traceback"] = traceback.format_exc()
@@ -178,7 +179,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
         record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
         record["stationary"] = polished.status == "converged" and record["polish_drop"] <= POLISH_TOL
-    if numpy_every and index % numpy_every == 0:
+    if numpy_every and index % numpy_every == 0 and backend != "python":
         reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
         record["numpy"] = _summary(reference)
         record["c_vs_numpy"] = {
@@ -199,9 +200,9 @@ def _summary(result) -> dict:
 
 
 def _safe_run(args) -> dict:
-    seed, index, numpy_every, polish, options = args
+    seed, index, numpy_every, polish, options, backend = args
     try:
-        return run_case(seed, index, numpy_every, polish, options)
+        return run_case(seed, index, numpy_every, polish, options, backend)
     except Exception as err:  # noqa: BLE001
         return {"case": {"seed": seed, "index": index}, "harness_error": f"{type(err).__name__}: {err}",
                 "traceback": traceback.format_exc()}
@@ -270,11 +271,12 @@ def main(argv=None) -> int:
     parser.add_argument("--numpy-every", type=int, default=10, help="every k-th case also by NumPy (0: none)")
     parser.add_argument("--no-polish", action="store_true", help="skip Ipopt from the planner's solution")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="planner option")
+    parser.add_argument("--backend", default="c", choices=("c", "python"), help="the planner's backend")
     parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json)")
     args = parser.parse_args(argv)
     options = {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.option)}
     indices = args.case if args.case is not None else list(range(args.cases))
-    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options) for k in indices]
+    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options, args.backend) for k in indices]
     print(HEADER, flush=True)
     records = []
     t0 = time.perf_counter()

@@ -46,6 +46,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ..planner.linearize import stage_model, terminal_model
+
 KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_stage_cost",
            "tk_terminal_cost")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
@@ -105,25 +107,20 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
         return ca.densify(M.T)
 
     stage_in, stage_names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
-    res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
-    Jx, Ju = ca.jacobian(res, x), ca.jacobian(res, u)
-    P = Ju.T @ Jx
+    l, q, Q, r, R, P = stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal)
     p_zero = P.nnz() == 0 or all(ca.is_equal(P.nz[k], 0) for k in range(P.nnz()))
-    R = Ju.T @ Ju
     r_const = np.array(ca.evalf(ca.densify(R))) if R.is_constant() else None
     rows, cols = R.sparsity().get_triplet()
     r_diag = all(a == b for a, b in zip(rows, cols))
     funcs = {}
     funcs["tk_stage_gn"] = ca.Function(
         prefix + "stage_gn", stage_in,
-        [ca.densify(0.5 * ca.sumsqr(res)), ca.densify(Jx.T @ res), dense_rowmajor(Jx.T @ Jx),
-         ca.densify(Ju.T @ res), dense_rowmajor(Ju.T @ Ju), dense_rowmajor(P)],
+        [ca.densify(l), ca.densify(q), dense_rowmajor(Q), ca.densify(r), dense_rowmajor(R), dense_rowmajor(P)],
         stage_names, ["l", "q", "Q", "r", "R", "P"], opts)
-    resN = problem.terminal_residual(x, goal, q_goal)
-    JN = ca.jacobian(resN, x)
+    phi, qN, QN = terminal_model(problem, x, goal, q_goal)
     funcs["tk_terminal_gn"] = ca.Function(
         prefix + "terminal_gn", [x, goal, q_goal],
-        [ca.densify(0.5 * ca.sumsqr(resN)), ca.densify(JN.T @ resN), dense_rowmajor(JN.T @ JN)],
+        [ca.densify(phi), ca.densify(qN), dense_rowmajor(QN)],
         ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N"], opts)
     clear_in, clear_names = [x, lower, upper, obstacles], ["x", "lower", "upper", "obstacles"]
     rho = problem.clearance(x, lower, upper, obstacles)

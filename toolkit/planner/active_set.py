@@ -45,6 +45,12 @@ def khatib_potential(rho: np.ndarray, rho_0: np.ndarray, eta: float, eps_rho: np
     return np.where(rho < rho_0, 0.5 * eta * (1.0 / r - 1.0 / rho_0) ** 2, 0.0)
 
 
+def khatib_slope(rho: np.ndarray, rho_0: np.ndarray, eta: float, eps_rho: np.ndarray) -> np.ndarray:
+    """dU/drho of :func:`khatib_potential` (0 outside the band and below the floor eps_rho)."""
+    r = np.maximum(rho, eps_rho)
+    return np.where((rho < rho_0) & (rho >= eps_rho), -eta * (1.0 / r - 1.0 / rho_0) / r ** 2, 0.0)
+
+
 def targets(mode: str, rho: np.ndarray, rho_b: np.ndarray, rho_0: np.ndarray, eps_rho: np.ndarray) -> np.ndarray:
     """delta for every row (used where the row is active)."""
     if mode == "pin":
@@ -55,13 +61,6 @@ def targets(mode: str, rho: np.ndarray, rho_b: np.ndarray, rho_0: np.ndarray, ep
 def boundary(mode: str, rho_b: np.ndarray, rho_0: np.ndarray) -> np.ndarray:
     """The clearance below which an inactive row is activated."""
     return rho_b if mode == "pin" else rho_0
-
-
-def initial_active(mode: str, rho: np.ndarray, rho_b: np.ndarray, rho_0: np.ndarray, tol: np.ndarray) -> np.ndarray:
-    """Rows active before any multiplier is known: those at or past their boundary."""
-    active = rho < boundary(mode, rho_b, rho_0) + tol
-    active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
-    return active
 
 
 MAX_JUNCTIONS = 64

@@ -41,8 +41,7 @@ class ILQROptions:
     rho_b: float = 0.0               # pin margin (mode B)
     rho_0_joint: float = 0.02        # potential-field band, rad (mode F target, look-ahead)
     rho_0_obstacle: float = 0.05     # ... m
-    w_h: float = 1e3                 # merit weight of hard violations
-    w_c: float = 1e3                 # merit weight of the active rows' distance to their target
+    w_h: float = 1e3                 # initial weight of the exact penalty (raised to 2x the largest multiplier)
     w_U: float = 1e-6                # merit weight of Khatib's potential (mode F), eta = 1
     mu0: float = 1e-6                # regularisation schedule (§3.6)
     mu_min: float = 1e-8
@@ -100,51 +99,115 @@ class ProjectedILQR:
         self.problem = problem
         self.options = options or ILQROptions()
         self.linearize = Linearizer(problem)
+        # rows: the problem's clearances (nc, stages 0..N), then two velocity rows per joint with a
+        # finite limit, vmax - u_{i-1} >= 0 and vmax + u_{i-1} >= 0, at row stage i = 1..N (the
+        # stage whose state rows are also moved onto u_{i-1}, design §3.2); pinned in both modes
         o, kinds = self.options, np.array(problem.constraint_kinds)
+        self.nc = problem.nc
+        self.velocity_joints = np.flatnonzero(np.isfinite(problem.velocity_limit))
+        nv = 2 * self.velocity_joints.size
+        self.velocity_gradient = np.zeros((nv, problem.nq))  # d rho / d u of the velocity rows
+        self.velocity_gradient[0::2, self.velocity_joints] = -np.eye(self.velocity_joints.size)
+        self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
         joint = kinds == "joint"
-        self.row_tol = np.where(joint, o.tol_joint, o.tol_obstacle)
+        self.row_tol = np.r_[np.where(joint, o.tol_joint, o.tol_obstacle), np.full(nv, o.tol_joint)]
         self.rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle)
-        self.rho_b = np.full(problem.nc, o.rho_b)
+        self.rho_b = np.full(self.nc, o.rho_b)
         self.eps_rho = self.rho_0 / 10
-        self.bound = active_set.boundary(o.constraint_mode, self.rho_b, self.rho_0)
+        self.bound = np.r_[active_set.boundary(o.constraint_mode, self.rho_b, self.rho_0), np.zeros(nv)]
 
     # -- pieces ----------------------------------------------------------------------------------
     def rollout(self, xs, us, K=None, k=None, alpha: float = 0.0):
-        """Nonlinear rollout of u_i = ū_i + α k_i + K_i (x_i - x̄_i) from q0 (x+ = x + dt u)."""
+        """Nonlinear rollout of u_i = ū_i + α k_i + K_i (x_i - x̄_i) from q0 (x+ = x + dt u).
+
+        Without a policy (the initial path) the velocities are clipped at their limits; a step's
+        rollout is not: the velocity rows hold it (clipping would bend the step off the model)."""
         pb = self.problem
-        vmax = pb.velocity_limit if self.options.clip_velocity else np.full(pb.nq, np.inf)
+        clip = K is None and self.options.clip_velocity
+        vmax = pb.velocity_limit if clip else np.full(pb.nq, np.inf)
         xs_new, us_new = np.empty_like(xs), np.empty_like(us)
         x = pb.q0.copy()
         xs_new[0] = x
         for i in range(pb.N):
             u = us[i] if K is None else us[i] + alpha * k[i] + K[i] @ (x - xs[i])
-            u = np.clip(u, -vmax, vmax)
+            u = np.clip(u, -vmax, vmax) if clip else u
             us_new[i] = u
             x = x + pb.dt * u  # the problem's dynamics, f(x, u) = x + dt u
             xs_new[i + 1] = x
         return xs_new, us_new
 
+    def rows(self, rho_state, us) -> np.ndarray:
+        """Every row at stages 0..N: the clearances, then the velocity rows (+inf at stage 0)."""
+        vmax = self.problem.velocity_limit[self.velocity_joints]
+        u = us[:, self.velocity_joints]
+        velocity = np.empty((us.shape[0] + 1, 2 * vmax.size))
+        velocity[0] = np.inf
+        velocity[1:, 0::2], velocity[1:, 1::2] = vmax - u, vmax + u
+        return np.hstack([np.asarray(rho_state).reshape(us.shape[0] + 1, self.nc), velocity])
+
+    def row_change(self, model, dx, du) -> np.ndarray:
+        """The rows' first-order change along (dx, du), stages 0..N."""
+        velocity = np.zeros((du.shape[0] + 1, self.velocity_gradient.shape[0]))
+        velocity[1:] = du @ self.velocity_gradient.T
+        return np.hstack([np.einsum("icn,in->ic", model.drho, dx), velocity])
+
+    def targets(self, rho) -> np.ndarray:
+        """delta for every row: the mode's target for the clearances, the pin for velocity rows."""
+        o = self.options
+        return np.hstack([active_set.targets(o.constraint_mode, rho[:, :self.nc], self.rho_b, self.rho_0,
+                                             self.eps_rho), -rho[:, self.nc:]])
+
     def violation(self, rho) -> float:
         """Largest hard violation over stages 1..N, each row against zero."""
         return float(np.max(-rho[1:], initial=0.0))
 
-    def merit(self, cost, rho, active, rho_target) -> float:
-        """Phi = J + w_c sum_active |rho - target| + w_h sum max(0, -rho) (+ w_U sum U, mode F)."""
+    def merit(self, cost, rho, w) -> float:
+        """Exact-penalty merit Phi = J + w sum_{i>=1} max(0, -rho) (+ w_U sum U in mode F), §3.8.
+
+        It depends on the iterate only (not on which rows are active), so the iterates' merits
+        can be compared from one iteration to the next."""
         o = self.options
-        phi = cost + o.w_h * float(np.sum(np.maximum(0.0, -rho[1:])))
-        if active.any():
-            phi += o.w_c * float(np.sum(np.abs(rho - rho_target)[active]))
+        phi = cost + w * float(np.sum(np.maximum(0.0, -rho[1:])))
         if o.constraint_mode == "field":
-            phi += o.w_U * float(np.sum(active_set.khatib_potential(rho[1:], self.rho_0, 1.0, self.eps_rho)))
+            phi += o.w_U * float(np.sum(active_set.khatib_potential(rho[1:, :self.nc], self.rho_0, 1.0, self.eps_rho)))
         return phi
+
+    def model_decrease(self, model, sol, w) -> tuple[float, float]:
+        """(pred, slope) of the merit along the LQ step d = (dx, du) (design §3.8, our globalisation).
+
+        pred = m(0) - m(d) is the decrease of the merit's local model
+            m(d) = J + g.d + 1/2 d^T H d + w sum max(0, -(rho + drho d)) (+ w_U sum U' drho d),
+        H the Gauss-Newton Hessian; slope is the merit's directional derivative along d,
+            g.d + w [sum_{rho < 0} -drho d + sum_{rho = 0} max(0, -drho d)] (+ w_U sum U' drho d),
+        which is negative for a descent direction, whichever rows d was computed with. m is convex,
+        so slope <= -pred: a step the model says decreases the merit is a descent direction."""
+        o = self.options
+        dx, du = sol.dx[:-1], sol.du
+        linear = (np.einsum("in,in->", model.q, dx) + np.einsum("im,im->", model.r, du)
+                  + model.q_terminal @ sol.dx[-1])
+        quadratic = (0.5 * np.einsum("in,inj,ij->", dx, model.Q, dx) + 0.5 * np.einsum("im,imj,ij->", du, model.R, du)
+                     + np.einsum("im,imn,in->", du, model.P, dx) + 0.5 * sol.dx[-1] @ model.Q_terminal @ sol.dx[-1])
+        rho, change_rho = model.rows[1:], self.row_change(model, sol.dx, sol.du)[1:]
+        penalty = w * float(np.sum(np.maximum(0.0, -(rho + change_rho)) - np.maximum(0.0, -rho)))
+        penalty_slope = w * float(np.sum(np.where(rho < 0, -change_rho, 0.0))
+                                  + np.sum(np.where(rho == 0, np.maximum(0.0, -change_rho), 0.0)))
+        potential = 0.0
+        if o.constraint_mode == "field":
+            slope = active_set.khatib_slope(rho[:, :self.nc], self.rho_0, 1.0, self.eps_rho)
+            potential = o.w_U * float(np.sum(slope * change_rho[:, :self.nc]))
+        return -float(linear + quadratic + penalty + potential), float(linear + penalty_slope + potential)
 
     def _lq_problem(self, model, active, delta) -> LQProblem:
         pb = self.problem
         N = pb.N
-        C = [model.drho[i][active[i]] for i in range(N + 1)]
-        d = [delta[i][active[i]] for i in range(N + 1)]
+        nc = self.nc
+        C = [model.drho[i][active[i, :nc]] for i in range(N + 1)]
+        d = [delta[i, :nc][active[i, :nc]] for i in range(N + 1)]
+        Eu = [self.velocity_gradient[active[i + 1, nc:]] for i in range(N)]
+        eu = [delta[i + 1, nc:][active[i + 1, nc:]] for i in range(N)]
         return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=model.q, Q=model.Q, r=model.r,
-                         R=model.R, P=model.P, q_terminal=model.q_terminal, Q_terminal=model.Q_terminal, C=C, d=d)
+                         R=model.R, P=model.P, q_terminal=model.q_terminal, Q_terminal=model.Q_terminal, C=C, d=d,
+                         D=[np.zeros((e.shape[0], pb.nq)) for e in eu], Eu=Eu, eu=eu)
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
         o = self.options
@@ -153,47 +216,62 @@ class ProjectedILQR:
         return sol, sol.mu
 
     # -- the loop ----------------------------------------------------------------------------------
-    def step(self, model, active, delta, mu, timer):
+    def step(self, model, active, delta, mu, w, timer):
         """LQ step with primal-dual active-set re-solves (design §3.3-3.7, §4.4).
 
-        Returns (solution, active rows of the solution, proposed rows, settled, mu, inner solves):
-        ``settled`` says the primal-dual rule kept the rows; when the ``max_inner`` re-solves run
-        out first, ``proposed`` holds the rule's next rows, where the next iteration starts.
-        solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian.
+        Each re-solve's step is scored by the decrease of the merit's model (model_decrease). The
+        loop ends when the primal-dual rule keeps the rows (``settled``), when it proposes rows it
+        proposed before in this iteration (a cycle: the rule alone would not settle), or after
+        ``max_inner`` solves; an unsettled loop takes the re-solve of largest model decrease.
+        Returns (solution, its rows, the rows the rule proposes from it, settled, mu, inner solves,
+        its largest holding multiplier). solution.success is False if no mu up to mu_max gave a
+        positive definite reduced Hessian.
         """
-        o, rho = self.options, model.rho
+        o, rho, nc = self.options, model.rows, self.nc
         violated = rho < self.bound - self.row_tol
         samples = []  # the junctions' secant samples (active_set.update_active)
+        seen, best = {active.tobytes()}, None
         for inner in range(1, o.max_inner + 1):
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
             if not sol.success:
-                break
-            predicted = rho + np.einsum("icn,in->ic", model.drho, sol.dx)
+                return sol, active, active, False, mu, inner, 0.0
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
             for i in np.flatnonzero(active.any(axis=1)):
-                lam[i, active[i]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
+                lam[i, :nc][active[i, :nc]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
+                if i:
+                    lam[i, nc:][active[i, nc:]] = -sol.nu_input[i - 1]
+            lam_max = float(np.max(lam[active], initial=0.0))
+            predicted = rho + self.row_change(model, sol.dx, sol.du)
             proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
                                                          o.tau_mu, violated, samples)
             if np.array_equal(proposed, active):
-                return sol, active, active, True, mu, inner
-            if inner == o.max_inner:
-                break  # out of re-solves: the step keeps the rows it was computed with
+                return sol, active, active, True, mu, inner, lam_max
+            pred, slope = self.model_decrease(model, sol, max(w, 2 * lam_max))
+            score = (slope < 0, pred)  # descent directions first, then the largest model decrease
+            if best is None or score > best[0]:
+                best = (score, inner, active, proposed, lam_max)
+            if proposed.tobytes() in seen or inner == o.max_inner:
+                break
+            seen.add(proposed.tobytes())
             active = proposed
-        return sol, active, proposed if sol.success else active, False, mu, inner
+        _, best_inner, active, proposed, lam_max = best
+        if best_inner != inner:  # the best re-solve was not the last: solve it again
+            sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
+        return sol, active, proposed, False, mu, inner, lam_max
 
-    def line_search(self, xs, us, sol, phi, active, delta, rho_target):
-        """Armijo backtracking on the merit (design §3.8). Returns (alpha, xs, us, cost, rho, phi) or None."""
+    def line_search(self, xs, us, sol, phi, slope, w):
+        """Armijo backtracking on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope (design §3.8).
+
+        Returns (alpha, xs, us, cost, rho, phi) or None."""
         o, pb = self.options, self.problem
-        push = o.w_c * float(np.sum(np.abs(delta[active])))
         alpha = 1.0
         while alpha >= o.alpha_min:
             xs_new, us_new = self.rollout(xs, us, sol.K, sol.k, alpha)
             if np.all(np.isfinite(xs_new)):
                 cost = pb.cost(xs_new, us_new)
-                rho = pb.clearances(xs_new) if pb.nc else np.zeros((pb.N + 1, 0))
-                phi_new = self.merit(cost, rho, active, rho_target)
-                predicted = alpha * sol.d1 + alpha ** 2 * sol.d2 - alpha * push
-                if np.isfinite(phi_new) and phi_new <= phi + o.c1 * min(0.0, predicted):
+                rho = self.rows(pb.clearances(xs_new) if pb.nc else np.zeros((pb.N + 1, 0)), us_new)
+                phi_new = self.merit(cost, rho, w)
+                if np.isfinite(phi_new) and phi_new <= phi + o.c1 * alpha * slope:
                     return alpha, xs_new, us_new, cost, rho, phi_new
             alpha /= 2
         return None
@@ -206,53 +284,61 @@ class ProjectedILQR:
         xs, us = self.rollout(np.asarray(xs_init, float), np.asarray(us_init, float))
         t0 = time.perf_counter()
         model = self.linearize(xs, us)
+        model.rows = self.rows(model.rho, us)
         timer.add("linearize", t0)
-        active = active_set.initial_active(o.constraint_mode, model.rho, self.rho_b, self.rho_0, self.row_tol)
+        active = model.rows < self.bound + self.row_tol  # rows at or past their boundary (design §4)
+        active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nq, pb.nq)), [], MAX_ITERATIONS
+        w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
         for it in range(o.max_iter):
-            rho = model.rho
-            delta = active_set.targets(o.constraint_mode, rho, self.rho_b, self.rho_0, self.eps_rho)
-            rho_target = rho + delta
+            rho = model.rows
+            delta = self.targets(rho)
             previous_active = active
-            sol, active, proposed, rows_settled, mu, inner = self.step(model, active, delta, mu, timer)
-            # Phi(0) with the rows the step was computed with: the line search's predicted change
-            # counts their distance to target, so Phi(0) must count it too (§3.8)
-            phi = self.merit(model.cost, rho, active, rho_target)
-            found = None
+            sol, active, proposed, rows_settled, mu, inner, lam_max = self.step(model, active, delta, mu, w, timer)
+            w = max(w, 2 * lam_max)
+            phi = self.merit(model.cost, rho, w)
+            found, pred = None, float("nan")
             for _ in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
                     break
-                t0 = time.perf_counter()
-                found = self.line_search(xs, us, sol, phi, active, delta, rho_target)
-                timer.add("forward", t0)
-                if found:
-                    break
+                pred, slope = self.model_decrease(model, sol, w)
+                if pred <= o.tol * (1 + abs(phi)):
+                    break  # the model predicts no decrease: stationary if the rows are settled
+                if slope < 0:
+                    t0 = time.perf_counter()
+                    found = self.line_search(xs, us, sol, phi, slope, w)
+                    timer.add("forward", t0)
+                    if found:
+                        break
                 mu = min(max(10 * mu, o.mu_min), o.mu_max)
                 sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
             history.append({"iteration": it, "cost": model.cost, "merit": phi, "violation": self.violation(rho),
                             "active_rows": int(active.sum()), "step": found[0] if found else 0.0,
-                            "regularization": mu, "inner_solves": inner,
-                            "d1": float(sol.d1) if sol.success else float("nan")})
+                            "regularization": mu, "inner_solves": inner, "predicted": pred, "penalty": w})
             feasible = bool(np.all(np.maximum(0.0, -rho[1:]) <= self.row_tol))
             if not found:
-                # no descent left: a stationary, feasible nominal is converged, anything else failed
-                stationary = sol.success and abs(sol.d1) <= o.tol * (1 + abs(model.cost))
+                # no descent left: a stationary, feasible nominal with settled rows is converged
+                stationary = sol.success and pred <= o.tol * (1 + abs(phi))
                 status = CONVERGED if feasible and stationary and rows_settled else LINE_SEARCH_FAILED
                 break
             alpha, xs, us, _, rho_new, phi_new = found
-            K, mu = sol.K, max(mu / 10, o.mu_min)
+            K = sol.K
+            # Levenberg-Marquardt schedule: a full step relaxes the regularisation, a step cut to a
+            # quarter or less (the model overshoots) raises it for the next model
+            mu = max(mu / 10, o.mu_min) if alpha == 1.0 else (min(max(10, 1 / alpha) * mu, o.mu_max) if alpha <= 0.25 else mu)
             settled = rows_settled and np.array_equal(active, previous_active)
             active = proposed
-            small_change = abs(phi - phi_new) <= o.tol * (1 + abs(phi)) or abs(sol.d1) < 1e-12
+            small_change = abs(phi - phi_new) <= o.tol * (1 + abs(phi))
             if settled and small_change and np.all(np.maximum(0.0, -rho_new[1:]) <= self.row_tol):
                 status = CONVERGED
                 break
             if it + 1 < o.max_iter:  # the model of the next iteration (none after the last)
                 t0 = time.perf_counter()
                 model = self.linearize(xs, us)
+                model.rows = self.rows(model.rho, us)
                 timer.add("linearize", t0)
 
-        if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol):
+        if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol[:pb.nc]):
             status = INFEASIBLE_START  # rows at x_0 cannot be influenced (design §3.2)
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(active.sum()),
                 **{f"time_{k}_s": v for k, v in timer.totals.items()}}

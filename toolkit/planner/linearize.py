@@ -1,12 +1,17 @@
-"""Gauss-Newton local model of a problem along a nominal trajectory (design §3.1).
+"""Local model of a problem along a nominal trajectory (design §3.1).
 
 Built from the problem's own CasADi Functions, so the planner cannot drift from what Ipopt solves:
 
-    l_i = 1/2 ||r_i||^2,  J_x = dr_i/dx, J_u = dr_i/du:
-        q = J_x^T r,  Q = J_x^T J_x,  r = J_u^T r,  R = J_u^T J_u,  P = J_u^T J_x
-    phi = 1/2 ||r_N||^2:  q_N = J^T r_N,  Q_N = J^T J
+    l_i = 1/2 ||r_i||^2:  q = dl/dx,  Q = d2l/dx2,  r = dl/du,  R = d2l/du2,  P = d2l/dudx
+    phi = 1/2 ||r_N||^2:  q_N = dphi/dx,  Q_N = d2phi/dx2
     x_{i+1} = f(x_i, u_i):  A = df/dx,  B = df/du
     clearances: rho(x_i) and drho/dx at i = 1..N
+
+The cost Hessians are exact, not Gauss-Newton (J^T J): Q = J_x^T J_x + sum_k r_k d2r_k/dx2. The
+second term is what a goal the arm cannot reach leaves (a residual of a few cm times w_T = 1e4
+against the 1e-2 weights of the end effector's nullspace): without it the model is flat along the
+nullspace, where the true cost is curved, and steps overshoot (docs/method.md, "Globalisation").
+An indefinite Q is met by the mu regularisation of the reduced Hessians (lq.py).
 
 Every stage is evaluated in one call of the mapped Function.
 """
@@ -37,23 +42,33 @@ class LocalModel:
     drho: np.ndarray      # (N+1, nc, nq)
 
 
+def stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal):
+    """Symbolic (l, q, Q, r, R, P) of one stage (exact Hessians, see the module docstring)."""
+    l = 0.5 * ca.sumsqr(problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal))
+    q, r = ca.gradient(l, x), ca.gradient(l, u)
+    return l, q, ca.jacobian(q, x), r, ca.jacobian(r, u), ca.jacobian(r, x)
+
+
+def terminal_model(problem, x, goal, q_goal):
+    """Symbolic (phi, q_N, Q_N) of the terminal cost."""
+    phi = 0.5 * ca.sumsqr(problem.terminal_residual(x, goal, q_goal))
+    qN = ca.gradient(phi, x)
+    return phi, qN, ca.jacobian(qN, x)
+
+
 class Linearizer:
-    """Mapped Gauss-Newton derivative Functions of one problem (built once)."""
+    """Mapped derivative Functions of one problem (built once)."""
 
     def __init__(self, problem):
         self.problem = problem
         nq, N = problem.nq, problem.N
         x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
         x_ref, u_ref, sqrt_w, goal = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq), ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3)
-        res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
-        Jx, Ju = ca.jacobian(res, x), ca.jacobian(res, u)
-        stage = ca.Function("gn_stage", [x, u, x_ref, u_ref, sqrt_w, goal],
-                            [0.5 * ca.sumsqr(res), Jx.T @ res, Jx.T @ Jx, Ju.T @ res, Ju.T @ Ju, Ju.T @ Jx])
+        stage = ca.Function("stage_model", [x, u, x_ref, u_ref, sqrt_w, goal],
+                            list(stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal)))
         self.stage = stage.map(N)
         q_goal = ca.SX.sym("q_goal", nq)
-        resN = problem.terminal_residual(x, goal, q_goal)
-        JN = ca.jacobian(resN, x)
-        self.terminal = ca.Function("gn_terminal", [x, goal, q_goal], [0.5 * ca.sumsqr(resN), JN.T @ resN, JN.T @ JN])
+        self.terminal = ca.Function("terminal_model", [x, goal, q_goal], list(terminal_model(problem, x, goal, q_goal)))
         f = problem.dynamics(x, u)
         self.dynamics = ca.Function("dynamics_jac", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)]).map(N)
         lo, up, obs = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq), ca.SX.sym("obstacles", problem.obstacle_data.size)
