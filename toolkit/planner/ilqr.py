@@ -197,7 +197,12 @@ class ProjectedILQR:
             potential = o.w_U * float(np.sum(slope * change_rho[:, :self.nc]))
         return -float(linear + quadratic + penalty + potential), float(linear + penalty_slope + potential)
 
-    def _lq_problem(self, model, active, delta) -> LQProblem:
+    def _lq_problem(self, model, active, delta, w) -> LQProblem:
+        """The LQ of the step: the local model, the active rows pinned at their targets, and the
+        rows violated at the nominal (``elastic``) as the quadratic model of their exact penalty,
+        1/2 beta (rho + drho d)^2 with beta = w / |rho| (its slope at d = 0 is the penalty's, -w drho):
+        a deep violation is reduced over several iterations, instead of pinning the row at the
+        boundary in one stage, which velocity limits and neighbouring rows can make impossible."""
         pb = self.problem
         N = pb.N
         nc = self.nc
@@ -205,9 +210,36 @@ class ProjectedILQR:
         d = [delta[i, :nc][active[i, :nc]] for i in range(N + 1)]
         Eu = [self.velocity_gradient[active[i + 1, nc:]] for i in range(N)]
         eu = [delta[i + 1, nc:][active[i + 1, nc:]] for i in range(N)]
-        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=model.q, Q=model.Q, r=model.r,
-                         R=model.R, P=model.P, q_terminal=model.q_terminal, Q_terminal=model.Q_terminal, C=C, d=d,
+        q, Q, r, R = model.q, model.Q, model.r, model.R
+        qN, QN = model.q_terminal, model.Q_terminal
+        if model.elastic.any():
+            q, Q, r, R, qN, QN = q.copy(), Q.copy(), r.copy(), R.copy(), qN.copy(), QN.copy()
+            for i, c in np.argwhere(model.elastic):
+                rho = model.rows[i, c]
+                beta = w / abs(rho)
+                if c < nc:  # a clearance of x_i
+                    g = model.drho[i, c]
+                    if i < N:
+                        Q[i] += beta * np.outer(g, g)
+                        q[i] += beta * rho * g
+                    else:
+                        QN += beta * np.outer(g, g)
+                        qN += beta * rho * g
+                else:  # a velocity row of u_{i-1}
+                    g = self.velocity_gradient[c - nc]
+                    R[i - 1] += beta * np.outer(g, g)
+                    r[i - 1] += beta * rho * g
+        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=r,
+                         R=R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d,
                          D=[np.zeros((e.shape[0], pb.nq)) for e in eu], Eu=Eu, eu=eu)
+
+    def _model(self, xs, us):
+        """The local model with every row (``rows``) and the rows violated at the nominal (``elastic``)."""
+        model = self.linearize(xs, us)
+        model.rows = self.rows(model.rho, us)
+        model.elastic = model.rows < -self.row_tol
+        model.elastic[0] = False
+        return model
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
         o = self.options
@@ -229,10 +261,11 @@ class ProjectedILQR:
         """
         o, rho, nc = self.options, model.rows, self.nc
         violated = rho < self.bound - self.row_tol
+        active = active & ~model.elastic  # violated rows enter as penalties (_lq_problem), not rows
         samples = []  # the junctions' secant samples (active_set.update_active)
         seen, best = {active.tobytes()}, None
         for inner in range(1, o.max_inner + 1):
-            sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
+            sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             if not sol.success:
                 return sol, active, active, False, mu, inner, 0.0
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
@@ -241,7 +274,7 @@ class ProjectedILQR:
                 if i:
                     lam[i, nc:][active[i, nc:]] = -sol.nu_input[i - 1]
             lam_max = float(np.max(lam[active], initial=0.0))
-            predicted = rho + self.row_change(model, sol.dx, sol.du)
+            predicted = np.where(model.elastic, np.inf, rho + self.row_change(model, sol.dx, sol.du))
             proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
                                                          o.tau_mu, violated, samples)
             if np.array_equal(proposed, active):
@@ -256,7 +289,7 @@ class ProjectedILQR:
             active = proposed
         _, best_inner, active, proposed, lam_max = best
         if best_inner != inner:  # the best re-solve was not the last: solve it again
-            sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
+            sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
         return sol, active, proposed, False, mu, inner, lam_max
 
     def line_search(self, xs, us, sol, phi, slope, w):
@@ -283,8 +316,7 @@ class ProjectedILQR:
         timer = _Timer()
         xs, us = self.rollout(np.asarray(xs_init, float), np.asarray(us_init, float))
         t0 = time.perf_counter()
-        model = self.linearize(xs, us)
-        model.rows = self.rows(model.rho, us)
+        model = self._model(xs, us)
         timer.add("linearize", t0)
         active = model.rows < self.bound + self.row_tol  # rows at or past their boundary (design §4)
         active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
@@ -297,13 +329,15 @@ class ProjectedILQR:
             sol, active, proposed, rows_settled, mu, inner, lam_max = self.step(model, active, delta, mu, w, timer)
             w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)
-            found, pred = None, float("nan")
-            for _ in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
+            found, pred, slope, flat = None, float("nan"), float("nan"), False
+            small = o.tol * (1 + abs(phi))
+            for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
-                if pred <= o.tol * (1 + abs(phi)):
-                    break  # the model predicts no decrease: stationary if the rows are settled
+                if attempt == 0 and abs(slope) <= small:
+                    flat = True  # the step of this model has no first-order effect: stationary
+                    break
                 if slope < 0:
                     t0 = time.perf_counter()
                     found = self.line_search(xs, us, sol, phi, slope, w)
@@ -311,14 +345,15 @@ class ProjectedILQR:
                     if found:
                         break
                 mu = min(max(10 * mu, o.mu_min), o.mu_max)
-                sol, mu = self._solve_lq(self._lq_problem(model, active, delta), mu, timer)
+                sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             history.append({"iteration": it, "cost": model.cost, "merit": phi, "violation": self.violation(rho),
                             "active_rows": int(active.sum()), "step": found[0] if found else 0.0,
-                            "regularization": mu, "inner_solves": inner, "predicted": pred, "penalty": w})
+                            "regularization": mu, "inner_solves": inner, "predicted": pred, "slope": slope,
+                            "penalty": w})
             feasible = bool(np.all(np.maximum(0.0, -rho[1:]) <= self.row_tol))
             if not found:
                 # no descent left: a stationary, feasible nominal with settled rows is converged
-                stationary = sol.success and pred <= o.tol * (1 + abs(phi))
+                stationary = sol.success and flat
                 status = CONVERGED if feasible and stationary and rows_settled else LINE_SEARCH_FAILED
                 break
             alpha, xs, us, _, rho_new, phi_new = found
@@ -334,8 +369,7 @@ class ProjectedILQR:
                 break
             if it + 1 < o.max_iter:  # the model of the next iteration (none after the last)
                 t0 = time.perf_counter()
-                model = self.linearize(xs, us)
-                model.rows = self.rows(model.rho, us)
+                model = self._model(xs, us)
                 timer.add("linearize", t0)
 
         if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol[:pb.nc]):

@@ -1,0 +1,47 @@
+"""A fixed subset of the fuzz harness (validation/fuzz.py): seeded random problems nobody tuned.
+
+Each case is solved by the planner (C backend) and by Ipopt on the very problem the planner solved,
+from the same initial path. The planner must converge to Ipopt's cost (1e-4 relative, the harness's
+GAP_TOL) or to a point Ipopt cannot improve (a local minimum, POLISH_TOL), without NaN, with no
+violated row; on one case the NumPy reference must agree with C (1e-9 relative cost).
+"""
+
+import numpy as np
+import pytest
+
+from validation import fuzz
+
+SEED = 0
+CASES = (1, 7, 9, 11)  # panda (2 spheres), fetch (2 windows), xarm7 (free), tiago (3 windows)
+
+
+@pytest.mark.parametrize("index", CASES)
+def test_fuzz_case_matches_ipopt(index):
+    r = fuzz.run_case(SEED, index, numpy_every=0)
+    assert "planner" in r, r.get("planner_error") or r.get("refused")
+    p, i = r["planner"], r["ipopt"]
+    assert not p["nan"]
+    assert i["status"] == "converged"
+    assert p["status"] == "converged", (p, r["case"])
+    assert p["max_violation"] <= 1e-4
+    assert r["cost_gap"] <= fuzz.GAP_TOL or r["stationary"], r["cost_gap"]
+    assert r["stationary"], r["polish_drop"]  # Ipopt from the planner's solution does not improve it
+
+
+def test_fuzz_c_matches_numpy():
+    r = fuzz.run_case(SEED, 7, numpy_every=1, polish=False)
+    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
+    assert r["c_vs_numpy"]["same_iterations"]
+
+
+def test_cases_replay_alone():
+    a, b = fuzz.make_case(SEED, 5), fuzz.make_case(SEED, 5)
+    assert a.describe() == b.describe()
+    assert fuzz.make_case(SEED, 5).describe() != fuzz.make_case(SEED + 1, 5).describe()
+    c = fuzz.make_case(SEED, 5)
+    robot = fuzz._robot(c.robot)
+    for name, (lo, hi) in c.windows.items():  # windows contain the start
+        j = robot.joint_names.index(name)
+        assert lo <= c.q0[j] <= hi
+    assert np.all(np.isfinite(c.goal))
