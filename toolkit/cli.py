@@ -156,9 +156,20 @@ def _print_solve(args, problem, result, summary) -> int:
         print(f"{args.problem}: {result.method} ({result.backend}) {result.status} in {result.iterations} iterations, "
               f"{result.solve_time:.3f} s; cost {result.cost:.6g}, max violation {result.max_violation:.2e}, "
               f"end-effector error {1000 * result.ee_error:.3f} mm (N = {problem.N}, dt = {problem.dt:g} s)")
+        _print_joint_goal(problem)
         for f in summary.get("files", []):
             print(f"  wrote {f}")
     return 0 if result.status == "converged" else 1
+
+
+def _print_joint_goal(problem) -> None:
+    """One line when the goal cannot be reached within the windows (Problem.joint_goal)."""
+    info = getattr(problem, "joint_goal_info", {})
+    if info.get("source") == "ik" and not info["reached"]:
+        print(f"  the goal cannot be reached within the joint windows: the closest configuration leaves the end "
+              f"effector {1000 * info['error_m']:.1f} mm away, at {', '.join(info['binding']) or 'no bound'}")
+    elif info.get("source") == "ik" and not info["clear"]:
+        print("  no configuration found that reaches the goal clear of the obstacles")
 
 
 def _validate(args) -> int:
@@ -201,6 +212,7 @@ def _print_validate(args, problem, summary) -> None:
     print(f"  cost gap (J_planner - J_ipopt)/|J_ipopt| = {summary['cost_gap']:.3e}")
     print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad; speedup t_ipopt/t_planner = "
           f"{summary['speedup']:.2f}")
+    _print_joint_goal(problem)
     for f in summary.get("files", []):
         print(f"  wrote {f}")
 
