@@ -109,3 +109,34 @@ def test_start_outside_limits_is_refused_only_with_respect_limits(fetch):
     assert solve_ik(fetch, GOAL, q).converged
     with pytest.raises(ValueError, match="q_start is outside the joint limits.*shoulder_pan_joint"):
         solve_ik(fetch, GOAL, q, respect_limits=True)
+
+
+def test_bounds_hold_and_continuous_joints_stay_near_the_start(fetch):
+    lower = np.where(np.isfinite(fetch.lower), fetch.lower, -np.inf)
+    upper = np.where(np.isfinite(fetch.upper), fetch.upper, np.inf)
+    lower[0], upper[0] = -0.1, 0.1  # the paper's shoulder-pan window
+    res = solve_ik(fetch, GOAL, fetch.home, respect_limits=True, lower=lower, upper=upper)
+    assert res.converged and -0.1 <= res.q[0] <= 0.1
+    for goal in _random_goals(fetch, 10, seed=3):
+        res = solve_ik(fetch, goal, fetch.home)
+        turns = fetch.continuous
+        assert np.all(np.abs(res.q[turns] - fetch.home[turns]) <= np.pi + 1e-12)  # the equivalent angle nearest
+        assert np.linalg.norm(_fk(fetch, res.q) - goal) < TOL
+
+
+def test_accept_keeps_searching_and_reports(fetch):
+    calls = []
+
+    def never(q):
+        calls.append(q)
+        return False
+
+    res = solve_ik(fetch, GOAL, fetch.home, accept=never, restarts=2)
+    assert not res.accepted and res.converged and len(calls) == 3  # q_start, then both restarts
+    res = solve_ik(fetch, GOAL, fetch.home, accept=lambda q: q[0] > 0.5, restarts=8)
+    assert res.accepted == (res.q[0] > 0.5)
+
+
+def test_bad_bounds_are_refused(fetch):
+    with pytest.raises(ValueError, match="lower <= upper"):
+        solve_ik(fetch, GOAL, fetch.home, respect_limits=True, lower=np.ones(7), upper=np.zeros(7))

@@ -147,3 +147,26 @@ def test_problem_files_and_overrides():
         load_problem("nope")
     with pytest.raises(FileNotFoundError, match="problem file not found"):
         load_problem("/no/such.py")
+
+
+def test_joint_goal_inside_windows_and_reported():
+    import warnings
+
+    from toolkit import Problem, Robot
+
+    fetch = Robot.load("fetch")
+    pb = Problem(fetch, goal=[0.81, -0.05, 0.80], T=0.5, dt=0.025, joint_limits={"shoulder_pan_joint": (-0.1, 0.1)})
+    assert pb.joint_goal_info["source"] == "ik" and pb.joint_goal_info["reached"]
+    assert np.all(pb.q_goal >= pb.lower) and np.all(pb.q_goal <= pb.upper)
+    tight = {"shoulder_pan_joint": (-0.01, 0.01), "shoulder_lift_joint": (-0.61, -0.59),
+             "elbow_flex_joint": (1.55, 1.65), "upperarm_roll_joint": (1.15, 1.25)}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pb = Problem(fetch, goal=[0.81, -0.05, 0.80], T=0.5, dt=0.025, joint_limits=tight)
+    assert any("cannot be reached within the joint windows" in str(w.message) for w in caught)
+    info = pb.joint_goal_info
+    assert not info["reached"] and 0.1 < info["error_m"] < 0.2
+    assert "shoulder_pan_joint>=-0.01 (window)" in info["binding"]
+    assert np.all(pb.q_goal >= pb.lower - 1e-12) and np.all(pb.q_goal <= pb.upper + 1e-12)
+    with pytest.raises(ValueError, match="out of reach"):
+        Problem(fetch, goal=[3.0, 0.0, 1.0], T=0.5, dt=0.025)
