@@ -3,7 +3,8 @@
 (a) every generated kernel equals its CasADi Function (and the problem's own Functions) at random
     inputs to 1e-12;
 (b) the C solver repeats the NumPy solver iteration by iteration (same iterations, active-row
-    counts and inner solves; cost, merit, step, d1 to 1e-9 relative; final xs and gains to 1e-9);
+    counts and inner solves; cost, merit, step, predicted model decrease and penalty weight to 1e-9
+    relative; final xs and gains to 1e-9);
 (c) statuses: converged, max_iterations, line_search_failed, infeasible_start.
 
 Libraries are cached (``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``), so only the first run compiles.
@@ -68,10 +69,15 @@ def assert_same_run(c, p, rtol=1e-9):
         assert rel(hc["regularization"], hp["regularization"]) <= 1e-15, f"iteration {it}"
         for key in ("cost", "merit"):
             assert rel(hc[key], hp[key]) <= rtol, f"iteration {it}: {key} {hc[key]!r} vs {hp[key]!r}"
-        if np.isnan(hp["d1"]):
-            assert np.isnan(hc["d1"])
+        assert rel(hc["penalty"], hp["penalty"]) <= rtol, f"iteration {it}: penalty {hc['penalty']!r} vs {hp['penalty']!r}"
+        # the model decrease relative to itself, or to the stopping rule's scale tol (1 + |merit|) once it
+        # is below that (at a stationary point it is round-off: a few 1e-14 against a threshold of 1e-6)
+        if np.isnan(hp["predicted"]):
+            assert np.isnan(hc["predicted"])
         else:
-            assert rel(hc["d1"], hp["d1"]) <= rtol, f"iteration {it}: d1 {hc['d1']!r} vs {hp['d1']!r}"
+            scale = max(abs(hp["predicted"]), 1e-6 * (1 + abs(hp["merit"])))
+            assert abs(hc["predicted"] - hp["predicted"]) <= rtol * scale, \
+                f"iteration {it}: predicted {hc['predicted']!r} vs {hp['predicted']!r}"
         assert abs(hc["violation"] - hp["violation"]) <= 1e-12 + rtol * abs(hp["violation"]), f"iteration {it}"
     assert np.max(np.abs(c.xs - p.xs)) <= rtol * max(1.0, np.max(np.abs(p.xs)))
     assert np.max(np.abs(c.us - p.us)) <= rtol * max(1.0, np.max(np.abs(p.us)))

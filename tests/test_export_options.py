@@ -46,7 +46,6 @@ FIELDS = {
     "rho_0_joint": ("double", *POSITIVE),
     "rho_0_obstacle": ("double", *POSITIVE),
     "w_h": ("double", *NONNEG),
-    "w_c": ("double", *NONNEG),
     "w_U": ("double", *NONNEG),
     # the base set has mu0 = 1e-5 in [mu_min, mu_max] = [1e-8, 1e6]; more relations in RELATIONS
     "mu0": ("double", NON_FINITE + BELOW_ZERO + ["0.0", "-0.0", "1e-9", "2e6"], ["1e-8", "1e6"]),
@@ -79,7 +78,7 @@ RELATIONS = [
 # the base set: valid, and different from the defaults in every field that has room for it
 BASE = {"constraint_mode": "TK_MODE_FIELD", "max_iter": "3", "tol": "2e-6", "tol_joint": "2e-6",
         "tol_obstacle": "2e-4", "rho_b": "1e-3", "rho_0_joint": "0.03", "rho_0_obstacle": "0.06", "w_h": "500.0",
-        "w_c": "600.0", "w_U": "2e-6", "mu0": "1e-5", "mu_min": "1e-8", "mu_max": "1e6", "max_inner": "30",
+        "w_U": "2e-6", "mu0": "1e-5", "mu_min": "1e-8", "mu_max": "1e6", "max_inner": "30",
         "tau_mu": "2e-9", "tau_rank": "0.04", "alpha_min": "0.001", "c1": "2e-4", "max_mu_increases": "4",
         "clip_velocity": "0", "sigma_floor": "2e-12", "tau_rd": "2e-9", "coarse_start": "0"}
 

@@ -246,7 +246,7 @@ _ip = ctypes.POINTER(ctypes.c_int)
 
 
 class _Options(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("tol", "w_h", "w_c", "w_U", "mu0", "mu_min", "mu_max", "tau_mu",
+    _fields_ = [(n, ctypes.c_double) for n in ("tol", "tol_joint", "w_h", "w_U", "mu0", "mu_min", "mu_max", "tau_mu",
                                                "tau_rank", "sigma_floor", "tau_rd", "alpha_min", "c1")] + \
                [(n, ctypes.c_int) for n in ("mode", "max_iter", "max_inner", "max_mu_increases", "clip_velocity")]
 
@@ -258,7 +258,7 @@ class _Data(ctypes.Structure):
 
 class _Output(ctypes.Structure):
     _fields_ = [(n, _dp) for n in ("xs", "us", "K", "h_cost", "h_merit", "h_violation", "h_step",
-                                   "h_regularization", "h_d1")] + \
+                                   "h_regularization", "h_predicted", "h_penalty")] + \
                [("h_active_rows", _ip), ("h_inner_solves", _ip)] + \
                [(n, ctypes.c_double) for n in ("cost", "max_violation", "time_linearize", "time_project", "time_backward",
                                                "time_forward", "time_total")] + \
@@ -348,14 +348,15 @@ class CSolver:
         from ..planner.projection import SIGMA_FLOOR
 
         o = self.options
-        return _Options(tol=o.tol, w_h=o.w_h, w_c=o.w_c, w_U=o.w_U, mu0=o.mu0, mu_min=o.mu_min, mu_max=o.mu_max,
+        return _Options(tol=o.tol, tol_joint=o.tol_joint, w_h=o.w_h, w_U=o.w_U, mu0=o.mu0, mu_min=o.mu_min, mu_max=o.mu_max,
                         tau_mu=o.tau_mu, tau_rank=o.tau_rank, sigma_floor=SIGMA_FLOOR, tau_rd=TAU_RD,
                         alpha_min=o.alpha_min, c1=o.c1, mode=0 if o.constraint_mode == "pin" else 1,
                         max_iter=o.max_iter, max_inner=o.max_inner, max_mu_increases=o.max_mu_increases,
                         clip_velocity=int(bool(o.clip_velocity)))
 
     def _row_data(self):
-        """Per-row tolerances and bands, as in ProjectedILQR.__init__."""
+        """Per-clearance-row tolerances and bands, as in ProjectedILQR.__init__ (the velocity rows take
+        options.tol_joint, passed in tk_options)."""
         o, pb = self.options, self.problem
         joint = np.array(pb.constraint_kinds) == "joint"
         row_tol = np.where(joint, o.tol_joint, o.tol_obstacle).astype(float)
@@ -405,7 +406,8 @@ class CSolver:
         data, _arrays = self._data()  # _arrays keeps the memory alive during the call
         nh = max(o.max_iter, 1)
         xs, us, K = np.zeros((N + 1, nq)), np.zeros((N, nq)), np.zeros((N, nq, nq))
-        hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization", "h_d1")}
+        hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization",
+                                          "h_predicted", "h_penalty")}
         hist_i = {k: np.zeros(nh, dtype=np.intc) for k in ("h_active_rows", "h_inner_solves")}
         out = _Output(xs=_ptr(xs), us=_ptr(us), K=_ptr(K), **{k: _ptr(v) for k, v in hist.items()},
                       **{k: _ptr(v) for k, v in hist_i.items()})
@@ -417,7 +419,8 @@ class CSolver:
         history = [{"iteration": it, "cost": float(hist["h_cost"][it]), "merit": float(hist["h_merit"][it]),
                     "violation": float(hist["h_violation"][it]), "active_rows": int(hist_i["h_active_rows"][it]),
                     "step": float(hist["h_step"][it]), "regularization": float(hist["h_regularization"][it]),
-                    "inner_solves": int(hist_i["h_inner_solves"][it]), "d1": float(hist["h_d1"][it])}
+                    "inner_solves": int(hist_i["h_inner_solves"][it]), "predicted": float(hist["h_predicted"][it]),
+                    "penalty": float(hist["h_penalty"][it])}
                    for it in range(out.iterations)]
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(out.active_rows),
                 "time_linearize_s": out.time_linearize, "time_project_s": out.time_project,

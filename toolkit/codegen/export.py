@@ -153,8 +153,8 @@ def _options_initializer(options, coarse_start: bool) -> str:
     o = options
     fields = [("constraint_mode", "TK_MODE_PIN" if o.constraint_mode == "pin" else "TK_MODE_FIELD"),
               ("max_iter", str(int(o.max_iter)))]
-    for name in ("tol", "tol_joint", "tol_obstacle", "rho_b", "rho_0_joint", "rho_0_obstacle", "w_h", "w_c",
-                 "w_U", "mu0", "mu_min", "mu_max"):
+    for name in ("tol", "tol_joint", "tol_obstacle", "rho_b", "rho_0_joint", "rho_0_obstacle", "w_h", "w_U",
+                 "mu0", "mu_min", "mu_max"):
         fields.append((name, c_double(getattr(o, name))))
     fields.append(("max_inner", str(int(o.max_inner))))
     for name in ("tau_mu", "tau_rank", "alpha_min", "c1"):

@@ -5,6 +5,7 @@
 #include "ilqr.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
@@ -15,7 +16,8 @@
 #define M TK_NQ
 #define MM (TK_NQ * TK_NQ)
 #define NC TK_NC
-#define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no rows */
+#define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no clearance rows */
+#define NR (TK_NC + 2 * TK_NQ)      /* rows per stage: the clearances, then the velocity rows (ilqr.h) */
 #define DT TK_DT
 #ifndef TK_R_CONST
 #define TK_R_CONST 0
@@ -37,19 +39,30 @@ typedef struct {
     double g;
 } tk_junction;
 
+/* Active sets proposed in one step() that are remembered (ProjectedILQR.step's `seen`), as 64-bit
+ * hashes: at most max_inner are needed; with max_inner above TK_MAX_SEEN the later proposals are
+ * not remembered (the loop may then run on where NumPy would stop at a repeat). A hash collision
+ * would end the loop early as if the set had been seen: harmless (the best re-solve is taken). */
+#define TK_MAX_SEEN 1024
+
 struct tk_workspace {
     int N;
     /* trajectories */
     double *xs, *us, *xs_new, *us_new;
-    /* local model (linearize.py) */
+    /* local model (linearize.py); rho, rho_new: every row (NR per stage, ProjectedILQR.rows) */
     double cost;
     double *q, *Q, *r, *R, *P, qN[M], QN[MM];
     double *rho, *drho, *rho_new, *rho0;
+    /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
+    double bnd[NR], rtol[NR];
     /* active set (active_set.py) */
-    unsigned char *active, *new_active, *prev_active, *violated;
+    unsigned char *active, *new_active, *prev_active, *violated, *best_active, *best_proposed;
     tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
     int n_samples;
-    double *delta, *rho_target, *predicted, *lam;
+    uint64_t seen[TK_MAX_SEEN];  /* hashes of the active sets of the current step() */
+    /* delta: targets; chg: the rows' first-order change along the LQ step (row_change); lam: holding
+     * multipliers of the active rows (lambda = -nu, 0 elsewhere), lam_max their largest (>= 0) */
+    double *delta, *chg, *lam, lam_max;
     /* projection per stage (projection.py) */
     int *nrow, *rowidx, *rank, *freeidx, *supp, *nsupp;
     unsigned char *sel, *proj_active;  /* Z is a column selection; active rows the projection used */
@@ -58,7 +71,7 @@ struct tk_workspace {
     int proj_hi;                       /* highest stage re-projected by the last project() (-1: none) */
     double *scale, *Theta, *Gamma, *Z, *pinv;
     /* backward pass (lq.py) */
-    double *S, *s, *K, *k, d1, d2, *d1i, *d2i;
+    double *S, *s, *K, *k;
     int bw_valid;                      /* S, s, K, k of the stages are those of the current projections */
     double bw_mu;                      /* ... computed with this mu */
     /* linear forward pass */
@@ -69,7 +82,7 @@ struct tk_workspace {
     long long iw[TK_SZ_IW + 1];
     double w[TK_SZ_W + 1];
     /* scratch of one projection */
-    double E[NCA * M], V[MM], sv[M], nrm[NCA * M + MM + M];
+    double E[NR * M], V[MM], sv[M], nrm[NCA * M + MM + M];
     /* timings */
     double t_lin, t_proj, t_bw, t_fw;
     int n_backward, n_rollouts, n_backward_stages, n_projected;
@@ -105,33 +118,32 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->r = carve(&c, Nn * M * d);
     ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * MM) * d);
     ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * MM) * d);
-    ws->rho = carve(&c, N1 * NCA * d);
+    ws->rho = carve(&c, N1 * NR * d);
     ws->drho = carve(&c, N1 * NCA * M * d);
-    ws->rho_new = carve(&c, N1 * NCA * d);
+    ws->rho_new = carve(&c, N1 * NR * d);
     ws->rho0 = carve(&c, NCA * d);
-    ws->active = carve(&c, N1 * NCA);
-    ws->new_active = carve(&c, N1 * NCA);
-    ws->prev_active = carve(&c, N1 * NCA);
-    ws->violated = carve(&c, N1 * NCA);
-    ws->delta = carve(&c, N1 * NCA * d);
-    ws->rho_target = carve(&c, N1 * NCA * d);
-    ws->predicted = carve(&c, N1 * NCA * d);
-    ws->lam = carve(&c, N1 * NCA * d);
+    ws->active = carve(&c, N1 * NR);
+    ws->new_active = carve(&c, N1 * NR);
+    ws->prev_active = carve(&c, N1 * NR);
+    ws->violated = carve(&c, N1 * NR);
+    ws->best_active = carve(&c, N1 * NR);
+    ws->best_proposed = carve(&c, N1 * NR);
+    ws->delta = carve(&c, N1 * NR * d);
+    ws->chg = carve(&c, N1 * NR * d);
+    ws->lam = carve(&c, N1 * NR * d);
     ws->nrow = carve(&c, Nn * sizeof(int));
-    ws->rowidx = carve(&c, Nn * NCA * sizeof(int));
+    ws->rowidx = carve(&c, Nn * NR * sizeof(int));
     ws->rank = carve(&c, Nn * sizeof(int));
-    ws->scale = carve(&c, Nn * NCA * d);
+    ws->scale = carve(&c, Nn * NR * d);
     ws->Theta = carve(&c, Nn * M * d);
     ws->Gamma = carve(&c, Nn * MM * d);
     ws->Z = carve(&c, Nn * MM * d);
-    ws->pinv = carve(&c, Nn * M * NCA * d);
+    ws->pinv = carve(&c, Nn * M * NR * d);
     ws->freeidx = carve(&c, Nn * M * sizeof(int));
     ws->supp = carve(&c, Nn * M * sizeof(int));
     ws->nsupp = carve(&c, Nn * sizeof(int));
     ws->sel = carve(&c, Nn);
-    ws->proj_active = carve(&c, Nn * NCA);
-    ws->d1i = carve(&c, Nn * d);
-    ws->d2i = carve(&c, Nn * d);
+    ws->proj_active = carve(&c, Nn * NR);
     ws->S = carve(&c, N1 * MM * d);
     ws->s = carve(&c, N1 * M * d);
     ws->K = carve(&c, Nn * MM * d);
@@ -208,6 +220,22 @@ static void clearance_inputs(tk_workspace *ws, const double *x)
     ws->arg[3] = ws->data->obstacles;
 }
 
+/* ProjectedILQR.rows, the velocity part: rows NC + 2j (vmax_j - u_{i-1,j}) and NC + 2j + 1
+ * (vmax_j + u_{i-1,j}) at stages 1..N, +inf at stage 0 (and at every stage for vmax_j = +inf) */
+static void velocity_rows(const tk_workspace *ws, double *rho, const double *us)
+{
+    const double *vmax = ws->data->velocity_limit;
+    for (int c = NC; c < NR; ++c) rho[c] = INFINITY;
+    for (int i = 1; i <= ws->N; ++i) {
+        const double *u = us + (size_t)(i - 1) * M;
+        double *row = rho + (size_t)i * NR + NC;
+        for (int j = 0; j < M; ++j) {
+            row[2 * j] = vmax[j] - u[j];
+            row[2 * j + 1] = vmax[j] + u[j];
+        }
+    }
+}
+
 static void linearize(tk_workspace *ws)
 {
     const int N = ws->N;
@@ -232,16 +260,18 @@ static void linearize(tk_workspace *ws)
     if (NC) {
         for (int i = 0; i <= N; ++i) {
             clearance_inputs(ws, ws->xs + i * M);
-            ws->res[0] = ws->rho + i * NC;
-            ws->res[1] = ws->drho + i * NC * M;
+            ws->res[0] = ws->rho + (size_t)i * NR;
+            ws->res[1] = ws->drho + (size_t)i * NC * M;
             tk_clearance_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
     }
+    velocity_rows(ws, ws->rho, ws->us);
     ws->proj_valid = 0;  /* a new model: every projection and backward stage is stale */
     ws->bw_valid = 0;
 }
 
-/* cost of (xs, us), and its clearances (stages 1..N; row 0 from rho0) into ws->rho_new */
+/* cost of (xs, us), and its rows into ws->rho_new (clearances at stages 1..N, row 0 from rho0;
+ * the velocity rows of us) */
 static double evaluate_trial(tk_workspace *ws, const double *xs, const double *us)
 {
     const int N = ws->N;
@@ -260,22 +290,25 @@ static double evaluate_trial(tk_workspace *ws, const double *xs, const double *u
         for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
         for (int i = 1; i <= N; ++i) {
             clearance_inputs(ws, xs + i * M);
-            ws->res[0] = ws->rho_new + i * NC;
+            ws->res[0] = ws->rho_new + (size_t)i * NR;
             tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
     }
+    velocity_rows(ws, ws->rho_new, us);
     return cost;
 }
 
-/* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i), clipped; x+ = x + dt u.
- * With K == NULL: u_i = ū_i (clipped). Writes xs_new, us_new; returns 1 if all states are finite. */
+/* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i); x+ = x + dt u. With K == NULL (the
+ * initial path): u_i = ū_i, clipped at the velocity limits if clip_velocity; a step's rollout is not
+ * clipped (its velocity rows hold it). Writes xs_new, us_new; returns 1 if all states are finite. */
 static int rollout(tk_workspace *ws, const double *us_nom, const double *K, const double *k, double alpha)
 {
     const tk_data *D = ws->data;
     const int N = ws->N;
+    const int clip = K == NULL && ws->opt->clip_velocity;
     double vmax[M], x[M], dxv[M], u[M];
     for (int j = 0; j < M; ++j) {
-        vmax[j] = ws->opt->clip_velocity ? D->velocity_limit[j] : INFINITY;
+        vmax[j] = clip ? D->velocity_limit[j] : INFINITY;
         x[j] = D->q0[j];
         ws->xs_new[j] = x[j];
     }
@@ -295,8 +328,10 @@ static int rollout(tk_workspace *ws, const double *us_nom, const double *K, cons
         }
         for (int a = 0; a < M; ++a) {
             double v = u[a];
-            if (v < -vmax[a]) v = -vmax[a];
-            if (v > vmax[a]) v = vmax[a];
+            if (clip) {
+                if (v < -vmax[a]) v = -vmax[a];
+                if (v > vmax[a]) v = vmax[a];
+            }
             ws->us_new[i * M + a] = v;
             x[a] = x[a] + DT * v;
             ws->xs_new[(i + 1) * M + a] = x[a];
@@ -309,88 +344,115 @@ static int rollout(tk_workspace *ws, const double *us_nom, const double *K, cons
 /* ------------------------------------------------------------------------------------------ */
 /* active set (active_set.py)                                                                 */
 
-static double bound_of(const tk_workspace *ws, int c)
+/* ProjectedILQR.bound and row_tol of every row: the mode's boundary and the row's tolerance for the
+ * clearances (tk_data), 0 and tol_joint for the velocity rows */
+static void row_constants(tk_workspace *ws)
 {
-    return ws->opt->mode == TK_MODE_PIN ? ws->data->rho_b[c] : ws->data->rho_0[c];
+    const tk_data *D = ws->data;
+    for (int c = 0; c < NR; ++c) {
+        if (c < NC) {
+            ws->bnd[c] = ws->opt->mode == TK_MODE_PIN ? D->rho_b[c] : D->rho_0[c];
+            ws->rtol[c] = D->row_tol[c];
+        } else {
+            ws->bnd[c] = 0.0;
+            ws->rtol[c] = ws->opt->tol_joint;
+        }
+    }
 }
 
-/* active_set.targets: delta for every row; rho_target = rho + delta */
+/* ProjectedILQR.targets: delta for every row, the mode's target for the clearances
+ * (active_set.targets), the pin -rho for the velocity rows */
 static void targets(tk_workspace *ws)
 {
     const tk_data *D = ws->data;
-    const size_t n = (size_t)(ws->N + 1) * NC;
-    for (size_t ic = 0; ic < n; ++ic) {
-        const int c = (int)(ic % (NC ? NC : 1));
-        const double rho = ws->rho[ic];
-        double delta;
-        if (ws->opt->mode == TK_MODE_PIN) {
-            delta = D->rho_b[c] - rho;
-        } else {  /* field_target */
-            const double r0 = D->rho_0[c], eps = D->eps_rho[c];
-            const double rr = rho > eps ? rho : eps;
-            const double newton = rr * (r0 - rr) / (3 * r0 - 2 * rr);
-            delta = rho < eps ? (eps - rho) + newton : newton;
-            if (rho >= r0) delta = r0 - rho;
+    const int field = ws->opt->mode == TK_MODE_FIELD;
+    for (int i = 0; i <= ws->N; ++i) {
+        const double *rho = ws->rho + (size_t)i * NR;
+        double *delta = ws->delta + (size_t)i * NR;
+        for (int c = 0; c < NC; ++c) {
+            const double v = rho[c];
+            double d;
+            if (!field) {
+                d = D->rho_b[c] - v;
+            } else {  /* field_target */
+                const double r0 = D->rho_0[c], eps = D->eps_rho[c];
+                const double rr = v > eps ? v : eps;
+                const double newton = rr * (r0 - rr) / (3 * r0 - 2 * rr);
+                d = v < eps ? (eps - v) + newton : newton;
+                if (v >= r0) d = r0 - v;
+            }
+            delta[c] = d;
         }
-        ws->delta[ic] = delta;
-        ws->rho_target[ic] = rho + delta;
+        for (int c = NC; c < NR; ++c) delta[c] = -rho[c];
     }
 }
 
 /* max(0, v) with NumPy's NaN propagation (np.maximum) */
 static inline double pos_part(double v) { return v > 0.0 ? v : (v <= 0.0 ? 0.0 : v); }
 
-/* ProjectedILQR.merit */
-static double merit(const tk_workspace *ws, double cost, const double *rho, const unsigned char *active)
+/* active_set.khatib_potential (eta = 1) of a clearance row c at rho */
+static inline double khatib_potential(const tk_workspace *ws, int c, double rho)
+{
+    const double r0 = ws->data->rho_0[c], eps = ws->data->eps_rho[c];
+    const double rr = rho > eps ? rho : eps;
+    return rho < r0 ? 0.5 * (1.0 / rr - 1.0 / r0) * (1.0 / rr - 1.0 / r0) : 0.0;
+}
+
+/* active_set.khatib_slope (eta = 1): dU/drho, 0 outside the band and below the floor */
+static inline double khatib_slope(const tk_workspace *ws, int c, double rho)
+{
+    const double r0 = ws->data->rho_0[c], eps = ws->data->eps_rho[c];
+    const double rr = rho > eps ? rho : eps;
+    return rho < r0 && rho >= eps ? -(1.0 / rr - 1.0 / r0) / (rr * rr) : 0.0;
+}
+
+/* ProjectedILQR.merit: Phi = J + w sum_{i>=1} max(0, -rho) over every row (+ w_U sum U of the
+ * clearances in mode F); independent of the active set */
+static double merit(const tk_workspace *ws, double cost, const double *rho, double w)
 {
     const tk_options *o = ws->opt;
-    const size_t n1 = (size_t)(ws->N + 1) * NC;
-    double hard = 0.0, push = 0.0, pot = 0.0;
-    int any = 0;
-    for (size_t ic = NC; ic < n1; ++ic) hard += pos_part(-rho[ic]);
-    for (size_t ic = 0; ic < n1; ++ic)
-        if (active[ic]) {
-            any = 1;
-            push += fabs(rho[ic] - ws->rho_target[ic]);
-        }
-    double phi = cost + o->w_h * hard;
-    if (any) phi += o->w_c * push;
+    const size_t n1 = (size_t)(ws->N + 1) * NR;
+    double hard = 0.0;
+    for (size_t ic = NR; ic < n1; ++ic) hard += pos_part(-rho[ic]);
+    double phi = cost + w * hard;
     if (o->mode == TK_MODE_FIELD) {
-        for (size_t ic = NC; ic < n1; ++ic) {
-            const int c = (int)(ic % NCA);
-            const double r0 = ws->data->rho_0[c], eps = ws->data->eps_rho[c];
-            const double rr = rho[ic] > eps ? rho[ic] : eps;
-            if (rho[ic] < r0) pot += 0.5 * (1.0 / rr - 1.0 / r0) * (1.0 / rr - 1.0 / r0);
-        }
+        double pot = 0.0;
+        for (int i = 1; i <= ws->N; ++i)
+            for (int c = 0; c < NC; ++c) pot += khatib_potential(ws, c, rho[(size_t)i * NR + c]);
         phi += o->w_U * pot;
     }
     return phi;
 }
 
-static double violation(const tk_workspace *ws, const double *rho)
+/* ProjectedILQR.violation over the first ncol rows of every stage 1..N (np.max, initial 0) */
+static double violation_of(const tk_workspace *ws, const double *rho, int ncol)
 {
     double v = 0.0;
-    const size_t n1 = (size_t)(ws->N + 1) * NC;
-    for (size_t ic = NC; ic < n1; ++ic) v = (-rho[ic] > v || isnan(rho[ic])) ? -rho[ic] : v;  /* np.max */
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < ncol; ++c) {
+            const double x = -rho[(size_t)i * NR + c];
+            v = (x > v || isnan(x)) ? x : v;  /* np.max */
+        }
     return v;
 }
 
+static double violation(const tk_workspace *ws, const double *rho) { return violation_of(ws, rho, NR); }
+
 static int feasible(const tk_workspace *ws, const double *rho)
 {
-    const size_t n1 = (size_t)(ws->N + 1) * NC;
-    for (size_t ic = NC; ic < n1; ++ic) {
-        if (!(pos_part(-rho[ic]) <= ws->data->row_tol[ic % NCA])) return 0;
-    }
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NR; ++c)
+            if (!(pos_part(-rho[(size_t)i * NR + c]) <= ws->rtol[c])) return 0;
     return 1;
 }
 
-/* Problem.max_violation at (xs, us) with clearances rho: rows over stages 1..N, velocity limits,
+/* Problem.max_violation at (xs, us) with rows rho: clearances over stages 1..N, velocity limits,
  * dynamics, x_0 */
 static double max_violation(const tk_workspace *ws, const double *xs, const double *us, const double *rho)
 {
     const int N = ws->N;
     const double *vmax = ws->data->velocity_limit;
-    double v = violation(ws, rho);
+    double v = violation_of(ws, rho, NC);
     for (int i = 0; i < N; ++i)
         for (int j = 0; j < M; ++j) {
             const double speed = fabs(us[i * M + j]) - vmax[j];
@@ -405,24 +467,25 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
     return v;
 }
 
-/* active_set.update_active: primal-dual step with the secant junction search; writes
- * ws->new_active and replaces ws->samples */
+/* active_set.update_active on every row (clearances and velocity rows), the predicted rows being
+ * rho + chg: primal-dual step with the secant junction search; writes ws->new_active and replaces
+ * ws->samples */
 static void update_active(tk_workspace *ws)
 {
     const int N1 = ws->N + 1;
     const unsigned char *act = ws->active, *vio = ws->violated;
     unsigned char *nw = ws->new_active;
     const double tau_mu = ws->opt->tau_mu;
-#define CROSSING(i, c) (ws->predicted[(size_t)(i) * NC + (c)] < bound_of(ws, c) - ws->data->row_tol[c])
-#define AT(arr, i, c) ((arr)[(size_t)(i) * NC + (c)])
+#define AT(arr, i, c) ((arr)[(size_t)(i) * NR + (c)])
+#define CROSSING(i, c) (AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - ws->rtol[c])
     for (int i = 0; i < N1; ++i)
-        for (int c = 0; c < NC; ++c) {
-            const size_t ic = (size_t)i * NC + c;
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
             nw[ic] = act[ic] ? !(ws->lam[ic] < -tau_mu && !vio[ic]) : CROSSING(i, c);
         }
-    for (int c = 0; c < NC; ++c) nw[c] = 0;
+    for (int c = 0; c < NR; ++c) nw[c] = 0;
     int n_moves = 0;
-    for (int c = 0; c < NC; ++c) {
+    for (int c = 0; c < NR; ++c) {
         for (int first = 0; first < N1; ++first) {
             if (!AT(act, first, c) || (first > 0 && AT(act, first - 1, c))) continue;
             int last = first;
@@ -500,17 +563,18 @@ static void support(tk_workspace *ws, int i)
     ws->nsupp[i] = nt;
 }
 
-/* Theta = pinv es, es = d / scale, from the stored pinv and row scales and the current targets d;
- * then the support. The end of a projection, and all of it on a new model whose active rows at
- * stage i have constant Jacobians (the SVD, pinv, Z and Gamma stored are still theirs). */
+/* Theta = pinv es, es = e / scale, from the stored pinv and row scales and the current targets
+ * (e = delta for both kinds of rows: b = 0); then the support. The end of a projection, and all of
+ * it on a new model whose active rows at stage i have constant Jacobians (the SVD, pinv, Z and Gamma
+ * stored are still theirs). */
 static void stage_targets(tk_workspace *ws, int i)
 {
     const int k = ws->nrow[i];
     if (k == 0) return;
-    const double *d = ws->delta + (size_t)(i + 1) * NC, *scale = ws->scale + (size_t)i * NCA;
-    const double *pinv = ws->pinv + (size_t)i * M * NCA;
-    const int *idx = ws->rowidx + (size_t)i * NCA;
-    double es[NCA], *Theta = ws->Theta + (size_t)i * M;
+    const double *d = ws->delta + (size_t)(i + 1) * NR, *scale = ws->scale + (size_t)i * NR;
+    const double *pinv = ws->pinv + (size_t)i * M * NR;
+    const int *idx = ws->rowidx + (size_t)i * NR;
+    double es[NR], *Theta = ws->Theta + (size_t)i * M;
     for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
     for (int a = 0; a < M; ++a) {
         double t = 0.0;
@@ -520,20 +584,35 @@ static void stage_targets(tk_workspace *ws, int i)
     support(ws, i);
 }
 
+/* The rows of stage i: E du + F dx = e, first the input rows (the active velocity rows of row stage
+ * i + 1, in column order: E = -e_j for vmax - u_j, +e_j for vmax + u_j, F = 0), then the state rows
+ * of stage i + 1 that pass the relative-degree test (E = C B = dt C, F = C A = C), as
+ * lq.stack_stage_constraints stacks Eu_i above C_{i+1} B_i. rowidx holds each row's column (>= NC:
+ * a velocity row). */
 static void project_stage(tk_workspace *ws, int i)
 {
     const tk_options *o = ws->opt;
-    const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
+    const unsigned char *act = ws->active + (size_t)(i + 1) * NR;
     const double *C = ws->drho + (size_t)(i + 1) * NC * M;
-    int *idx = ws->rowidx + (size_t)i * NCA;
-    double *scale = ws->scale + (size_t)i * NCA;
+    int *idx = ws->rowidx + (size_t)i * NR;
+    double *scale = ws->scale + (size_t)i * NR;
     double *Gamma = ws->Gamma + (size_t)i * MM;
-    double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NCA;  /* k x M (transposed) */
+    double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NR;  /* k x M (transposed) */
     const double adt = fabs(DT);
 
-    /* candidate rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (§3.2) */
+    /* input rows: unit E rows (norm 1, never dropped) */
+    int ku = 0;
+    double rn[NR];
+    for (int c = NC; c < NR; ++c)
+        if (act[c]) {
+            idx[ku] = c;
+            rn[ku++] = 1.0;
+        }
+    /* candidate state rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (§3.2) */
     int kc = 0;
-    double fro2 = 0.0, rn[NCA];
+    double fro2 = 0.0;
+    int *cidx = idx + ku;
+    double *crn = rn + ku;
     for (int c = 0; c < NC; ++c)
         if (act[c]) {
             double n2 = 0.0;
@@ -542,23 +621,23 @@ static void project_stage(tk_workspace *ws, int i)
                 n2 += e * e;
                 fro2 += C[c * M + j] * C[c * M + j];
             }
-            idx[kc] = c;
-            rn[kc++] = sqrt(n2);
+            cidx[kc] = c;
+            crn[kc++] = sqrt(n2);
         }
-    int k = 0;
+    int k = ku;
     if (kc > 0) {
         double ref = o->tau_rd * sqrt(fro2) * adt;  /* ||C||_F >= ||C||_2: passing this keeps the row */
         int all = 1;
-        for (int j = 0; j < kc; ++j) all &= rn[j] > ref;
+        for (int j = 0; j < kc; ++j) all &= crn[j] > ref;
         if (!all) {
             for (int j = 0; j < kc; ++j)
-                for (int a = 0; a < M; ++a) ws->E[j * M + a] = C[idx[j] * M + a];
+                for (int a = 0; a < M; ++a) ws->E[j * M + a] = C[cidx[j] * M + a];
             ref = o->tau_rd * tk_norm2(kc, M, ws->E, M, ws->nrm) * adt;
         }
         for (int j = 0; j < kc; ++j)
-            if (all || rn[j] > ref) {
-                idx[k] = idx[j];
-                rn[k++] = rn[j];
+            if (all || crn[j] > ref) {
+                idx[k] = cidx[j];
+                rn[k++] = crn[j];
             }
     }
     ws->nrow[i] = k;
@@ -571,7 +650,13 @@ static void project_stage(tk_workspace *ws, int i)
     for (int j = 0; j < k; ++j) {
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
-        for (int a = 0; a < M; ++a) ws->E[j * M + a] = (C[c * M + a] * DT) / scale[j];
+        if (c >= NC) {
+            const int joint = (c - NC) / 2;
+            const double sign = (c - NC) % 2 ? 1.0 : -1.0;  /* d(vmax -+ u)/du = -+e_j */
+            for (int a = 0; a < M; ++a) ws->E[j * M + a] = (a == joint ? sign : 0.0) / scale[j];
+        } else {
+            for (int a = 0; a < M; ++a) ws->E[j * M + a] = (C[c * M + a] * DT) / scale[j];
+        }
     }
     /* thin SVD by one-sided Jacobi: E <- Es V (orthogonal columns), V full */
     const int sweeps = tk_jacobi_svd(k, M, ws->E, M, ws->V, ws->sv, 60);
@@ -601,12 +686,13 @@ static void project_stage(tk_workspace *ws, int i)
             ++p;
         }
     ws->rank[i] = rank;
-    /* Gamma = -pinv Fs, Fs = C / scale (F = C A = C); the rows of C are structurally sparse
-     * (tk_drho_ptr/col: a joint row has one entry) */
+    /* Gamma = -pinv Fs, Fs = F / scale: F = C A = C for a state row, whose columns are structurally
+     * sparse (tk_drho_ptr/col: a joint row has one entry), 0 for an input row */
     double PF[MM];
     for (int a = 0; a < MM; ++a) PF[a] = 0.0;
     for (int j = 0; j < k; ++j) {
         const int c = idx[j];
+        if (c >= NC) continue;
         for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
             const int b = tk_drho_col[e];
             const double f = C[c * M + b] / scale[j];
@@ -618,14 +704,15 @@ static void project_stage(tk_workspace *ws, int i)
 }
 
 /* Re-project the stages whose active rows changed since the last projection of this model; on a
- * new model, a stage with the same active rows, all of constant Jacobian, only gets new targets. */
+ * new model, a stage with the same active rows, all of constant Jacobian (joint-window rows,
+ * velocity rows), only gets new targets. */
 static void project(tk_workspace *ws)
 {
     ws->proj_hi = -1;
     for (int i = 0; i < ws->N; ++i) {
-        const unsigned char *act = ws->active + (size_t)(i + 1) * NC;
-        unsigned char *used = ws->proj_active + (size_t)i * NCA;
-        if (ws->proj_any && memcmp(act, used, NC) == 0) {
+        const unsigned char *act = ws->active + (size_t)(i + 1) * NR;
+        unsigned char *used = ws->proj_active + (size_t)i * NR;
+        if (ws->proj_any && memcmp(act, used, NR) == 0) {
             if (ws->proj_valid) continue;
             int constant = 1;
             for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
@@ -634,7 +721,7 @@ static void project(tk_workspace *ws)
                 continue;
             }
         }
-        memcpy(used, act, NC);
+        memcpy(used, act, NR);
         project_stage(ws, i);
         ++ws->n_projected;
         ws->proj_hi = i;
@@ -663,12 +750,12 @@ static void project(tk_workspace *ws)
  * H L = -G - mu L, the regularised value function of §3.6,
  *     S = Shat + L^T H L + L^T G + G^T L,   s = shat + L^T H l + L^T g + G^T l,
  * reduces to
- *     S = Shat + (G - mu L)^T L,   s = shat + (G - mu L)^T l,   l^T H l = -l^T g - mu l^T l,
+ *     S = Shat + (G - mu L)^T L,   s = shat + (G - mu L)^T l,
  * where Shat = Q_t + A_t^T S' A_t and shat = q_t + A_t^T s_plus. S is symmetrised as in NumPy.
  * Returns 1 if H + mu I is not positive definite on the active coordinates. */
 static inline int riccati_core(double *C, const double *G, const double *g, const unsigned char *act,
                                double mu, const double *Shat, const double *shat, double *S, double *s,
-                               double *L, double *l, double *d1, double *d2)
+                               double *L, double *l)
 {
     double inv[M], Y[MM], y[M];
     for (int j = 0; j < M; ++j)
@@ -713,14 +800,12 @@ static inline int riccati_core(double *C, const double *G, const double *g, cons
     }
     /* X = (G - mu L)^T L (symmetric: G^T L = -G^T (H + mu I)^-1 G; only b <= a is formed),
      * x = (G - mu L)^T l */
-    double X[MM], x[M], lg = 0.0, ll = 0.0;
+    double X[MM], x[M];
     for (int a = 0; a < M; ++a) {
         x[a] = 0.0;
         for (int b = 0; b <= a; ++b) X[a * M + b] = 0.0;
     }
     for (int c = 0; c < M; ++c) {
-        lg += l[c] * g[c];
-        ll += l[c] * l[c];
         for (int a = 0; a < M; ++a) {
             const double gm = G[c * M + a] - mu * L[c * M + a];
             x[a] += gm * l[c];
@@ -733,8 +818,6 @@ static inline int riccati_core(double *C, const double *G, const double *g, cons
             S[a * M + b] = S[b * M + a] = 0.5 * (Shat[a * M + b] + Shat[b * M + a]) + X[a * M + b];
         s[a] = shat[a] + x[a];
     }
-    *d1 = lg;
-    *d2 = 0.5 * (-lg - mu * ll);
     return 0;
 }
 
@@ -775,7 +858,7 @@ static int stage(tk_workspace *ws, int i, double mu)
         C[a * M + a] += R[a * M + a];
 #endif
     }
-    if (ws->nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k, ws->d1i + i, ws->d2i + i);
+    if (ws->nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k);
 
     /* constrained: du = Theta + Gamma dx + Z v; Theta and Gamma vanish outside the support T */
     const int p = M - ws->rank[i];
@@ -883,7 +966,7 @@ static int stage(tk_workspace *ws, int i, double mu)
                 }
                 C[a * M + a] = 1.0;
             }
-        if (riccati_core(C, G, g, act, mu, Shat, shat, S, s, L, l, ws->d1i + i, ws->d2i + i)) return 1;
+        if (riccati_core(C, G, g, act, mu, Shat, shat, S, s, L, l)) return 1;
         for (int a = 0; a < M; ++a) {
             k[a] = Th[a] + l[a];
             for (int b = 0; b < M; ++b) K[a * M + b] = Ga[a * M + b] + L[a * M + b];
@@ -926,7 +1009,7 @@ static int stage(tk_workspace *ws, int i, double mu)
             }
             C2[j * M + jj] = C2[jj * M + j] = v;
         }
-    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l, ws->d1i + i, ws->d2i + i)) return 1;
+    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l)) return 1;
     for (int a = 0; a < M; ++a) {
         double t = 0.0, row[M];
         for (int b = 0; b < M; ++b) row[b] = 0.0;
@@ -962,13 +1045,6 @@ static int backward(tk_workspace *ws, double mu, int hi)
 #endif
         if (stage(ws, i, mu)) return 1;
     }
-    double d1 = 0.0, d2 = 0.0;
-    for (int i = N - 1; i >= 0; --i) {
-        d1 += ws->d1i[i];
-        d2 += ws->d2i[i];
-    }
-    ws->d1 = d1;
-    ws->d2 = d2;
     return 0;
 }
 
@@ -990,9 +1066,11 @@ static void forward_and_multipliers(tk_workspace *ws)
         }
         for (int a = 0; a < M; ++a) xn[a] = x[a] + DT * u[a];
     }
-    /* lam = -nu for the active rows (0 elsewhere, and for rows not enforced) */
-    const size_t n1 = (size_t)(N + 1) * NC;
+    /* lam = -nu for the active rows (0 elsewhere, and for rows not enforced); lam_max = the largest
+     * over the active rows, initial 0 (np.max(lam[active], initial=0.0): NaN propagates) */
+    const size_t n1 = (size_t)(N + 1) * NR;
     for (size_t ic = 0; ic < n1; ++ic) ws->lam[ic] = 0.0;
+    double lam_max = 0.0;
     for (int i = 0; i < N; ++i) {
         const int k = ws->nrow[i];
         if (!k) continue;
@@ -1015,26 +1093,101 @@ static void forward_and_multipliers(tk_workspace *ws)
 #endif
             grad[a] = t + DT * cs;
         }
-        const double *pinv = ws->pinv + (size_t)i * M * NCA;
-        const double *scale = ws->scale + (size_t)i * NCA;
-        const int *idx = ws->rowidx + (size_t)i * NCA;
+        const double *pinv = ws->pinv + (size_t)i * M * NR;
+        const double *scale = ws->scale + (size_t)i * NR;
+        const int *idx = ws->rowidx + (size_t)i * NR;
         for (int j = 0; j < k; ++j) {
             double t = 0.0;
             for (int a = 0; a < M; ++a) t += pinv[j * M + a] * grad[a];
-            const double nu = -t / scale[j];
-            ws->lam[(size_t)(i + 1) * NC + idx[j]] = -nu;
+            const double nu = -t / scale[j];  /* state row: nu_state[i + 1]; input row: nu_input[i] */
+            const double lam = -nu;
+            ws->lam[(size_t)(i + 1) * NR + idx[j]] = lam;
+            lam_max = (lam > lam_max || isnan(lam)) ? lam : lam_max;
         }
     }
-    /* predicted clearances rho + drho dx, needed for the inactive rows only (active_set.update_active);
-     * drho rows are structurally sparse */
+    ws->lam_max = lam_max;
+    /* ProjectedILQR.row_change: drho dx for the clearances (drho rows are structurally sparse),
+     * -du_j / +du_j for the velocity rows of stages 1..N (0 at stage 0) */
     for (int i = 0; i <= N; ++i) {
         double t[NCA];
+        double *chg = ws->chg + (size_t)i * NR;
         tk_drho_times(ws->drho + (size_t)i * NC * M, dx + (size_t)i * M, t);
-        for (int c = 0; c < NC; ++c) {
-            const size_t ic = (size_t)i * NC + c;
-            if (!ws->active[ic]) ws->predicted[ic] = ws->rho[ic] + t[c];
+        for (int c = 0; c < NC; ++c) chg[c] = t[c];
+        if (i == 0) {
+            for (int c = NC; c < NR; ++c) chg[c] = 0.0;
+        } else {
+            const double *u = du + (size_t)(i - 1) * M;
+            for (int j = 0; j < M; ++j) {
+                chg[NC + 2 * j] = -u[j];
+                chg[NC + 2 * j + 1] = u[j];
+            }
         }
     }
+}
+
+/* ProjectedILQR.model_decrease: (pred, slope) of the merit with weight w along the step (dx, du)
+ * of the last LQ solve. pred = m(0) - m(d) of the quadratic model plus the penalty's change; slope =
+ * the merit's directional derivative. Rows of stages 1..N. */
+static void model_decrease(const tk_workspace *ws, double w, double *pred, double *slope)
+{
+    const int N = ws->N;
+    const double *dx = ws->dx, *du = ws->du;
+    double lq = 0.0, lr = 0.0, qQ = 0.0, qR = 0.0, qP = 0.0;
+    for (int i = 0; i < N; ++i) {
+        const double *x = dx + (size_t)i * M, *u = du + (size_t)i * M;
+        const double *q = ws->q + (size_t)i * M, *r = ws->r + (size_t)i * M;
+        const double *Q = ws->Q + (size_t)i * MM, *R = STAGE_R(ws, i);
+        for (int a = 0; a < M; ++a) {
+            lq += q[a] * x[a];
+            lr += r[a] * u[a];
+            double Qx = 0.0;
+            for (int b = 0; b < M; ++b) Qx += Q[a * M + b] * x[b];
+            qQ += x[a] * Qx;
+#if TK_R_DIAG
+            qR += u[a] * (R[a * M + a] * u[a]);
+#else
+            double Ru = 0.0;
+            for (int b = 0; b < M; ++b) Ru += R[a * M + b] * u[b];
+            qR += u[a] * Ru;
+#endif
+#if !TK_P_ZERO
+            const double *P = ws->P + (size_t)i * MM;
+            double Px = 0.0;
+            for (int b = 0; b < M; ++b) Px += P[a * M + b] * x[b];
+            qP += u[a] * Px;
+#endif
+        }
+    }
+    const double *xN = dx + (size_t)N * M;
+    double lN = 0.0, qN = 0.0;
+    for (int a = 0; a < M; ++a) {
+        lN += ws->qN[a] * xN[a];
+        double Qx = 0.0;
+        for (int b = 0; b < M; ++b) Qx += ws->QN[a * M + b] * xN[b];
+        qN += xN[a] * Qx;
+    }
+    const double linear = (lq + lr) + lN;
+    const double quadratic = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
+    double pen = 0.0, neg = 0.0, zero = 0.0, pot = 0.0;
+    const size_t n1 = (size_t)(N + 1) * NR;
+    for (size_t ic = NR; ic < n1; ++ic) {
+        const double rho = ws->rho[ic], ch = ws->chg[ic];
+        pen += pos_part(-(rho + ch)) - pos_part(-rho);
+        neg += rho < 0 ? -ch : 0.0;
+        zero += rho == 0 ? pos_part(-ch) : 0.0;
+    }
+    const double penalty = w * pen, penalty_slope = w * (neg + zero);
+    double potential = 0.0;
+    if (ws->opt->mode == TK_MODE_FIELD) {
+        for (int i = 1; i <= N; ++i)
+            for (int c = 0; c < NC; ++c) {
+                const size_t ic = (size_t)i * NR + c;
+                pot += khatib_slope(ws, c, ws->rho[ic]) * ws->chg[ic];
+            }
+        potential = ws->opt->w_U * pot;
+    }
+    *pred = -(((linear + quadratic) + penalty) + potential);
+    *slope = (linear + penalty_slope) + potential;
 }
 
 /* ProjectedILQR._solve_lq: project, backward with the mu schedule, linear forward + multipliers.
@@ -1066,53 +1219,102 @@ static int solve_lq(tk_workspace *ws, double *mu)
     return ok;
 }
 
-/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves. Returns success; sets *inner
- * and *settled; ws->active holds the rows of the solution, ws->new_active the proposed rows. */
-static int step(tk_workspace *ws, double *mu, int *inner_out, int *settled)
+/* 64-bit hash of an active set (FNV-1a over 8-byte words, each followed by a xor-shift so that
+ * every byte reaches every bit) */
+static uint64_t active_hash(const unsigned char *a, size_t n)
+{
+    uint64_t h = 14695981039346656037ULL;
+    size_t k = 0;
+    for (; k + 8 <= n; k += 8) {
+        uint64_t v;
+        memcpy(&v, a + k, 8);
+        h = (h ^ v) * 1099511628211ULL;
+        h ^= h >> 29;
+    }
+    for (; k < n; ++k) h = (h ^ a[k]) * 1099511628211ULL;
+    h ^= h >> 32;
+    return h;
+}
+
+/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves, weight w of the exact penalty.
+ * The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
+ * this step, or after max_inner solves; an unsettled loop takes the re-solve of the best (slope < 0,
+ * pred) (the first of equal ones) and solves it again if it was not the last. Returns the success of
+ * the solution ws holds; sets *inner (loop solves), *settled and *lam_max (of the chosen re-solve,
+ * 0 on failure); ws->active holds the rows of the solution, ws->new_active the proposed rows. */
+static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *settled, double *lam_max)
 {
     const tk_options *o = ws->opt;
-    const size_t n1 = (size_t)(ws->N + 1) * NC;
-    for (size_t ic = 0; ic < n1; ++ic) {
-        const int c = (int)(ic % NCA);
-        ws->violated[ic] = ws->rho[ic] < bound_of(ws, c) - ws->data->row_tol[c];
-    }
+    const size_t n1 = (size_t)(ws->N + 1) * NR;
+    for (int i = 0; i <= ws->N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            ws->violated[ic] = ws->rho[ic] < ws->bnd[c] - ws->rtol[c];
+        }
     ws->n_samples = 0;  /* secant samples belong to one model */
-    int ok = 0, inner = 0;
+    int n_seen = 0;
+    ws->seen[n_seen++] = active_hash(ws->active, n1);
+    int have_best = 0, best_desc = 0, best_inner = 0, inner;
+    double best_pred = 0.0, best_lam = 0.0;
     *settled = 0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
-        ok = solve_lq(ws, mu);
-        if (!ok) break;
+        if (!solve_lq(ws, mu)) {
+            memcpy(ws->new_active, ws->active, n1);
+            *inner_out = inner;
+            *lam_max = 0.0;
+            return 0;
+        }
         update_active(ws);
         if (memcmp(ws->new_active, ws->active, n1) == 0) {
             *settled = 1;
-            break;
+            *inner_out = inner;
+            *lam_max = ws->lam_max;
+            return 1;
         }
-        if (inner == o->max_inner) break;  /* out of re-solves: the step keeps the rows it was computed with */
+        double pred, slope;
+        const double wi = 2 * ws->lam_max > w ? 2 * ws->lam_max : w;  /* max(w, 2 lam_max) */
+        model_decrease(ws, wi, &pred, &slope);
+        const int desc = slope < 0;  /* descent directions first, then the largest model decrease */
+        if (!have_best || desc > best_desc || (desc == best_desc && pred > best_pred)) {
+            have_best = 1;
+            best_desc = desc;
+            best_pred = pred;
+            best_inner = inner;
+            best_lam = ws->lam_max;
+            memcpy(ws->best_active, ws->active, n1);
+            memcpy(ws->best_proposed, ws->new_active, n1);
+        }
+        const uint64_t h = active_hash(ws->new_active, n1);
+        int repeated = 0;
+        for (int s = 0; s < n_seen && !repeated; ++s) repeated = ws->seen[s] == h;
+        if (repeated || inner == o->max_inner) break;
+        if (n_seen < TK_MAX_SEEN) ws->seen[n_seen++] = h;
         memcpy(ws->active, ws->new_active, n1);
     }
-    if (!ok) memcpy(ws->new_active, ws->active, n1);
-    if (inner > o->max_inner) inner = o->max_inner;
+    int ok = 1;
+    if (best_inner != inner) {  /* the best re-solve was not the last: solve it again */
+        memcpy(ws->active, ws->best_active, n1);
+        ok = solve_lq(ws, mu);
+        memcpy(ws->new_active, ws->best_proposed, n1);
+    }
     *inner_out = inner;
+    *lam_max = best_lam;
     return ok;
 }
 
-/* ProjectedILQR.line_search: Armijo on the merit; on success xs_new/us_new/rho_new hold the step */
-static int line_search(tk_workspace *ws, double phi, double *alpha_out, double *phi_out, double *cost_out)
+/* ProjectedILQR.line_search: Armijo on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope; on success
+ * xs_new/us_new/rho_new hold the step */
+static int line_search(tk_workspace *ws, double phi, double slope, double w, double *alpha_out, double *phi_out,
+                       double *cost_out)
 {
     const tk_options *o = ws->opt;
-    const size_t n1 = (size_t)(ws->N + 1) * NC;
-    double push = 0.0;
-    for (size_t ic = 0; ic < n1; ++ic)
-        if (ws->active[ic]) push += fabs(ws->delta[ic]);
-    push *= o->w_c;
     double alpha = 1.0;
     while (alpha >= o->alpha_min) {
         ++ws->n_rollouts;
         if (rollout(ws, ws->us, ws->K, ws->k, alpha)) {
             const double cost = evaluate_trial(ws, ws->xs_new, ws->us_new);
-            const double phi_new = merit(ws, cost, ws->rho_new, ws->active);
-            const double predicted = alpha * ws->d1 + alpha * alpha * ws->d2 - alpha * push;
-            if (isfinite(phi_new) && phi_new <= phi + o->c1 * (predicted < 0.0 ? predicted : 0.0)) {
+            const double phi_new = merit(ws, cost, ws->rho_new, w);
+            if (isfinite(phi_new) && phi_new <= phi + o->c1 * alpha * slope) {
                 *alpha_out = alpha;
                 *phi_out = phi_new;
                 *cost_out = cost;
@@ -1147,13 +1349,14 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
 {
     const double t_start = now();
     const int N = ws->N;
-    const size_t n1 = (size_t)(N + 1) * NC;
+    const size_t n1 = (size_t)(N + 1) * NR;
     ws->opt = o;
     ws->data = D;
     ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
     ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
     ws->proj_any = 0;
     memset(out->K, 0, sizeof(double) * (size_t)N * MM);
+    row_constants(ws);
 
     rollout(ws, us_init, NULL, NULL, 0.0);
     memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
@@ -1162,28 +1365,36 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     linearize(ws);
     ws->t_lin += now() - t0;
     for (int c = 0; c < NC; ++c) ws->rho0[c] = ws->rho[c];
-    /* active_set.initial_active */
-    for (size_t ic = 0; ic < n1; ++ic) {
-        const int c = (int)(ic % NCA);
-        ws->active[ic] = ic >= (size_t)NC && ws->rho[ic] < bound_of(ws, c) + D->row_tol[c];
-    }
+    /* rows at or past their boundary; row 0 inactive (x_0 is fixed) */
+    for (int i = 0; i <= N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            ws->active[ic] = i > 0 && ws->rho[ic] < ws->bnd[c] + ws->rtol[c];
+        }
     double mu = o->mu0;
+    double w = o->w_h;  /* exact-penalty weight: never below twice the largest holding multiplier */
     int status = TK_MAX_ITERATIONS, it = 0;
     for (it = 0; it < o->max_iter; ++it) {
         targets(ws);
         memcpy(ws->prev_active, ws->active, n1);
         int inner = 0, rows_settled = 0;
-        int ok = step(ws, &mu, &inner, &rows_settled);
-        /* Phi(0) with the rows of the step, as the line search's predicted change counts them */
-        const double phi = merit(ws, ws->cost, ws->rho, ws->active);
+        double lam_max = 0.0;
+        int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max);
+        if (2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max) */
+        const double phi = merit(ws, ws->cost, ws->rho, w);
+        const double stop = o->tol * (1 + fabs(phi));
         int found = 0;
-        double alpha = 0.0, phi_new = 0.0, cost_new = 0.0;
-        for (int rep = 0; rep <= o->max_mu_increases; ++rep) {
+        double alpha = 0.0, phi_new = 0.0, cost_new = 0.0, pred = NAN, slope = NAN;
+        for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
-            t0 = now();
-            found = line_search(ws, phi, &alpha, &phi_new, &cost_new);
-            ws->t_fw += now() - t0;
-            if (found) break;
+            model_decrease(ws, w, &pred, &slope);
+            if (pred <= stop) break;  /* the model predicts no decrease: stationary if the rows are settled */
+            if (slope < 0) {
+                t0 = now();
+                found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
+                ws->t_fw += now() - t0;
+                if (found) break;
+            }
             double m2 = 10 * mu;
             m2 = m2 > o->mu_min ? m2 : o->mu_min;
             mu = m2 < o->mu_max ? m2 : o->mu_max;
@@ -1198,23 +1409,33 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         out->h_step[it] = found ? alpha : 0.0;
         out->h_regularization[it] = mu;
         out->h_inner_solves[it] = inner;
-        out->h_d1[it] = ok ? ws->d1 : NAN;
+        out->h_predicted[it] = pred;
+        out->h_penalty[it] = w;
         const int feas = feasible(ws, ws->rho);
         if (!found) {
-            const int stationary = ok && fabs(ws->d1) <= o->tol * (1 + fabs(ws->cost));
+            /* no descent left: a stationary, feasible nominal with settled rows is converged */
+            const int stationary = ok && pred <= stop;
             status = feas && stationary && rows_settled ? TK_CONVERGED : TK_LINE_SEARCH_FAILED;
             ++it;
             break;
         }
         memcpy(out->K, ws->K, sizeof(double) * (size_t)N * MM);
-        mu = mu / 10 > o->mu_min ? mu / 10 : o->mu_min;
+        /* Levenberg-Marquardt schedule: a full step relaxes the regularisation, a step cut to a
+         * quarter or less raises it for the next model */
+        if (alpha == 1.0) {
+            mu = mu / 10 > o->mu_min ? mu / 10 : o->mu_min;
+        } else if (alpha <= 0.25) {
+            const double f = 1 / alpha > 10 ? 1 / alpha : 10;
+            const double m2 = f * mu;
+            mu = m2 < o->mu_max ? m2 : o->mu_max;
+        }
         memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
         memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
         ws->cost = cost_new;  /* the trial's evaluation, until (unless) the next model replaces it */
-        if (NC) memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
+        memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
         const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
         memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
-        const int small = fabs(phi - phi_new) <= o->tol * (1 + fabs(phi)) || fabs(ws->d1) < 1e-12;
+        const int small = fabs(phi - phi_new) <= stop;
         if (settled && small && feasible(ws, ws->rho_new)) {
             status = TK_CONVERGED;
             ++it;

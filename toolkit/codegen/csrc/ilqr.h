@@ -1,8 +1,15 @@
 /* Projected constrained iLQR (design §3, §4), the C backend of toolkit.planner.ilqr.ProjectedILQR.
  *
  * The algorithm is the NumPy reference's, step for step (same activation, targets, primal-dual
- * active set with the secant junction search, projection, regularised Riccati, merit line search,
- * stopping rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
+ * active set with the secant junction search and the repeated-set stop, projection, regularised
+ * Riccati, model decrease, exact-penalty merit and its Armijo line search, mu schedule, stopping
+ * rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
+ *
+ * Rows: per stage the TK_NC clearances of the problem, then two velocity rows per joint,
+ * vmax_j - u_{i-1,j} >= 0 and vmax_j + u_{i-1,j} >= 0 (row stage i = 1..N, +inf at stage 0), pinned
+ * in both modes (ProjectedILQR.rows). A joint without a limit (vmax = +inf) has rows that are +inf
+ * at every stage: never active, never violated, no term in the merit, so the rows that matter are
+ * those of the NumPy reference (the finite limits, in its order) and the limits are runtime data.
  *
  * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
  * (TK_NQ, TK_NC, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
@@ -24,9 +31,11 @@ extern "C" {
 enum { TK_CONVERGED = 0, TK_MAX_ITERATIONS = 1, TK_LINE_SEARCH_FAILED = 2, TK_INFEASIBLE_START = 3 };
 enum { TK_MODE_PIN = 0, TK_MODE_FIELD = 1 };
 
-/* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions (same meaning and defaults). */
+/* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions (same meaning and defaults).
+ * tol_joint is the tolerance of the velocity rows (the clearance rows' are tk_data.row_tol); w_h is
+ * the initial weight of the exact penalty (the solve raises it to twice the largest multiplier). */
 typedef struct {
-    double tol, w_h, w_c, w_U, mu0, mu_min, mu_max, tau_mu, tau_rank, sigma_floor, tau_rd, alpha_min, c1;
+    double tol, tol_joint, w_h, w_U, mu0, mu_min, mu_max, tau_mu, tau_rank, sigma_floor, tau_rd, alpha_min, c1;
     int mode;              /* TK_MODE_PIN or TK_MODE_FIELD */
     int max_iter, max_inner, max_mu_increases, clip_velocity;
 } tk_options;
@@ -48,10 +57,11 @@ typedef struct {
     const double *eps_rho;         /* nc: tangent extension of the field target */
 } tk_data;
 
-/* Results (caller-owned buffers; history arrays hold max_iter entries). */
+/* Results (caller-owned buffers; history arrays hold max_iter entries: h_predicted is the model
+ * decrease of the step (NaN without a step), h_penalty the exact-penalty weight w of the merit). */
 typedef struct {
     double *xs, *us, *K;                     /* (N+1)*nq, N*nq, N*nq*nq (gains of the last accepted step) */
-    double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_d1;
+    double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_predicted, *h_penalty;
     int *h_active_rows, *h_inner_solves;
     double cost;                             /* J at the returned xs, us */
     double max_violation;                    /* rows over stages 1..N, velocity limits, dynamics, x_0 */

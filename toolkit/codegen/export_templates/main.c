@@ -74,8 +74,10 @@ static void history(const tk_output *out)
         num(out->h_step[it]);
         printf(", \"regularization\": ");
         num(out->h_regularization[it]);
-        printf(", \"d1\": ");
-        num(out->h_d1[it]);
+        printf(", \"predicted\": ");
+        num(out->h_predicted[it]);
+        printf(", \"penalty\": ");
+        num(out->h_penalty[it]);
         printf(", \"active_rows\": %d, \"inner_solves\": %d}", out->h_active_rows[it], out->h_inner_solves[it]);
     }
     printf("]");

@@ -76,7 +76,7 @@ static size_t take(layout_t *l, size_t bytes)
 
 /* the arrays of one solve: its data (reference, weights, initial controls) and its output */
 typedef struct {
-    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[6], hi[2];
+    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[7], hi[2];
 } solve_offsets_t;
 
 typedef struct {
@@ -95,7 +95,7 @@ static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
     o.xs = take(l, N1 * NQ * d);
     o.us = take(l, Nn * NQ * d);
     o.K = take(l, Nn * NQ * NQ * d);
-    for (int k = 0; k < 6; ++k) o.h[k] = take(l, H * d);
+    for (int k = 0; k < 7; ++k) o.h[k] = take(l, H * d);
     for (int k = 0; k < 2; ++k) o.hi[k] = take(l, H * sizeof(int));
     return o;
 }
@@ -122,9 +122,9 @@ static void bind_output(tk_output *out, char *base, const solve_offsets_t *o)
     out->xs = (double *)(base + o->xs);
     out->us = (double *)(base + o->us);
     out->K = (double *)(base + o->K);
-    double **h[6] = {&out->h_cost, &out->h_merit, &out->h_violation, &out->h_step, &out->h_regularization,
-                     &out->h_d1};
-    for (int k = 0; k < 6; ++k) *h[k] = (double *)(base + o->h[k]);
+    double **h[7] = {&out->h_cost, &out->h_merit, &out->h_violation, &out->h_step, &out->h_regularization,
+                     &out->h_predicted, &out->h_penalty};
+    for (int k = 0; k < 7; ++k) *h[k] = (double *)(base + o->h[k]);
     out->h_active_rows = (int *)(base + o->hi[0]);
     out->h_inner_solves = (int *)(base + o->hi[1]);
 }
@@ -151,7 +151,6 @@ const char *tk_planner_options_error(const tk_planner_options *o)
     if (!finite_above(o->rho_0_joint, 0.0)) return "rho_0_joint: must be finite and > 0";
     if (!finite_above(o->rho_0_obstacle, 0.0)) return "rho_0_obstacle: must be finite and > 0";
     if (!finite_from(o->w_h, 0.0)) return "w_h: must be finite and >= 0";
-    if (!finite_from(o->w_c, 0.0)) return "w_c: must be finite and >= 0";
     if (!finite_from(o->w_U, 0.0)) return "w_U: must be finite and >= 0";
     if (!finite_above(o->mu0, 0.0)) return "mu0: must be finite and > 0";
     if (!finite_above(o->mu_min, 0.0)) return "mu_min: must be finite and > 0";
@@ -185,8 +184,8 @@ static void apply_options(tk_planner *p, const tk_planner_options *o)
 {
     p->popt = *o;
     p->opt.tol = o->tol;
+    p->opt.tol_joint = o->tol_joint;
     p->opt.w_h = o->w_h;
-    p->opt.w_c = o->w_c;
     p->opt.w_U = o->w_U;
     p->opt.mu0 = o->mu0;
     p->opt.mu_min = o->mu_min;

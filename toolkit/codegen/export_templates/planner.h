@@ -81,16 +81,16 @@ typedef struct {
                                 returned), and <= the capacity fixed at create (TK_PLANNER_ECAPACITY) */
     double tol;              /* relative merit change |dPhi| <= tol (1 + |Phi|). valid: finite, >= 0
                                 (0: stop only on an unchanged merit or a vanishing descent) */
-    double tol_joint;        /* hard violation allowed on joint rows, rad. valid: finite, >= 0
-                                (0: no violation tolerated) */
+    double tol_joint;        /* hard violation allowed on joint rows, rad, and on the velocity rows,
+                                rad/s. valid: finite, >= 0 (0: no violation tolerated) */
     double tol_obstacle;     /* ... on obstacle rows, m. valid: finite, >= 0 */
     double rho_b;            /* pin margin (mode B), rad or m. valid: finite, >= 0 (a negative margin
                                 would pin rows inside the violated region) */
     double rho_0_joint;      /* potential-field band of joint rows, rad (mode F target, look-ahead).
                                 valid: finite, > 0 (the field divides by it) */
     double rho_0_obstacle;   /* ... of obstacle rows, m. valid: finite, > 0 */
-    double w_h;              /* merit weight of hard violations. valid: finite, >= 0 */
-    double w_c;              /* merit weight of the active rows' distance to their target. valid: finite, >= 0 */
+    double w_h;              /* initial weight of the exact penalty of the merit (the solve raises it to
+                                twice the largest multiplier). valid: finite, >= 0 */
     double w_U;              /* merit weight of Khatib's potential (mode F). valid: finite, >= 0 */
     double mu0, mu_min, mu_max; /* regularisation schedule: start, floor, ceiling. valid: each finite
                                    and > 0 (mu = 0 never grows: the retry loop would not end), and
@@ -104,7 +104,8 @@ typedef struct {
                                 valid: 0 < alpha_min <= 1 (0: the halving never ends; > 1: no step) */
     double c1;               /* Armijo constant. valid: 0 < c1 < 1 */
     int max_mu_increases;    /* per failed line search. valid: 0 <= max_mu_increases < INT_MAX */
-    int clip_velocity;       /* 1: clip the rollout's velocities at the velocity limits. valid: 0 or 1 */
+    int clip_velocity;       /* 1: clip the initial rollout's velocities at the velocity limits (the
+                                steps' rollouts are held by the velocity rows). valid: 0 or 1 */
     double sigma_floor;      /* sigma_floor and tau_rd: constants of the NumPy reference (projection.
                                 SIGMA_FLOOR, lq.TAU_RD); not ILQROptions fields, change only for
                                 experiments. Norm floor of the row scaling. valid: finite, >= 0 */
@@ -169,7 +170,8 @@ int tk_planner_set_joint_goal(tk_planner *p, const double *q_goal);
  * a clearance row (tk_planner_row_name). A side without a row is ignored. */
 int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const double *upper);
 
-/* Velocity limits (nq, > 0, +inf allowed). */
+/* Velocity limits (nq, > 0, +inf allowed). A finite limit is held by two rows per stage,
+ * vmax_j -+ u_j >= 0 (pinned when active, tolerance tol_joint); +inf: no rows. */
 int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax);
 
 /* Obstacles (4 * nobs numbers: centre x, y, z and radius of each sphere, m). */
@@ -208,8 +210,9 @@ const char *tk_planner_status_name(int status);       /* "converged", "max_itera
 int tk_planner_iterations(const tk_planner *p);
 double tk_planner_cost(const tk_planner *p);          /* J at the returned xs, us */
 double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver (both grids) */
-/* Everything else: per-iteration histories (cost, merit, violation, step, regularisation, d1,
- * active rows, inner solves; tk_planner_iterations entries), phase timings and counters. */
+/* Everything else: per-iteration histories (cost, merit, violation, step, regularisation, predicted
+ * model decrease, penalty weight, active rows, inner solves; tk_planner_iterations entries), phase
+ * timings and counters. */
 const tk_output *tk_planner_output(const tk_planner *p);
 /* The coarse solve of the last tk_planner_solve (its xs, us on the coarse grid, status, histories);
  * NULL if that solve had no coarse start. */
