@@ -273,8 +273,11 @@ class ProjectedILQR:
                 lam[i, :nc][active[i, :nc]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
                 if i:
                     lam[i, nc:][active[i, nc:]] = -sol.nu_input[i - 1]
-            lam_max = float(np.max(lam[active], initial=0.0))
-            predicted = np.where(model.elastic, np.inf, rho + self.row_change(model, sol.dx, sol.du))
+            change = self.row_change(model, sol.dx, sol.du)
+            # an elastic row pulls with beta |rho + drho d| = w |rho + drho d| / |rho| at the step's end
+            pull = np.where(model.elastic, w * np.maximum(0.0, -(rho + change)) / np.abs(rho), 0.0)
+            lam_max = float(max(np.max(lam[active], initial=0.0), np.max(pull, initial=0.0)))
+            predicted = np.where(model.elastic, np.inf, rho + change)
             proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
                                                          o.tau_mu, violated, samples)
             if np.array_equal(proposed, active):
