@@ -70,6 +70,20 @@ class ILQROptions:
                 value = getattr(self, name)
                 if not checks.is_number(value):
                     raise ValueError(f"{name} must be a finite number, got {value!r}")
+        # the ranges of the exported C API's tk_planner_options_error (planner.h documents them)
+        for name, lo, hi, lo_open, hi_open in (
+                ("tol", 0, None, False, False), ("tol_joint", 0, None, False, False),
+                ("tol_obstacle", 0, None, False, False), ("rho_b", 0, None, False, False),
+                ("rho_0_joint", 0, None, True, False), ("rho_0_obstacle", 0, None, True, False),
+                ("w_h", 0, None, False, False), ("w_U", 0, None, False, False), ("tau_mu", 0, None, False, False),
+                ("mu0", 0, None, True, False), ("mu_min", 0, None, True, False), ("mu_max", 0, None, True, False),
+                ("tau_rank", 0, 1, True, True), ("alpha_min", 0, 1, True, False), ("c1", 0, 1, True, True)):
+            value = getattr(self, name)
+            if value < lo or (lo_open and value == lo) or (hi is not None and (value > hi or (hi_open and value == hi))):
+                interval = f"{'(' if lo_open else '['}{lo}, {'inf' if hi is None else hi}{')' if hi_open or hi is None else ']'}"
+                raise ValueError(f"{name} must be in {interval}, got {value!r}")
+        if not self.mu_min <= self.mu0 <= self.mu_max:
+            raise ValueError(f"mu0 must be in [mu_min, mu_max] = [{self.mu_min:g}, {self.mu_max:g}], got {self.mu0!r}")
 
     @classmethod
     def from_options(cls, options: dict, what: str = "the planner") -> "ILQROptions":
