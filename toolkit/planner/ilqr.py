@@ -123,6 +123,14 @@ class ProjectedILQR:
         self.velocity_gradient = np.zeros((nv, problem.nq))  # d rho / d u of the velocity rows
         self.velocity_gradient[0::2, self.velocity_joints] = -np.eye(self.velocity_joints.size)
         self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
+        # a window row and a velocity row of one joint at one stage both act on the same input
+        # u_{i-1,j}: parallel rows, never both active (_one_per_input)
+        names = problem.constraint_names
+        self.parallel = [(self.nc + 2 * k + side, [c for c in range(self.nc) if kinds[c] == "joint"
+                                                   and names[c].rsplit(">=", 1)[0].rsplit("<=", 1)[0]
+                                                   == problem.robot.joint_names[j]])
+                         for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
+        self.parallel = [(v, w) for v, w in self.parallel if w]
         joint = kinds == "joint"
         self.row_tol = np.r_[np.where(joint, o.tol_joint, o.tol_obstacle), np.full(nv, o.tol_joint)]
         self.rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle)
@@ -294,6 +302,7 @@ class ProjectedILQR:
             predicted = np.where(model.elastic, np.inf, rho + change)
             proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
                                                          o.tau_mu, violated, samples)
+            proposed = self._one_per_input(active, proposed)
             if np.array_equal(proposed, active):
                 return sol, active, active, True, mu, inner, lam_max
             pred, slope = self.model_decrease(model, sol, max(w, 2 * lam_max))
@@ -308,6 +317,19 @@ class ProjectedILQR:
         if best_inner != inner:  # the best re-solve was not the last: solve it again
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
         return sol, active, proposed, False, mu, inner, lam_max
+
+    def _one_per_input(self, active, proposed):
+        """Of a window row and a velocity row of the same joint and stage (parallel rows: pinned
+        together they conflict, and their least-squares compromise meets neither), keep one: the
+        window row when the rule proposes both, unless the velocity row alone was active before."""
+        for v, windows in self.parallel:
+            window_new, window_old = proposed[:, windows].any(axis=1), active[:, windows].any(axis=1)
+            both = proposed[:, v] & window_new
+            incumbent = both & active[:, v] & ~window_old
+            proposed[both & ~incumbent, v] = False
+            for c in windows:
+                proposed[incumbent, c] = False
+        return proposed
 
     def line_search(self, xs, us, sol, phi, slope, w):
         """Armijo backtracking on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope (design §3.8).
@@ -337,6 +359,7 @@ class ProjectedILQR:
         timer.add("linearize", t0)
         active = model.rows < self.bound + self.row_tol  # rows at or past their boundary (design §4)
         active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
+        active = self._one_per_input(np.zeros_like(active), active)
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nq, pb.nq)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
         for it in range(o.max_iter):
