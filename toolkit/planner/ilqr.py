@@ -29,6 +29,11 @@ from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
 
 
+ELASTIC = 1.0
+"""Weight of a violated row's quadratic penalty in the LQ, relative to the merit's (_lq_problem);
+10 restores faster but loses the descent property and failed more fuzz cases."""
+
+
 @dataclass
 class ILQROptions:
     """Solver settings; defaults follow the design reference."""
@@ -222,7 +227,8 @@ class ProjectedILQR:
     def _lq_problem(self, model, active, delta, w) -> LQProblem:
         """The LQ of the step: the local model, the active rows pinned at their targets, and the
         rows violated at the nominal (``elastic``) as the quadratic model of their exact penalty,
-        1/2 beta (rho + drho d)^2 with beta = w / |rho| (its slope at d = 0 is the penalty's, -w drho):
+        1/2 beta (rho + drho d)^2 with beta = ELASTIC w / |rho| (with ELASTIC = 1 its slope at d = 0 is
+        the penalty's, -w drho, so the step of the penalised LQ is a descent direction of the merit):
         a deep violation is reduced over several iterations, instead of pinning the row at the
         boundary in one stage, which velocity limits and neighbouring rows can make impossible."""
         pb = self.problem
@@ -238,7 +244,7 @@ class ProjectedILQR:
             q, Q, r, R, qN, QN = q.copy(), Q.copy(), r.copy(), R.copy(), qN.copy(), QN.copy()
             for i, c in np.argwhere(model.elastic):
                 rho = model.rows[i, c]
-                beta = w / abs(rho)
+                beta = ELASTIC * w / abs(rho)
                 if c < nc:  # a clearance of x_i
                     g = model.drho[i, c]
                     if i < N:
@@ -295,11 +301,8 @@ class ProjectedILQR:
                 lam[i, :nc][active[i, :nc]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
                 if i:
                     lam[i, nc:][active[i, nc:]] = -sol.nu_input[i - 1]
-            change = self.row_change(model, sol.dx, sol.du)
-            # an elastic row pulls with beta |rho + drho d| = w |rho + drho d| / |rho| at the step's end
-            pull = np.where(model.elastic, w * np.maximum(0.0, -(rho + change)) / np.abs(rho), 0.0)
-            lam_max = float(max(np.max(lam[active], initial=0.0), np.max(pull, initial=0.0)))
-            predicted = np.where(model.elastic, np.inf, rho + change)
+            lam_max = float(np.max(lam[active], initial=0.0))
+            predicted = np.where(model.elastic, np.inf, rho + self.row_change(model, sol.dx, sol.du))
             proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
                                                          o.tau_mu, violated, samples)
             proposed = self._one_per_input(active, proposed)
@@ -367,7 +370,8 @@ class ProjectedILQR:
             delta = self.targets(rho)
             previous_active = active
             sol, active, proposed, rows_settled, mu, inner, lam_max = self.step(model, active, delta, mu, w, timer)
-            w = max(w, 2 * lam_max)
+            if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
+                w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)
             found, pred, slope, flat = None, float("nan"), float("nan"), False
             small = o.tol * (1 + abs(phi))
