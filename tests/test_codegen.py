@@ -3,8 +3,8 @@
 (a) every generated kernel equals its CasADi Function (and the problem's own Functions) at random
     inputs to 1e-12;
 (b) the C solver repeats the NumPy solver iteration by iteration (same iterations, active-row
-    counts and inner solves; cost, merit, step, predicted model decrease and penalty weight to 1e-9
-    relative; final xs and gains to 1e-9);
+    counts and inner solves; cost, merit, predicted model decrease and penalty weight to 1e-9
+    relative, the step exactly, the slope's sign; final xs and gains to 1e-9);
 (c) statuses: converged, max_iterations, line_search_failed, infeasible_start.
 
 Libraries are cached (``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``), so only the first run compiles.
@@ -70,14 +70,20 @@ def assert_same_run(c, p, rtol=1e-9):
         for key in ("cost", "merit"):
             assert rel(hc[key], hp[key]) <= rtol, f"iteration {it}: {key} {hc[key]!r} vs {hp[key]!r}"
         assert rel(hc["penalty"], hp["penalty"]) <= rtol, f"iteration {it}: penalty {hc['penalty']!r} vs {hp['penalty']!r}"
-        # the model decrease relative to itself, or to the stopping rule's scale tol (1 + |merit|) once it
-        # is below that (at a stationary point it is round-off: a few 1e-14 against a threshold of 1e-6)
-        if np.isnan(hp["predicted"]):
-            assert np.isnan(hc["predicted"])
-        else:
-            scale = max(abs(hp["predicted"]), 1e-6 * (1 + abs(hp["merit"])))
-            assert abs(hc["predicted"] - hp["predicted"]) <= rtol * scale, \
+        # the model decrease m(0) - m(d): to rtol of the merit model's size (at a stationary point it is
+        # round-off, a few 1e-14), plus the round-off of the exact penalty, w times rows that sit at
+        # their boundary up to ~1e-16
+        for key in ("predicted", "slope"):
+            assert np.isnan(hc[key]) == np.isnan(hp[key]), f"iteration {it}: {key}"
+        if not np.isnan(hp["predicted"]):
+            bound = rtol * max(abs(hp["predicted"]), 1 + abs(hp["merit"])) + 1e-15 * hp["penalty"]
+            assert abs(hc["predicted"] - hp["predicted"]) <= bound, \
                 f"iteration {it}: predicted {hc['predicted']!r} vs {hp['predicted']!r}"
+        # the slope only by its sign: its penalty part sums -w drho d over the rows with rho < 0, so a
+        # row pinned at its boundary that reads -1e-16 in one backend and +1e-16 in the other changes it
+        # by w |drho d| (seen: 1.7e6 of 2e6 on panda_obstacle); the decisions it drives are the steps
+        if not np.isnan(hp["slope"]):
+            assert (hc["slope"] < 0) == (hp["slope"] < 0), f"iteration {it}: slope {hc['slope']!r} vs {hp['slope']!r}"
         assert abs(hc["violation"] - hp["violation"]) <= 1e-12 + rtol * abs(hp["violation"]), f"iteration {it}"
     assert np.max(np.abs(c.xs - p.xs)) <= rtol * max(1.0, np.max(np.abs(p.xs)))
     assert np.max(np.abs(c.us - p.us)) <= rtol * max(1.0, np.max(np.abs(p.us)))
@@ -251,7 +257,8 @@ def test_c_matches_numpy_at_1ms(name):
 @pytest.mark.parametrize("options,status", [
     (dict(max_iter=1), "max_iterations"),
     (dict(max_iter=0), "max_iterations"),
-    (dict(alpha_min=2.0), "line_search_failed"),  # no step size is tried
+    # only the full step is tried, it does not decrease the merit by 90% of its slope, and no retry
+    (dict(alpha_min=1.0, c1=0.9, max_mu_increases=0), "line_search_failed"),
     (dict(), "converged"),
 ])
 def test_statuses(options, status):

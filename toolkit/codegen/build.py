@@ -258,7 +258,7 @@ class _Data(ctypes.Structure):
 
 class _Output(ctypes.Structure):
     _fields_ = [(n, _dp) for n in ("xs", "us", "K", "h_cost", "h_merit", "h_violation", "h_step",
-                                   "h_regularization", "h_predicted", "h_penalty")] + \
+                                   "h_regularization", "h_predicted", "h_slope", "h_penalty")] + \
                [("h_active_rows", _ip), ("h_inner_solves", _ip)] + \
                [(n, ctypes.c_double) for n in ("cost", "max_violation", "time_linearize", "time_project", "time_backward",
                                                "time_forward", "time_total")] + \
@@ -407,7 +407,7 @@ class CSolver:
         nh = max(o.max_iter, 1)
         xs, us, K = np.zeros((N + 1, nq)), np.zeros((N, nq)), np.zeros((N, nq, nq))
         hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization",
-                                          "h_predicted", "h_penalty")}
+                                          "h_predicted", "h_slope", "h_penalty")}
         hist_i = {k: np.zeros(nh, dtype=np.intc) for k in ("h_active_rows", "h_inner_solves")}
         out = _Output(xs=_ptr(xs), us=_ptr(us), K=_ptr(K), **{k: _ptr(v) for k, v in hist.items()},
                       **{k: _ptr(v) for k, v in hist_i.items()})
@@ -420,7 +420,7 @@ class CSolver:
                     "violation": float(hist["h_violation"][it]), "active_rows": int(hist_i["h_active_rows"][it]),
                     "step": float(hist["h_step"][it]), "regularization": float(hist["h_regularization"][it]),
                     "inner_solves": int(hist_i["h_inner_solves"][it]), "predicted": float(hist["h_predicted"][it]),
-                    "penalty": float(hist["h_penalty"][it])}
+                    "slope": float(hist["h_slope"][it]), "penalty": float(hist["h_penalty"][it])}
                    for it in range(out.iterations)]
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(out.active_rows),
                 "time_linearize_s": out.time_linearize, "time_project_s": out.time_project,

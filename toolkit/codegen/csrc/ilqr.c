@@ -30,6 +30,12 @@
 #else
 #define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * MM)
 #endif
+/* the cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows' penalty
+ * model added (elastic_lq) */
+#define LQ_Q(ws, i) ((ws)->ex[i] ? (ws)->Ql + (size_t)(i) * MM : (ws)->Q + (size_t)(i) * MM)
+#define LQ_q(ws, i) ((ws)->ex[i] ? (ws)->ql + (size_t)(i) * M : (ws)->q + (size_t)(i) * M)
+#define LQ_R(ws, i) ((ws)->eu[i] ? (ws)->Rl + (size_t)(i) * MM : STAGE_R(ws, i))
+#define LQ_r(ws, i) ((ws)->eu[i] ? (ws)->rl + (size_t)(i) * M : (ws)->r + (size_t)(i) * M)
 
 /* one junction's secant sample (active_set.update_active): the junction of row c (inward = +1 at an
  * arc start, -1 at an arc end) now at position was at a, with multiplier g */
@@ -55,6 +61,13 @@ struct tk_workspace {
     double *rho, *drho, *rho_new, *rho0;
     /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
     double bnd[NR], rtol[NR];
+    /* elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
+     * as the quadratic model of their penalty: Ql, ql (stage i < N, clearance rows of x_i), QNl, qNl
+     * (stage N), Rl, rl (velocity rows of u_i) are the LQ's cost blocks where ex[i], exN, eu[i] */
+    int n_elastic;
+    double elastic_w;  /* the w the copies were made with (NaN: none yet for this model) */
+    double *Ql, *ql, *Rl, *rl, QNl[MM], qNl[M];
+    unsigned char *ex, *eu, exN;
     /* active set (active_set.py) */
     unsigned char *active, *new_active, *prev_active, *violated, *best_active, *best_proposed;
     tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
@@ -115,6 +128,12 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->us_new = carve(&c, Nn * M * d);
     ws->q = carve(&c, Nn * M * d);
     ws->Q = carve(&c, Nn * MM * d);
+    ws->ql = carve(&c, Nn * M * d);
+    ws->Ql = carve(&c, Nn * MM * d);
+    ws->rl = carve(&c, Nn * M * d);
+    ws->Rl = carve(&c, Nn * MM * d);
+    ws->ex = carve(&c, Nn);
+    ws->eu = carve(&c, Nn);
     ws->r = carve(&c, Nn * M * d);
     ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * MM) * d);
     ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * MM) * d);
@@ -266,6 +285,14 @@ static void linearize(tk_workspace *ws)
         }
     }
     velocity_rows(ws, ws->rho, ws->us);
+    int n_elastic = 0;
+    for (int i = 1; i <= N; ++i)
+        for (int c = 0; c < NR; ++c) n_elastic += ws->rho[(size_t)i * NR + c] < -ws->rtol[c];
+    ws->n_elastic = n_elastic;
+    ws->elastic_w = NAN;
+    memset(ws->ex, 0, (size_t)N);
+    memset(ws->eu, 0, (size_t)N);
+    ws->exN = 0;
     ws->proj_valid = 0;  /* a new model: every projection and backward stage is stale */
     ws->bw_valid = 0;
 }
@@ -467,9 +494,69 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
     return v;
 }
 
+/* model.elastic: row c of stage i >= 1 is violated at the nominal */
+#define ELASTIC(ws, i, c) ((i) > 0 && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
+
+/* ProjectedILQR._lq_problem, the elastic rows: each adds the quadratic model of its exact penalty,
+ * 1/2 beta (rho + g d)^2 with beta = w / |rho|, to the LQ's cost (beta g g^T, beta rho g) of x_i
+ * (clearance, g = drho; stage N: the terminal blocks) or of u_{i-1} (velocity row, g = -+e_j), in
+ * the order of np.argwhere. The blocks are copied from the model at the first row of a stage. Redone
+ * when w changes (the backward pass is then stale). */
+static void elastic_lq(tk_workspace *ws, double w)
+{
+    if (!ws->n_elastic || ws->elastic_w == w) return;
+    const int N = ws->N;
+    ws->elastic_w = w;
+    ws->bw_valid = 0;
+    memset(ws->ex, 0, (size_t)N);
+    memset(ws->eu, 0, (size_t)N);
+    ws->exN = 0;
+    for (int i = 1; i <= N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            if (!ELASTIC(ws, i, c)) continue;
+            const double rho = ws->rho[(size_t)i * NR + c], beta = w / fabs(rho), br = beta * rho;
+            if (c < NC) {  /* a clearance of x_i */
+                const double *g = ws->drho + ((size_t)i * NC + c) * M;
+                double *Qb, *qb;
+                if (i < N) {
+                    Qb = ws->Ql + (size_t)i * MM;
+                    qb = ws->ql + (size_t)i * M;
+                    if (!ws->ex[i]) {
+                        memcpy(Qb, ws->Q + (size_t)i * MM, sizeof(double) * MM);
+                        memcpy(qb, ws->q + (size_t)i * M, sizeof(double) * M);
+                        ws->ex[i] = 1;
+                    }
+                } else {
+                    Qb = ws->QNl;
+                    qb = ws->qNl;
+                    if (!ws->exN) {
+                        memcpy(Qb, ws->QN, sizeof(double) * MM);
+                        memcpy(qb, ws->qN, sizeof(double) * M);
+                        ws->exN = 1;
+                    }
+                }
+                for (int a = 0; a < M; ++a) {
+                    for (int b = 0; b < M; ++b) Qb[a * M + b] += beta * (g[a] * g[b]);
+                    qb[a] += br * g[a];
+                }
+            } else {  /* a velocity row of u_{i-1}: g = -e_j (vmax - u_j) or +e_j (vmax + u_j) */
+                const int st = i - 1, j = (c - NC) / 2;
+                const double sign = (c - NC) % 2 ? 1.0 : -1.0;
+                double *Rb = ws->Rl + (size_t)st * MM, *rb = ws->rl + (size_t)st * M;
+                if (!ws->eu[st]) {
+                    memcpy(Rb, STAGE_R(ws, st), sizeof(double) * MM);
+                    memcpy(rb, ws->r + (size_t)st * M, sizeof(double) * M);
+                    ws->eu[st] = 1;
+                }
+                Rb[j * M + j] += beta * (sign * sign);  /* the other entries of beta g g^T, beta rho g are 0 */
+                rb[j] += br * sign;
+            }
+        }
+}
+
 /* active_set.update_active on every row (clearances and velocity rows), the predicted rows being
- * rho + chg: primal-dual step with the secant junction search; writes ws->new_active and replaces
- * ws->samples */
+ * rho + chg (+inf for the elastic rows: never added): primal-dual step with the secant junction
+ * search; writes ws->new_active and replaces ws->samples */
 static void update_active(tk_workspace *ws)
 {
     const int N1 = ws->N + 1;
@@ -477,7 +564,7 @@ static void update_active(tk_workspace *ws)
     unsigned char *nw = ws->new_active;
     const double tau_mu = ws->opt->tau_mu;
 #define AT(arr, i, c) ((arr)[(size_t)(i) * NR + (c)])
-#define CROSSING(i, c) (AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - ws->rtol[c])
+#define CROSSING(i, c) (!ELASTIC(ws, i, c) && AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - ws->rtol[c])
     for (int i = 0; i < N1; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
@@ -827,8 +914,8 @@ static int stage(tk_workspace *ws, int i, double mu)
     double C[MM], G[MM], g[M], Shat[MM], shat[M];
     unsigned char act[M];
     const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
-    const double *Q = ws->Q + (size_t)i * MM, *q = ws->q + (size_t)i * M;
-    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * M;
+    const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
+    const double *R = LQ_R(ws, i), *r = LQ_r(ws, i);
 #if !TK_P_ZERO
     const double *P = ws->P + (size_t)i * MM;
 #endif
@@ -1031,8 +1118,9 @@ static int backward(tk_workspace *ws, double mu, int hi)
         hi = N - 1;
         double *S = ws->S + (size_t)N * MM, *s = ws->s + (size_t)N * M;
         for (int a = 0; a < M; ++a) {
-            for (int b = 0; b < M; ++b) S[a * M + b] = 0.5 * (ws->QN[a * M + b] + ws->QN[b * M + a]);
-            s[a] = ws->qN[a];
+            const double *QN = ws->exN ? ws->QNl : ws->QN, *qN = ws->exN ? ws->qNl : ws->qN;
+            for (int b = 0; b < M; ++b) S[a * M + b] = 0.5 * (QN[a * M + b] + QN[b * M + a]);
+            s[a] = qN[a];
         }
     }
     for (int i = hi; i >= 0; --i) {
@@ -1076,7 +1164,7 @@ static void forward_and_multipliers(tk_workspace *ws)
         if (!k) continue;
         const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
         const double *xn = dx + (size_t)(i + 1) * M, *u = du + (size_t)i * M;
-        const double *r = ws->r + (size_t)i * M, *R = STAGE_R(ws, i);
+        const double *r = LQ_r(ws, i), *R = LQ_R(ws, i);
         double grad[M];
         for (int a = 0; a < M; ++a) {
             double cs = sn[a];
@@ -1236,8 +1324,26 @@ static uint64_t active_hash(const unsigned char *a, size_t n)
     return h;
 }
 
-/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves, weight w of the exact penalty.
- * The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
+/* The largest holding multiplier of the last LQ solve (ProjectedILQR.step's lam_max): that of the
+ * active rows (ws->lam_max), or an elastic row's pull at the step's end, w max(0, -(rho + chg)) / |rho|,
+ * if larger (np.max with initial 0, NaN propagating; then Python's max) */
+static double step_lam_max(const tk_workspace *ws, double w)
+{
+    double pull = 0.0;
+    if (ws->n_elastic)
+        for (int i = 1; i <= ws->N; ++i)
+            for (int c = 0; c < NR; ++c) {
+                if (!ELASTIC(ws, i, c)) continue;
+                const size_t ic = (size_t)i * NR + c;
+                const double v = w * pos_part(-(ws->rho[ic] + ws->chg[ic])) / fabs(ws->rho[ic]);
+                pull = (v > pull || isnan(v)) ? v : pull;
+            }
+    return pull > ws->lam_max ? pull : ws->lam_max;
+}
+
+/* ProjectedILQR.step: LQ step with primal-dual active-set re-solves, weight w of the exact penalty
+ * (also that of the elastic rows' penalty model in the LQ). The elastic rows leave the active set
+ * first. The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
  * this step, or after max_inner solves; an unsettled loop takes the re-solve of the best (slope < 0,
  * pred) (the first of equal ones) and solves it again if it was not the last. Returns the success of
  * the solution ws holds; sets *inner (loop solves), *settled and *lam_max (of the chosen re-solve,
@@ -1250,7 +1356,9 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
             ws->violated[ic] = ws->rho[ic] < ws->bnd[c] - ws->rtol[c];
+            if (ELASTIC(ws, i, c)) ws->active[ic] = 0;  /* violated rows enter as penalties, not rows */
         }
+    elastic_lq(ws, w);
     ws->n_samples = 0;  /* secant samples belong to one model */
     int n_seen = 0;
     ws->seen[n_seen++] = active_hash(ws->active, n1);
@@ -1264,15 +1372,16 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
             *lam_max = 0.0;
             return 0;
         }
+        const double lmax = step_lam_max(ws, w);
         update_active(ws);
         if (memcmp(ws->new_active, ws->active, n1) == 0) {
             *settled = 1;
             *inner_out = inner;
-            *lam_max = ws->lam_max;
+            *lam_max = lmax;
             return 1;
         }
         double pred, slope;
-        const double wi = 2 * ws->lam_max > w ? 2 * ws->lam_max : w;  /* max(w, 2 lam_max) */
+        const double wi = 2 * lmax > w ? 2 * lmax : w;  /* max(w, 2 lam_max) */
         model_decrease(ws, wi, &pred, &slope);
         const int desc = slope < 0;  /* descent directions first, then the largest model decrease */
         if (!have_best || desc > best_desc || (desc == best_desc && pred > best_pred)) {
@@ -1280,7 +1389,7 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
             best_desc = desc;
             best_pred = pred;
             best_inner = inner;
-            best_lam = ws->lam_max;
+            best_lam = lmax;
             memcpy(ws->best_active, ws->active, n1);
             memcpy(ws->best_proposed, ws->new_active, n1);
         }
@@ -1384,11 +1493,15 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         const double phi = merit(ws, ws->cost, ws->rho, w);
         const double stop = o->tol * (1 + fabs(phi));
         int found = 0;
+        int flat = 0;
         double alpha = 0.0, phi_new = 0.0, cost_new = 0.0, pred = NAN, slope = NAN;
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (pred <= stop) break;  /* the model predicts no decrease: stationary if the rows are settled */
+            if (rep == 0 && fabs(slope) <= stop) {
+                flat = 1;  /* the step of this model has no first-order effect: stationary */
+                break;
+            }
             if (slope < 0) {
                 t0 = now();
                 found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
@@ -1398,6 +1511,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             double m2 = 10 * mu;
             m2 = m2 > o->mu_min ? m2 : o->mu_min;
             mu = m2 < o->mu_max ? m2 : o->mu_max;
+            elastic_lq(ws, w);  /* w may have grown since the step */
             ok = solve_lq(ws, &mu);
         }
         int nact = 0;
@@ -1410,11 +1524,12 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         out->h_regularization[it] = mu;
         out->h_inner_solves[it] = inner;
         out->h_predicted[it] = pred;
+        out->h_slope[it] = slope;
         out->h_penalty[it] = w;
         const int feas = feasible(ws, ws->rho);
         if (!found) {
             /* no descent left: a stationary, feasible nominal with settled rows is converged */
-            const int stationary = ok && pred <= stop;
+            const int stationary = ok && flat;
             status = feas && stationary && rows_settled ? TK_CONVERGED : TK_LINE_SEARCH_FAILED;
             ++it;
             break;

@@ -57,11 +57,12 @@ typedef struct {
     const double *eps_rho;         /* nc: tangent extension of the field target */
 } tk_data;
 
-/* Results (caller-owned buffers; history arrays hold max_iter entries: h_predicted is the model
- * decrease of the step (NaN without a step), h_penalty the exact-penalty weight w of the merit). */
+/* Results (caller-owned buffers; history arrays hold max_iter entries: h_predicted and h_slope are the
+ * model decrease of the step and the merit's directional derivative along it (NaN without a step),
+ * h_penalty the exact-penalty weight w of the merit). */
 typedef struct {
     double *xs, *us, *K;                     /* (N+1)*nq, N*nq, N*nq*nq (gains of the last accepted step) */
-    double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_predicted, *h_penalty;
+    double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_predicted, *h_slope, *h_penalty;
     int *h_active_rows, *h_inner_solves;
     double cost;                             /* J at the returned xs, us */
     double max_violation;                    /* rows over stages 1..N, velocity limits, dynamics, x_0 */

@@ -76,6 +76,8 @@ static void history(const tk_output *out)
         num(out->h_regularization[it]);
         printf(", \"predicted\": ");
         num(out->h_predicted[it]);
+        printf(", \"slope\": ");
+        num(out->h_slope[it]);
         printf(", \"penalty\": ");
         num(out->h_penalty[it]);
         printf(", \"active_rows\": %d, \"inner_solves\": %d}", out->h_active_rows[it], out->h_inner_solves[it]);

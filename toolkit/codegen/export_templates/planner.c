@@ -76,7 +76,7 @@ static size_t take(layout_t *l, size_t bytes)
 
 /* the arrays of one solve: its data (reference, weights, initial controls) and its output */
 typedef struct {
-    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[7], hi[2];
+    size_t x_ref, u_ref, sqrt_w, us_init, xs, us, K, h[8], hi[2];
 } solve_offsets_t;
 
 typedef struct {
@@ -95,7 +95,7 @@ static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
     o.xs = take(l, N1 * NQ * d);
     o.us = take(l, Nn * NQ * d);
     o.K = take(l, Nn * NQ * NQ * d);
-    for (int k = 0; k < 7; ++k) o.h[k] = take(l, H * d);
+    for (int k = 0; k < 8; ++k) o.h[k] = take(l, H * d);
     for (int k = 0; k < 2; ++k) o.hi[k] = take(l, H * sizeof(int));
     return o;
 }
@@ -122,9 +122,9 @@ static void bind_output(tk_output *out, char *base, const solve_offsets_t *o)
     out->xs = (double *)(base + o->xs);
     out->us = (double *)(base + o->us);
     out->K = (double *)(base + o->K);
-    double **h[7] = {&out->h_cost, &out->h_merit, &out->h_violation, &out->h_step, &out->h_regularization,
-                     &out->h_predicted, &out->h_penalty};
-    for (int k = 0; k < 7; ++k) *h[k] = (double *)(base + o->h[k]);
+    double **h[8] = {&out->h_cost, &out->h_merit, &out->h_violation, &out->h_step, &out->h_regularization,
+                     &out->h_predicted, &out->h_slope, &out->h_penalty};
+    for (int k = 0; k < 8; ++k) *h[k] = (double *)(base + o->h[k]);
     out->h_active_rows = (int *)(base + o->hi[0]);
     out->h_inner_solves = (int *)(base + o->hi[1]);
 }

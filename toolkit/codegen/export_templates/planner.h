@@ -211,8 +211,8 @@ int tk_planner_iterations(const tk_planner *p);
 double tk_planner_cost(const tk_planner *p);          /* J at the returned xs, us */
 double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver (both grids) */
 /* Everything else: per-iteration histories (cost, merit, violation, step, regularisation, predicted
- * model decrease, penalty weight, active rows, inner solves; tk_planner_iterations entries), phase
- * timings and counters. */
+ * model decrease, slope of the merit along the step, penalty weight, active rows, inner solves;
+ * tk_planner_iterations entries), phase timings and counters. */
 const tk_output *tk_planner_output(const tk_planner *p);
 /* The coarse solve of the last tk_planner_solve (its xs, us on the coarse grid, status, histories);
  * NULL if that solve had no coarse start. */
