@@ -138,6 +138,10 @@ class ProjectedILQR:
         self.parallel = [(v, w) for v, w in self.parallel if w]
         joint = kinds == "joint"
         self.row_tol = np.r_[np.where(joint, o.tol_joint, o.tol_obstacle), np.full(nv, o.tol_joint)]
+        # a free row predicted past its boundary by more than this is added: the LQ step keeps the
+        # rows on the safe side to first order, and the merit tolerates (row_tol) what the rows'
+        # curvature leaves inside after the nonlinear step
+        self.cross_tol = np.full(self.row_tol.size, 1e-9)
         self.rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle)
         self.rho_b = np.full(self.nc, o.rho_b)
         self.eps_rho = self.rho_0 / 10
@@ -189,12 +193,14 @@ class ProjectedILQR:
         return float(np.max(-rho[1:], initial=0.0))
 
     def merit(self, cost, rho, w) -> float:
-        """Exact-penalty merit Phi = J + w sum_{i>=1} max(0, -rho) (+ w_U sum U in mode F), §3.8.
+        """Exact-penalty merit Phi = J + w sum_{i>=1} max(0, -rho - tol) (+ w_U sum U in mode F), §3.8.
 
         It depends on the iterate only (not on which rows are active), so the iterates' merits
-        can be compared from one iteration to the next."""
+        can be compared from one iteration to the next. It counts violations past each row's
+        tolerance: a pinned obstacle row that the distance's curvature leaves 1e-5 m inside (within
+        the 1e-4 m tolerance) does not block the next step."""
         o = self.options
-        phi = cost + w * float(np.sum(np.maximum(0.0, -rho[1:])))
+        phi = cost + w * float(np.sum(np.maximum(0.0, -rho[1:] - self.row_tol)))
         if o.constraint_mode == "field":
             phi += o.w_U * float(np.sum(active_set.khatib_potential(rho[1:, :self.nc], self.rho_0, 1.0, self.eps_rho)))
         return phi
@@ -203,9 +209,9 @@ class ProjectedILQR:
         """(pred, slope) of the merit along the LQ step d = (dx, du) (design §3.8, our globalisation).
 
         pred = m(0) - m(d) is the decrease of the merit's local model
-            m(d) = J + g.d + 1/2 d^T H d + w sum max(0, -(rho + drho d)) (+ w_U sum U' drho d),
+            m(d) = J + g.d + 1/2 d^T H d + w sum max(0, -(rho + tol + drho d)) (+ w_U sum U' drho d),
         H the Gauss-Newton Hessian; slope is the merit's directional derivative along d,
-            g.d + w [sum_{rho < 0} -drho d + sum_{rho = 0} max(0, -drho d)] (+ w_U sum U' drho d),
+            g.d + w [sum_{rho < -tol} -drho d + sum_{rho = -tol} max(0, -drho d)] (+ w_U sum U' drho d),
         which is negative for a descent direction, whichever rows d was computed with. m is convex,
         so slope <= -pred: a step the model says decreases the merit is a descent direction."""
         o = self.options
@@ -215,9 +221,10 @@ class ProjectedILQR:
         quadratic = (0.5 * np.einsum("in,inj,ij->", dx, model.Q, dx) + 0.5 * np.einsum("im,imj,ij->", du, model.R, du)
                      + np.einsum("im,imn,in->", du, model.P, dx) + 0.5 * sol.dx[-1] @ model.Q_terminal @ sol.dx[-1])
         rho, change_rho = model.rows[1:], self.row_change(model, sol.dx, sol.du)[1:]
-        penalty = w * float(np.sum(np.maximum(0.0, -(rho + change_rho)) - np.maximum(0.0, -rho)))
-        penalty_slope = w * float(np.sum(np.where(rho < 0, -change_rho, 0.0))
-                                  + np.sum(np.where(rho == 0, np.maximum(0.0, -change_rho), 0.0)))
+        past = rho + self.row_tol  # the merit counts what lies past the tolerance
+        penalty = w * float(np.sum(np.maximum(0.0, -(past + change_rho)) - np.maximum(0.0, -past)))
+        penalty_slope = w * float(np.sum(np.where(past < 0, -change_rho, 0.0))
+                                  + np.sum(np.where(past == 0, np.maximum(0.0, -change_rho), 0.0)))
         potential = 0.0
         if o.constraint_mode == "field":
             slope = active_set.khatib_slope(rho[:, :self.nc], self.rho_0, 1.0, self.eps_rho)
@@ -282,10 +289,11 @@ class ProjectedILQR:
         Each re-solve's step is scored by the decrease of the merit's model (model_decrease). The
         loop ends when the primal-dual rule keeps the rows (``settled``), when it proposes rows it
         proposed before in this iteration (a cycle: the rule alone would not settle), or after
-        ``max_inner`` solves; an unsettled loop takes the re-solve of largest model decrease.
+        ``max_inner`` solves; an unsettled loop takes the re-solve of largest model decrease among
+        those that are descent directions, or, if none is, the step with no rows pinned.
         Returns (solution, its rows, the rows the rule proposes from it, settled, mu, inner solves,
-        its largest holding multiplier). solution.success is False if no mu up to mu_max gave a
-        positive definite reduced Hessian.
+        its largest holding multiplier, and for a settled solution lambda . delta over its rows).
+        solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian.
         """
         o, rho, nc = self.options, model.rows, self.nc
         violated = rho < self.bound - self.row_tol
@@ -295,7 +303,7 @@ class ProjectedILQR:
         for inner in range(1, o.max_inner + 1):
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             if not sol.success:
-                return sol, active, active, False, mu, inner, 0.0
+                return sol, active, active, False, mu, inner, 0.0, 0.0
             lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
             for i in np.flatnonzero(active.any(axis=1)):
                 lam[i, :nc][active[i, :nc]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
@@ -303,12 +311,14 @@ class ProjectedILQR:
                     lam[i, nc:][active[i, nc:]] = -sol.nu_input[i - 1]
             lam_max = float(np.max(lam[active], initial=0.0))
             predicted = np.where(model.elastic, np.inf, rho + self.row_change(model, sol.dx, sol.du))
-            proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.row_tol,
+            proposed, samples = active_set.update_active(active, lam, predicted, self.bound, self.cross_tol,
                                                          o.tau_mu, violated, samples)
             proposed = self._one_per_input(active, proposed)
             if np.array_equal(proposed, active):
-                return sol, active, active, True, mu, inner, lam_max
-            pred, slope = self.model_decrease(model, sol, max(w, 2 * lam_max))
+                # the linear cost change that moving the rows to their targets costs (lambda . delta)
+                restore = float(np.sum(lam[active] * delta[active]))
+                return sol, active, active, True, mu, inner, lam_max, restore
+            pred, slope = self.model_decrease(model, sol, w)
             score = (slope < 0, pred)  # descent directions first, then the largest model decrease
             if best is None or score > best[0]:
                 best = (score, inner, active, proposed, lam_max)
@@ -316,10 +326,17 @@ class ProjectedILQR:
                 break
             seen.add(proposed.tobytes())
             active = proposed
-        _, best_inner, active, proposed, lam_max = best
+        (descends, _), best_inner, active, proposed, lam_max = best
+        if not descends:
+            # no re-solve descends: the step with no rows pinned does where the nominal holds its
+            # rows (there the merit's slope is g.d = -d^T H d < 0; violated rows stay elastic);
+            # the rule goes on next iteration from what it proposed
+            active = np.zeros_like(active)
+            sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
+            return sol, active, proposed, False, mu, inner + 1, 0.0, 0.0
         if best_inner != inner:  # the best re-solve was not the last: solve it again
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
-        return sol, active, proposed, False, mu, inner, lam_max
+        return sol, active, proposed, False, mu, inner, lam_max, 0.0
 
     def _one_per_input(self, active, proposed):
         """Of a window row and a velocity row of the same joint and stage (parallel rows: pinned
@@ -369,7 +386,8 @@ class ProjectedILQR:
             rho = model.rows
             delta = self.targets(rho)
             previous_active = active
-            sol, active, proposed, rows_settled, mu, inner, lam_max = self.step(model, active, delta, mu, w, timer)
+            sol, active, proposed, rows_settled, mu, inner, lam_max, restore = self.step(model, active, delta, mu,
+                                                                                          w, timer)
             if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
                 w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)
@@ -379,8 +397,10 @@ class ProjectedILQR:
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
-                if attempt == 0 and abs(slope) <= small:
-                    flat = True  # the step of this model has no first-order effect: stationary
+                if attempt == 0 and abs(slope - restore) <= small:
+                    # the step's first-order effect is only that of moving its rows to their targets
+                    # (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary
+                    flat = True
                     break
                 if slope < 0:
                     t0 = time.perf_counter()
