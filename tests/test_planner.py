@@ -13,6 +13,7 @@ import pytest
 import toolkit
 from toolkit.problem.registry import load_problem
 from toolkit.validate import validate
+from toolkit.planner.ilqr import ILQROptions
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +94,7 @@ def test_adapt_alone_is_the_initial_path():
 def test_statuses_never_nan():
     pb = load_problem("fetch_reach", dt=0.02)
     for options, status in [(dict(max_iter=1), "max_iterations"),
-                            (dict(c1=1e6), "line_search_failed"),                      # no step is good enough
-                            (dict(mu0=-1e3, mu_min=-1e3, mu_max=-1e3), "line_search_failed")]:  # H + mu I singular
+                            (dict(alpha_min=1.0, c1=0.9999), "line_search_failed")]:  # no step is good enough
         res = toolkit.solve(pb, method="optimal-adapt", **options)
         assert res.status == status, options
         assert np.all(np.isfinite(res.xs)) and np.all(np.isfinite(res.us)) and np.isfinite(res.cost)
@@ -103,8 +103,8 @@ def test_statuses_never_nan():
     res = toolkit.solve(pb, method="optimal-adapt")
     assert res.status == "infeasible_start"
     assert np.all(np.isfinite(res.xs))
-    # the pan joint moves at most v_max dt = 0.025 rad a step (velocity clipping in the rollout): the
-    # first stages cannot reach the window; from stage 3 on it holds
+    # the pan joint moves at most v_max dt = 0.025 rad a step (its velocity rows): the first stages
+    # cannot reach the window; from stage 3 on it holds
     assert res.xs[1, 0] == pytest.approx(pb.velocity_limit[0] * pb.dt)
     assert res.xs[3:, 0].min() >= 0.05 - 1e-6
 
@@ -125,3 +125,12 @@ def test_bad_planner_options():
         toolkit.solve(pb, method="optimal-adapt", backend="gpu")
     with pytest.raises(ValueError, match="estimated model unstable at dt = 0.05 s"):
         toolkit.solve(pb, method="optimal-adapt")
+
+
+@pytest.mark.parametrize("options, field", [
+    (dict(tol=-1e-6), "tol"), (dict(c1=1.0), "c1"), (dict(c1=0.0), "c1"), (dict(alpha_min=2.0), "alpha_min"),
+    (dict(tau_rank=0.0), "tau_rank"), (dict(mu0=-1e-3), "mu0"), (dict(mu_min=1e-2), "mu0"),
+    (dict(rho_0_joint=0.0), "rho_0_joint"), (dict(w_h=-1.0), "w_h"), (dict(tol=float("nan")), "tol")])
+def test_options_out_of_range_name_the_field(options, field):
+    with pytest.raises(ValueError, match=field):
+        ILQROptions(**options)
