@@ -95,13 +95,14 @@ PROBLEM_FUNCTIONS = ("stage_residual", "terminal_residual", "stage_cost", "termi
 
 def _fingerprint(problem, root: Path, cc: str, flags) -> str:
     """What the generated code and the build depend on: the problem's Functions (serialised), its
-    dimensions and dt, the core sources, flags, compiler and cache folder. Cheaper than generating
+    dimensions and dt, which rows are joint windows of which joint (generate.window_joints), the core
+    sources, flags, compiler and cache folder. Cheaper than generating
     (a few ms against about 30 ms for Fetch), so repeated plans skip the code generation."""
     h = hashlib.sha256()
     for name in PROBLEM_FUNCTIONS:
         h.update(getattr(problem, name).serialize().encode() + b"\0")
     h.update(repr((problem.nq, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
-                   str(root))).encode())
+                   str(root), gen.window_joints(problem))).encode())
     for name in CORE_SOURCES + CORE_HEADERS:
         h.update((gen.CSRC / name).read_bytes())
     return h.hexdigest()
@@ -247,7 +248,7 @@ _ip = ctypes.POINTER(ctypes.c_int)
 
 class _Options(ctypes.Structure):
     _fields_ = [(n, ctypes.c_double) for n in ("tol", "tol_joint", "w_h", "w_U", "mu0", "mu_min", "mu_max", "tau_mu",
-                                               "tau_rank", "sigma_floor", "tau_rd", "alpha_min", "c1")] + \
+                                               "tau_rank", "sigma_floor", "tau_rd", "elastic", "alpha_min", "c1")] + \
                [(n, ctypes.c_int) for n in ("mode", "max_iter", "max_inner", "max_mu_increases", "clip_velocity")]
 
 
@@ -344,12 +345,13 @@ class CSolver:
             self._ws = None
 
     def _c_options(self) -> _Options:
+        from ..planner.ilqr import ELASTIC
         from ..planner.lq import TAU_RD
         from ..planner.projection import SIGMA_FLOOR
 
         o = self.options
         return _Options(tol=o.tol, tol_joint=o.tol_joint, w_h=o.w_h, w_U=o.w_U, mu0=o.mu0, mu_min=o.mu_min, mu_max=o.mu_max,
-                        tau_mu=o.tau_mu, tau_rank=o.tau_rank, sigma_floor=SIGMA_FLOOR, tau_rd=TAU_RD,
+                        tau_mu=o.tau_mu, tau_rank=o.tau_rank, sigma_floor=SIGMA_FLOOR, tau_rd=TAU_RD, elastic=ELASTIC,
                         alpha_min=o.alpha_min, c1=o.c1, mode=0 if o.constraint_mode == "pin" else 1,
                         max_iter=o.max_iter, max_inner=o.max_inner, max_mu_increases=o.max_mu_increases,
                         clip_velocity=int(bool(o.clip_velocity)))

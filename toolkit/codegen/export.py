@@ -169,7 +169,7 @@ def _options_initializer(options, coarse_start: bool) -> str:
 
 
 def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
-    from ..planner.ilqr import ILQROptions
+    from ..planner.ilqr import ELASTIC, ILQROptions
 
     robot = problem.robot
     nca = max(problem.nc, 1)
@@ -203,6 +203,10 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
         "/* the coarse start: factor of the coarse grid (1: none in this package), its dt = factor * TK_DT */",
         f"#define TK_PLANNER_COARSE_FACTOR {factor}",
         f"#define TK_PLANNER_COARSE_DT {c_double(coarse_dt)}  /* {coarse_dt!r} s: the coarse set's TK_DT */",
+        "",
+        "/* ilqr.ELASTIC: weight of a violated row's penalty model in the LQ, relative to the merit's (not an",
+        " * option: the solver's tk_options.elastic) */",
+        f"#define TK_PLANNER_ELASTIC {c_double(ELASTIC)}  /* {ELASTIC!r} */",
         "",
         "/* ILQROptions() */",
         f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",

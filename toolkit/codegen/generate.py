@@ -13,8 +13,8 @@ written **row-major** (CasADi is column-major, so the generator emits the transp
 kernel             inputs                                 outputs
 ================== ====================================== ==========================================
 tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, goal       l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
-                                                          P (nq, nq): Gauss-Newton blocks of
-                                                          l = 1/2 ||r_i||^2, P = J_u^T J_x
+                                                          P (nq, nq): the exact derivatives of
+                                                          l = 1/2 ||r_i||^2 (linearize.stage_model)
 tk_terminal_gn     x, goal, q_goal                        phi, q_N, Q_N
 tk_clearance_jac   x, lower, upper, obstacles             rho (nc), drho/dx (nc, nq)
 tk_clearance       x, lower, upper, obstacles             rho (nc)
@@ -31,6 +31,8 @@ sizes, and the structure read off the CasADi sparsity patterns:
 - TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
   stored per stage; TK_R_DIAG: R is structurally diagonal;
 - tk_drho_const: the clearance rows whose Jacobian is constant (joint windows, +-e_j);
+- tk_row_window_joint: the joint of each window row (-1 for the others), whose velocity rows are
+  parallel to it (ProjectedILQR._one_per_input);
 - tk_drho_ptr / tk_drho_col / tk_drho_times: the structurally non-zero columns of each clearance
   row (a joint-window row has one), used for the predicted clearances and the projection.
 
@@ -137,8 +139,19 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
     structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
-                 "drho_const": drho_const}
+                 "drho_const": drho_const, "window_joint": window_joints(problem)}
     return funcs, structure
+
+
+def window_joints(problem) -> list[int]:
+    """For each clearance row, the joint whose window it is (-1: not a window row), read off the row's
+    kind and name as ProjectedILQR.__init__ pairs window rows with velocity rows (its ``parallel``)."""
+    names, kinds, joints = problem.constraint_names, problem.constraint_kinds, list(problem.robot.joint_names)
+    out = []
+    for c in range(problem.nc):
+        name = names[c].rsplit(">=", 1)[0].rsplit("<=", 1)[0]
+        out.append(joints.index(name) if kinds[c] == "joint" and name in joints else -1)
+    return out
 
 
 def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
@@ -192,7 +205,7 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         f"#define TK_P_ZERO {int(p_zero)}      /* cross Hessian P structurally zero */",
         "#endif",
         "#ifndef TK_R_CONST",
-        f"#define TK_R_CONST {int(r_const is not None)}     /* R = J_u^T J_u is a constant matrix (tk_R_const) */",
+        f"#define TK_R_CONST {int(r_const is not None)}     /* R = d2l/du2 is a constant matrix (tk_R_const) */",
         "#endif",
         *(["#if TK_R_CONST",
            "static const double tk_R_const[TK_NQ * TK_NQ] = {  /* row-major */",
@@ -208,6 +221,10 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         "/* rows whose Jacobian is a constant (joint-window rows): their projection survives a new model */",
         f"static const unsigned char tk_drho_const[{max(problem.nc, 1)}] = "
         f"{{{', '.join(str(int(v)) for v in structure['drho_const'] or [0])}}};",
+        "/* the joint of each window row (-1: another row); a window row and a velocity row of its joint at",
+        " * one stage act on the same input: never both active (ProjectedILQR._one_per_input) */",
+        f"static const int tk_row_window_joint[{max(problem.nc, 1)}] = "
+        f"{{{', '.join(str(v) for v in structure['window_joint'] or [-1])}}};",
         "/* out[c] = drho[c, :] x over the structural non-zeros (drho row-major nc x nq) */",
         "static inline void tk_drho_times(const double *drho, const double *x, double *out)",
         "{",

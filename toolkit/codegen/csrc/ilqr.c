@@ -498,7 +498,7 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
 #define ELASTIC(ws, i, c) ((i) > 0 && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
 
 /* ProjectedILQR._lq_problem, the elastic rows: each adds the quadratic model of its exact penalty,
- * 1/2 beta (rho + g d)^2 with beta = w / |rho|, to the LQ's cost (beta g g^T, beta rho g) of x_i
+ * 1/2 beta (rho + g d)^2 with beta = elastic w / |rho| (tk_options.elastic = ilqr.ELASTIC), to the LQ's cost (beta g g^T, beta rho g) of x_i
  * (clearance, g = drho; stage N: the terminal blocks) or of u_{i-1} (velocity row, g = -+e_j), in
  * the order of np.argwhere. The blocks are copied from the model at the first row of a stage. Redone
  * when w changes (the backward pass is then stale). */
@@ -514,7 +514,7 @@ static void elastic_lq(tk_workspace *ws, double w)
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             if (!ELASTIC(ws, i, c)) continue;
-            const double rho = ws->rho[(size_t)i * NR + c], beta = w / fabs(rho), br = beta * rho;
+            const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fabs(rho), br = beta * rho;
             if (c < NC) {  /* a clearance of x_i */
                 const double *g = ws->drho + ((size_t)i * NC + c) * M;
                 double *Qb, *qb;
@@ -1324,21 +1324,35 @@ static uint64_t active_hash(const unsigned char *a, size_t n)
     return h;
 }
 
-/* The largest holding multiplier of the last LQ solve (ProjectedILQR.step's lam_max): that of the
- * active rows (ws->lam_max), or an elastic row's pull at the step's end, w max(0, -(rho + chg)) / |rho|,
- * if larger (np.max with initial 0, NaN propagating; then Python's max) */
-static double step_lam_max(const tk_workspace *ws, double w)
+/* ProjectedILQR._one_per_input: of a window row and a velocity row of its joint at one stage
+ * (parallel rows: pinned together they conflict), keep one in prop: the window row when both are
+ * proposed, unless the velocity row alone was active in old (NULL: none was). Joint by joint, the
+ * upper velocity row before the lower, as NumPy's pairs (joints without a limit have inert rows). */
+static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsigned char *prop)
 {
-    double pull = 0.0;
-    if (ws->n_elastic)
-        for (int i = 1; i <= ws->N; ++i)
-            for (int c = 0; c < NR; ++c) {
-                if (!ELASTIC(ws, i, c)) continue;
-                const size_t ic = (size_t)i * NR + c;
-                const double v = w * pos_part(-(ws->rho[ic] + ws->chg[ic])) / fabs(ws->rho[ic]);
-                pull = (v > pull || isnan(v)) ? v : pull;
+    for (int i = 0; i <= ws->N; ++i) {
+        unsigned char *p = prop + (size_t)i * NR;
+        const unsigned char *a = old ? old + (size_t)i * NR : NULL;
+        for (int j = 0; j < M; ++j)
+            for (int side = 0; side < 2; ++side) {
+                const int v = NC + 2 * j + side;
+                if (!p[v]) continue;
+                int window_new = 0, window_old = 0, any = 0;
+                for (int c = 0; c < NC; ++c)
+                    if (tk_row_window_joint[c] == j) {
+                        any = 1;
+                        window_new |= p[c];
+                        window_old |= a ? a[c] : 0;
+                    }
+                if (!any || !window_new) continue;  /* not both proposed */
+                if (a && a[v] && !window_old) {     /* the velocity row alone was active: it stays */
+                    for (int c = 0; c < NC; ++c)
+                        if (tk_row_window_joint[c] == j) p[c] = 0;
+                } else {
+                    p[v] = 0;
+                }
             }
-    return pull > ws->lam_max ? pull : ws->lam_max;
+    }
 }
 
 /* ProjectedILQR.step: LQ step with primal-dual active-set re-solves, weight w of the exact penalty
@@ -1372,8 +1386,9 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
             *lam_max = 0.0;
             return 0;
         }
-        const double lmax = step_lam_max(ws, w);
+        const double lmax = ws->lam_max;
         update_active(ws);
+        one_per_input(ws, ws->active, ws->new_active);
         if (memcmp(ws->new_active, ws->active, n1) == 0) {
             *settled = 1;
             *inner_out = inner;
@@ -1480,6 +1495,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             const size_t ic = (size_t)i * NR + c;
             ws->active[ic] = i > 0 && ws->rho[ic] < ws->bnd[c] + ws->rtol[c];
         }
+    one_per_input(ws, NULL, ws->active);
     double mu = o->mu0;
     double w = o->w_h;  /* exact-penalty weight: never below twice the largest holding multiplier */
     int status = TK_MAX_ITERATIONS, it = 0;
@@ -1489,7 +1505,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         int inner = 0, rows_settled = 0;
         double lam_max = 0.0;
         int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max);
-        if (2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max) */
+        if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
         const double phi = merit(ws, ws->cost, ws->rho, w);
         const double stop = o->tol * (1 + fabs(phi));
         int found = 0;

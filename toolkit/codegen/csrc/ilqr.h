@@ -33,9 +33,12 @@ enum { TK_MODE_PIN = 0, TK_MODE_FIELD = 1 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions (same meaning and defaults).
  * tol_joint is the tolerance of the velocity rows (the clearance rows' are tk_data.row_tol); w_h is
- * the initial weight of the exact penalty (the solve raises it to twice the largest multiplier). */
+ * the initial weight of the exact penalty (the solve raises it to twice the largest multiplier of a
+ * settled step). sigma_floor, tau_rd, elastic: constants of the NumPy reference (projection.SIGMA_FLOOR,
+ * lq.TAU_RD, ilqr.ELASTIC: the weight of a violated row's penalty model in the LQ relative to w). */
 typedef struct {
-    double tol, tol_joint, w_h, w_U, mu0, mu_min, mu_max, tau_mu, tau_rank, sigma_floor, tau_rd, alpha_min, c1;
+    double tol, tol_joint, w_h, w_U, mu0, mu_min, mu_max, tau_mu, tau_rank, sigma_floor, tau_rd, elastic, alpha_min,
+        c1;
     int mode;              /* TK_MODE_PIN or TK_MODE_FIELD */
     int max_iter, max_inner, max_mu_increases, clip_velocity;
 } tk_options;

@@ -194,6 +194,7 @@ static void apply_options(tk_planner *p, const tk_planner_options *o)
     p->opt.tau_rank = o->tau_rank;
     p->opt.sigma_floor = o->sigma_floor;
     p->opt.tau_rd = o->tau_rd;
+    p->opt.elastic = TK_PLANNER_ELASTIC;
     p->opt.alpha_min = o->alpha_min;
     p->opt.c1 = o->c1;
     p->opt.mode = o->constraint_mode;
