@@ -51,6 +51,9 @@ typedef struct {
  * would end the loop early as if the set had been seen: harmless (the best re-solve is taken). */
 #define TK_MAX_SEEN 1024
 
+/* a free row predicted past its boundary by more than this is added (ProjectedILQR.cross_tol) */
+#define TK_CROSS_TOL 1e-9
+
 struct tk_workspace {
     int N;
     /* trajectories */
@@ -433,14 +436,14 @@ static inline double khatib_slope(const tk_workspace *ws, int c, double rho)
     return rho < r0 && rho >= eps ? -(1.0 / rr - 1.0 / r0) / (rr * rr) : 0.0;
 }
 
-/* ProjectedILQR.merit: Phi = J + w sum_{i>=1} max(0, -rho) over every row (+ w_U sum U of the
- * clearances in mode F); independent of the active set */
+/* ProjectedILQR.merit: Phi = J + w sum_{i>=1} max(0, -rho - row_tol) over every row (+ w_U sum U of
+ * the clearances in mode F); independent of the active set */
 static double merit(const tk_workspace *ws, double cost, const double *rho, double w)
 {
     const tk_options *o = ws->opt;
-    const size_t n1 = (size_t)(ws->N + 1) * NR;
     double hard = 0.0;
-    for (size_t ic = NR; ic < n1; ++ic) hard += pos_part(-rho[ic]);
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NR; ++c) hard += pos_part(-rho[(size_t)i * NR + c] - ws->rtol[c]);
     double phi = cost + w * hard;
     if (o->mode == TK_MODE_FIELD) {
         double pot = 0.0;
@@ -555,7 +558,7 @@ static void elastic_lq(tk_workspace *ws, double w)
 }
 
 /* active_set.update_active on every row (clearances and velocity rows), the predicted rows being
- * rho + chg (+inf for the elastic rows: never added): primal-dual step with the secant junction
+ * rho + chg (+inf for the elastic rows: never added), crossing below bound - TK_CROSS_TOL: primal-dual step with the secant junction
  * search; writes ws->new_active and replaces ws->samples */
 static void update_active(tk_workspace *ws)
 {
@@ -564,7 +567,7 @@ static void update_active(tk_workspace *ws)
     unsigned char *nw = ws->new_active;
     const double tau_mu = ws->opt->tau_mu;
 #define AT(arr, i, c) ((arr)[(size_t)(i) * NR + (c)])
-#define CROSSING(i, c) (!ELASTIC(ws, i, c) && AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - ws->rtol[c])
+#define CROSSING(i, c) (!ELASTIC(ws, i, c) && AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - TK_CROSS_TOL)
     for (int i = 0; i < N1; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
@@ -1256,14 +1259,16 @@ static void model_decrease(const tk_workspace *ws, double w, double *pred, doubl
     }
     const double linear = (lq + lr) + lN;
     const double quadratic = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
+    /* the penalty counts what lies past each row's tolerance: past = rho + row_tol */
     double pen = 0.0, neg = 0.0, zero = 0.0, pot = 0.0;
-    const size_t n1 = (size_t)(N + 1) * NR;
-    for (size_t ic = NR; ic < n1; ++ic) {
-        const double rho = ws->rho[ic], ch = ws->chg[ic];
-        pen += pos_part(-(rho + ch)) - pos_part(-rho);
-        neg += rho < 0 ? -ch : 0.0;
-        zero += rho == 0 ? pos_part(-ch) : 0.0;
-    }
+    for (int i = 1; i <= N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            const double past = ws->rho[ic] + ws->rtol[c], ch = ws->chg[ic];
+            pen += pos_part(-(past + ch)) - pos_part(-past);
+            neg += past < 0 ? -ch : 0.0;
+            zero += past == 0 ? pos_part(-ch) : 0.0;
+        }
     const double penalty = w * pen, penalty_slope = w * (neg + zero);
     double potential = 0.0;
     if (ws->opt->mode == TK_MODE_FIELD) {
@@ -1359,10 +1364,13 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
  * (also that of the elastic rows' penalty model in the LQ). The elastic rows leave the active set
  * first. The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
  * this step, or after max_inner solves; an unsettled loop takes the re-solve of the best (slope < 0,
- * pred) (the first of equal ones) and solves it again if it was not the last. Returns the success of
- * the solution ws holds; sets *inner (loop solves), *settled and *lam_max (of the chosen re-solve,
- * 0 on failure); ws->active holds the rows of the solution, ws->new_active the proposed rows. */
-static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *settled, double *lam_max)
+ * pred) (the first of equal ones) and solves it again if it was not the last, or, when none is a
+ * descent direction, the step with no rows pinned (one more solve). Returns the success of the
+ * solution ws holds; sets *inner (solves), *settled, *lam_max (of the chosen re-solve, 0 on failure
+ * and for the step without rows) and *restore (lambda . delta over the rows of a settled solution,
+ * else 0); ws->active holds the rows of the solution, ws->new_active the proposed rows. */
+static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *settled, double *lam_max,
+                double *restore)
 {
     const tk_options *o = ws->opt;
     const size_t n1 = (size_t)(ws->N + 1) * NR;
@@ -1379,6 +1387,7 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
     int have_best = 0, best_desc = 0, best_inner = 0, inner;
     double best_pred = 0.0, best_lam = 0.0;
     *settled = 0;
+    *restore = 0.0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
         if (!solve_lq(ws, mu)) {
             memcpy(ws->new_active, ws->active, n1);
@@ -1390,14 +1399,18 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
         update_active(ws);
         one_per_input(ws, ws->active, ws->new_active);
         if (memcmp(ws->new_active, ws->active, n1) == 0) {
+            /* the linear cost change that moving the rows to their targets costs (lambda . delta) */
+            double r = 0.0;
+            for (size_t ic = 0; ic < n1; ++ic)
+                if (ws->active[ic]) r += ws->lam[ic] * ws->delta[ic];
             *settled = 1;
             *inner_out = inner;
             *lam_max = lmax;
+            *restore = r;
             return 1;
         }
         double pred, slope;
-        const double wi = 2 * lmax > w ? 2 * lmax : w;  /* max(w, 2 lam_max) */
-        model_decrease(ws, wi, &pred, &slope);
+        model_decrease(ws, w, &pred, &slope);
         const int desc = slope < 0;  /* descent directions first, then the largest model decrease */
         if (!have_best || desc > best_desc || (desc == best_desc && pred > best_pred)) {
             have_best = 1;
@@ -1416,6 +1429,16 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
         memcpy(ws->active, ws->new_active, n1);
     }
     int ok = 1;
+    if (!best_desc) {
+        /* no re-solve descends: the step with no rows pinned (violated rows stay elastic); the rule
+         * goes on next iteration from what it proposed */
+        memset(ws->active, 0, n1);
+        ok = solve_lq(ws, mu);
+        memcpy(ws->new_active, ws->best_proposed, n1);
+        *inner_out = inner + 1;
+        *lam_max = 0.0;
+        return ok;
+    }
     if (best_inner != inner) {  /* the best re-solve was not the last: solve it again */
         memcpy(ws->active, ws->best_active, n1);
         ok = solve_lq(ws, mu);
@@ -1503,8 +1526,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         targets(ws);
         memcpy(ws->prev_active, ws->active, n1);
         int inner = 0, rows_settled = 0;
-        double lam_max = 0.0;
-        int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max);
+        double lam_max = 0.0, restore = 0.0;
+        int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore);
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
         const double phi = merit(ws, ws->cost, ws->rho, w);
         const double stop = o->tol * (1 + fabs(phi));
@@ -1514,8 +1537,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (rep == 0 && fabs(slope) <= stop) {
-                flat = 1;  /* the step of this model has no first-order effect: stationary */
+            if (rep == 0 && fabs(slope - restore) <= stop) {
+                /* the step's first-order effect is only that of moving its rows to their targets
+                 * (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary */
+                flat = 1;
                 break;
             }
             if (slope < 0) {
