@@ -1259,15 +1259,16 @@ static void model_decrease(const tk_workspace *ws, double w, double *pred, doubl
     }
     const double linear = (lq + lr) + lN;
     const double quadratic = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
-    /* the penalty counts what lies past each row's tolerance: past = rho + row_tol */
+    /* the penalty counts what lies past each row's tolerance: past = rho + row_tol; in the slope, rows
+     * past the tolerance count their change, rows between it and the boundary an outward move */
     double pen = 0.0, neg = 0.0, zero = 0.0, pot = 0.0;
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            const double past = ws->rho[ic] + ws->rtol[c], ch = ws->chg[ic];
+            const double rho = ws->rho[ic], past = rho + ws->rtol[c], ch = ws->chg[ic];
             pen += pos_part(-(past + ch)) - pos_part(-past);
             neg += past < 0 ? -ch : 0.0;
-            zero += past == 0 ? pos_part(-ch) : 0.0;
+            zero += past >= 0 && rho <= 0 ? pos_part(-ch) : 0.0;
         }
     const double penalty = w * pen, penalty_slope = w * (neg + zero);
     double potential = 0.0;
