@@ -34,6 +34,23 @@ ELASTIC = 1.0
 10 restores faster but loses the descent property and failed more fuzz cases."""
 
 
+CURVATURE = ("auto", "on", "off")
+
+
+def terminal_curvature(problem, options) -> bool:
+    """Whether Q_N gets the terminal residual's curvature (linearize.convexify).
+
+    Gauss-Newton is Newton's method at a solution of zero residual: where the goal is reached it
+    converges fastest (fetch_reach: 3 iterations, against 7 with the curvature). Where the windows
+    keep the goal out of reach the terminal residual stays at centimetres, and w_T sum r_k d2p_k
+    (about 160 d2p for 1.6 cm) is what curves the cost along the end effector's nullspace, which
+    Gauss-Newton sees flat (steps there overshot 60-fold). "auto" reads the joint goal's report."""
+    if options.curvature != "auto":
+        return options.curvature == "on"
+    info = getattr(problem, "joint_goal_info", {})
+    return info.get("source") == "ik" and not info.get("reached", True)
+
+
 @dataclass
 class ILQROptions:
     """Solver settings; defaults follow the design reference."""
@@ -59,8 +76,13 @@ class ILQROptions:
     c1: float = 1e-4                 # Armijo constant
     max_mu_increases: int = 5        # per failed line search
     clip_velocity: bool = True
+    curvature: str = "auto"          # terminal Hessian: "auto", "on" (J^T J + the convexified residual
+                                     # curvature), "off" (Gauss-Newton); auto: on when the goal cannot be
+                                     # reached within the windows (terminal_curvature)
 
     def __post_init__(self):
+        if self.curvature not in CURVATURE:
+            raise ValueError(f"curvature must be one of {', '.join(CURVATURE)}, got {self.curvature!r}")
         if self.constraint_mode not in active_set.MODES:
             raise ValueError(f"constraint_mode must be one of {', '.join(active_set.MODES)}, "
                              f"got {self.constraint_mode!r}")
@@ -117,7 +139,7 @@ class ProjectedILQR:
     def __init__(self, problem, options: ILQROptions | None = None):
         self.problem = problem
         self.options = options or ILQROptions()
-        self.linearize = Linearizer(problem)
+        self.linearize = Linearizer(problem, curvature=terminal_curvature(problem, self.options))
         # rows: the problem's clearances (nc, stages 0..N), then two velocity rows per joint with a
         # finite limit, vmax - u_{i-1} >= 0 and vmax + u_{i-1} >= 0, at row stage i = 1..N (the
         # stage whose state rows are also moved onto u_{i-1}, design §3.2); pinned in both modes
@@ -292,7 +314,8 @@ class ProjectedILQR:
         loop ends when the primal-dual rule keeps the rows (``settled``), when it proposes rows it
         proposed before in this iteration (a cycle: the rule alone would not settle), or after
         ``max_inner`` solves; an unsettled loop takes the re-solve of largest model decrease among
-        those that are descent directions, or, if none is, the step with no rows pinned.
+        those that are descent directions, or, if none is, the step with only the rows at their
+        boundary pinned.
         Returns (solution, its rows, the rows the rule proposes from it, settled, mu, inner solves,
         its largest holding multiplier, and for a settled solution lambda . delta over its rows).
         solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian.
@@ -330,10 +353,11 @@ class ProjectedILQR:
             active = proposed
         (descends, _), best_inner, active, proposed, lam_max = best
         if not descends:
-            # no re-solve descends: the step with no rows pinned does where the nominal holds its
-            # rows (there the merit's slope is g.d = -d^T H d < 0; violated rows stay elastic);
-            # the rule goes on next iteration from what it proposed
-            active = np.zeros_like(active)
+            # no re-solve descends: pin just the rows at their boundary (violated ones stay elastic);
+            # the others free, the merit's slope is then g.d = lambda.delta - d^T H d with delta ~ 0,
+            # a descent; the rule goes on next iteration from what it proposed
+            active = self._one_per_input(np.zeros_like(active), (rho <= self.cross_tol) & ~model.elastic)
+            active[0] = False
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             return sol, active, proposed, False, mu, inner + 1, 0.0, 0.0
         if best_inner != inner:  # the best re-solve was not the last: solve it again

@@ -43,24 +43,38 @@ class LocalModel:
 
 
 def stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal):
-    """Symbolic (l, q, Q, r, R, P) of one stage (exact Hessians, see the module docstring)."""
-    l = 0.5 * ca.sumsqr(problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal))
-    q, r = ca.gradient(l, x), ca.gradient(l, u)
-    return l, q, ca.jacobian(q, x), r, ca.jacobian(r, u), ca.jacobian(r, x)
+    """Symbolic Gauss-Newton (l, q, Q, r, R, P) of one stage (see the module docstring)."""
+    res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
+    Jx, Ju = ca.jacobian(res, x), ca.jacobian(res, u)
+    return 0.5 * ca.sumsqr(res), Jx.T @ res, Jx.T @ Jx, Ju.T @ res, Ju.T @ Ju, Ju.T @ Jx
 
 
 def terminal_model(problem, x, goal, q_goal):
-    """Symbolic (phi, q_N, Q_N) of the terminal cost."""
-    phi = 0.5 * ca.sumsqr(problem.terminal_residual(x, goal, q_goal))
-    qN = ca.gradient(phi, x)
-    return phi, qN, ca.jacobian(qN, x)
+    """Symbolic (phi, q_N, Q_N^GN, C_N) of the terminal cost: the Gauss-Newton Hessian J^T J and the
+    residual curvature C_N = sum_k r_k d2r_k/dx2 (the exact Hessian is their sum); the solver uses
+    J^T J + the positive part of C_N (convexify)."""
+    res = problem.terminal_residual(x, goal, q_goal)
+    J = ca.jacobian(res, x)
+    phi = 0.5 * ca.sumsqr(res)
+    qN = J.T @ res
+    return phi, qN, J.T @ J, ca.jacobian(qN, x) - J.T @ J
+
+
+def convexify(QN, CN):
+    """Q_N^GN + the positive semidefinite part of the residual curvature C_N (its eigenvalues below 0
+    dropped): the curvature that a goal out of reach leaves, without the indefinite directions that
+    would make the LQ non-convex."""
+    CN = 0.5 * (CN + CN.T)
+    lam, V = np.linalg.eigh(CN)
+    return QN + (V * np.maximum(lam, 0.0)) @ V.T
 
 
 class Linearizer:
     """Mapped derivative Functions of one problem (built once)."""
 
-    def __init__(self, problem):
+    def __init__(self, problem, curvature: bool = False):
         self.problem = problem
+        self.curvature = curvature  # add the terminal residual's convexified curvature to Q_N
         nq, N = problem.nq, problem.N
         x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
         x_ref, u_ref, sqrt_w, goal = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq), ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3)
@@ -81,7 +95,9 @@ class Linearizer:
         pb, nq, N = self.problem, self.problem.nq, self.problem.N
         out = self.stage(xs[:-1].T, us.T, pb.x_ref[:-1].T, pb.u_ref.T, self.sqrt_w, pb.goal)
         l, q, Q, r, R, P = (np.array(o) for o in out)
-        phi, qN, QN = (np.array(o) for o in self.terminal(xs[-1], pb.goal, pb.q_goal))
+        phi, qN, QN, CN = (np.array(o) for o in self.terminal(xs[-1], pb.goal, pb.q_goal))
+        if self.curvature:
+            QN = convexify(QN, CN)
         A, B = (np.array(o) for o in self.dynamics(xs[:-1].T, us.T))
         nc = pb.nc
         rho, drho = self.clearance(xs.T, pb.lower, pb.upper, pb.obstacle_data)
