@@ -233,7 +233,8 @@ class ProjectedILQR:
         pred = m(0) - m(d) is the decrease of the merit's local model
             m(d) = J + g.d + 1/2 d^T H d + w sum max(0, -(rho + tol + drho d)) (+ w_U sum U' drho d),
         H the Gauss-Newton Hessian; slope is the merit's directional derivative along d,
-            g.d + w [sum_{rho < -tol} -drho d + sum_{-tol <= rho <= 0} max(0, -drho d)] (+ w_U sum U' drho d),
+            g.d + w [sum_{rho < -tol} -drho d + sum_{kink} -drho d] (+ w_U sum U' drho d),
+        where the kink rows are those that a step of alpha_min pushes past their tolerance,
         which is negative for a descent direction, whichever rows d was computed with. m is convex,
         so slope <= -pred: a step the model says decreases the merit is a descent direction."""
         o = self.options
@@ -245,10 +246,10 @@ class ProjectedILQR:
         rho, change_rho = model.rows[1:], self.row_change(model, sol.dx, sol.du)[1:]
         past = rho + self.row_tol  # the merit counts what lies past the tolerance
         penalty = w * float(np.sum(np.maximum(0.0, -(past + change_rho)) - np.maximum(0.0, -past)))
-        # rows past the tolerance count their change; rows between it and the boundary count a move
-        # outward, whose kink a step of length tol / |drho d| already reaches
-        penalty_slope = w * float(np.sum(np.where(past < 0, -change_rho, 0.0))
-                                  + np.sum(np.where((past >= 0) & (rho <= 0), np.maximum(0.0, -change_rho), 0.0)))
+        # rows past the tolerance count their change; so does a row that the shortest step tried
+        # (alpha_min) already pushes past it (a clipped velocity row, 1e-16 inside its limit)
+        kink = (past >= 0) & (past + o.alpha_min * change_rho < 0)
+        penalty_slope = w * float(np.sum(np.where(past < 0, -change_rho, 0.0)) + np.sum(np.where(kink, -change_rho, 0.0)))
         potential = 0.0
         if o.constraint_mode == "field":
             slope = active_set.khatib_slope(rho[:, :self.nc], self.rho_0, 1.0, self.eps_rho)
