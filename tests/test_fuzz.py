@@ -12,7 +12,7 @@ import pytest
 from validation import fuzz
 
 SEED = 0
-CASES = (1, 7, 9, 11)  # panda (2 spheres), fetch (2 windows), xarm7 (free), tiago (3 windows)
+CASES = (1, 7, 9, 11, 15)  # panda (2 spheres), fetch (2 windows), xarm7 (free), tiago (3 windows), panda (3 + 2)
 
 
 @pytest.mark.parametrize("index", CASES)
