@@ -22,21 +22,32 @@ from toolkit.planner.linearize import Linearizer
 from toolkit.planner.methods import initial_path, plan
 from toolkit.problem.registry import load_problem
 
-# (problem, load_problem overrides) of the iteration-by-iteration comparisons
+# (problem, load_problem overrides) of the iteration-by-iteration comparisons. fetch_joint_limited
+# with q_goal="unrestricted" (load_case): its own joint goal is solved inside the +-0.1 rad window
+# (pan -0.096), where the optimum never reaches the window (no active row in pin mode); the joint goal
+# of the arm without windows (pan -0.76) pulls it against the window, 461 stages on it
 CASES = {
     "fetch_reach": dict(dt=0.01),
-    "fetch_joint_limited": dict(dt=0.01),
+    "fetch_joint_limited": dict(dt=0.01, q_goal="unrestricted"),
     "panda_obstacle": dict(dt=0.02, T=3.0),  # T = 5 s: see test_panda_obstacle_full_horizon (slow)
 }
 
 _problems, _numpy_results = {}, {}
 
 
+def load_case(name, **overrides):
+    """load_problem, where q_goal="unrestricted" is the joint goal of the problem without its windows."""
+    if overrides.get("q_goal") == "unrestricted":
+        rest = {k: v for k, v in overrides.items() if k != "q_goal"}
+        overrides = dict(rest, q_goal=load_problem(name, **dict(rest, joint_limits={})).q_goal)
+    return load_problem(name, **overrides)
+
+
 def solved_problem(name, **overrides):
     """The problem tracking its Optimal-Adapt initial path, and that path (as plan() builds them)."""
     key = (name, tuple(sorted(overrides.items())))
     if key not in _problems:
-        problem = load_problem(name, **overrides)
+        problem = load_case(name, **overrides)
         xs_ref, us_ref = initial_path(problem, "optimal-adapt")
         _problems[key] = (problem.with_reference(xs_ref, us_ref), xs_ref, us_ref)
     return _problems[key]
@@ -162,9 +173,10 @@ def test_kernels_are_the_problem_functions(name, overrides):
         close(rho.ravel(), model.rho[i])
         close(drho.reshape(nq, problem.nc).T, model.drho[i])
         close(np.array(funcs["tk_clearance"](*cl)).ravel(), problem.clearance(*cl))
-    phi, qN, QN = (np.array(o) for o in funcs["tk_terminal_gn"](xs[-1], problem.goal, problem.q_goal))
+    phi, qN, QN, CN = (np.array(o) for o in funcs["tk_terminal_gn"](xs[-1], problem.goal, problem.q_goal))
     close(qN.ravel(), model.q_terminal)
-    close(QN.reshape(nq, nq).T, model.Q_terminal)
+    close(QN.reshape(nq, nq).T, model.Q_terminal)  # Gauss-Newton (the Linearizer's default, no curvature)
+    close(CN.reshape(nq, nq).T, np.array(Linearizer(problem).terminal(xs[-1], problem.goal, problem.q_goal)[3]))
     close(funcs["tk_terminal_cost"](xs[-1], problem.goal, problem.q_goal),
           problem.terminal_cost(xs[-1], problem.goal, problem.q_goal))
 
@@ -193,12 +205,24 @@ def test_c_matches_numpy_iteration_by_iteration(name):
 
 
 def test_field_mode_matches_numpy():
-    name = "fetch_joint_limited"
-    problem, xs, us = solved_problem(name, **CASES[name])
+    """Mode F on the paper's case (its own joint goal: the band edge is active, about 270 rows)."""
+    name, overrides = "fetch_joint_limited", dict(dt=0.01)
+    problem, xs, us = solved_problem(name, **overrides)
     opts = (("constraint_mode", "field"),)
-    p = numpy_result(name, options=opts, **CASES[name])
+    p = numpy_result(name, options=opts, **overrides)
+    assert max(h["active_rows"] for h in p.history) > 0
     c = CSolver(problem, ILQROptions(**dict(opts))).solve(xs, us)
     assert_same_run(c, p)
+
+
+def test_terminal_curvature_matches_numpy():
+    """curvature="on": Q_N gets the positive part of the terminal residual's curvature (the C core's
+    convexify against linearize.convexify)."""
+    name, opts = "fetch_joint_limited", (("curvature", "on"),)
+    problem, xs, us = solved_problem(name, **CASES[name])
+    p = numpy_result(name, options=opts, **CASES[name])
+    assert p.status == "converged"
+    assert_same_run(CSolver(problem, ILQROptions(**dict(opts))).solve(xs, us), p)
 
 
 def test_generic_structure_paths_match_numpy():
@@ -295,7 +319,7 @@ def test_library_reused_without_generating_again(monkeypatch):
 
     problem, _, _ = solved_problem("fetch_joint_limited", **CASES["fetch_joint_limited"])
     first = build_library(problem)
-    same = load_problem("fetch_joint_limited", **CASES["fetch_joint_limited"])  # another instance
+    same = load_case("fetch_joint_limited", **CASES["fetch_joint_limited"])  # another instance
     calls = []
     real = build_module.gen.generate
     monkeypatch.setattr(build_module.gen, "generate", lambda *a, **k: calls.append(1) or real(*a, **k))

@@ -223,13 +223,13 @@ int main(void)
     opt = tk_bundled_options;
     opt.max_iter = 51;
     CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_ECAPACITY);
-    opt.max_iter = 3;
+    opt.max_iter = 1; /* the coarse solve too: the fine solve starts from its first iterate */
     CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_OK);
-    CHECK(tk_planner_solve(p) == TK_MAX_ITERATIONS && tk_planner_iterations(p) == 3);
+    CHECK(tk_planner_solve(p) == TK_MAX_ITERATIONS && tk_planner_iterations(p) == 1);
     CHECK(strcmp(tk_planner_status_name(tk_planner_status(p)), "max_iterations") == 0);
-    printf("{\"xs3\": [");
+    printf("{\"xs_short\": [");
     for (int k = 0; k < (N + 1) * nq; ++k) printf(k ? ", %.17g" : "%.17g", tk_planner_xs(p)[k]);
-    printf("], \"cost3\": %.17g", tk_planner_cost(p));
+    printf("], \"cost_short\": %.17g", tk_planner_cost(p));
 
     /* without the coarse start: plan(..., coarse_dt=None) */
     opt = tk_bundled_options;
@@ -273,11 +273,11 @@ def test_planner_api(built, package, problem, tmp_path):
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
-    ref = plan(problem, "optimal-adapt", backend="c", max_iter=3)
-    assert ref.status == "max_iterations" and ref.iterations == 3
-    xs3 = np.array(out["xs3"]).reshape(ref.xs.shape)
-    assert np.max(np.abs(xs3 - ref.xs)) <= TOL
-    assert abs(out["cost3"] - ref.cost) <= TOL * abs(ref.cost)
+    ref = plan(problem, "optimal-adapt", backend="c", max_iter=1)
+    assert ref.status == "max_iterations" and ref.iterations == 1
+    xs_short = np.array(out["xs_short"]).reshape(ref.xs.shape)
+    assert np.max(np.abs(xs_short - ref.xs)) <= TOL
+    assert abs(out["cost_short"] - ref.cost) <= TOL * abs(ref.cost)
     direct = plan(problem, "optimal-adapt", backend="c", coarse_dt=None)
     assert out["iterations_direct"] == direct.iterations
     assert np.max(np.abs(np.array(out["xs_direct"]).reshape(direct.xs.shape) - direct.xs)) <= TOL

@@ -59,6 +59,7 @@ FIELDS = {
     "c1": ("double", NON_FINITE + BELOW_ZERO + ["0.0", "-0.0", "1.0", "1e6"], ["DBL_MIN", NEXT_BELOW_1]),
     "max_mu_increases": ("int", ["-1", "INT_MIN", "INT_MAX"], ["0", "INT_MAX - 1"]),
     "clip_velocity": ("int", *BOOL),
+    "curvature": ("int", ["-1", "3", "INT_MIN", "INT_MAX"], ["TK_CURVATURE_AUTO", "TK_CURVATURE_ON", "TK_CURVATURE_OFF"]),
     "sigma_floor": ("double", *NONNEG),
     "tau_rd": ("double", NON_FINITE + BELOW_ZERO + ["1.0", NEXT_ABOVE_1], ["0.0", "-0.0", "DBL_MIN", NEXT_BELOW_1]),
     "coarse_start": ("int", *BOOL),
@@ -80,7 +81,7 @@ BASE = {"constraint_mode": "TK_MODE_FIELD", "max_iter": "3", "tol": "2e-6", "tol
         "tol_obstacle": "2e-4", "rho_b": "1e-3", "rho_0_joint": "0.03", "rho_0_obstacle": "0.06", "w_h": "500.0",
         "w_U": "2e-6", "mu0": "1e-5", "mu_min": "1e-8", "mu_max": "1e6", "max_inner": "30",
         "tau_mu": "2e-9", "tau_rank": "0.04", "alpha_min": "0.001", "c1": "2e-4", "max_mu_increases": "4",
-        "clip_velocity": "0", "sigma_floor": "2e-12", "tau_rd": "2e-9", "coarse_start": "0"}
+        "clip_velocity": "0", "curvature": "TK_CURVATURE_ON", "sigma_floor": "2e-12", "tau_rd": "2e-9", "coarse_start": "0"}
 
 PROGRAM_HEAD = r"""
 #include <float.h>

@@ -21,8 +21,17 @@ def joint_limited():
     return load_problem("fetch_joint_limited", dt=0.01)
 
 
-def test_joint_limited_pin_mode_matches_ipopt(joint_limited):
-    report = validate(joint_limited, method="optimal-adapt", constraint_mode="pin")
+@pytest.fixture(scope="module")
+def joint_goal_outside():
+    """fetch_joint_limited with the joint goal of the unrestricted arm (pan -0.76 rad, outside the
+    +-0.1 window): the problem's own joint goal is now solved inside the windows (pan -0.096), where
+    the optimum never reaches the window; this one pulls the arm against it, as the paper's case."""
+    free = load_problem("fetch_joint_limited", dt=0.01, joint_limits={})
+    return load_problem("fetch_joint_limited", dt=0.01, q_goal=free.q_goal)
+
+
+def test_joint_limited_pin_mode_matches_ipopt(joint_goal_outside):
+    report = validate(joint_goal_outside, method="optimal-adapt", constraint_mode="pin")
     res, pb = report["planner_result"], report["problem"]
     assert res.status == "converged"
     assert res.iterations <= 10
@@ -80,7 +89,8 @@ def test_unconstrained_reach_converges_in_few_iterations(method):
     assert res.status == "converged" and res.iterations <= 6
     assert res.ee_error < 0.01
     assert abs(report["cost_gap"]) < 1e-4
-    keys = {"iteration", "cost", "merit", "violation", "active_rows", "step", "regularization", "inner_solves", "d1"}
+    keys = {"iteration", "cost", "merit", "violation", "active_rows", "step", "regularization", "inner_solves",
+            "predicted", "slope", "penalty"}
     assert all(keys <= set(h) for h in res.history)
 
 

@@ -1,7 +1,7 @@
 """Generated C backend of the projected constrained iLQR (design §10).
 
 - :mod:`toolkit.codegen.generate` -- the per-stage CasADi kernels of a problem (Gauss-Newton
-  blocks, terminal blocks, clearances and their Jacobian, stage and terminal cost) in one C file,
+  blocks, terminal blocks and the terminal residual's curvature, clearances and their Jacobian, stage and terminal cost) in one C file,
   and ``problem_config.h`` with the dimensions;
 - ``toolkit/codegen/csrc/`` -- the hand-written solver core (``ilqr.c``: the iteration, active
   set, projection, Riccati, line search; ``linalg.c``: Cholesky, one-sided Jacobi SVD);

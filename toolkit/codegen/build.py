@@ -249,7 +249,8 @@ _ip = ctypes.POINTER(ctypes.c_int)
 class _Options(ctypes.Structure):
     _fields_ = [(n, ctypes.c_double) for n in ("tol", "tol_joint", "w_h", "w_U", "mu0", "mu_min", "mu_max", "tau_mu",
                                                "tau_rank", "sigma_floor", "tau_rd", "elastic", "alpha_min", "c1")] + \
-               [(n, ctypes.c_int) for n in ("mode", "max_iter", "max_inner", "max_mu_increases", "clip_velocity")]
+               [(n, ctypes.c_int) for n in ("mode", "max_iter", "max_inner", "max_mu_increases", "clip_velocity",
+                                            "curvature")]
 
 
 class _Data(ctypes.Structure):
@@ -345,7 +346,7 @@ class CSolver:
             self._ws = None
 
     def _c_options(self) -> _Options:
-        from ..planner.ilqr import ELASTIC
+        from ..planner.ilqr import ELASTIC, terminal_curvature
         from ..planner.lq import TAU_RD
         from ..planner.projection import SIGMA_FLOOR
 
@@ -354,7 +355,8 @@ class CSolver:
                         tau_mu=o.tau_mu, tau_rank=o.tau_rank, sigma_floor=SIGMA_FLOOR, tau_rd=TAU_RD, elastic=ELASTIC,
                         alpha_min=o.alpha_min, c1=o.c1, mode=0 if o.constraint_mode == "pin" else 1,
                         max_iter=o.max_iter, max_inner=o.max_inner, max_mu_increases=o.max_mu_increases,
-                        clip_velocity=int(bool(o.clip_velocity)))
+                        clip_velocity=int(bool(o.clip_velocity)),
+                        curvature=int(terminal_curvature(self.problem, o)))
 
     def _row_data(self):
         """Per-clearance-row tolerances and bands, as in ProjectedILQR.__init__ (the velocity rows take

@@ -160,6 +160,7 @@ def _options_initializer(options, coarse_start: bool) -> str:
     for name in ("tau_mu", "tau_rank", "alpha_min", "c1"):
         fields.append((name, c_double(getattr(o, name))))
     fields += [("max_mu_increases", str(int(o.max_mu_increases))), ("clip_velocity", str(int(bool(o.clip_velocity)))),
+               ("curvature", {"auto": "TK_CURVATURE_AUTO", "on": "TK_CURVATURE_ON", "off": "TK_CURVATURE_OFF"}[o.curvature]),
                ("sigma_floor", c_double(SIGMA_FLOOR)), ("tau_rd", c_double(TAU_RD)),
                ("coarse_start", str(int(coarse_start)))]
     width = max(len(n) for n, _ in fields)
@@ -169,7 +170,7 @@ def _options_initializer(options, coarse_start: bool) -> str:
 
 
 def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
-    from ..planner.ilqr import ELASTIC, ILQROptions
+    from ..planner.ilqr import ELASTIC, ILQROptions, terminal_curvature
 
     robot = problem.robot
     nca = max(problem.nc, 1)
@@ -207,6 +208,10 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
         "/* ilqr.ELASTIC: weight of a violated row's penalty model in the LQ, relative to the merit's (not an",
         " * option: the solver's tk_options.elastic) */",
         f"#define TK_PLANNER_ELASTIC {c_double(ELASTIC)}  /* {ELASTIC!r} */",
+        "",
+        "/* curvature \"auto\" resolved for this problem (ilqr.terminal_curvature: on if its joint goal was",
+        " * out of reach within the windows) */",
+        f"#define TK_PLANNER_CURVATURE_AUTO {int(terminal_curvature(problem, ILQROptions(curvature='auto')))}",
         "",
         "/* ILQROptions() */",
         f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",

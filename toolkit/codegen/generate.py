@@ -13,9 +13,11 @@ written **row-major** (CasADi is column-major, so the generator emits the transp
 kernel             inputs                                 outputs
 ================== ====================================== ==========================================
 tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, goal       l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
-                                                          P (nq, nq): the exact derivatives of
+                                                          P (nq, nq): the Gauss-Newton blocks of
                                                           l = 1/2 ||r_i||^2 (linearize.stage_model)
-tk_terminal_gn     x, goal, q_goal                        phi, q_N, Q_N
+tk_terminal_gn     x, goal, q_goal                        phi, q_N, Q_N (Gauss-Newton), C_N (nq, nq):
+                                                          the residual's curvature
+                                                          (linearize.terminal_model)
 tk_clearance_jac   x, lower, upper, obstacles             rho (nc), drho/dx (nc, nq)
 tk_clearance       x, lower, upper, obstacles             rho (nc)
 tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, goal       l (line search)
@@ -119,11 +121,11 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
         prefix + "stage_gn", stage_in,
         [ca.densify(l), ca.densify(q), dense_rowmajor(Q), ca.densify(r), dense_rowmajor(R), dense_rowmajor(P)],
         stage_names, ["l", "q", "Q", "r", "R", "P"], opts)
-    phi, qN, QN = terminal_model(problem, x, goal, q_goal)
+    phi, qN, QN, CN = terminal_model(problem, x, goal, q_goal)
     funcs["tk_terminal_gn"] = ca.Function(
         prefix + "terminal_gn", [x, goal, q_goal],
-        [ca.densify(phi), ca.densify(qN), dense_rowmajor(QN)],
-        ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N"], opts)
+        [ca.densify(phi), ca.densify(qN), dense_rowmajor(QN), dense_rowmajor(CN)],
+        ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N", "C_N"], opts)
     clear_in, clear_names = [x, lower, upper, obstacles], ["x", "lower", "upper", "obstacles"]
     rho = problem.clearance(x, lower, upper, obstacles)
     drho = problem.clearance_jacobian(x, lower, upper, obstacles)

@@ -60,7 +60,7 @@ struct tk_workspace {
     double *xs, *us, *xs_new, *us_new;
     /* local model (linearize.py); rho, rho_new: every row (NR per stage, ProjectedILQR.rows) */
     double cost;
-    double *q, *Q, *r, *R, *P, qN[M], QN[MM];
+    double *q, *Q, *r, *R, *P, qN[M], QN[MM], CN[MM];  /* CN: the terminal residual's curvature */
     double *rho, *drho, *rho_new, *rho0;
     /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
     double bnd[NR], rtol[NR];
@@ -258,6 +258,24 @@ static void velocity_rows(const tk_workspace *ws, double *rho, const double *us)
     }
 }
 
+/* linearize.convexify: Q_N += the positive semidefinite part of sym(C_N). For a symmetric A,
+ * (A + |A|) / 2 with |A| = V Sigma V^T from the SVD A V = U Sigma (one-sided Jacobi): the
+ * eigenvalues' positive parts on the same eigenvectors, unique also for repeated eigenvalues. */
+static void convexify(tk_workspace *ws)
+{
+    double A[MM], B[MM], V[MM], sv[M];
+    for (int a = 0; a < M; ++a)
+        for (int b = 0; b < M; ++b) A[a * M + b] = 0.5 * (ws->CN[a * M + b] + ws->CN[b * M + a]);
+    memcpy(B, A, sizeof A);
+    tk_jacobi_svd(M, M, B, M, V, sv, 60);
+    for (int a = 0; a < M; ++a)
+        for (int b = 0; b < M; ++b) {
+            double t = 0.0;
+            for (int k = 0; k < M; ++k) t += V[a * M + k] * sv[k] * V[b * M + k];
+            ws->QN[a * M + b] += 0.5 * (A[a * M + b] + t);
+        }
+}
+
 static void linearize(tk_workspace *ws)
 {
     const int N = ws->N;
@@ -277,7 +295,9 @@ static void linearize(tk_workspace *ws)
     ws->res[0] = &l;
     ws->res[1] = ws->qN;
     ws->res[2] = ws->QN;
+    ws->res[3] = ws->CN;
     tk_terminal_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
+    if (ws->opt->curvature) convexify(ws);
     ws->cost = cost + l;
     if (NC) {
         for (int i = 0; i <= N; ++i) {
@@ -1366,7 +1386,7 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
  * first. The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
  * this step, or after max_inner solves; an unsettled loop takes the re-solve of the best (slope < 0,
  * pred) (the first of equal ones) and solves it again if it was not the last, or, when none is a
- * descent direction, the step with no rows pinned (one more solve). Returns the success of the
+ * descent direction, the step with only the rows at their boundary pinned (one more solve). Returns the success of the
  * solution ws holds; sets *inner (solves), *settled, *lam_max (of the chosen re-solve, 0 on failure
  * and for the step without rows) and *restore (lambda . delta over the rows of a settled solution,
  * else 0); ws->active holds the rows of the solution, ws->new_active the proposed rows. */
@@ -1431,9 +1451,14 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
     }
     int ok = 1;
     if (!best_desc) {
-        /* no re-solve descends: the step with no rows pinned (violated rows stay elastic); the rule
-         * goes on next iteration from what it proposed */
-        memset(ws->active, 0, n1);
+        /* no re-solve descends: pin just the rows at their boundary, rho <= TK_CROSS_TOL (violated
+         * ones stay elastic; one per input); the rule goes on next iteration from what it proposed */
+        for (int i = 0; i <= ws->N; ++i)
+            for (int c = 0; c < NR; ++c) {
+                const size_t ic = (size_t)i * NR + c;
+                ws->active[ic] = i > 0 && ws->rho[ic] <= TK_CROSS_TOL && !ELASTIC(ws, i, c);
+            }
+        one_per_input(ws, NULL, ws->active);
         ok = solve_lq(ws, mu);
         memcpy(ws->new_active, ws->best_proposed, n1);
         *inner_out = inner + 1;

@@ -41,6 +41,8 @@ typedef struct {
         c1;
     int mode;              /* TK_MODE_PIN or TK_MODE_FIELD */
     int max_iter, max_inner, max_mu_increases, clip_velocity;
+    int curvature;         /* 1: Q_N gets the positive part of the terminal residual's curvature
+                              (linearize.convexify); ILQROptions.curvature resolved (ilqr.terminal_curvature) */
 } tk_options;
 
 /* Runtime data of the problem (borrowed pointers, read only). */

@@ -57,6 +57,7 @@ int tk_planner_nc(void) { return TK_NC; }
 int tk_planner_nobs(void) { return TK_NOBS; }
 double tk_planner_dt(void) { return TK_DT; }
 int tk_planner_coarse_factor(void) { return COARSE; }
+int tk_planner_curvature_auto(void) { return TK_PLANNER_CURVATURE_AUTO; }
 double tk_planner_coarse_dt(void) { return TK_PLANNER_COARSE_DT; }
 const char *tk_planner_joint_name(int j) { return j >= 0 && j < TK_NQ ? tk_joint_names[j] : NULL; }
 const char *tk_planner_row_name(int c) { return c >= 0 && c < TK_NC ? tk_row_names[c] : NULL; }
@@ -162,6 +163,8 @@ const char *tk_planner_options_error(const tk_planner_options *o)
     if (!(o->c1 > 0.0 && o->c1 < 1.0)) return "c1: must be in (0, 1)";
     if (o->max_mu_increases < 0 || o->max_mu_increases == INT_MAX) return "max_mu_increases: must be in [0, INT_MAX)";
     if (o->clip_velocity != 0 && o->clip_velocity != 1) return "clip_velocity: must be 0 or 1";
+    if (o->curvature != TK_CURVATURE_AUTO && o->curvature != TK_CURVATURE_ON && o->curvature != TK_CURVATURE_OFF)
+        return "curvature: must be TK_CURVATURE_AUTO, TK_CURVATURE_ON or TK_CURVATURE_OFF";
     if (!finite_from(o->sigma_floor, 0.0)) return "sigma_floor: must be finite and >= 0";
     if (!(o->tau_rd >= 0.0 && o->tau_rd < 1.0)) return "tau_rd: must be in [0, 1)";
     if (o->coarse_start != 0 && o->coarse_start != 1) return "coarse_start: must be 0 or 1";
@@ -202,6 +205,7 @@ static void apply_options(tk_planner *p, const tk_planner_options *o)
     p->opt.max_inner = o->max_inner;
     p->opt.max_mu_increases = o->max_mu_increases;
     p->opt.clip_velocity = o->clip_velocity != 0;
+    p->opt.curvature = o->curvature == TK_CURVATURE_AUTO ? TK_PLANNER_CURVATURE_AUTO : o->curvature == TK_CURVATURE_ON;
     /* per-row tolerances and bands, as ProjectedILQR.__init__ */
     for (int c = 0; c < TK_NC; ++c) {
         const int joint = tk_row_joint[c] >= 0;

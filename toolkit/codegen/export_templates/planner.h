@@ -51,6 +51,9 @@
 extern "C" {
 #endif
 
+/* tk_planner_options.curvature: ILQROptions.curvature "auto", "on", "off" */
+enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
+
 /* Error codes (negative; solver statuses are >= 0: TK_CONVERGED, TK_MAX_ITERATIONS,
  * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START). */
 enum {
@@ -106,6 +109,12 @@ typedef struct {
     int max_mu_increases;    /* per failed line search. valid: 0 <= max_mu_increases < INT_MAX */
     int clip_velocity;       /* 1: clip the initial rollout's velocities at the velocity limits (the
                                 steps' rollouts are held by the velocity rows). valid: 0 or 1 */
+    int curvature;           /* terminal Hessian: TK_CURVATURE_ON (Gauss-Newton + the positive part of
+                                the terminal residual's curvature), TK_CURVATURE_OFF (Gauss-Newton),
+                                TK_CURVATURE_AUTO (as toolkit resolved "auto" for the exported
+                                problem: on if its joint goal was out of reach within the windows,
+                                tk_planner_curvature_auto()). valid: TK_CURVATURE_AUTO, TK_CURVATURE_ON
+                                or TK_CURVATURE_OFF */
     double sigma_floor;      /* sigma_floor and tau_rd: constants of the NumPy reference (projection.
                                 SIGMA_FLOOR, lq.TAU_RD); not ILQROptions fields, change only for
                                 experiments. Norm floor of the row scaling. valid: finite, >= 0 */
@@ -130,6 +139,7 @@ int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
 double tk_planner_dt(void);               /* s */
 int tk_planner_coarse_factor(void);       /* coarse start's grid: factor * dt (1: the package has none) */
+int tk_planner_curvature_auto(void);      /* what TK_CURVATURE_AUTO means in this package: 1 on, 0 off */
 double tk_planner_coarse_dt(void);        /* s: its step, T / (N / factor) of the exported problem */
 const char *tk_planner_joint_name(int j); /* NULL if out of range */
 const char *tk_planner_row_name(int c);   /* e.g. "shoulder_pan_joint>=lower"; NULL if out of range */
