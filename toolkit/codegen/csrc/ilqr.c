@@ -1280,17 +1280,19 @@ static void model_decrease(const tk_workspace *ws, double w, double *pred, doubl
     const double linear = (lq + lr) + lN;
     const double quadratic = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
     /* the penalty counts what lies past each row's tolerance: past = rho + row_tol; in the slope, rows
-     * past the tolerance count their change, rows between it and the boundary an outward move */
-    double pen = 0.0, neg = 0.0, zero = 0.0, pot = 0.0;
+     * past the tolerance count their change, and so does a row that the shortest step tried
+     * (alpha_min) already pushes past it (kink) */
+    const double amin = ws->opt->alpha_min;
+    double pen = 0.0, neg = 0.0, kink = 0.0, pot = 0.0;
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            const double rho = ws->rho[ic], past = rho + ws->rtol[c], ch = ws->chg[ic];
+            const double past = ws->rho[ic] + ws->rtol[c], ch = ws->chg[ic];
             pen += pos_part(-(past + ch)) - pos_part(-past);
             neg += past < 0 ? -ch : 0.0;
-            zero += past >= 0 && rho <= 0 ? pos_part(-ch) : 0.0;
+            kink += past >= 0 && past + amin * ch < 0 ? -ch : 0.0;
         }
-    const double penalty = w * pen, penalty_slope = w * (neg + zero);
+    const double penalty = w * pen, penalty_slope = w * (neg + kink);
     double potential = 0.0;
     if (ws->opt->mode == TK_MODE_FIELD) {
         for (int i = 1; i <= N; ++i)
