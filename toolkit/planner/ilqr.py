@@ -34,6 +34,10 @@ ELASTIC = 1.0
 10 restores faster but loses the descent property and failed more fuzz cases."""
 
 
+ELASTIC_FLOOR = 1e-2
+"""|rho| below which the elastic weight stops growing (m or rad): beta = w / 2e-6 for a row just past
+its tolerance made the LQ ill-conditioned."""
+
 CURVATURE = ("auto", "on", "off")
 
 
@@ -259,8 +263,9 @@ class ProjectedILQR:
     def _lq_problem(self, model, active, delta, w) -> LQProblem:
         """The LQ of the step: the local model, the active rows pinned at their targets, and the
         rows violated at the nominal (``elastic``) as the quadratic model of their exact penalty,
-        1/2 beta (rho + drho d)^2 with beta = ELASTIC w / |rho| (with ELASTIC = 1 its slope at d = 0 is
-        the penalty's, -w drho, so the step of the penalised LQ is a descent direction of the merit):
+        1/2 beta (rho + drho d)^2 with beta = ELASTIC w / max(|rho|, ELASTIC_FLOOR) (with ELASTIC = 1
+        its slope at d = 0 is the penalty's, -w drho, below the floor a fraction of it, so the step of
+        the penalised LQ is a descent direction of the merit):
         a deep violation is reduced over several iterations, instead of pinning the row at the
         boundary in one stage, which velocity limits and neighbouring rows can make impossible."""
         pb = self.problem
@@ -276,7 +281,7 @@ class ProjectedILQR:
             q, Q, r, R, qN, QN = q.copy(), Q.copy(), r.copy(), R.copy(), qN.copy(), QN.copy()
             for i, c in np.argwhere(model.elastic):
                 rho = model.rows[i, c]
-                beta = ELASTIC * w / abs(rho)
+                beta = ELASTIC * w / max(abs(rho), ELASTIC_FLOOR)
                 if c < nc:  # a clearance of x_i
                     g = model.drho[i, c]
                     if i < N:
@@ -298,6 +303,7 @@ class ProjectedILQR:
         model = self.linearize(xs, us)
         model.rows = self.rows(model.rho, us)
         model.elastic = model.rows < -self.row_tol
+        model.elastic[:, self.nc:] = False  # a velocity row bounds u_{i-1} alone: pinned, it is always met
         model.elastic[0] = False
         return model
 

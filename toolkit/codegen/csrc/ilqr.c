@@ -53,6 +53,7 @@ typedef struct {
 
 /* a free row predicted past its boundary by more than this is added (ProjectedILQR.cross_tol) */
 #define TK_CROSS_TOL 1e-9
+#define TK_ELASTIC_FLOOR 1e-2 /* ilqr.ELASTIC_FLOOR */
 
 struct tk_workspace {
     int N;
@@ -310,7 +311,7 @@ static void linearize(tk_workspace *ws)
     velocity_rows(ws, ws->rho, ws->us);
     int n_elastic = 0;
     for (int i = 1; i <= N; ++i)
-        for (int c = 0; c < NR; ++c) n_elastic += ws->rho[(size_t)i * NR + c] < -ws->rtol[c];
+        for (int c = 0; c < NC; ++c) n_elastic += ws->rho[(size_t)i * NR + c] < -ws->rtol[c];
     ws->n_elastic = n_elastic;
     ws->elastic_w = NAN;
     memset(ws->ex, 0, (size_t)N);
@@ -517,11 +518,12 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
     return v;
 }
 
-/* model.elastic: row c of stage i >= 1 is violated at the nominal */
-#define ELASTIC(ws, i, c) ((i) > 0 && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
+/* model.elastic: clearance row c of stage i >= 1 is violated at the nominal (velocity rows, which
+ * bound u_{i-1} alone, are always pinned) */
+#define ELASTIC(ws, i, c) ((i) > 0 && (c) < NC && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
 
 /* ProjectedILQR._lq_problem, the elastic rows: each adds the quadratic model of its exact penalty,
- * 1/2 beta (rho + g d)^2 with beta = elastic w / |rho| (tk_options.elastic = ilqr.ELASTIC), to the LQ's cost (beta g g^T, beta rho g) of x_i
+ * 1/2 beta (rho + g d)^2 with beta = elastic w / max(|rho|, floor) (tk_options.elastic = ilqr.ELASTIC), to the LQ's cost (beta g g^T, beta rho g) of x_i
  * (clearance, g = drho; stage N: the terminal blocks) or of u_{i-1} (velocity row, g = -+e_j), in
  * the order of np.argwhere. The blocks are copied from the model at the first row of a stage. Redone
  * when w changes (the backward pass is then stale). */
@@ -537,7 +539,7 @@ static void elastic_lq(tk_workspace *ws, double w)
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             if (!ELASTIC(ws, i, c)) continue;
-            const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fabs(rho), br = beta * rho;
+            const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fmax(fabs(rho), TK_ELASTIC_FLOOR), br = beta * rho;
             if (c < NC) {  /* a clearance of x_i */
                 const double *g = ws->drho + ((size_t)i * NC + c) * M;
                 double *Qb, *qb;
