@@ -85,12 +85,16 @@ def make_goals(n: int, seed: int, robot: Robot | None = None) -> np.ndarray:
 
 
 def make_problem(goal, dt: float, restricted_joint: int | None = None, T: float = 5.0) -> Problem:
+    """The paper's problem. The joint goal is the IK of the goal without the restriction: in [BVJ]
+    the adaptive law knows no constraint, so the Adapt path (Optimal-Adapt's start and reference)
+    heads for it; a problem stated by a user gets the joint goal inside its windows instead."""
     robot = Robot.load("fetch")
-    limits = None
-    if restricted_joint is not None:
-        q0 = robot.home[restricted_joint]
-        limits = {robot.joint_names[restricted_joint]: (q0 - WINDOW_HALF_WIDTH, q0 + WINDOW_HALF_WIDTH)}
-    return Problem(robot, goal=goal, T=T, dt=dt, joint_limits=limits)
+    if restricted_joint is None:
+        return Problem(robot, goal=goal, T=T, dt=dt)
+    q0 = robot.home[restricted_joint]
+    limits = {robot.joint_names[restricted_joint]: (q0 - WINDOW_HALF_WIDTH, q0 + WINDOW_HALF_WIDTH)}
+    q_goal = Problem(robot, goal=goal, T=T, dt=dt).q_goal
+    return Problem(robot, goal=goal, T=T, dt=dt, joint_limits=limits, q_goal=q_goal)
 
 
 def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, backend: str | None,
