@@ -113,9 +113,9 @@ def test_fetch_reach(fetch_reach, planner):
 def test_fetch_joint_limited_keeps_the_window(fetch_limited, planner):
     pb = fetch_limited
     k = pb.robot.joint_names.index("shoulder_pan_joint")
-    assert not pb.lower[k] <= pb.q_goal[k] <= pb.upper[k]  # the problem's IK goal breaks the window...
+    assert pb.lower[k] <= pb.q_goal[k] <= pb.upper[k]  # the problem's IK goal lies inside the window...
     plan = _plan(pb, planner, **FETCH_RUN)
-    assert plan.goal_source == "ik_in_windows"  # ...so the goal is re-solved inside it
+    assert plan.goal_source == "problem"  # ...so the planner takes it
     assert pb.lower[k] <= plan.q_goal[k] <= pb.upper[k]
     _check_solved(pb, plan)
     _check_trajectory(pb, plan)
