@@ -95,14 +95,14 @@ PROBLEM_FUNCTIONS = ("stage_residual", "terminal_residual", "stage_cost", "termi
 
 def _fingerprint(problem, root: Path, cc: str, flags) -> str:
     """What the generated code and the build depend on: the problem's Functions (serialised), its
-    dimensions and dt, which rows are joint windows of which joint (generate.window_joints), the core
+    dimensions and dt, which rows are joint windows of which joint (Problem.constraint_joints), the core
     sources, flags, compiler and cache folder. Cheaper than generating
     (a few ms against about 30 ms for Fetch), so repeated plans skip the code generation."""
     h = hashlib.sha256()
     for name in PROBLEM_FUNCTIONS:
         h.update(getattr(problem, name).serialize().encode() + b"\0")
     h.update(repr((problem.nq, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
-                   str(root), gen.window_joints(problem))).encode())
+                   str(root), problem.constraint_joints)).encode())
     for name in CORE_SOURCES + CORE_HEADERS:
         h.update((gen.CSRC / name).read_bytes())
     return h.hexdigest()

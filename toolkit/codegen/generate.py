@@ -141,19 +141,8 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
     structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
-                 "drho_const": drho_const, "window_joint": window_joints(problem)}
+                 "drho_const": drho_const, "window_joint": list(problem.constraint_joints)}
     return funcs, structure
-
-
-def window_joints(problem) -> list[int]:
-    """For each clearance row, the joint whose window it is (-1: not a window row), read off the row's
-    kind and name as ProjectedILQR.__init__ pairs window rows with velocity rows (its ``parallel``)."""
-    names, kinds, joints = problem.constraint_names, problem.constraint_kinds, list(problem.robot.joint_names)
-    out = []
-    for c in range(problem.nc):
-        name = names[c].rsplit(">=", 1)[0].rsplit("<=", 1)[0]
-        out.append(joints.index(name) if kinds[c] == "joint" and name in joints else -1)
-    return out
 
 
 def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:

@@ -156,10 +156,8 @@ class ProjectedILQR:
         self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
         # a window row and a velocity row of one joint at one stage both act on the same input
         # u_{i-1,j}: parallel rows, never both active (_one_per_input)
-        names = problem.constraint_names
-        self.parallel = [(self.nc + 2 * k + side, [c for c in range(self.nc) if kinds[c] == "joint"
-                                                   and names[c].rsplit(">=", 1)[0].rsplit("<=", 1)[0]
-                                                   == problem.robot.joint_names[j]])
+        joints = np.asarray(problem.constraint_joints, dtype=int)
+        self.parallel = [(self.nc + 2 * k + side, np.flatnonzero(joints == j).tolist())
                          for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
         self.parallel = [(v, w) for v, w in self.parallel if w]
         joint = kinds == "joint"
@@ -275,27 +273,20 @@ class ProjectedILQR:
         d = [delta[i, :nc][active[i, :nc]] for i in range(N + 1)]
         Eu = [self.velocity_gradient[active[i + 1, nc:]] for i in range(N)]
         eu = [delta[i + 1, nc:][active[i + 1, nc:]] for i in range(N)]
-        q, Q, r, R = model.q, model.Q, model.r, model.R
-        qN, QN = model.q_terminal, model.Q_terminal
-        if model.elastic.any():
-            q, Q, r, R, qN, QN = q.copy(), Q.copy(), r.copy(), R.copy(), qN.copy(), QN.copy()
+        q, Q, qN, QN = model.q, model.Q, model.q_terminal, model.Q_terminal
+        if model.elastic.any():  # clearance rows of x_i only (_model)
+            q, Q, qN, QN = q.copy(), Q.copy(), qN.copy(), QN.copy()
             for i, c in np.argwhere(model.elastic):
-                rho = model.rows[i, c]
+                rho, g = model.rows[i, c], model.drho[i, c]
                 beta = ELASTIC * w / max(abs(rho), ELASTIC_FLOOR)
-                if c < nc:  # a clearance of x_i
-                    g = model.drho[i, c]
-                    if i < N:
-                        Q[i] += beta * np.outer(g, g)
-                        q[i] += beta * rho * g
-                    else:
-                        QN += beta * np.outer(g, g)
-                        qN += beta * rho * g
-                else:  # a velocity row of u_{i-1}
-                    g = self.velocity_gradient[c - nc]
-                    R[i - 1] += beta * np.outer(g, g)
-                    r[i - 1] += beta * rho * g
-        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=r,
-                         R=R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d,
+                if i < N:
+                    Q[i] += beta * np.outer(g, g)
+                    q[i] += beta * rho * g
+                else:
+                    QN += beta * np.outer(g, g)
+                    qN += beta * rho * g
+        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=model.r,
+                         R=model.R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d,
                          D=[np.zeros((e.shape[0], pb.nq)) for e in eu], Eu=Eu, eu=eu)
 
     def _model(self, xs, us):

@@ -205,21 +205,21 @@ class Problem:
         lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
         n_obs = len(self.obstacles)
         obstacles = ca.SX.sym("obstacles", 4, n_obs)  # columns (cx, cy, cz, r)
-        rows, names, kinds = [], [], []
+        rows, names, kinds, joints = [], [], [], []  # joints: the joint of a window row, -1 otherwise
         for k, name in enumerate(robot.joint_names):
             if np.isfinite(self.lower[k]):
-                rows.append(x[k] - lower[k]); names.append(f"{name}>=lower"); kinds.append("joint")
+                rows.append(x[k] - lower[k]); names.append(f"{name}>=lower"); kinds.append("joint"); joints.append(k)
             if np.isfinite(self.upper[k]):
-                rows.append(upper[k] - x[k]); names.append(f"{name}<=upper"); kinds.append("joint")
+                rows.append(upper[k] - x[k]); names.append(f"{name}<=upper"); kinds.append("joint"); joints.append(k)
         for a, sphere in enumerate(self.link_spheres):
             pf, R = robot.fk(sphere.frame)(x)
             centre = pf + R @ ca.DM(sphere.offset)
             for b in range(n_obs):
                 d = centre - obstacles[:3, b]
                 rows.append(ca.sqrt(ca.sumsqr(d)) - sphere.radius - obstacles[3, b])
-                names.append(f"sphere{a}@{sphere.frame}~obstacle{b}"); kinds.append("obstacle")
+                names.append(f"sphere{a}@{sphere.frame}~obstacle{b}"); kinds.append("obstacle"); joints.append(-1)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
-        self.constraint_names, self.constraint_kinds = names, kinds
+        self.constraint_names, self.constraint_kinds, self.constraint_joints = names, kinds, joints
         self.nc = len(names)
         ins, in_names = [x, lower, upper, ca.vec(obstacles)], ["x", "lower", "upper", "obstacles"]
         self.clearance = ca.Function("clearance", ins, [rho], in_names, ["rho"])

@@ -30,12 +30,10 @@
 #else
 #define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * MM)
 #endif
-/* the cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows' penalty
- * model added (elastic_lq) */
+/* the state cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows'
+ * penalty model added (elastic_lq) */
 #define LQ_Q(ws, i) ((ws)->ex[i] ? (ws)->Ql + (size_t)(i) * MM : (ws)->Q + (size_t)(i) * MM)
 #define LQ_q(ws, i) ((ws)->ex[i] ? (ws)->ql + (size_t)(i) * M : (ws)->q + (size_t)(i) * M)
-#define LQ_R(ws, i) ((ws)->eu[i] ? (ws)->Rl + (size_t)(i) * MM : STAGE_R(ws, i))
-#define LQ_r(ws, i) ((ws)->eu[i] ? (ws)->rl + (size_t)(i) * M : (ws)->r + (size_t)(i) * M)
 
 /* one junction's secant sample (active_set.update_active): the junction of row c (inward = +1 at an
  * arc start, -1 at an arc end) now at position was at a, with multiplier g */
@@ -66,12 +64,12 @@ struct tk_workspace {
     /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
     double bnd[NR], rtol[NR];
     /* elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
-     * as the quadratic model of their penalty: Ql, ql (stage i < N, clearance rows of x_i), QNl, qNl
-     * (stage N), Rl, rl (velocity rows of u_i) are the LQ's cost blocks where ex[i], exN, eu[i] */
+     * as the quadratic model of their penalty: Ql, ql (stage i < N) and QNl, qNl (stage N) are the
+     * LQ's cost blocks where ex[i], exN (velocity rows are never elastic) */
     int n_elastic;
     double elastic_w;  /* the w the copies were made with (NaN: none yet for this model) */
-    double *Ql, *ql, *Rl, *rl, QNl[MM], qNl[M];
-    unsigned char *ex, *eu, exN;
+    double *Ql, *ql, QNl[MM], qNl[M];
+    unsigned char *ex, exN;
     /* active set (active_set.py) */
     unsigned char *active, *new_active, *prev_active, *violated, *best_active, *best_proposed;
     tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
@@ -134,10 +132,7 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->Q = carve(&c, Nn * MM * d);
     ws->ql = carve(&c, Nn * M * d);
     ws->Ql = carve(&c, Nn * MM * d);
-    ws->rl = carve(&c, Nn * M * d);
-    ws->Rl = carve(&c, Nn * MM * d);
     ws->ex = carve(&c, Nn);
-    ws->eu = carve(&c, Nn);
     ws->r = carve(&c, Nn * M * d);
     ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * MM) * d);
     ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * MM) * d);
@@ -315,7 +310,6 @@ static void linearize(tk_workspace *ws)
     ws->n_elastic = n_elastic;
     ws->elastic_w = NAN;
     memset(ws->ex, 0, (size_t)N);
-    memset(ws->eu, 0, (size_t)N);
     ws->exN = 0;
     ws->proj_valid = 0;  /* a new model: every projection and backward stage is stale */
     ws->bw_valid = 0;
@@ -524,8 +518,7 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
 
 /* ProjectedILQR._lq_problem, the elastic rows: each adds the quadratic model of its exact penalty,
  * 1/2 beta (rho + g d)^2 with beta = elastic w / max(|rho|, floor) (tk_options.elastic = ilqr.ELASTIC), to the LQ's cost (beta g g^T, beta rho g) of x_i
- * (clearance, g = drho; stage N: the terminal blocks) or of u_{i-1} (velocity row, g = -+e_j), in
- * the order of np.argwhere. The blocks are copied from the model at the first row of a stage. Redone
+ * (g = drho; stage N: the terminal blocks), in the order of np.argwhere. The blocks are copied from the model at the first row of a stage. Redone
  * when w changes (the backward pass is then stale). */
 static void elastic_lq(tk_workspace *ws, double w)
 {
@@ -534,47 +527,33 @@ static void elastic_lq(tk_workspace *ws, double w)
     ws->elastic_w = w;
     ws->bw_valid = 0;
     memset(ws->ex, 0, (size_t)N);
-    memset(ws->eu, 0, (size_t)N);
     ws->exN = 0;
     for (int i = 1; i <= N; ++i)
-        for (int c = 0; c < NR; ++c) {
+        for (int c = 0; c < NC; ++c) {
             if (!ELASTIC(ws, i, c)) continue;
             const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fmax(fabs(rho), TK_ELASTIC_FLOOR), br = beta * rho;
-            if (c < NC) {  /* a clearance of x_i */
-                const double *g = ws->drho + ((size_t)i * NC + c) * M;
-                double *Qb, *qb;
-                if (i < N) {
-                    Qb = ws->Ql + (size_t)i * MM;
-                    qb = ws->ql + (size_t)i * M;
-                    if (!ws->ex[i]) {
-                        memcpy(Qb, ws->Q + (size_t)i * MM, sizeof(double) * MM);
-                        memcpy(qb, ws->q + (size_t)i * M, sizeof(double) * M);
-                        ws->ex[i] = 1;
-                    }
-                } else {
-                    Qb = ws->QNl;
-                    qb = ws->qNl;
-                    if (!ws->exN) {
-                        memcpy(Qb, ws->QN, sizeof(double) * MM);
-                        memcpy(qb, ws->qN, sizeof(double) * M);
-                        ws->exN = 1;
-                    }
+            const double *g = ws->drho + ((size_t)i * NC + c) * M;
+            double *Qb, *qb;
+            if (i < N) {
+                Qb = ws->Ql + (size_t)i * MM;
+                qb = ws->ql + (size_t)i * M;
+                if (!ws->ex[i]) {
+                    memcpy(Qb, ws->Q + (size_t)i * MM, sizeof(double) * MM);
+                    memcpy(qb, ws->q + (size_t)i * M, sizeof(double) * M);
+                    ws->ex[i] = 1;
                 }
-                for (int a = 0; a < M; ++a) {
-                    for (int b = 0; b < M; ++b) Qb[a * M + b] += beta * (g[a] * g[b]);
-                    qb[a] += br * g[a];
+            } else {
+                Qb = ws->QNl;
+                qb = ws->qNl;
+                if (!ws->exN) {
+                    memcpy(Qb, ws->QN, sizeof(double) * MM);
+                    memcpy(qb, ws->qN, sizeof(double) * M);
+                    ws->exN = 1;
                 }
-            } else {  /* a velocity row of u_{i-1}: g = -e_j (vmax - u_j) or +e_j (vmax + u_j) */
-                const int st = i - 1, j = (c - NC) / 2;
-                const double sign = (c - NC) % 2 ? 1.0 : -1.0;
-                double *Rb = ws->Rl + (size_t)st * MM, *rb = ws->rl + (size_t)st * M;
-                if (!ws->eu[st]) {
-                    memcpy(Rb, STAGE_R(ws, st), sizeof(double) * MM);
-                    memcpy(rb, ws->r + (size_t)st * M, sizeof(double) * M);
-                    ws->eu[st] = 1;
-                }
-                Rb[j * M + j] += beta * (sign * sign);  /* the other entries of beta g g^T, beta rho g are 0 */
-                rb[j] += br * sign;
+            }
+            for (int a = 0; a < M; ++a) {
+                for (int b = 0; b < M; ++b) Qb[a * M + b] += beta * (g[a] * g[b]);
+                qb[a] += br * g[a];
             }
         }
 }
@@ -940,7 +919,7 @@ static int stage(tk_workspace *ws, int i, double mu)
     unsigned char act[M];
     const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
     const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
-    const double *R = LQ_R(ws, i), *r = LQ_r(ws, i);
+    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * M;
 #if !TK_P_ZERO
     const double *P = ws->P + (size_t)i * MM;
 #endif
@@ -1189,7 +1168,7 @@ static void forward_and_multipliers(tk_workspace *ws)
         if (!k) continue;
         const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
         const double *xn = dx + (size_t)(i + 1) * M, *u = du + (size_t)i * M;
-        const double *r = LQ_r(ws, i), *R = LQ_R(ws, i);
+        const double *r = ws->r + (size_t)i * M, *R = STAGE_R(ws, i);
         double grad[M];
         for (int a = 0; a < M; ++a) {
             double cs = sn[a];
