@@ -274,8 +274,17 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", default="c", choices=("c", "python"), help="the planner's backend")
     parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json)")
     args = parser.parse_args(argv)
-    options = {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.option)}
+    from toolkit.planner.ilqr import ILQROptions
+    from toolkit.problem.registry import parse_overrides
+
+    try:  # checked once here, not as an error in every case
+        options = parse_overrides(args.option)
+        ILQROptions.from_options(options)
+    except (TypeError, ValueError) as err:
+        parser.error(f"--option: {err}")
     indices = args.case if args.case is not None else list(range(args.cases))
+    if args.seed < 0 or min(indices, default=0) < 0 or args.cases < 1:
+        parser.error("--seed, --case and --cases must be non-negative (--cases at least 1)")
     jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options, args.backend) for k in indices]
     print(HEADER, flush=True)
     records = []

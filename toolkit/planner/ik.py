@@ -134,8 +134,12 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
     lower = np.asarray(robot.lower if lower is None else lower, float).reshape(-1)
     upper = np.asarray(robot.upper if upper is None else upper, float).reshape(-1)
-    if lower.shape != (nq,) or upper.shape != (nq,) or not np.all(lower <= upper):  # NaN fails too
-        raise ValueError(f"IK bounds must be {nq} pairs lower <= upper, got lower {lower} and upper {upper}")
+    if lower.shape != (nq,) or upper.shape != (nq,):
+        raise ValueError(f"IK bounds lower and upper must have {nq} entries, got {lower.size} and {upper.size}")
+    if not np.all(lower <= upper):  # NaN fails too
+        j = int(np.flatnonzero(~(lower <= upper))[0])
+        raise ValueError(f"IK bounds must satisfy lower <= upper: {robot.joint_names[j]} has "
+                         f"[{lower[j]:.6g}, {upper[j]:.6g}]")
     if respect_limits:
         outside = np.flatnonzero((q_start < lower - 1e-9) | (q_start > upper + 1e-9))
         if outside.size:
