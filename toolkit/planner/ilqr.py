@@ -290,12 +290,17 @@ class ProjectedILQR:
                          D=[np.zeros((e.shape[0], pb.nq)) for e in eu], Eu=Eu, eu=eu)
 
     def _model(self, xs, us):
-        """The local model with every row (``rows``) and the rows violated at the nominal (``elastic``)."""
+        """The local model with every row (``rows``) and the rows violated at the nominal (``elastic``,
+        while one of them lies deeper than ELASTIC_FLOOR)."""
         model = self.linearize(xs, us)
         model.rows = self.rows(model.rho, us)
         model.elastic = model.rows < -self.row_tol
         model.elastic[:, self.nc:] = False  # a velocity row bounds u_{i-1} alone: pinned, it is always met
         model.elastic[0] = False
+        if not np.any(model.rows[model.elastic] < -ELASTIC_FLOOR):
+            # near feasibility the violated rows are pinned: the penalty's slope w |rho| / floor
+            # balances a multiplier lambda at |rho| = lambda floor / w (2e-4 m, stuck past tol)
+            model.elastic[:] = False
         return model
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
