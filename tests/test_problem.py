@@ -162,7 +162,7 @@ def test_joint_goal_inside_windows_and_reported():
              "elbow_flex_joint": (1.55, 1.65), "upperarm_roll_joint": (1.15, 1.25)}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        pb = Problem(fetch, goal=[0.81, -0.05, 0.80], T=0.5, dt=0.025, joint_limits=tight)
+        pb = Problem(fetch, goal=[0.81, -0.05, 0.80], T=2.0, dt=0.025, joint_limits=tight)
     assert any("cannot be reached within the joint windows" in str(w.message) for w in caught)
     info = pb.joint_goal_info
     assert not info["reached"] and 0.1 < info["error_m"] < 0.2
@@ -170,3 +170,26 @@ def test_joint_goal_inside_windows_and_reported():
     assert np.all(pb.q_goal >= pb.lower - 1e-12) and np.all(pb.q_goal <= pb.upper + 1e-12)
     with pytest.raises(ValueError, match="out of reach"):
         Problem(fetch, goal=[3.0, 0.0, 1.0], T=0.5, dt=0.025)
+
+
+def test_joint_goal_within_the_travel_of_the_horizon():
+    """No path turns joint j farther than vmax_j T in the horizon: neither does the joint goal."""
+    import warnings
+
+    from toolkit import Problem, Robot
+
+    fetch = Robot.load("fetch")
+    goal = [0.2, 0.7, 0.8]  # to the robot's left: the shoulder pan turns 0.39 rad
+    far = Problem(fetch, goal=goal, T=0.1, dt=0.01, velocity_limits=False)
+    assert far.joint_goal_info["reached"]
+    travel = fetch.velocity_limit * 0.1
+    assert np.any(np.abs(far.q_goal - far.q0) > travel)  # the unlimited goal lies out of travel
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pb = Problem(fetch, goal=goal, T=0.1, dt=0.01)
+    assert any("travel of the horizon" in str(w.message) for w in caught)
+    info = pb.joint_goal_info
+    assert not info["reached"] and info["error_m"] > 0.05
+    assert np.all(np.abs(pb.q_goal - pb.q0) <= travel + 1e-12)
+    assert any(b.endswith("(travel in the horizon at the velocity limit)") for b in info["binding"])
+    assert Problem(fetch, goal=goal, T=3.0, dt=0.01).joint_goal_info["reached"]

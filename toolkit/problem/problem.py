@@ -116,12 +116,12 @@ class Problem:
     def joint_goal(self) -> tuple[np.ndarray, dict]:
         """The joint goal of the terminal cost and of the initial paths, and how it was found.
 
-        IK of the goal from q0 (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows and
-        the model's limits, clear of the obstacles (seeded restarts until a clear configuration
+        IK of the goal from q0 (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows, the
+        model's limits and the travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts until a clear configuration
         reaches the goal), continuous joints at the equivalent angle nearest q0. A goal that no
         configuration inside the model's limits reaches is refused (ValueError with the miss
-        distance); one that the windows keep out of reach gives the closest configuration inside
-        them, with a warning and ``reached=False`` in the report. Report keys: source, reached,
+        distance); one that the windows or the travel keep out of reach gives the closest
+        configuration inside them, with a warning and ``reached=False`` in the report. Report keys: source, reached,
         error_m, clear (of the obstacles), binding (windows and limits at which q_goal sits).
         """
         from ..planner.ik import solve_ik
@@ -133,9 +133,15 @@ class Problem:
 
         lower = np.minimum(self.lower, self.q0)  # q0 may sit outside with allow_infeasible_start
         upper = np.maximum(self.upper, self.q0)
+        # no path of the horizon turns joint j farther than vmax_j T from q0: the joint goal stays
+        # within that travel too (a goal 5 s away at the velocity limits, for a 1.4 s horizon, set a
+        # terminal term the path could not approach)
+        travel = self.velocity_limit * self.T
+        windows = lower, upper
+        lower, upper = np.maximum(lower, self.q0 - travel), np.minimum(upper, self.q0 + travel)
         ik = solve_ik(robot, self.goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
                       restarts=8, accept=clear)
-        windowed = bool(self.joint_limits)
+        windowed = bool(np.any(lower > robot.lower) or np.any(upper < robot.upper))
         if not ik.converged:
             # reachable at all inside the model's limits? (otherwise the goal is bad input)
             free = ik if not windowed else solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper),
@@ -144,14 +150,19 @@ class Problem:
                 solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
                          restarts=8)  # raises, naming the goal and the miss distance
         at = np.abs(ik.q - lower) < 1e-9, np.abs(ik.q - upper) < 1e-9
-        binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}"
-                   + (" (window)" if name in self.joint_limits else " (model limit)")
+
+        def why(side, k, name):
+            if (lower, upper)[side][k] != windows[side][k]:
+                return " (travel in the horizon at the velocity limit)"
+            return " (window)" if name in self.joint_limits else " (model limit)"
+
+        binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}" + why(side, k, name)
                    for side in (0, 1) for k, name in enumerate(robot.joint_names) if at[side][k]]
         info = {"source": "ik", "reached": bool(ik.converged), "error_m": float(ik.error), "clear": ik.accepted,
                 "binding": binding}
         if not ik.converged:
-            warnings.warn(f"the goal cannot be reached within the joint windows: the closest configuration "
-                          f"inside them leaves the end effector {ik.error:.4g} m away "
+            warnings.warn(f"the goal cannot be reached within the joint windows and the travel of the horizon: "
+                          f"the closest configuration inside them leaves the end effector {ik.error:.4g} m away "
                           f"(at {', '.join(binding) or 'no bound'}); planning toward it", stacklevel=3)
         elif not ik.accepted:
             warnings.warn("no configuration found that reaches the goal clear of the obstacles; the joint goal "
