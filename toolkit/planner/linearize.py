@@ -7,11 +7,14 @@ Built from the problem's own CasADi Functions, so the planner cannot drift from 
     x_{i+1} = f(x_i, u_i):  A = df/dx,  B = df/du
     clearances: rho(x_i) and drho/dx at i = 1..N
 
-The cost Hessians are exact, not Gauss-Newton (J^T J): Q = J_x^T J_x + sum_k r_k d2r_k/dx2. The
-second term is what a goal the arm cannot reach leaves (a residual of a few cm times w_T = 1e4
-against the 1e-2 weights of the end effector's nullspace): without it the model is flat along the
-nullspace, where the true cost is curved, and steps overshoot (docs/method.md, "Globalisation").
-An indefinite Q is met by the mu regularisation of the reduced Hessians (lq.py).
+The stage Hessians are Gauss-Newton (J^T J of the stage residual). The terminal one is J^T J too,
+plus, with ``curvature`` (ILQROptions.curvature: by default when the joint goal cannot be reached
+within the windows and the travel of the horizon), the positive semidefinite part of the residual
+curvature sum_k r_k d2r_k/dx2: the term a goal out of reach leaves (a residual of a few cm times
+w_T = 1e4 against the 1e-2 weights of the end effector's nullspace), without which the model is
+flat along the nullspace, where the true cost is curved, and steps overshoot (docs/method.md,
+"Globalisation"). Where the goal is reached Gauss-Newton is Newton's method at a zero residual,
+and converges fastest.
 
 Every stage is evaluated in one call of the mapped Function.
 """
