@@ -13,8 +13,9 @@ Solved by ``toolkit.solve`` (Optimal-Adapt, C backend) and by Ipopt on the very 
 solved (its reference path included), from the same initial path (what ``validate`` does). Then:
 
 - ``stationary``: Ipopt started at the planner's solution. A point that satisfies the problem's
-  optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL`` (relative)
-  above the cost Ipopt reaches from there. Run for every case the planner calls converged and every
+  optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL (1 + |J|)``
+  above the cost Ipopt reaches from there (the scale of the planner's own stopping test,
+  tol (1 + |Phi|)). Run for every case the planner calls converged and every
   case whose cost is above Ipopt's; a case above Ipopt's that is stationary is a different local
   minimum, not a defect.
 - every ``numpy_every``-th case is solved by the NumPy reference too: C and NumPy must agree.
@@ -40,8 +41,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 ROBOTS = ("fetch", "panda", "xarm7", "talos_arm", "tiago", "kinova", "ur5")
 GAP_TOL = 1e-4      # planner cost within this (relative) of Ipopt's counts as the same optimum
-POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at most this: stationary
-                    # (10x the planner's relative stopping tolerance, 1e-6 on the merit)
+POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at most this times
+                    # (1 + |J|): stationary. The planner stops when a step changes the merit by less
+                    # than tol (1 + |Phi|), tol = 1e-6; a tail that converges linearly at a rate up
+                    # to 0.9 leaves at most 10x that
 AGREE_TOL = 1e-9    # C and NumPy costs (relative) when both converge
 
 
@@ -178,7 +181,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["polish"] = _summary(polished)
         record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
         record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
-        record["stationary"] = polished.status == "converged" and record["polish_drop"] <= POLISH_TOL
+        record["stationary"] = stationary(planner.cost, polished)
     if numpy_every and index % numpy_every == 0 and backend != "python":
         reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
         record["numpy"] = _summary(reference)
@@ -188,6 +191,14 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
             "same_status": reference.status == planner.status,
             "same_iterations": reference.iterations == planner.iterations}
     return record
+
+
+def stationary(cost: float, polished) -> bool:
+    """Ipopt from the planner's solution (``polished``) converged and lowered ``cost`` by at most
+    POLISH_TOL (1 + |cost|)."""
+    status, polished_cost = (polished.status, polished.cost) if hasattr(polished, "status") else (
+        polished["status"], polished["cost"])
+    return status == "converged" and cost - polished_cost <= POLISH_TOL * (1 + abs(cost))
 
 
 def _summary(result) -> dict:
