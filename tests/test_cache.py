@@ -33,7 +33,7 @@ DT, OTHER_DT = 0.02, 0.04  # dt is compiled in: two problems, two libraries
 
 
 def small_problem(dt=DT):
-    return load_problem("fetch_reach", dt=dt, T=0.2)
+    return load_problem("fetch_reach", dt=dt, T=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ from toolkit.codegen import CSolver
 from toolkit.problem.registry import load_problem
 
 warnings.simplefilter("always")
-problem = load_problem("fetch_reach", dt=float(sys.argv[2]), T=0.2)
+problem = load_problem("fetch_reach", dt=float(sys.argv[2]), T=1.0)
 if len(sys.argv) > 3:  # barrier: start building when the parent says so
     barrier = Path(sys.argv[3])
     (barrier / f"ready-{os.getpid()}").touch()

@@ -193,7 +193,7 @@ def test_solve_says_when_the_windows_keep_the_goal_out_of_reach(capsys):
     windows = ('joint_limits={"shoulder_pan_joint": [-0.01, 0.01], "shoulder_lift_joint": [-0.61, -0.59], '
                '"elbow_flex_joint": [1.55, 1.65], "upperarm_roll_joint": [1.15, 1.25]}')
     with pytest.warns(UserWarning, match="cannot be reached within the joint windows"):
-        code, out, err = run(capsys, "solve", "fetch_joint_limited", "--set", "T=0.5", "--set", "dt=0.025",
+        code, out, err = run(capsys, "solve", "fetch_joint_limited", "--set", "T=2.0", "--set", "dt=0.025",
                              "--set", windows, "--backend", "python")
     line = [l for l in out.splitlines() if "cannot be reached" in l]
     assert len(line) == 1 and "145.0 mm away" in line[0] and "shoulder_pan_joint>=-0.01 (window)" in line[0]

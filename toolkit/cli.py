@@ -166,7 +166,7 @@ def _print_joint_goal(problem) -> None:
     """One line when the goal cannot be reached within the windows (Problem.joint_goal)."""
     info = getattr(problem, "joint_goal_info", {})
     if info.get("source") == "ik" and not info["reached"]:
-        print(f"  the goal cannot be reached within the joint windows: the closest configuration leaves the end "
+        print(f"  the goal cannot be reached within the joint windows and the travel of the horizon: the closest configuration leaves the end "
               f"effector {1000 * info['error_m']:.1f} mm away, at {', '.join(info['binding']) or 'no bound'}")
     elif info.get("source") == "ik" and not info["clear"]:
         print("  no configuration found that reaches the goal clear of the obstacles")
