@@ -45,3 +45,17 @@ def test_cases_replay_alone():
         j = robot.joint_names.index(name)
         assert lo <= c.q0[j] <= hi
     assert np.all(np.isfinite(c.goal))
+
+
+def test_penalty_steering_raises_w_where_the_cost_pulls_rows_in():
+    """ur5, three windows: at w = 1e3 the steps went deeper into a window (1.5e-2 -> 6.1e-2 rad) while
+    the merit fell; the steering rule raises w until the step restores the elastic rows."""
+    import toolkit
+
+    problem = fuzz.make_case(SEED, 48).problem()
+    c = toolkit.solve(problem)
+    assert c.status == "converged" and c.max_violation <= 1e-6
+    assert max(h["penalty"] for h in c.history) >= 1e4
+    r = fuzz.run_case(SEED, 48, numpy_every=1, polish=False)
+    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]

@@ -38,6 +38,9 @@ ELASTIC_FLOOR = 1e-2
 """|rho| below which the elastic weight stops growing (m or rad): beta = w / 2e-6 for a row just past
 its tolerance made the LQ ill-conditioned."""
 
+W_MAX = 1e8
+"""The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve)."""
+
 CURVATURE = ("auto", "on", "off")
 
 
@@ -258,6 +261,13 @@ class ProjectedILQR:
             potential = o.w_U * float(np.sum(slope * change_rho[:, :self.nc]))
         return -float(linear + quadratic + penalty + potential), float(linear + penalty_slope + potential)
 
+    def deepens(self, model, sol) -> bool:
+        """The step does not reduce the elastic rows' violation to first order: sum max(0, -(rho + drho d))
+        >= sum -rho over them."""
+        rho = model.rows[model.elastic]
+        change = self.row_change(model, sol.dx, sol.du)[model.elastic]
+        return float(np.sum(np.maximum(0.0, -(rho + change)))) >= float(np.sum(-rho))
+
     def _lq_problem(self, model, active, delta, w) -> LQProblem:
         """The LQ of the step: the local model, the active rows pinned at their targets, and the
         rows violated at the nominal (``elastic``) as the quadratic model of their exact penalty,
@@ -417,6 +427,14 @@ class ProjectedILQR:
             previous_active = active
             sol, active, proposed, rows_settled, mu, inner, lam_max, restore = self.step(model, active, delta, mu,
                                                                                           w, timer)
+            # penalty steering: a step that leaves the elastic rows no less violated, to first order,
+            # says the cost pulls them in harder than w (exact-penalty theory needs w > |lambda|); a
+            # ur5 case went 1.5e-2 -> 6.1e-2 rad deeper over five "descent" steps at w = 1e3
+            while sol.success and model.elastic.any() and w < W_MAX and self.deepens(model, sol):
+                w *= 10
+                sol, active, proposed, rows_settled, mu, extra, lam_max, restore = self.step(
+                    model, previous_active, delta, mu, w, timer)
+                inner += extra
             if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
                 w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)

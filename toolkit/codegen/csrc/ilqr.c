@@ -52,6 +52,7 @@ typedef struct {
 /* a free row predicted past its boundary by more than this is added (ProjectedILQR.cross_tol) */
 #define TK_CROSS_TOL 1e-9
 #define TK_ELASTIC_FLOOR 1e-2 /* ilqr.ELASTIC_FLOOR */
+#define TK_W_MAX 1e8          /* ilqr.W_MAX */
 
 struct tk_workspace {
     int N;
@@ -1225,6 +1226,21 @@ static void forward_and_multipliers(tk_workspace *ws)
     }
 }
 
+/* ProjectedILQR.deepens: the step of the last LQ solve leaves the elastic rows no less violated to
+ * first order, sum max(0, -(rho + chg)) >= sum -rho over them */
+static int deepens(const tk_workspace *ws)
+{
+    double after = 0.0, before = 0.0;
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NC; ++c)
+            if (ELASTIC(ws, i, c)) {
+                const size_t ic = (size_t)i * NR + c;
+                after += pos_part(-(ws->rho[ic] + ws->chg[ic]));
+                before += -ws->rho[ic];
+            }
+    return after >= before;
+}
+
 /* ProjectedILQR.model_decrease: (pred, slope) of the merit with weight w along the step (dx, du)
  * of the last LQ solve. pred = m(0) - m(d) of the quadratic model plus the penalty's change; slope =
  * the merit's directional derivative. Rows of stages 1..N. */
@@ -1545,6 +1561,14 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         int inner = 0, rows_settled = 0;
         double lam_max = 0.0, restore = 0.0;
         int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore);
+        /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold */
+        while (ok && ws->n_elastic && w < TK_W_MAX && deepens(ws)) {
+            w *= 10;
+            memcpy(ws->active, ws->prev_active, n1);
+            int extra = 0;
+            ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore);
+            inner += extra;
+        }
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
         const double phi = merit(ws, ws->cost, ws->rho, w);
         const double stop = o->tol * (1 + fabs(phi));
