@@ -45,6 +45,7 @@ POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at mo
                     # (1 + |J|): stationary. The planner stops when a step changes the merit by less
                     # than tol (1 + |Phi|), tol = 1e-6; a tail that converges linearly at a rate up
                     # to 0.9 leaves at most 10x that
+FEASIBLE_TOL = 1e-4  # largest row violation (m or rad) of a feasible planner result: the obstacle rows' tolerance
 AGREE_TOL = 1e-9    # C and NumPy costs (relative) when both converge
 
 
@@ -224,10 +225,11 @@ def summarise(records: list[dict]) -> dict:
     solved = [r for r in records if "planner" in r]
     both = [r for r in solved if r["ipopt"]["status"] == "converged"]
     converged = [r for r in both if r["planner"]["status"] == "converged"]
-    within = [r for r in both if r["cost_gap"] <= GAP_TOL]
+    # at or below Ipopt's cost, and feasible: a cost below Ipopt's that violates a row is no success
+    within = [r for r in both if r["cost_gap"] <= GAP_TOL and r["planner"]["max_violation"] <= FEASIBLE_TOL]
     above = [r for r in both if r["cost_gap"] > GAP_TOL]
     bad_converged = [r["case"]["index"] for r in solved if r["planner"]["status"] == "converged"
-                     and (r["planner"]["max_violation"] > 1e-4 or r.get("stationary") is False)]
+                     and (r["planner"]["max_violation"] > FEASIBLE_TOL or r.get("stationary") is False)]
     numpy = [r for r in solved if "numpy" in r]
     agree = [r for r in numpy if r["c_vs_numpy"]["same_status"]
              and (r["planner"]["status"] != "converged" or r["c_vs_numpy"]["cost_rel"] <= AGREE_TOL)]
