@@ -367,8 +367,9 @@ class ProjectedILQR:
         (descends, _), best_inner, active, proposed, lam_max = best
         if not descends:
             # no re-solve descends: pin just the rows at their boundary (violated ones stay elastic);
-            # the others free, the merit's slope is then g.d = lambda.delta - d^T H d with delta ~ 0,
-            # a descent; the rule goes on next iteration from what it proposed
+            # the others free, g.d = lambda.delta - d^T H d with delta ~ 0 (a descent unless the step
+            # pushes free rows near their boundary past it, which the slope counts and the mu
+            # retries answer); the rule goes on next iteration from what it proposed
             active = self._one_per_input(np.zeros_like(active), (rho <= self.cross_tol) & ~model.elastic)
             active[0] = False
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)

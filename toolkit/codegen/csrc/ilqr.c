@@ -67,8 +67,7 @@ struct tk_workspace {
     /* elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
      * as the quadratic model of their penalty: Ql, ql (stage i < N) and QNl, qNl (stage N) are the
      * LQ's cost blocks where ex[i], exN (velocity rows are never elastic) */
-    int n_elastic;
-    int elastic_on;    /* some violated row lies deeper than TK_ELASTIC_FLOOR: the violated rows are elastic */
+    int n_elastic;     /* 0 unless some violated row lies deeper than TK_ELASTIC_FLOOR (then all are elastic) */
     double elastic_w;  /* the w the copies were made with (NaN: none yet for this model) */
     double *Ql, *ql, QNl[MM], qNl[M];
     unsigned char *ex, exN;
@@ -315,7 +314,6 @@ static void linearize(tk_workspace *ws)
             n_elastic += rho < -ws->rtol[c];
             deep |= rho < -ws->rtol[c] && rho < -TK_ELASTIC_FLOOR;
         }
-    ws->elastic_on = deep;
     ws->n_elastic = deep ? n_elastic : 0;
     ws->elastic_w = NAN;
     memset(ws->ex, 0, (size_t)N);
@@ -523,7 +521,7 @@ static double max_violation(const tk_workspace *ws, const double *xs, const doub
 
 /* model.elastic: clearance row c of stage i >= 1 is violated at the nominal (velocity rows, which
  * bound u_{i-1} alone, are always pinned) */
-#define ELASTIC(ws, i, c) ((ws)->elastic_on && (i) > 0 && (c) < NC && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
+#define ELASTIC(ws, i, c) ((ws)->n_elastic && (i) > 0 && (c) < NC && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
 
 /* ProjectedILQR._lq_problem, the elastic rows: each adds the quadratic model of its exact penalty,
  * 1/2 beta (rho + g d)^2 with beta = elastic w / max(|rho|, floor) (tk_options.elastic = ilqr.ELASTIC), to the LQ's cost (beta g g^T, beta rho g) of x_i
