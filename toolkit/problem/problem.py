@@ -117,12 +117,13 @@ class Problem:
         """The joint goal of the terminal cost and of the initial paths, and how it was found.
 
         IK of the goal from q0 (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows, the
-        model's limits and the travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts until a clear configuration
-        reaches the goal), continuous joints at the equivalent angle nearest q0. A goal that no
-        configuration inside the model's limits reaches is refused (ValueError with the miss
-        distance); one that the windows or the travel keep out of reach gives the closest
-        configuration inside them, with a warning and ``reached=False`` in the report. Report keys: source, reached,
-        error_m, clear (of the obstacles), binding (windows and limits at which q_goal sits).
+        model's limits and the travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the
+        obstacles (seeded restarts until a clear configuration reaches the goal), continuous joints at
+        the equivalent angle nearest q0. A goal that no configuration inside the model's limits
+        reaches is refused (ValueError with the miss distance); one that the windows or the travel
+        keep out of reach gives the closest configuration inside them, with a warning and
+        ``reached=False`` in the report. Report keys: source, reached, error_m, clear (of the
+        obstacles), binding (the windows, limits and travel bounds at which q_goal sits).
         """
         from ..planner.ik import solve_ik
 
@@ -141,14 +142,10 @@ class Problem:
         lower, upper = np.maximum(lower, self.q0 - travel), np.minimum(upper, self.q0 + travel)
         ik = solve_ik(robot, self.goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
                       restarts=8, accept=clear)
-        windowed = bool(np.any(lower > robot.lower) or np.any(upper < robot.upper))
         if not ik.converged:
-            # reachable at all inside the model's limits? (otherwise the goal is bad input)
-            free = ik if not windowed else solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper),
-                                                    respect_limits=True, strict=False, restarts=8)
-            if not free.converged:
-                solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
-                         restarts=8)  # raises, naming the goal and the miss distance
+            # reachable at all inside the model's limits? If not, the goal is bad input: this raises,
+            # naming the goal and the miss distance
+            solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True, restarts=8)
         at = np.abs(ik.q - lower) < 1e-9, np.abs(ik.q - upper) < 1e-9
 
         def why(side, k, name):
@@ -156,8 +153,8 @@ class Problem:
                 return " (travel in the horizon at the velocity limit)"
             return " (window)" if name in self.joint_limits else " (model limit)"
 
-        binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}" + why(side, k, name)
-                   for side in (0, 1) for k, name in enumerate(robot.joint_names) if at[side][k]]
+        binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}"
+                   + why(side, k, name) for side in (0, 1) for k, name in enumerate(robot.joint_names) if at[side][k]]
         info = {"source": "ik", "reached": bool(ik.converged), "error_m": float(ik.error), "clear": ik.accepted,
                 "binding": binding}
         if not ik.converged:
