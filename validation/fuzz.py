@@ -182,7 +182,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["polish"] = _summary(polished)
         record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
         record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
-        record["stationary"] = stationary(planner.cost, polished)
+        record["stationary"] = stationary(planner.cost, record["polish"])
     if numpy_every and index % numpy_every == 0 and backend != "python":
         reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
         record["numpy"] = _summary(reference)
@@ -194,12 +194,10 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     return record
 
 
-def stationary(cost: float, polished) -> bool:
-    """Ipopt from the planner's solution (``polished``) converged and lowered ``cost`` by at most
-    POLISH_TOL (1 + |cost|)."""
-    status, polished_cost = (polished.status, polished.cost) if hasattr(polished, "status") else (
-        polished["status"], polished["cost"])
-    return status == "converged" and cost - polished_cost <= POLISH_TOL * (1 + abs(cost))
+def stationary(cost: float, polish: dict) -> bool:
+    """Ipopt from the planner's solution (``polish``, its record entry) converged and lowered ``cost``
+    by at most POLISH_TOL (1 + |cost|)."""
+    return polish["status"] == "converged" and cost - polish["cost"] <= POLISH_TOL * (1 + abs(cost))
 
 
 def _summary(result) -> dict:
