@@ -59,3 +59,8 @@ def test_penalty_steering_raises_w_where_the_cost_pulls_rows_in():
     r = fuzz.run_case(SEED, 48, numpy_every=1, polish=False)
     assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+    # from w_h = 0 (allowed: [0, inf)) the rule starts at W_STEER_MIN: tenfold alone stayed at 0, forever
+    c0, p0 = (toolkit.solve(problem, backend=b, w_h=0.0) for b in ("c", "python"))
+    assert max(h["penalty"] for h in c0.history) >= 1.0
+    assert (c0.status, c0.iterations) == (p0.status, p0.iterations)
+    assert abs(c0.cost - p0.cost) <= fuzz.AGREE_TOL * abs(p0.cost)

@@ -41,6 +41,9 @@ its tolerance made the LQ ill-conditioned."""
 W_MAX = 1e8
 """The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve)."""
 
+W_STEER_MIN = 1.0
+"""The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0."""
+
 CURVATURE = ("auto", "on", "off")
 
 
@@ -432,7 +435,7 @@ class ProjectedILQR:
             # says the cost pulls them in harder than w (exact-penalty theory needs w > |lambda|); a
             # ur5 case went 1.5e-2 -> 6.1e-2 rad deeper over five "descent" steps at w = 1e3
             while sol.success and model.elastic.any() and w < W_MAX and self.deepens(model, sol):
-                w *= 10
+                w = max(10 * w, W_STEER_MIN)
                 sol, active, proposed, rows_settled, mu, extra, lam_max, restore = self.step(
                     model, previous_active, delta, mu, w, timer)
                 inner += extra

@@ -53,6 +53,7 @@ typedef struct {
 #define TK_CROSS_TOL 1e-9
 #define TK_ELASTIC_FLOOR 1e-2 /* ilqr.ELASTIC_FLOOR */
 #define TK_W_MAX 1e8          /* ilqr.W_MAX */
+#define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
 
 struct tk_workspace {
     int N;
@@ -1559,9 +1560,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         int inner = 0, rows_settled = 0;
         double lam_max = 0.0, restore = 0.0;
         int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore);
-        /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold */
+        /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold
+         * (from 0: to TK_W_STEER_MIN) */
         while (ok && ws->n_elastic && w < TK_W_MAX && deepens(ws)) {
-            w *= 10;
+            w = 10 * w > TK_W_STEER_MIN ? 10 * w : TK_W_STEER_MIN;
             memcpy(ws->active, ws->prev_active, n1);
             int extra = 0;
             ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore);
