@@ -283,7 +283,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-polish", action="store_true", help="skip Ipopt from the planner's solution")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="planner option")
     parser.add_argument("--backend", default="c", choices=("c", "python"), help="the planner's backend")
-    parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json)")
+    parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json; "
+                                                    "a --case replay writes only to an --out given)")
     args = parser.parse_args(argv)
     from toolkit.planner.ilqr import ILQROptions
     from toolkit.problem.registry import parse_overrides
@@ -313,7 +314,7 @@ def main(argv=None) -> int:
     summary["wall_time_s"] = time.perf_counter() - t0
     print(json.dumps(summary, indent=1))
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"fuzz_{args.seed}.json"
-    if args.case is None:
+    if args.case is None or args.out:  # a replay does not overwrite the seed's results unless told where to write
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"seed": args.seed, "options": options, "summary": summary, "cases": records},
                                   indent=1, default=float))
