@@ -46,15 +46,16 @@ def test_joint_limited_pin_mode_matches_ipopt(joint_goal_outside):
 
 
 def test_running_out_of_re_solves_is_not_convergence(joint_limited):
-    """With one LQ solve per iteration the primal-dual rule is never settled inside an iteration: its
-    proposed rows carry over, and "converged" must still mean the optimum of the default run (the
-    active set it ends on is a KKT point), here to 1e-6 of the cost and 1e-3 rad on the path (the
-    valley is flat: Ipopt's path differs from ours by 2e-4 rad)."""
+    """With one LQ solve per iteration the primal-dual rule cannot settle inside an iteration: the
+    step is then the elastic QP's (one more solve) and its rows carry over, and "converged" must
+    still mean the optimum of the default run (the active set it ends on is a KKT point), here to
+    the solver's own tolerance, tol (1 + |J|), and 1e-3 rad on the path (the valley is flat: Ipopt's
+    path differs from ours by 2e-4 rad)."""
     full = toolkit.solve(joint_limited, method="optimal-adapt")
     one = toolkit.solve(joint_limited, method="optimal-adapt", max_inner=1, max_iter=100)
-    assert max(h["inner_solves"] for h in one.history) == 1
+    assert max(h["inner_solves"] for h in one.history) == 2
     assert one.status == "converged"
-    assert abs(one.cost - full.cost) <= 1e-6 * full.cost
+    assert abs(one.cost - full.cost) <= 1e-6 * (1 + full.cost)
     assert np.max(np.abs(one.xs - full.xs)) < 1e-3
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import active_set
+from . import active_set, l1qp
 from .. import checks
 from .linearize import Linearizer
 from .lq import LQProblem, solve_lq_regularised
@@ -326,21 +326,20 @@ class ProjectedILQR:
     def step(self, model, active, delta, mu, w, timer):
         """LQ step with primal-dual active-set re-solves (design §3.3-3.7, §4.4).
 
-        Each re-solve's step is scored by the decrease of the merit's model (model_decrease). The
-        loop ends when the primal-dual rule keeps the rows (``settled``), when it proposes rows it
-        proposed before in this iteration (a cycle: the rule alone would not settle), or after
-        ``max_inner`` solves; an unsettled loop takes the re-solve of largest model decrease among
-        those that are descent directions, or, if none is, the step with only the rows at their
-        boundary pinned.
-        Returns (solution, its rows, the rows the rule proposes from it, settled, mu, inner solves,
-        its largest holding multiplier, and for a settled solution lambda . delta over its rows).
-        solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian.
+        The loop ends when the primal-dual rule keeps the rows (``settled``); when it proposes rows
+        it proposed before in this iteration (a cycle: the rule alone would not settle) or after
+        ``max_inner`` solves, the step is that of the elastic QP (elastic_step), whose rows at their
+        boundary start the rule of the next iteration.
+        Returns (solution, its rows, the rows proposed from it, settled, mu, inner solves, its largest
+        holding multiplier, and for a settled projected solution lambda . delta over its rows).
+        solution.success is False if no mu up to mu_max gave a positive definite reduced Hessian
+        (or the elastic QP was not solved).
         """
         o, rho, nc = self.options, model.rows, self.nc
         violated = rho < self.bound - self.row_tol
         active = active & ~model.elastic  # violated rows enter as penalties (_lq_problem), not rows
         samples = []  # the junctions' secant samples (active_set.update_active)
-        seen, best = {active.tobytes()}, None
+        seen = {active.tobytes()}
         for inner in range(1, o.max_inner + 1):
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             if not sol.success:
@@ -359,27 +358,23 @@ class ProjectedILQR:
                 # the linear cost change that moving the rows to their targets costs (lambda . delta)
                 restore = float(np.sum(lam[active] * delta[active]))
                 return sol, active, active, True, mu, inner, lam_max, restore
-            pred, slope = self.model_decrease(model, sol, w)
-            score = (slope < 0, pred)  # descent directions first, then the largest model decrease
-            if best is None or score > best[0]:
-                best = (score, inner, active, proposed, lam_max)
             if proposed.tobytes() in seen or inner == o.max_inner:
                 break
             seen.add(proposed.tobytes())
             active = proposed
-        (descends, _), best_inner, active, proposed, lam_max = best
-        if not descends:
-            # no re-solve descends: pin just the rows at their boundary (violated ones stay elastic);
-            # the others free, g.d = lambda.delta - d^T H d with delta ~ 0 (a descent unless the step
-            # pushes free rows near their boundary past it, which the slope counts and the mu
-            # retries answer); the rule goes on next iteration from what it proposed
-            active = self._one_per_input(np.zeros_like(active), (rho <= self.cross_tol) & ~model.elastic)
-            active[0] = False
-            sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
-            return sol, active, proposed, False, mu, inner + 1, 0.0, 0.0
-        if best_inner != inner:  # the best re-solve was not the last: solve it again
-            sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
-        return sol, active, proposed, False, mu, inner, lam_max, 0.0
+        sol, proposed, lam_max = self.elastic_step(model, mu, w)
+        return sol, proposed, proposed, sol.success, mu, inner + 1, lam_max, 0.0
+
+    def elastic_step(self, model, mu, w):
+        """The S-l1QP step (l1qp.solve) with the merit's weight w: (solution, the rows at their
+        boundary in it, the largest multiplier of a row it meets)."""
+        sol = l1qp.solve(model, model.rows - self.bound, model.drho, self.velocity_gradient, w, mu)
+        predicted = model.rows - self.bound + self.row_change(model, sol.dx, sol.du)
+        proposed = predicted <= self.cross_tol
+        proposed[0] = False
+        proposed = self._one_per_input(np.zeros_like(proposed), proposed)
+        lam_max = float(np.max(sol.lam[sol.t <= self.cross_tol], initial=0.0))
+        return sol, proposed, lam_max
 
     def _one_per_input(self, active, proposed):
         """Of a window row and a velocity row of the same joint and stage (parallel rows: pinned
@@ -442,13 +437,13 @@ class ProjectedILQR:
             if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
                 w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)
-            found, pred, slope, flat = None, float("nan"), float("nan"), False
+            found, pred, slope, flat, fresh = None, float("nan"), float("nan"), False, True
             small = o.tol * (1 + abs(phi))
             for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
-                if attempt == 0 and abs(slope - restore) <= small:
+                if fresh and abs(slope - restore) <= small:
                     # the step's first-order effect is only that of moving its rows to their targets
                     # (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary
                     flat = True
@@ -459,8 +454,19 @@ class ProjectedILQR:
                     timer.add("forward", t0)
                     if found:
                         break
+                if slope >= 0 and not isinstance(sol, l1qp.L1QPSolution):
+                    # a projected step that is no descent direction (rows near their boundary that it
+                    # pushes past count in the slope): the elastic QP's step is one
+                    sol, active, _ = self.elastic_step(model, mu, w)
+                    proposed, rows_settled, restore, fresh = active, sol.success, 0.0, True
+                    continue
+                fresh = False
                 mu = min(max(10 * mu, o.mu_min), o.mu_max)
-                sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
+                if isinstance(sol, l1qp.L1QPSolution):
+                    sol, active, _ = self.elastic_step(model, mu, w)
+                    proposed = active
+                else:
+                    sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             history.append({"iteration": it, "cost": model.cost, "merit": phi, "violation": self.violation(rho),
                             "active_rows": int(active.sum()), "step": found[0] if found else 0.0,
                             "regularization": mu, "inner_solves": inner, "predicted": pred, "slope": slope,

@@ -73,7 +73,7 @@ struct tk_workspace {
     double *Ql, *ql, QNl[MM], qNl[M];
     unsigned char *ex, exN;
     /* active set (active_set.py) */
-    unsigned char *active, *new_active, *prev_active, *violated, *best_active, *best_proposed;
+    unsigned char *active, *new_active, *prev_active, *violated;
     tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
     int n_samples;
     uint64_t seen[TK_MAX_SEEN];  /* hashes of the active sets of the current step() */
@@ -93,6 +93,12 @@ struct tk_workspace {
     double bw_mu;                      /* ... computed with this mu */
     /* linear forward pass */
     double *dx, *du;
+    /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
+     * Newton directions, the elimination's S, T, a, b, r_p, r_t, the trial iterate; per stage the
+     * Newton system's blocks, gains and step, the QP's iterate d and its gains */
+    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
+    double *ts, *tt, *tl, *tn;
+    double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
     /* kernel work */
     const double *arg[TK_SZ_ARG + 1];
     double *res[TK_SZ_RES + 1];
@@ -146,8 +152,6 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->new_active = carve(&c, N1 * NR);
     ws->prev_active = carve(&c, N1 * NR);
     ws->violated = carve(&c, N1 * NR);
-    ws->best_active = carve(&c, N1 * NR);
-    ws->best_proposed = carve(&c, N1 * NR);
     ws->delta = carve(&c, N1 * NR * d);
     ws->chg = carve(&c, N1 * NR * d);
     ws->lam = carve(&c, N1 * NR * d);
@@ -170,6 +174,22 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->k = carve(&c, Nn * M * d);
     ws->dx = carve(&c, N1 * M * d);
     ws->du = carve(&c, Nn * M * d);
+    double **grid[] = {&ws->ps, &ws->pt, &ws->pl, &ws->pn, &ws->pds, &ws->pdt, &ws->pdl, &ws->pdn, &ws->pS,
+                       &ws->pT, &ws->pa, &ws->pb, &ws->prp, &ws->prt, &ws->pg, &ws->ts, &ws->tt, &ws->tl, &ws->tn};
+    for (size_t g = 0; g < sizeof grid / sizeof grid[0]; ++g) *grid[g] = carve(&c, N1 * NR * d);
+    ws->Qt = carve(&c, N1 * MM * d);
+    ws->qv = carve(&c, N1 * M * d);
+    ws->Rt = carve(&c, Nn * MM * d);
+    ws->rv = carve(&c, Nn * M * d);
+    ws->Kn = carve(&c, Nn * MM * d);
+    ws->kn = carve(&c, Nn * M * d);
+    ws->ddx = carve(&c, N1 * M * d);
+    ws->ddu = carve(&c, Nn * M * d);
+    ws->ipdx = carve(&c, N1 * M * d);
+    ws->ipdu = carve(&c, Nn * M * d);
+    ws->ipK = carve(&c, Nn * MM * d);
+    ws->tdx = carve(&c, N1 * M * d);
+    ws->tdu = carve(&c, Nn * M * d);
     return c.off + 64;
 }
 
@@ -1151,6 +1171,27 @@ static int backward(tk_workspace *ws, double mu, int hi)
 /* ------------------------------------------------------------------------------------------ */
 /* linear forward pass, multipliers (lq.forward_pass_linear, lq.row_multipliers)                */
 
+/* ProjectedILQR.row_change: drho dx for the clearances (drho rows are structurally sparse),
+ * -du_j / +du_j for the velocity rows of stages 1..N (0 at stage 0), into chg ((N + 1) * NR) */
+static void row_change(const tk_workspace *ws, const double *dx, const double *du, double *chg_all)
+{
+    for (int i = 0; i <= ws->N; ++i) {
+        double t[NCA];
+        double *chg = chg_all + (size_t)i * NR;
+        tk_drho_times(ws->drho + (size_t)i * NC * M, dx + (size_t)i * M, t);
+        for (int c = 0; c < NC; ++c) chg[c] = t[c];
+        if (i == 0) {
+            for (int c = NC; c < NR; ++c) chg[c] = 0.0;
+        } else {
+            const double *u = du + (size_t)(i - 1) * M;
+            for (int j = 0; j < M; ++j) {
+                chg[NC + 2 * j] = -u[j];
+                chg[NC + 2 * j + 1] = u[j];
+            }
+        }
+    }
+}
+
 static void forward_and_multipliers(tk_workspace *ws)
 {
     const int N = ws->N;
@@ -1206,23 +1247,7 @@ static void forward_and_multipliers(tk_workspace *ws)
         }
     }
     ws->lam_max = lam_max;
-    /* ProjectedILQR.row_change: drho dx for the clearances (drho rows are structurally sparse),
-     * -du_j / +du_j for the velocity rows of stages 1..N (0 at stage 0) */
-    for (int i = 0; i <= N; ++i) {
-        double t[NCA];
-        double *chg = ws->chg + (size_t)i * NR;
-        tk_drho_times(ws->drho + (size_t)i * NC * M, dx + (size_t)i * M, t);
-        for (int c = 0; c < NC; ++c) chg[c] = t[c];
-        if (i == 0) {
-            for (int c = NC; c < NR; ++c) chg[c] = 0.0;
-        } else {
-            const double *u = du + (size_t)(i - 1) * M;
-            for (int j = 0; j < M; ++j) {
-                chg[NC + 2 * j] = -u[j];
-                chg[NC + 2 * j + 1] = u[j];
-            }
-        }
-    }
+    row_change(ws, dx, du, ws->chg);
 }
 
 /* ProjectedILQR.deepens: the step of the last LQ solve leaves the elastic rows no less violated to
@@ -1387,17 +1412,327 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
     }
 }
 
+/* ------------------------------------------------------------------------------------------ */
+/* the elastic QP of a step (l1qp.py)                                                          */
+
+#define TK_QP_MAX_ITER 50     /* l1qp.MAX_ITER */
+#define TK_QP_KAPPA 1e-2      /* l1qp.KAPPA */
+#define TK_QP_FRACTION 0.995  /* l1qp.FRACTION */
+#define TK_QP_GAP 1e-10       /* l1qp.GAP */
+#define TK_QP_GAP_STEP 1e-6   /* l1qp.GAP_STEP */
+#define TK_QP_RESIDUAL 1e-6   /* l1qp.RESIDUAL */
+
+/* a row of the QP: stages 1..N, finite (a joint without a velocity limit has inert +inf rows) */
+#define QP_ROW(ws, i, c) ((i) > 0 && isfinite((ws)->rho[(size_t)(i) * NR + (c)]))
+
+/* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), P;
+ * writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
+static int qp_riccati(tk_workspace *ws)
+{
+    const int N = ws->N;
+    double V[MM], v[M], Quu[MM], rhs[M * (M + 1)];
+    memcpy(V, ws->Qt + (size_t)N * MM, sizeof V);
+    memcpy(v, ws->qv + (size_t)N * M, sizeof v);
+    for (int i = N - 1; i >= 0; --i) {
+        const double *Rt = ws->Rt + (size_t)i * MM, *ru = ws->rv + (size_t)i * M;
+        for (int a = 0; a < M; ++a) {
+            for (int b = 0; b < M; ++b) {
+                const double BtV = DT * V[a * M + b];
+                Quu[a * M + b] = Rt[a * M + b] + BtV * DT;
+#if TK_P_ZERO
+                rhs[a * (M + 1) + b] = BtV;
+#else
+                rhs[a * (M + 1) + b] = ws->P[(size_t)i * MM + a * M + b] + BtV;
+#endif
+            }
+            rhs[a * (M + 1) + M] = ru[a] + DT * v[a];
+        }
+        if (tk_chol(M, Quu, M)) return 1;
+        tk_chol_solve(M, Quu, M, rhs, M + 1, M + 1);
+        double *K = ws->Kn + (size_t)i * MM, *k = ws->kn + (size_t)i * M;
+        for (int a = 0; a < M; ++a) {
+            for (int b = 0; b < M; ++b) K[a * M + b] = -rhs[a * (M + 1) + b];
+            k[a] = -rhs[a * (M + 1) + M];
+        }
+        /* V = Q + V + Qux^T K, symmetrised; v = q + v + Qux^T k (Qux = P + DT V, from rhs's copy) */
+        double Qux[MM], Vn[MM];
+        for (int a = 0; a < M; ++a)
+            for (int b = 0; b < M; ++b) {
+#if TK_P_ZERO
+                Qux[a * M + b] = DT * V[a * M + b];
+#else
+                Qux[a * M + b] = ws->P[(size_t)i * MM + a * M + b] + DT * V[a * M + b];
+#endif
+            }
+        const double *Q = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
+        for (int a = 0; a < M; ++a)
+            for (int b = 0; b < M; ++b) {
+                double t = 0.0;
+                for (int c = 0; c < M; ++c) t += Qux[c * M + a] * K[c * M + b];
+                Vn[a * M + b] = (Q[a * M + b] + V[a * M + b]) + t;
+            }
+        for (int a = 0; a < M; ++a) {
+            double t = 0.0;
+            for (int c = 0; c < M; ++c) t += Qux[c * M + a] * k[c];
+            v[a] = (q[a] + v[a]) + t;
+        }
+        for (int a = 0; a < M; ++a)
+            for (int b = 0; b < M; ++b) V[a * M + b] = 0.5 * (Vn[a * M + b] + Vn[b * M + a]);
+    }
+    for (int a = 0; a < M; ++a) ws->ddx[a] = 0.0;
+    for (int i = 0; i < N; ++i) {
+        const double *K = ws->Kn + (size_t)i * MM, *k = ws->kn + (size_t)i * M, *x = ws->ddx + (size_t)i * M;
+        double *u = ws->ddu + (size_t)i * M, *xn = ws->ddx + (size_t)(i + 1) * M;
+        for (int a = 0; a < M; ++a) {
+            double fb = 0.0;
+            for (int b = 0; b < M; ++b) fb += K[a * M + b] * x[b];
+            u[a] = fb + k[a];
+        }
+        for (int a = 0; a < M; ++a) xn[a] = x[a] + DT * u[a];
+    }
+    return 0;
+}
+
+/* l1qp.solve's newton: the Newton step at the QP iterate (ipdx, ipdu, qs, qt, ql, qn) for the
+ * complementarity target (and, with corr, Mehrotra's terms qds qdl, qdt qdn of the affine step);
+ * writes ddx, ddu, Kn and the directions qds, qdt, qdl, qdn; returns 1 where a Quu is not positive
+ * definite */
+static int qp_newton(tk_workspace *ws, double w, double mu, double target, int corr)
+{
+    const int N = ws->N;
+    const size_t n1 = (size_t)(N + 1) * NR;
+    row_change(ws, ws->ipdx, ws->ipdu, ws->pg);
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int i = (int)(ic / NR), c = (int)(ic % NR);
+        if (!QP_ROW(ws, i, c)) continue;
+        const double s = ws->ps[ic], t = ws->pt[ic], lam = ws->pl[ic], nu = ws->pn[ic];
+        const double rp = ((ws->rho[ic] - ws->bnd[c]) + ws->pg[ic]) + t - s;
+        const double rt = w - lam - nu;
+        const double cs = corr ? ws->pds[ic] * ws->pdl[ic] : 0.0, ct = corr ? ws->pdt[ic] * ws->pdn[ic] : 0.0;
+        ws->pa[ic] = (target - s * lam - cs) / s;
+        ws->pb[ic] = (target - t * nu - ct) / t;
+        ws->pS[ic] = lam / s;
+        ws->pT[ic] = nu / t;
+        ws->prp[ic] = rp;
+        ws->prt[ic] = rt;
+    }
+    /* the blocks: the model's, the gradient at the iterate, and each row's W g g^T and -coef g */
+    for (int i = 0; i <= N; ++i) {
+        double *Qt = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
+        const double *Q = i < N ? ws->Q + (size_t)i * MM : ws->QN, *q0 = i < N ? ws->q + (size_t)i * M : ws->qN;
+        const double *x = ws->ipdx + (size_t)i * M;
+        memcpy(Qt, Q, sizeof(double) * MM);
+        for (int a = 0; a < M; ++a) {
+            double t = 0.0;
+            for (int b = 0; b < M; ++b) t += Q[a * M + b] * x[b];
+            q[a] = q0[a] + t;
+        }
+        if (i < N) {
+            const double *R = STAGE_R(ws, i), *u = ws->ipdu + (size_t)i * M, *r0 = ws->r + (size_t)i * M;
+            double *Rt = ws->Rt + (size_t)i * MM, *r = ws->rv + (size_t)i * M;
+            for (int a = 0; a < M; ++a)
+                for (int b = 0; b < M; ++b) Rt[a * M + b] = R[a * M + b] + (a == b ? mu : 0.0);
+            for (int a = 0; a < M; ++a) {
+                double t = 0.0, p = 0.0;
+                for (int b = 0; b < M; ++b) t += Rt[a * M + b] * u[b];
+#if !TK_P_ZERO
+                const double *P = ws->P + (size_t)i * MM;
+                for (int b = 0; b < M; ++b) p += P[a * M + b] * x[b];
+                double pu = 0.0;
+                for (int b = 0; b < M; ++b) pu += P[b * M + a] * u[b];
+                q[a] += pu;
+#endif
+                r[a] = (r0[a] + t) + p;
+            }
+        }
+    }
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int i = (int)(ic / NR), c = (int)(ic % NR);
+        if (!QP_ROW(ws, i, c)) continue;
+        const double S = ws->pS[ic], T = ws->pT[ic], a = ws->pa[ic], b = ws->pb[ic];
+        const double W = S * T / (S + T);
+        const double coef = ws->pl[ic] + a - S * (a + b - ws->prt[ic] + T * ws->prp[ic]) / (S + T);
+        if (c < NC) {
+            const double *g = ws->drho + ((size_t)i * NC + c) * M;
+            double *Qt = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
+            for (int a2 = 0; a2 < M; ++a2) {
+                for (int b2 = 0; b2 < M; ++b2) Qt[a2 * M + b2] += W * (g[a2] * g[b2]);
+                q[a2] -= coef * g[a2];
+            }
+        } else {  /* velocity row of u_{i-1}: gradient -e_j (upper) or +e_j (lower) */
+            const int j = (c - NC) / 2;
+            const double sign = (c - NC) % 2 ? 1.0 : -1.0;
+            ws->Rt[(size_t)(i - 1) * MM + j * M + j] += W;
+            ws->rv[(size_t)(i - 1) * M + j] -= coef * sign;
+        }
+    }
+    if (qp_riccati(ws)) return 1;
+    row_change(ws, ws->ddx, ws->ddu, ws->pg);
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int i = (int)(ic / NR), c = (int)(ic % NR);
+        if (!QP_ROW(ws, i, c)) continue;
+        const double S = ws->pS[ic], T = ws->pT[ic], dg = ws->pg[ic];
+        const double ds = (T * dg + ws->pa[ic] + ws->pb[ic] - ws->prt[ic] + T * ws->prp[ic]) / (S + T);
+        const double dt = ds - dg - ws->prp[ic];
+        ws->pds[ic] = ds;
+        ws->pdt[ic] = dt;
+        ws->pdl[ic] = ws->pa[ic] - S * ds;
+        ws->pdn[ic] = ws->pb[ic] - T * dt;
+    }
+    return 0;
+}
+
+/* l1qp.solve's fraction: the largest step in [0, 1] keeping v + alpha dv >= (1 - FRACTION) v */
+static double qp_fraction(const tk_workspace *ws, const double *v, const double *dv)
+{
+    double alpha = INFINITY;
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            if (QP_ROW(ws, i, c) && dv[ic] < 0) {
+                const double a = -TK_QP_FRACTION * v[ic] / dv[ic];
+                alpha = a < alpha ? a : alpha;
+            }
+        }
+    return alpha < 1.0 ? alpha : 1.0;
+}
+
+static double qp_gap(const tk_workspace *ws, const double *s, const double *t, const double *l, const double *n,
+                     int rows)
+{
+    double g = 0.0;
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            if (QP_ROW(ws, i, c)) g += s[ic] * l[ic] + t[ic] * n[ic];
+        }
+    return rows ? g / (2.0 * rows) : 0.0;
+}
+
+/* l1qp.solve and ProjectedILQR.elastic_step: the S-l1QP step with weight w and regularisation mu,
+ * by the interior point (Mehrotra). On return ws->dx, du, K, k, chg hold the step (the backward
+ * pass's cache is spent), ws->active and new_active the rows at their boundary in it (one per
+ * input), *lam_max the largest multiplier of a row it meets. Returns 1 if the step is accurate
+ * enough to be taken (gap <= TK_QP_GAP_STEP). */
+static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
+{
+    const int N = ws->N;
+    const size_t n1 = (size_t)(N + 1) * NR;
+    int rows = 0;
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int i = (int)(ic / NR), c = (int)(ic % NR);
+        ws->ps[ic] = ws->pt[ic] = ws->pl[ic] = ws->pn[ic] = 0.0;
+        ws->pds[ic] = ws->pdt[ic] = ws->pdl[ic] = ws->pdn[ic] = 0.0;
+        if (!QP_ROW(ws, i, c)) continue;
+        ++rows;
+        const double h = ws->rho[ic] - ws->bnd[c];
+        const double t = (-h > 0.0 ? -h : 0.0) + TK_QP_KAPPA, s = h + t;
+        const double l = TK_QP_KAPPA * w / s < 0.5 * w ? TK_QP_KAPPA * w / s : 0.5 * w;
+        ws->pt[ic] = t;
+        ws->ps[ic] = s;
+        ws->pl[ic] = l;
+        ws->pn[ic] = w - l;
+    }
+    memset(ws->ipdx, 0, sizeof(double) * (size_t)(N + 1) * M);
+    memset(ws->ipdu, 0, sizeof(double) * (size_t)N * M);
+    memset(ws->ipK, 0, sizeof(double) * (size_t)N * MM);
+    double gap = qp_gap(ws, ws->ps, ws->pt, ws->pl, ws->pn, rows);
+    if (!rows && !qp_newton(ws, w, mu, 0.0, 0)) {
+        memcpy(ws->ipdx, ws->ddx, sizeof(double) * (size_t)(N + 1) * M);
+        memcpy(ws->ipdu, ws->ddu, sizeof(double) * (size_t)N * M);
+        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * MM);
+    }
+    for (int it = 0; rows && gap > TK_QP_GAP && it < TK_QP_MAX_ITER; ++it) {
+        ++ws->n_backward;
+        if (qp_newton(ws, w, mu, 0.0, 0)) break;
+        double ap = qp_fraction(ws, ws->ps, ws->pds), ad = qp_fraction(ws, ws->pl, ws->pdl);
+        double a2 = qp_fraction(ws, ws->pt, ws->pdt), d2 = qp_fraction(ws, ws->pn, ws->pdn);
+        ap = a2 < ap ? a2 : ap;
+        ad = d2 < ad ? d2 : ad;
+        for (size_t ic = 0; ic < n1; ++ic) {
+            ws->ts[ic] = ws->ps[ic] + ap * ws->pds[ic];
+            ws->tt[ic] = ws->pt[ic] + ap * ws->pdt[ic];
+            ws->tl[ic] = ws->pl[ic] + ad * ws->pdl[ic];
+            ws->tn[ic] = ws->pn[ic] + ad * ws->pdn[ic];
+        }
+        const double ratio = qp_gap(ws, ws->ts, ws->tt, ws->tl, ws->tn, rows) / gap;
+        const double sigma = ratio * ratio * ratio;
+        ++ws->n_backward;
+        if (qp_newton(ws, w, mu, sigma * gap, 1)) break;
+        ap = qp_fraction(ws, ws->ps, ws->pds);
+        ad = qp_fraction(ws, ws->pl, ws->pdl);
+        a2 = qp_fraction(ws, ws->pt, ws->pdt);
+        d2 = qp_fraction(ws, ws->pn, ws->pdn);
+        ap = a2 < ap ? a2 : ap;
+        ad = d2 < ad ? d2 : ad;
+        for (size_t j = 0; j < (size_t)(N + 1) * M; ++j) ws->tdx[j] = ws->ipdx[j] + ap * ws->ddx[j];
+        for (size_t j = 0; j < (size_t)N * M; ++j) ws->tdu[j] = ws->ipdu[j] + ap * ws->ddu[j];
+        for (size_t ic = 0; ic < n1; ++ic) {
+            ws->ts[ic] = ws->ps[ic] + ap * ws->pds[ic];
+            ws->tt[ic] = ws->pt[ic] + ap * ws->pdt[ic];
+            ws->tl[ic] = ws->pl[ic] + ad * ws->pdl[ic];
+            ws->tn[ic] = ws->pn[ic] + ad * ws->pdn[ic];
+        }
+        /* the trial's residuals: a trial past RESIDUAL (rounding grown with the weights) is refused */
+        row_change(ws, ws->tdx, ws->tdu, ws->pg);
+        double rp = 0.0, rt = 0.0;
+        for (size_t ic = 0; ic < n1; ++ic) {
+            const int i = (int)(ic / NR), c = (int)(ic % NR);
+            if (!QP_ROW(ws, i, c)) continue;
+            const double e1 = fabs(((ws->rho[ic] - ws->bnd[c]) + ws->pg[ic]) + ws->tt[ic] - ws->ts[ic]);
+            const double e2 = fabs(w - ws->tl[ic] - ws->tn[ic]);
+            rp = e1 > rp || isnan(e1) ? e1 : rp;
+            rt = e2 > rt || isnan(e2) ? e2 : rt;
+        }
+        const double residual = fmax(rp, rt / fmax(w, 1.0));
+        if (!(residual <= TK_QP_RESIDUAL)) break;
+        memcpy(ws->ipdx, ws->tdx, sizeof(double) * (size_t)(N + 1) * M);
+        memcpy(ws->ipdu, ws->tdu, sizeof(double) * (size_t)N * M);
+        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * MM);
+        memcpy(ws->ps, ws->ts, sizeof(double) * n1);
+        memcpy(ws->pt, ws->tt, sizeof(double) * n1);
+        memcpy(ws->pl, ws->tl, sizeof(double) * n1);
+        memcpy(ws->pn, ws->tn, sizeof(double) * n1);
+        gap = qp_gap(ws, ws->ps, ws->pt, ws->pl, ws->pn, rows);
+    }
+    /* the step and its policy, k = du - K dx */
+    int finite = 1;
+    memcpy(ws->dx, ws->ipdx, sizeof(double) * (size_t)(N + 1) * M);
+    memcpy(ws->du, ws->ipdu, sizeof(double) * (size_t)N * M);
+    memcpy(ws->K, ws->ipK, sizeof(double) * (size_t)N * MM);
+    for (int i = 0; i < N; ++i)
+        for (int a = 0; a < M; ++a) {
+            double fb = 0.0;
+            for (int b = 0; b < M; ++b) fb += ws->K[(size_t)i * MM + a * M + b] * ws->dx[(size_t)i * M + b];
+            ws->k[(size_t)i * M + a] = ws->du[(size_t)i * M + a] - fb;
+            finite &= isfinite(ws->du[(size_t)i * M + a]);
+        }
+    ws->bw_valid = 0;
+    row_change(ws, ws->dx, ws->du, ws->chg);
+    double lmax = 0.0;
+    for (int i = 0; i <= N; ++i)
+        for (int c = 0; c < NR; ++c) {
+            const size_t ic = (size_t)i * NR + c;
+            ws->active[ic] = i > 0 && (ws->rho[ic] - ws->bnd[c]) + ws->chg[ic] <= TK_CROSS_TOL;
+            if (QP_ROW(ws, i, c) && ws->pt[ic] <= TK_CROSS_TOL && (ws->pl[ic] > lmax || isnan(ws->pl[ic])))
+                lmax = ws->pl[ic];
+        }
+    one_per_input(ws, NULL, ws->active);
+    memcpy(ws->new_active, ws->active, n1);
+    *lam_max = lmax;
+    return finite && gap <= TK_QP_GAP_STEP;
+}
+
 /* ProjectedILQR.step: LQ step with primal-dual active-set re-solves, weight w of the exact penalty
  * (also that of the elastic rows' penalty model in the LQ). The elastic rows leave the active set
- * first. The loop ends when the rule keeps the rows (*settled), when it proposes a set seen before in
- * this step, or after max_inner solves; an unsettled loop takes the re-solve of the best (slope < 0,
- * pred) (the first of equal ones) and solves it again if it was not the last, or, when none is a
- * descent direction, the step with only the rows at their boundary pinned (one more solve). Returns the success of the
- * solution ws holds; sets *inner (solves), *settled, *lam_max (of the chosen re-solve, 0 on failure
- * and for the step without rows) and *restore (lambda . delta over the rows of a settled solution,
- * else 0); ws->active holds the rows of the solution, ws->new_active the proposed rows. */
+ * first. The loop ends when the rule keeps the rows (*settled); when it proposes a set seen before in
+ * this step, or after max_inner solves, the step is the elastic QP's (elastic_qp, *elastic = 1, one
+ * more solve). Returns the success of the solution ws holds; sets *inner (solves), *settled (the
+ * rule kept its rows, or the elastic QP was solved), *lam_max (0 on failure) and *restore
+ * (lambda . delta over the rows of a settled projected solution, else 0); ws->active holds the rows
+ * of the solution, ws->new_active the proposed rows. */
 static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *settled, double *lam_max,
-                double *restore)
+                double *restore, int *elastic)
 {
     const tk_options *o = ws->opt;
     const size_t n1 = (size_t)(ws->N + 1) * NR;
@@ -1411,10 +1746,10 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
     ws->n_samples = 0;  /* secant samples belong to one model */
     int n_seen = 0;
     ws->seen[n_seen++] = active_hash(ws->active, n1);
-    int have_best = 0, best_desc = 0, best_inner = 0, inner;
-    double best_pred = 0.0, best_lam = 0.0;
+    int inner;
     *settled = 0;
     *restore = 0.0;
+    *elastic = 0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
         if (!solve_lq(ws, mu)) {
             memcpy(ws->new_active, ws->active, n1);
@@ -1436,18 +1771,6 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
             *restore = r;
             return 1;
         }
-        double pred, slope;
-        model_decrease(ws, w, &pred, &slope);
-        const int desc = slope < 0;  /* descent directions first, then the largest model decrease */
-        if (!have_best || desc > best_desc || (desc == best_desc && pred > best_pred)) {
-            have_best = 1;
-            best_desc = desc;
-            best_pred = pred;
-            best_inner = inner;
-            best_lam = lmax;
-            memcpy(ws->best_active, ws->active, n1);
-            memcpy(ws->best_proposed, ws->new_active, n1);
-        }
         const uint64_t h = active_hash(ws->new_active, n1);
         int repeated = 0;
         for (int s = 0; s < n_seen && !repeated; ++s) repeated = ws->seen[s] == h;
@@ -1455,29 +1778,10 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
         if (n_seen < TK_MAX_SEEN) ws->seen[n_seen++] = h;
         memcpy(ws->active, ws->new_active, n1);
     }
-    int ok = 1;
-    if (!best_desc) {
-        /* no re-solve descends: pin just the rows at their boundary, rho <= TK_CROSS_TOL (violated
-         * ones stay elastic; one per input); the rule goes on next iteration from what it proposed */
-        for (int i = 0; i <= ws->N; ++i)
-            for (int c = 0; c < NR; ++c) {
-                const size_t ic = (size_t)i * NR + c;
-                ws->active[ic] = i > 0 && ws->rho[ic] <= TK_CROSS_TOL && !ELASTIC(ws, i, c);
-            }
-        one_per_input(ws, NULL, ws->active);
-        ok = solve_lq(ws, mu);
-        memcpy(ws->new_active, ws->best_proposed, n1);
-        *inner_out = inner + 1;
-        *lam_max = 0.0;
-        return ok;
-    }
-    if (best_inner != inner) {  /* the best re-solve was not the last: solve it again */
-        memcpy(ws->active, ws->best_active, n1);
-        ok = solve_lq(ws, mu);
-        memcpy(ws->new_active, ws->best_proposed, n1);
-    }
-    *inner_out = inner;
-    *lam_max = best_lam;
+    *elastic = 1;
+    const int ok = elastic_qp(ws, w, *mu, lam_max);
+    *settled = ok;
+    *inner_out = inner + 1;
     return ok;
 }
 
@@ -1557,16 +1861,16 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     for (it = 0; it < o->max_iter; ++it) {
         targets(ws);
         memcpy(ws->prev_active, ws->active, n1);
-        int inner = 0, rows_settled = 0;
+        int inner = 0, rows_settled = 0, elastic = 0;
         double lam_max = 0.0, restore = 0.0;
-        int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore);
+        int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore, &elastic);
         /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold
          * (from 0: to TK_W_STEER_MIN) */
         while (ok && ws->n_elastic && w < TK_W_MAX && deepens(ws)) {
             w = 10 * w > TK_W_STEER_MIN ? 10 * w : TK_W_STEER_MIN;
             memcpy(ws->active, ws->prev_active, n1);
             int extra = 0;
-            ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore);
+            ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
             inner += extra;
         }
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
@@ -1575,10 +1879,11 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         int found = 0;
         int flat = 0;
         double alpha = 0.0, phi_new = 0.0, cost_new = 0.0, pred = NAN, slope = NAN;
+        int fresh = 1;  /* the step's first evaluation: the flatness test applies */
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (rep == 0 && fabs(slope - restore) <= stop) {
+            if (fresh && fabs(slope - restore) <= stop) {
                 /* the step's first-order effect is only that of moving its rows to their targets
                  * (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary */
                 flat = 1;
@@ -1590,11 +1895,26 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
                 ws->t_fw += now() - t0;
                 if (found) break;
             }
+            if (slope >= 0 && !elastic) {
+                /* a projected step that is no descent direction: the elastic QP's step is one */
+                double unused;
+                ok = elastic_qp(ws, w, mu, &unused);
+                elastic = fresh = 1;
+                rows_settled = ok;
+                restore = 0.0;
+                continue;
+            }
+            fresh = 0;
             double m2 = 10 * mu;
             m2 = m2 > o->mu_min ? m2 : o->mu_min;
             mu = m2 < o->mu_max ? m2 : o->mu_max;
-            elastic_lq(ws, w);  /* w may have grown since the step */
-            ok = solve_lq(ws, &mu);
+            if (elastic) {
+                double unused;
+                ok = elastic_qp(ws, w, mu, &unused);
+            } else {
+                elastic_lq(ws, w);  /* w may have grown since the step */
+                ok = solve_lq(ws, &mu);
+            }
         }
         int nact = 0;
         for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
