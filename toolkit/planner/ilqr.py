@@ -6,10 +6,11 @@ One iteration:
 2. choose the active clearance rows and their targets (:mod:`.active_set`);
 3. solve the equality-constrained LQ by projection + Riccati (:mod:`.lq`), re-solving while the
    primal-dual active-set rule changes the rows (add predicted crossings, release rows whose
-   multiplier pulls, design §3.7);
-4. line search on the merit (design §3.8) with the nonlinear rollout
-   u_i = ū_i + α k_i + K_i (x_i - x̄_i), clipped at the velocity limits;
-5. stop when the merit no longer changes, the hard rows hold and the active set is settled (§3.9).
+   multiplier pulls, design §3.7); where the rule does not settle, or its step is no descent
+   direction, the step is that of the elastic QP of the merit's model (:mod:`.l1qp`);
+4. line search on the merit (design §3.8) with the rollout u_i = ū_i + α k_i + K_i (x_i - x̄_i);
+5. stop when the merit no longer changes, the hard rows hold and the active set is settled, or the
+   step has no first-order decrease left (§3.9).
 
 A failed line search or a singular step ends with a status and the best iterate; the
 solver never returns NaN.
@@ -437,15 +438,25 @@ class ProjectedILQR:
             if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
                 w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)
-            found, pred, slope, flat, fresh = None, float("nan"), float("nan"), False, True
+            found, pred, slope, flat, fresh, refreshed = None, float("nan"), float("nan"), False, True, False
             small = o.tol * (1 + abs(phi))
             for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
-                if fresh and abs(slope - restore) <= small:
-                    # the step's first-order effect is only that of moving its rows to their targets
-                    # (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary
+                if fresh and (sol.bound <= small if isinstance(sol, l1qp.L1QPSolution) else abs(slope - restore) <= small):
+                    # the projected step's first-order effect is only that of moving its rows to their
+                    # targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0,
+                    # stationary; the elastic QP certifies that no step lowers its objective by more
+                    # than small (its decrease along d plus the duality gap). A step shrunk by a
+                    # large mu is flat wherever it is (a kinova case at mu = 5e5, 3e-4 above Ipopt):
+                    # the step is first solved again at mu0
+                    if mu > o.mu0 and not refreshed:
+                        refreshed, mu = True, o.mu0
+                        sol, active, proposed, rows_settled, mu, extra, lam_max, restore = self.step(
+                            model, previous_active, delta, mu, w, timer)
+                        inner += extra
+                        continue
                     flat = True
                     break
                 if slope < 0:
@@ -484,7 +495,9 @@ class ProjectedILQR:
             mu = max(mu / 10, o.mu_min) if alpha == 1.0 else (min(max(10, 1 / alpha) * mu, o.mu_max) if alpha <= 0.25 else mu)
             settled = rows_settled and np.array_equal(active, previous_active)
             active = proposed
-            small_change = abs(phi - phi_new) <= o.tol * (1 + abs(phi))
+            # a full step that changes the merit by less than tol: a step cut short changes it
+            # little wherever it is (a ur5 case "converged" 1e-3 above Ipopt after alpha = 2^-9)
+            small_change = alpha == 1.0 and abs(phi - phi_new) <= o.tol * (1 + abs(phi))
             if settled and small_change and np.all(np.maximum(0.0, -rho_new[1:]) <= self.row_tol):
                 status = CONVERGED
                 break

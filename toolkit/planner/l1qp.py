@@ -50,6 +50,7 @@ class L1QPSolution:
     iterations: int
     gap: float
     mu: float
+    bound: float        # no step lowers the QP's objective by more than this (its decrease along d + the duality gap)
 
 
 def riccati(A, B, Q, R, P, qx, qu, QN, qN):
@@ -174,5 +175,12 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
         K = K_new
         gap = gap_of(s, t, lam, nu)
     k = du - np.einsum("imn,in->im", K, dx[:-1])
+    # no step lowers the QP's objective by more than its decrease along d plus the duality gap
+    # sum (s lambda + t nu): the certificate of a stationary nominal (ProjectedILQR.solve)
+    f = (np.einsum("in,in->", model.q, dx[:-1]) + np.einsum("im,im->", model.r, du) + model.q_terminal @ dx[-1]
+         + 0.5 * np.einsum("in,inj,ij->", dx[:-1], model.Q, dx[:-1]) + 0.5 * np.einsum("im,imj,ij->", du, R, du)
+         + np.einsum("im,imn,in->", du, model.P, dx[:-1]) + 0.5 * dx[-1] @ model.Q_terminal @ dx[-1])
+    h = np.where(rows, h0 + change(dx, du), 0.0)
+    decrease = -f + w * float(np.sum(np.maximum(0.0, -h0)) - np.sum(np.maximum(0.0, -h)))
     return L1QPSolution(success=gap <= GAP_STEP and bool(np.all(np.isfinite(du))), dx=dx, du=du, K=K, k=k,
-                        lam=lam, t=t, iterations=it, gap=gap, mu=mu)
+                        lam=lam, t=t, iterations=it, gap=gap, mu=mu, bound=float(decrease + 2 * M * gap))

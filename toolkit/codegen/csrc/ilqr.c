@@ -98,6 +98,7 @@ struct tk_workspace {
      * Newton system's blocks, gains and step, the QP's iterate d and its gains */
     double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
     double *ts, *tt, *tl, *tn;
+    double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
     double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
     /* kernel work */
     const double *arg[TK_SZ_ARG + 1];
@@ -1265,10 +1266,9 @@ static int deepens(const tk_workspace *ws)
     return after >= before;
 }
 
-/* ProjectedILQR.model_decrease: (pred, slope) of the merit with weight w along the step (dx, du)
- * of the last LQ solve. pred = m(0) - m(d) of the quadratic model plus the penalty's change; slope =
- * the merit's directional derivative. Rows of stages 1..N. */
-static void model_decrease(const tk_workspace *ws, double w, double *pred, double *slope)
+/* The cost model's change along the step (dx, du) of ws: its linear part g.d and its quadratic part
+ * 1/2 d^T H d (ProjectedILQR.model_decrease's) */
+static void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_out)
 {
     const int N = ws->N;
     const double *dx = ws->dx, *du = ws->du;
@@ -1306,8 +1306,18 @@ static void model_decrease(const tk_workspace *ws, double w, double *pred, doubl
         for (int b = 0; b < M; ++b) Qx += ws->QN[a * M + b] * xN[b];
         qN += xN[a] * Qx;
     }
-    const double linear = (lq + lr) + lN;
-    const double quadratic = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
+    *linear_out = (lq + lr) + lN;
+    *quadratic_out = ((0.5 * qQ + 0.5 * qR) + qP) + 0.5 * qN;
+}
+
+/* ProjectedILQR.model_decrease: (pred, slope) of the merit with weight w along the step (dx, du)
+ * of the last LQ solve. pred = m(0) - m(d) of the quadratic model plus the penalty's change; slope =
+ * the merit's directional derivative. Rows of stages 1..N. */
+static void model_decrease(const tk_workspace *ws, double w, double *pred, double *slope)
+{
+    const int N = ws->N;
+    double linear, quadratic;
+    cost_change(ws, &linear, &quadratic);
     /* the penalty counts what lies past each row's tolerance: past = rho + row_tol; in the slope, rows
      * past the tolerance count their change, and so does a row that the shortest step tried
      * (alpha_min) already pushes past it (kink) */
@@ -1720,6 +1730,18 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
     one_per_input(ws, NULL, ws->active);
     memcpy(ws->new_active, ws->active, n1);
     *lam_max = lmax;
+    /* the certificate of a stationary nominal (l1qp.solve's bound) */
+    double linear, quadratic, uu = 0.0, pen0 = 0.0, pen = 0.0;
+    cost_change(ws, &linear, &quadratic);
+    for (size_t j = 0; j < (size_t)N * M; ++j) uu += ws->du[j] * ws->du[j];
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int i = (int)(ic / NR), c = (int)(ic % NR);
+        if (!QP_ROW(ws, i, c)) continue;
+        const double h = ws->rho[ic] - ws->bnd[c];
+        pen0 += pos_part(-h);
+        pen += pos_part(-(h + ws->chg[ic]));
+    }
+    ws->qp_bound = (-((linear + quadratic) + 0.5 * mu * uu) + w * (pen0 - pen)) + 2.0 * rows * gap;
     return finite && gap <= TK_QP_GAP_STEP;
 }
 
@@ -1879,13 +1901,24 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         int found = 0;
         int flat = 0;
         double alpha = 0.0, phi_new = 0.0, cost_new = 0.0, pred = NAN, slope = NAN;
-        int fresh = 1;  /* the step's first evaluation: the flatness test applies */
+        int fresh = 1, refreshed = 0;  /* the step's first evaluation: the flatness test applies */
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (fresh && fabs(slope - restore) <= stop) {
-                /* the step's first-order effect is only that of moving its rows to their targets
-                 * (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary */
+            if (fresh && (elastic ? ws->qp_bound <= stop : fabs(slope - restore) <= stop)) {
+                /* the projected step's first-order effect is only that of moving its rows to their
+                 * targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary;
+                 * the elastic QP certifies that no step lowers its objective by more than stop. A step
+                 * shrunk by a large mu is flat wherever it is: it is first solved again at mu0 */
+                if (mu > o->mu0 && !refreshed) {
+                    refreshed = 1;
+                    mu = o->mu0;
+                    memcpy(ws->active, ws->prev_active, n1);
+                    int extra = 0;
+                    ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
+                    inner += extra;
+                    continue;
+                }
                 flat = 1;
                 break;
             }
@@ -1952,7 +1985,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
         const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
         memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
-        const int small = fabs(phi - phi_new) <= stop;
+        const int small = alpha == 1.0 && fabs(phi - phi_new) <= stop;  /* a full step (a cut one changes little) */
         if (settled && small && feasible(ws, ws->rho_new)) {
             status = TK_CONVERGED;
             ++it;
