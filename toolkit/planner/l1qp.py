@@ -31,7 +31,7 @@ import scipy.linalg
 MAX_ITER = 50
 KAPPA = 1e-2      # initial slack of a row beyond its violation (m or rad)
 FRACTION = 0.995  # fraction to the boundary of s, t, lambda, nu
-GAP = 1e-10       # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved
+GAP = 1e-8        # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved
 GAP_STEP = 1e-6   # ... up to which its step is taken (success)
 RESIDUAL = 1e-6   # an iterate whose residuals |h + t - s|, |w - lambda - nu| / max(w, 1) exceed this is refused
 

@@ -1428,7 +1428,7 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
 #define TK_QP_MAX_ITER 50     /* l1qp.MAX_ITER */
 #define TK_QP_KAPPA 1e-2      /* l1qp.KAPPA */
 #define TK_QP_FRACTION 0.995  /* l1qp.FRACTION */
-#define TK_QP_GAP 1e-10       /* l1qp.GAP */
+#define TK_QP_GAP 1e-8        /* l1qp.GAP */
 #define TK_QP_GAP_STEP 1e-6   /* l1qp.GAP_STEP */
 #define TK_QP_RESIDUAL 1e-6   /* l1qp.RESIDUAL */
 
