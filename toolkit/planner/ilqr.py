@@ -459,18 +459,20 @@ class ProjectedILQR:
                         continue
                     flat = True
                     break
+                if (slope >= 0 or pred < -small) and not isinstance(sol, l1qp.L1QPSolution):
+                    # a projected step that is no descent direction (rows near their boundary that it
+                    # pushes past count in the slope), or whose full step the merit's model says
+                    # increases the merit (rows merged by the rank cut that do not hold, pushed past
+                    # their tolerance: a tiago case crept on at alpha = 2^-10): the elastic QP's step
+                    sol, active, _ = self.elastic_step(model, mu, w)
+                    proposed, rows_settled, restore, fresh = active, sol.success, 0.0, True
+                    continue
                 if slope < 0:
                     t0 = time.perf_counter()
                     found = self.line_search(xs, us, sol, phi, slope, w)
                     timer.add("forward", t0)
                     if found:
                         break
-                if slope >= 0 and not isinstance(sol, l1qp.L1QPSolution):
-                    # a projected step that is no descent direction (rows near their boundary that it
-                    # pushes past count in the slope): the elastic QP's step is one
-                    sol, active, _ = self.elastic_step(model, mu, w)
-                    proposed, rows_settled, restore, fresh = active, sol.success, 0.0, True
-                    continue
                 fresh = False
                 mu = min(max(10 * mu, o.mu_min), o.mu_max)
                 if isinstance(sol, l1qp.L1QPSolution):

@@ -1,7 +1,7 @@
 /* Projected constrained iLQR, C backend (see ilqr.h). Mirrors toolkit/planner/ilqr.py,
  * active_set.py, lq.py and projection.py; the comments name the Python function each block
  * follows. Specialised to x+ = x + dt u: A = I, B = dt I, b = 0 (design §1, §7). */
-#define _POSIX_C_SOURCE 199309L
+#define _POSIX_C_SOURCE 200112L
 #include "ilqr.h"
 
 #include <math.h>
@@ -56,6 +56,9 @@ typedef struct {
 #define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
 
 struct tk_workspace {
+    /* the generated kernels' work vector first, at the 64-byte aligned start of the block
+     * (tk_create): where it fell as the struct grew, the linearisation ran 2x slower at N = 5000 */
+    double w[TK_SZ_W + 1];
     int N;
     /* trajectories */
     double *xs, *us, *xs_new, *us_new;
@@ -93,18 +96,9 @@ struct tk_workspace {
     double bw_mu;                      /* ... computed with this mu */
     /* linear forward pass */
     double *dx, *du;
-    /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
-     * Newton directions, the elimination's S, T, a, b, r_p, r_t, the trial iterate; per stage the
-     * Newton system's blocks, gains and step, the QP's iterate d and its gains */
-    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
-    double *ts, *tt, *tl, *tn;
-    double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
-    double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
-    /* kernel work */
     const double *arg[TK_SZ_ARG + 1];
     double *res[TK_SZ_RES + 1];
     long long iw[TK_SZ_IW + 1];
-    double w[TK_SZ_W + 1];
     /* scratch of one projection */
     double E[NR * M], V[MM], sv[M], nrm[NCA * M + MM + M];
     /* timings */
@@ -112,6 +106,13 @@ struct tk_workspace {
     int n_backward, n_rollouts, n_backward_stages, n_projected;
     const tk_options *opt;
     const tk_data *data;
+    /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
+     * Newton directions, the elimination's S, T, a, b, r_p, r_t, the trial iterate; per stage the
+     * Newton system's blocks, gains and step, the QP's iterate d and its gains */
+    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
+    double *ts, *tt, *tl, *tn;
+    double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
+    double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
 };
 
 /* ------------------------------------------------------------------------------------------ */
@@ -205,9 +206,15 @@ tk_workspace *tk_create(int N)
     if (N < 1) return NULL;
     tk_workspace tmp;
     size_t bytes = layout(&tmp, NULL, N);
-    /* one allocation: the struct, then the 64-byte aligned arrays */
-    char *block = calloc(1, sizeof(tk_workspace) + bytes + 64);
-    if (!block) return NULL;
+    /* one allocation: the struct, then the 64-byte aligned arrays. Zeroed by hand, which touches
+     * every page here: a block above the allocator's mmap threshold (32 MB; N = 5000 with the
+     * elastic QP's arrays) comes as untouched zero pages, and the solve would page-fault on them
+     * (it doubled the time of the linearisation at N = 5000) */
+    const size_t total = sizeof(tk_workspace) + bytes + 64;
+    void *mem = NULL;
+    if (posix_memalign(&mem, 64, total)) return NULL;
+    char *block = mem;
+    memset(block, 0, total);
     tk_workspace *ws = (tk_workspace *)block;
     char *base = block + sizeof(tk_workspace);
     base = (char *)(((size_t)base + 63) & ~(size_t)63);
@@ -1922,20 +1929,21 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
                 flat = 1;
                 break;
             }
-            if (slope < 0) {
-                t0 = now();
-                found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
-                ws->t_fw += now() - t0;
-                if (found) break;
-            }
-            if (slope >= 0 && !elastic) {
-                /* a projected step that is no descent direction: the elastic QP's step is one */
+            if ((slope >= 0 || pred < -stop) && !elastic) {
+                /* a projected step that is no descent direction, or whose full step the merit's model
+                 * says increases the merit (merged rows that do not hold): the elastic QP's step */
                 double unused;
                 ok = elastic_qp(ws, w, mu, &unused);
                 elastic = fresh = 1;
                 rows_settled = ok;
                 restore = 0.0;
                 continue;
+            }
+            if (slope < 0) {
+                t0 = now();
+                found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
+                ws->t_fw += now() - t0;
+                if (found) break;
             }
             fresh = 0;
             double m2 = 10 * mu;

@@ -56,5 +56,6 @@ if(TK_COUNT_ALLOCS)
   target_sources(planner_example PRIVATE alloc_count.c)
   target_compile_definitions(planner_example PRIVATE TK_COUNT_ALLOCS=1)
   target_link_options(planner_example PRIVATE
-    "LINKER:--wrap=malloc" "LINKER:--wrap=calloc" "LINKER:--wrap=realloc" "LINKER:--wrap=free")
+    "LINKER:--wrap=malloc" "LINKER:--wrap=calloc" "LINKER:--wrap=realloc" "LINKER:--wrap=posix_memalign"
+    "LINKER:--wrap=free")
 endif()
