@@ -294,6 +294,10 @@ def load(path) -> ctypes.CDLL:
     return lib
 
 
+_WORKSPACES: dict = {}
+"""Free C workspaces per (library path, N), kept for the process's lifetime (CSolver.__del__)."""
+
+
 class CSolver:
     """The generated C backend of the projected constrained iLQR for one problem.
 
@@ -302,7 +306,8 @@ class CSolver:
     done once, in the constructor (cached across processes); its cost is in ``build_info`` and
     in ``result.info["build_time_s"]``, not in ``solve_time``.
 
-    The workspace for the problem's horizon is allocated once here; a solve allocates nothing
+    The workspace for the problem's horizon is taken here from the pool of workspaces that earlier
+    solvers of the same library and horizon gave back (else allocated); a solve allocates nothing
     in C. The runtime data (q0, goal, q_goal, joint windows, obstacles, reference, weights over
     time) are read from the problem at every solve, so a problem derived with
     ``with_reference`` can reuse the library (the key depends on the generated code only).
@@ -319,7 +324,9 @@ class CSolver:
         lib = self._lib
         if (lib.tk_config_nq(), lib.tk_config_nc()) != (problem.nq, problem.nc) or lib.tk_config_dt() != problem.dt:
             raise RuntimeError("the loaded library does not match the problem (stale cache?)")
-        self._ws = lib.tk_create(problem.N)
+        self._pool_key = (str(self.library.path), problem.N)
+        pool = _WORKSPACES.get(self._pool_key)
+        self._ws = pool.pop() if pool else lib.tk_create(problem.N)
         if not self._ws:
             raise MemoryError(f"tk_create({problem.N}) failed")
         self.build_time = time.perf_counter() - t0
@@ -340,9 +347,13 @@ class CSolver:
         return xs, us, taus
 
     def __del__(self):
-        ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)
-        if ws and lib is not None:
-            lib.tk_destroy(ws)
+        # the workspace goes back to the pool of its library and horizon (one per live solver, never
+        # shared): the next solver of the same problem size takes it instead of allocating and
+        # touching tens of MB again (57 MB at N = 5000, above the allocator's mmap threshold: a fresh
+        # block each time made every phase of the timed solve 1.5x slower)
+        ws = getattr(self, "_ws", None)
+        if ws:
+            _WORKSPACES.setdefault(self._pool_key, []).append(ws)
             self._ws = None
 
     def _c_options(self) -> _Options:
