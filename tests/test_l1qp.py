@@ -120,6 +120,18 @@ def test_the_bound_certifies_what_is_left():
     assert sol.bound - left <= 2 * 2 * rows.sum() * sol.gap + 1e-8
 
 
+def test_at_zero_weight_no_row_constrains_the_step():
+    """w = 0: a slack costs nothing, so the QP is the unconstrained LQ (its Riccati solution), not d = 0."""
+    model, h0, Gx, Gu = random_qp(0)
+    sol = l1qp.solve(model, h0, Gx, Gu, 0.0, 1e-6)
+    R = model.R + 1e-6 * np.eye(3)
+    dx, du, _ = l1qp.riccati(model.A, model.B, model.Q, R, model.P, model.q, model.r, model.Q_terminal,
+                             model.q_terminal)
+    assert sol.success
+    assert np.max(np.abs(du)) > 0.1
+    assert np.max(np.abs(sol.du - du)) < 1e-12 and np.max(np.abs(sol.dx - dx)) < 1e-12
+
+
 def test_an_initial_path_through_an_obstacle_takes_the_elastic_step_in_c_as_in_numpy():
     """Fuzz case 19 (kinova, a sphere on the Adapt path, two windows): the active-set rule does not
     settle in the first iteration (41 solves: 40 + the elastic QP), and the elastic step restores

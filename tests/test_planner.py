@@ -59,6 +59,19 @@ def test_running_out_of_re_solves_is_not_convergence(joint_limited):
     assert np.max(np.abs(one.xs - full.xs)) < 1e-3
 
 
+@pytest.mark.parametrize("backend", ["c", "python"])
+def test_an_elastic_step_at_zero_penalty_weight_is_no_certificate(joint_limited, backend):
+    """w_h = 0 (allowed) with one LQ solve per iteration: the first step is the elastic QP's at
+    w = 0, where no row constrains it. It used to return d = 0 with a zero bound, and the solve
+    "converged" after one iteration at the initial path (cost 6.55, 64x the optimum)."""
+    full = toolkit.solve(joint_limited, method="optimal-adapt")
+    zero = toolkit.solve(joint_limited, method="optimal-adapt", backend=backend, w_h=0.0, max_inner=1, max_iter=100)
+    assert zero.history[0]["penalty"] == 0.0 and zero.history[0]["inner_solves"] == 2
+    assert zero.status == "converged"
+    assert abs(zero.cost - full.cost) <= 1e-6 * (1 + full.cost)
+    assert zero.max_violation <= 1e-6
+
+
 def test_joint_limited_field_mode_stays_inside_the_band(joint_limited):
     res = toolkit.solve(joint_limited, method="optimal-adapt", constraint_mode="field")
     assert res.status == "converged"

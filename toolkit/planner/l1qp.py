@@ -86,12 +86,14 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
     model: the local model (fields A, B, q, Q, r, R, P, q_terminal, Q_terminal of linearize.LocalModel);
     h0 (N+1, nc + nv): every row minus its boundary at the nominal (+inf rows and stage 0 are left
     out); Gx (N+1, nc, n): the clearance rows' gradients on dx_i; Gu (nv, m): the velocity rows'
-    gradients on du_{i-1}; w > 0: the penalty weight; mu: added to R."""
+    gradients on du_{i-1}; w >= 0: the penalty weight; mu: added to R."""
     A, B = model.A, model.B
     N, n, m = B.shape
     nc = Gx.shape[1]
     R = model.R + mu * np.eye(m)
-    rows = np.isfinite(h0)
+    # at w = 0 a row's slack costs nothing, so no row constrains the step: the QP is the unconstrained
+    # LQ (the interior point, with lambda + nu = 0, would have no complementarity to follow and stop at d = 0)
+    rows = np.isfinite(h0) & (w > 0)
     rows[0] = False
     M = int(rows.sum())
     h0 = np.where(rows, h0, 0.0)

@@ -96,6 +96,7 @@ struct tk_workspace {
     double bw_mu;                      /* ... computed with this mu */
     /* linear forward pass */
     double *dx, *du;
+    /* the generated kernels' arguments and integer work (their work vector w is the first member) */
     const double *arg[TK_SZ_ARG + 1];
     double *res[TK_SZ_RES + 1];
     long long iw[TK_SZ_IW + 1];
@@ -112,6 +113,7 @@ struct tk_workspace {
     double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
     double *ts, *tt, *tl, *tn;
     double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
+    double qp_w;      /* the penalty weight of the QP being solved */
     double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
 };
 
@@ -1439,8 +1441,9 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
 #define TK_QP_GAP_STEP 1e-6   /* l1qp.GAP_STEP */
 #define TK_QP_RESIDUAL 1e-6   /* l1qp.RESIDUAL */
 
-/* a row of the QP: stages 1..N, finite (a joint without a velocity limit has inert +inf rows) */
-#define QP_ROW(ws, i, c) ((i) > 0 && isfinite((ws)->rho[(size_t)(i) * NR + (c)]))
+/* a row of the QP: stages 1..N, finite (a joint without a velocity limit has inert +inf rows), and
+ * w > 0 (at w = 0 a slack costs nothing: no row constrains the step, l1qp.solve) */
+#define QP_ROW(ws, i, c) ((ws)->qp_w > 0 && (i) > 0 && isfinite((ws)->rho[(size_t)(i) * NR + (c)]))
 
 /* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), P;
  * writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
@@ -1635,6 +1638,7 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
 {
     const int N = ws->N;
     const size_t n1 = (size_t)(N + 1) * NR;
+    ws->qp_w = w;
     int rows = 0;
     for (size_t ic = 0; ic < n1; ++ic) {
         const int i = (int)(ic / NR), c = (int)(ic % NR);
