@@ -25,7 +25,7 @@ import numpy as np
 
 from . import active_set, l1qp
 from .. import checks
-from .linearize import Linearizer
+from .linearize import Linearizer, cost_change
 from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
 
@@ -247,11 +247,7 @@ class ProjectedILQR:
         which is negative for a descent direction, whichever rows d was computed with. m is convex,
         so slope <= -pred: a step the model says decreases the merit is a descent direction."""
         o = self.options
-        dx, du = sol.dx[:-1], sol.du
-        linear = (np.einsum("in,in->", model.q, dx) + np.einsum("im,im->", model.r, du)
-                  + model.q_terminal @ sol.dx[-1])
-        quadratic = (0.5 * np.einsum("in,inj,ij->", dx, model.Q, dx) + 0.5 * np.einsum("im,imj,ij->", du, model.R, du)
-                     + np.einsum("im,imn,in->", du, model.P, dx) + 0.5 * sol.dx[-1] @ model.Q_terminal @ sol.dx[-1])
+        linear, quadratic = cost_change(model, sol.dx, sol.du)
         rho, change_rho = model.rows[1:], self.row_change(model, sol.dx, sol.du)[1:]
         past = rho + self.row_tol  # the merit counts what lies past the tolerance
         penalty = w * float(np.sum(np.maximum(0.0, -(past + change_rho)) - np.maximum(0.0, -past)))

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from .linearize import cost_change
+
 MAX_ITER = 50
 KAPPA = 1e-2      # initial slack of a row beyond its violation (m or rad)
 FRACTION = 0.995  # fraction to the boundary of s, t, lambda, nu
@@ -179,9 +181,8 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
     k = du - np.einsum("imn,in->im", K, dx[:-1])
     # no step lowers the QP's objective by more than its decrease along d plus the duality gap
     # sum (s lambda + t nu): the certificate of a stationary nominal (ProjectedILQR.solve)
-    f = (np.einsum("in,in->", model.q, dx[:-1]) + np.einsum("im,im->", model.r, du) + model.q_terminal @ dx[-1]
-         + 0.5 * np.einsum("in,inj,ij->", dx[:-1], model.Q, dx[:-1]) + 0.5 * np.einsum("im,imj,ij->", du, R, du)
-         + np.einsum("im,imn,in->", du, model.P, dx[:-1]) + 0.5 * dx[-1] @ model.Q_terminal @ dx[-1])
+    linear, quadratic = cost_change(model, dx, du)
+    f = (linear + quadratic) + 0.5 * mu * float(np.sum(du * du))  # R + mu I
     h = np.where(rows, h0 + change(dx, du), 0.0)
     decrease = -f + w * float(np.sum(np.maximum(0.0, -h0)) - np.sum(np.maximum(0.0, -h)))
     return L1QPSolution(success=gap <= GAP_STEP and bool(np.all(np.isfinite(du))), dx=dx, du=du, K=K, k=k,

@@ -45,6 +45,16 @@ class LocalModel:
     drho: np.ndarray      # (N+1, nc, nq)
 
 
+def cost_change(model, dx, du) -> tuple[float, float]:
+    """The local model's change along the step (dx (N+1, n), du (N, m)): its linear part g.d and its
+    quadratic part 1/2 d^T H d (Gauss-Newton H, as the model holds it)."""
+    x, xN = dx[:-1], dx[-1]
+    linear = np.einsum("in,in->", model.q, x) + np.einsum("im,im->", model.r, du) + model.q_terminal @ xN
+    quadratic = (0.5 * np.einsum("in,inj,ij->", x, model.Q, x) + 0.5 * np.einsum("im,imj,ij->", du, model.R, du)
+                 + np.einsum("im,imn,in->", du, model.P, x) + 0.5 * xN @ model.Q_terminal @ xN)
+    return float(linear), float(quadratic)
+
+
 def stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal):
     """Symbolic Gauss-Newton (l, q, Q, r, R, P) of one stage (see the module docstring)."""
     res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
