@@ -12,7 +12,9 @@ position of a random configuration inside the limits, 0-3 joint windows containi
 Solved by ``toolkit.solve`` (Optimal-Adapt, C backend) and by Ipopt on the very problem the planner
 solved (its reference path included), from the same initial path (what ``validate`` does). Then:
 
-- ``stationary``: Ipopt started at the planner's solution. A point that satisfies the problem's
+- ``stationary``: Ipopt started at the planner's solution, with a small initial barrier parameter
+  and bound push (POLISH_OPTIONS: at Ipopt's defaults the barrier first pushes the iterate off its
+  active rows, and a talos case wandered 3.2 rad into another basin). A point that satisfies the problem's
   optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL (1 + |J|)``
   above the cost Ipopt reaches from there (the scale of the planner's own stopping test,
   tol (1 + |Phi|)). Run for every case the planner calls converged and every
@@ -47,6 +49,7 @@ POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at mo
                     # to 0.9 leaves at most 10x that
 FEASIBLE_TOL = 1e-4  # largest row violation (m or rad) of a feasible planner result: the obstacle rows' tolerance
 AGREE_TOL = 1e-9    # C and NumPy costs (relative) when both converge
+POLISH_OPTIONS = {"mu_init": 1e-7, "bound_push": 1e-9, "bound_frac": 1e-9}  # start Ipopt at the point
 
 
 @dataclass
@@ -178,7 +181,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["cost_gap"] = (planner.cost - ipopt.cost) / max(abs(ipopt.cost), 1e-12)
     record["max_state_diff"] = float(np.max(np.abs(planner.xs - ipopt.xs)))
     if polish and (planner.status == "converged" or record["cost_gap"] > GAP_TOL):
-        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us))
+        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us), options=POLISH_OPTIONS)
         record["polish"] = _summary(polished)
         record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
         record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))

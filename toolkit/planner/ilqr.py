@@ -44,6 +44,8 @@ W_MAX = 1e8
 
 W_STEER_MIN = 1.0
 """The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0."""
+RATIO = 0.25
+"""A full step that realises less than this fraction of the merit model's decrease raises mu."""
 
 CURVATURE = ("auto", "on", "off")
 
@@ -365,7 +367,13 @@ class ProjectedILQR:
     def elastic_step(self, model, mu, w):
         """The S-l1QP step (l1qp.solve) with the merit's weight w: (solution, the rows at their
         boundary in it, the largest multiplier of a row it meets)."""
-        sol = l1qp.solve(model, model.rows - self.bound, model.drho, self.velocity_gradient, w, mu)
+        h0 = model.rows - self.bound
+        # a row short of its boundary but within its tolerance is one the merit does not count: the
+        # QP keeps it from going deeper (h0 = 0), and neither pays cost to restore it nor earns w for
+        # it (where it did, its step raised the merit and no bound certified the point: a kinova
+        # case stopped 7e-6 m inside a sphere, 1e-4 m allowed, at Ipopt's cost)
+        h0 = np.where((h0 < 0) & (model.rows + self.row_tol >= 0), 0.0, h0)
+        sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu)
         predicted = model.rows - self.bound + self.row_change(model, sol.dx, sol.du)
         proposed = predicted <= self.cross_tol
         proposed[0] = False
@@ -463,6 +471,15 @@ class ProjectedILQR:
                     sol, active, _ = self.elastic_step(model, mu, w)
                     proposed, rows_settled, restore, fresh = active, sol.success, 0.0, True
                     continue
+                if slope >= 0 and isinstance(sol, l1qp.L1QPSolution) and mu > o.mu0 and not refreshed:
+                    # an elastic step that is no descent direction at a large mu: the decrease left
+                    # lies below the interior point's accuracy (its duality gap), which more mu does
+                    # not mend (a talos case went on from mu = 0.04 to 4096, where the step at mu0
+                    # descends): the QP is solved again at mu0, once
+                    refreshed, mu = True, o.mu0
+                    sol, active, _ = self.elastic_step(model, mu, w)
+                    proposed, rows_settled, fresh = active, sol.success, True
+                    continue
                 if slope < 0:
                     t0 = time.perf_counter()
                     found = self.line_search(xs, us, sol, phi, slope, w)
@@ -488,9 +505,15 @@ class ProjectedILQR:
                 break
             alpha, xs, us, _, rho_new, phi_new = found
             K = sol.K
-            # Levenberg-Marquardt schedule: a full step relaxes the regularisation, a step cut to a
-            # quarter or less (the model overshoots) raises it for the next model
-            mu = max(mu / 10, o.mu_min) if alpha == 1.0 else (min(max(10, 1 / alpha) * mu, o.mu_max) if alpha <= 0.25 else mu)
+            # Levenberg-Marquardt schedule: a full step that realised at least RATIO of the model's
+            # decrease relaxes the regularisation; one that realised less (the model too flat along
+            # it: an xarm7 case went on at alpha = 1 for 40 iterations, each realising 3 % of its
+            # prediction, 2x above Ipopt at max_iter) or a step cut to a quarter or less (the model
+            # overshoots) raises it for the next model
+            if alpha == 1.0:
+                mu = max(mu / 10, o.mu_min) if phi - phi_new >= RATIO * pred else min(10 * mu, o.mu_max)
+            elif alpha <= 0.25:
+                mu = min(max(10, 1 / alpha) * mu, o.mu_max)
             settled = rows_settled and np.array_equal(active, previous_active)
             active = proposed
             # a full step that changes the merit by less than tol: a step cut short changes it

@@ -14,8 +14,8 @@ active-set rule has to settle on it (Fletcher's S-l1QP). Where the rule cycles (
 or finds no descent (a path through an obstacle, rows merged by the rank cut), this step goes on.
 
 Interior point (Mehrotra's predictor-corrector). With slacks s = h + t >= 0 and multipliers lambda
-(of h + t >= 0) and nu (of t >= 0), lambda + nu = w, a Newton step on s lambda = t nu = sigma gap
-eliminates (ds, dt, dlambda, dnu) row by row: what is left is an LQ problem in (dx, du) in which each
+(of h + t >= 0) and nu (of t >= 0), lambda + nu = w (held exactly, dnu = -dlambda), a Newton step
+on s lambda = t nu = sigma gap eliminates (ds, dt, dlambda, dnu) row by row: what is left is an LQ problem in (dx, du) in which each
 row adds W g g^T to its stage's Hessian, W = S T / (S + T) with S = lambda / s, T = nu / t, solved by
 one Riccati recursion (two per iteration). The weights of the active rows grow as 1 / gap: the loop
 stops at GAP, or keeps its last iterate when rounding has taken the Newton systems' accuracy.
@@ -33,9 +33,12 @@ from .linearize import cost_change
 MAX_ITER = 50
 KAPPA = 1e-2      # initial slack of a row beyond its violation (m or rad)
 FRACTION = 0.995  # fraction to the boundary of s, t, lambda, nu
-GAP = 1e-8        # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved
+GAP = 1e-11       # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved: the
+                  # certificate's duality gap 2 M GAP stays below the stopping scale tol (1 + |Phi|)
+                  # >= 1e-6 up to M = 5e4 rows (at 1e-8, 5000 rows left a gap of 1e-5 that no point
+                  # could be certified under, and steps whose decrease lay below it were noise)
 GAP_STEP = 1e-6   # ... up to which its step is taken (success)
-RESIDUAL = 1e-6   # an iterate whose residuals |h + t - s|, |w - lambda - nu| / max(w, 1) exceed this is refused
+RESIDUAL = 1e-6   # an iterate whose primal residual |h + t - s| exceeds this is refused
 
 
 @dataclass
@@ -111,7 +114,6 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
         """The Newton step of the perturbed KKT conditions s lambda = t nu = target (with Mehrotra's
         second-order terms corr): (ddx, ddu, K, ds, dt, dlam, dnu) or None."""
         r_p = np.where(rows, h0 + change(dx, du) + t - s, 0.0)  # s = h + t
-        r_t = np.where(rows, w - lam - nu, 0.0)                  # lambda + nu = w
         one = np.where(rows, 1.0, 0.0)
         s_, t_ = np.where(rows, s, 1.0), np.where(rows, t, 1.0)
         a = one * (target - s * lam - corr_s) / s_              # dlambda = a - S ds
@@ -120,7 +122,7 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
         ST = np.where(rows, S + T, 1.0)
         W = np.where(rows, S * T / ST, 0.0)
         # lambda + dlambda = coef - W g.dd
-        coef = np.where(rows, lam + a - S * (a + b - r_t + T * r_p) / ST, 0.0)
+        coef = np.where(rows, lam + a - S * (a + b + T * r_p) / ST, 0.0)
         Q = np.concatenate([model.Q, model.Q_terminal[None]])
         q = np.concatenate([model.q + np.einsum("inm,im->in", model.Q, dx[:-1]) + np.einsum("imn,im->in", model.P, du),
                             (model.q_terminal + model.Q_terminal @ dx[-1])[None]])
@@ -134,10 +136,14 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
             return None
         ddx, ddu, K = out
         dg = change(ddx, ddu)
-        ds = np.where(rows, (T * dg + a + b - r_t + T * r_p) / ST, 0.0)
+        ds = np.where(rows, (T * dg + a + b + T * r_p) / ST, 0.0)
         dt = ds - dg - r_p
         dt[~rows] = 0.0
-        return ddx, ddu, K, ds, dt, a - S * ds, b - T * dt
+        dlam = a - S * ds
+        # nu = w - lambda holds exactly (dnu = -dlambda, not b - T dt, equal in exact arithmetic): at
+        # rows near their boundary S and T grow as 1 / gap, and the two updates' rounding no longer
+        # cancels in lambda + nu (its residual grew to 1e-3 w by a mean gap of 1e-9)
+        return ddx, ddu, K, ds, dt, dlam, -dlam
 
     def fraction(v, dv):
         neg = rows & (dv < 0)
@@ -171,8 +177,7 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
         ddx, ddu, K_new, ds, dt, dlam, dnu = out
         ap, ad = min(fraction(s, ds), fraction(t, dt)), min(fraction(lam, dlam), fraction(nu, dnu))
         trial = (dx + ap * ddx, du + ap * ddu, s + ap * ds, t + ap * dt, lam + ad * dlam, nu + ad * dnu)
-        residual = max(float(np.max(np.abs(np.where(rows, h0 + change(trial[0], trial[1]) + trial[3] - trial[2], 0.0)))),
-                       float(np.max(np.abs(np.where(rows, w - trial[4] - trial[5], 0.0)))) / max(w, 1.0))
+        residual = float(np.max(np.abs(np.where(rows, h0 + change(trial[0], trial[1]) + trial[3] - trial[2], 0.0))))
         if not residual <= RESIDUAL:
             break  # rounding in the Newton systems has grown with the weights: keep the last iterate
         dx, du, s, t, lam, nu = trial

@@ -54,6 +54,7 @@ typedef struct {
 #define TK_ELASTIC_FLOOR 1e-2 /* ilqr.ELASTIC_FLOOR */
 #define TK_W_MAX 1e8          /* ilqr.W_MAX */
 #define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
+#define TK_RATIO 0.25         /* ilqr.RATIO */
 
 struct tk_workspace {
     /* the generated kernels' work vector first, at the 64-byte aligned start of the block
@@ -110,7 +111,7 @@ struct tk_workspace {
     /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
      * Newton directions, the elimination's S, T, a, b, r_p, r_t, the trial iterate; per stage the
      * Newton system's blocks, gains and step, the QP's iterate d and its gains */
-    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *prt, *pg;
+    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *pg;
     double *ts, *tt, *tl, *tn;
     double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
     double qp_w;      /* the penalty weight of the QP being solved */
@@ -179,7 +180,7 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->dx = carve(&c, N1 * M * d);
     ws->du = carve(&c, Nn * M * d);
     double **grid[] = {&ws->ps, &ws->pt, &ws->pl, &ws->pn, &ws->pds, &ws->pdt, &ws->pdl, &ws->pdn, &ws->pS,
-                       &ws->pT, &ws->pa, &ws->pb, &ws->prp, &ws->prt, &ws->pg, &ws->ts, &ws->tt, &ws->tl, &ws->tn};
+                       &ws->pT, &ws->pa, &ws->pb, &ws->prp, &ws->pg, &ws->ts, &ws->tt, &ws->tl, &ws->tn};
     for (size_t g = 0; g < sizeof grid / sizeof grid[0]; ++g) *grid[g] = carve(&c, N1 * NR * d);
     ws->Qt = carve(&c, N1 * MM * d);
     ws->qv = carve(&c, N1 * M * d);
@@ -1437,7 +1438,7 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
 #define TK_QP_MAX_ITER 50     /* l1qp.MAX_ITER */
 #define TK_QP_KAPPA 1e-2      /* l1qp.KAPPA */
 #define TK_QP_FRACTION 0.995  /* l1qp.FRACTION */
-#define TK_QP_GAP 1e-8        /* l1qp.GAP */
+#define TK_QP_GAP 1e-11       /* l1qp.GAP */
 #define TK_QP_GAP_STEP 1e-6   /* l1qp.GAP_STEP */
 #define TK_QP_RESIDUAL 1e-6   /* l1qp.RESIDUAL */
 
@@ -1513,6 +1514,15 @@ static int qp_riccati(tk_workspace *ws)
     return 0;
 }
 
+/* ProjectedILQR.elastic_step's h0: the row minus its boundary, 0 for a row short of its boundary but
+ * within its tolerance (the merit does not count it: the QP keeps it from going deeper, and does
+ * not pay cost to restore it) */
+static inline double qp_h0(const tk_workspace *ws, size_t ic, int c)
+{
+    const double h = ws->rho[ic] - ws->bnd[c];
+    return h < 0.0 && ws->rho[ic] + ws->rtol[c] >= 0.0 ? 0.0 : h;
+}
+
 /* l1qp.solve's newton: the Newton step at the QP iterate (ipdx, ipdu, qs, qt, ql, qn) for the
  * complementarity target (and, with corr, Mehrotra's terms qds qdl, qdt qdn of the affine step);
  * writes ddx, ddu, Kn and the directions qds, qdt, qdl, qdn; returns 1 where a Quu is not positive
@@ -1526,15 +1536,13 @@ static int qp_newton(tk_workspace *ws, double w, double mu, double target, int c
         const int i = (int)(ic / NR), c = (int)(ic % NR);
         if (!QP_ROW(ws, i, c)) continue;
         const double s = ws->ps[ic], t = ws->pt[ic], lam = ws->pl[ic], nu = ws->pn[ic];
-        const double rp = ((ws->rho[ic] - ws->bnd[c]) + ws->pg[ic]) + t - s;
-        const double rt = w - lam - nu;
+        const double rp = (qp_h0(ws, ic, c) + ws->pg[ic]) + t - s;
         const double cs = corr ? ws->pds[ic] * ws->pdl[ic] : 0.0, ct = corr ? ws->pdt[ic] * ws->pdn[ic] : 0.0;
         ws->pa[ic] = (target - s * lam - cs) / s;
         ws->pb[ic] = (target - t * nu - ct) / t;
         ws->pS[ic] = lam / s;
         ws->pT[ic] = nu / t;
         ws->prp[ic] = rp;
-        ws->prt[ic] = rt;
     }
     /* the blocks: the model's, the gradient at the iterate, and each row's W g g^T and -coef g */
     for (int i = 0; i <= N; ++i) {
@@ -1571,7 +1579,7 @@ static int qp_newton(tk_workspace *ws, double w, double mu, double target, int c
         if (!QP_ROW(ws, i, c)) continue;
         const double S = ws->pS[ic], T = ws->pT[ic], a = ws->pa[ic], b = ws->pb[ic];
         const double W = S * T / (S + T);
-        const double coef = ws->pl[ic] + a - S * (a + b - ws->prt[ic] + T * ws->prp[ic]) / (S + T);
+        const double coef = ws->pl[ic] + a - S * (a + b + T * ws->prp[ic]) / (S + T);
         if (c < NC) {
             const double *g = ws->drho + ((size_t)i * NC + c) * M;
             double *Qt = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
@@ -1592,12 +1600,12 @@ static int qp_newton(tk_workspace *ws, double w, double mu, double target, int c
         const int i = (int)(ic / NR), c = (int)(ic % NR);
         if (!QP_ROW(ws, i, c)) continue;
         const double S = ws->pS[ic], T = ws->pT[ic], dg = ws->pg[ic];
-        const double ds = (T * dg + ws->pa[ic] + ws->pb[ic] - ws->prt[ic] + T * ws->prp[ic]) / (S + T);
+        const double ds = (T * dg + ws->pa[ic] + ws->pb[ic] + T * ws->prp[ic]) / (S + T);
         const double dt = ds - dg - ws->prp[ic];
         ws->pds[ic] = ds;
         ws->pdt[ic] = dt;
         ws->pdl[ic] = ws->pa[ic] - S * ds;
-        ws->pdn[ic] = ws->pb[ic] - T * dt;
+        ws->pdn[ic] = -ws->pdl[ic];  /* nu = w - lambda exactly (l1qp.solve's newton) */
     }
     return 0;
 }
@@ -1646,7 +1654,7 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
         ws->pds[ic] = ws->pdt[ic] = ws->pdl[ic] = ws->pdn[ic] = 0.0;
         if (!QP_ROW(ws, i, c)) continue;
         ++rows;
-        const double h = ws->rho[ic] - ws->bnd[c];
+        const double h = qp_h0(ws, ic, c);
         const double t = (-h > 0.0 ? -h : 0.0) + TK_QP_KAPPA, s = h + t;
         const double l = TK_QP_KAPPA * w / s < 0.5 * w ? TK_QP_KAPPA * w / s : 0.5 * w;
         ws->pt[ic] = t;
@@ -1694,18 +1702,15 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
             ws->tl[ic] = ws->pl[ic] + ad * ws->pdl[ic];
             ws->tn[ic] = ws->pn[ic] + ad * ws->pdn[ic];
         }
-        /* the trial's residuals: a trial past RESIDUAL (rounding grown with the weights) is refused */
+        /* the trial's primal residual: a trial past RESIDUAL (rounding grown with the weights) is refused */
         row_change(ws, ws->tdx, ws->tdu, ws->pg);
-        double rp = 0.0, rt = 0.0;
+        double residual = 0.0;
         for (size_t ic = 0; ic < n1; ++ic) {
             const int i = (int)(ic / NR), c = (int)(ic % NR);
             if (!QP_ROW(ws, i, c)) continue;
-            const double e1 = fabs(((ws->rho[ic] - ws->bnd[c]) + ws->pg[ic]) + ws->tt[ic] - ws->ts[ic]);
-            const double e2 = fabs(w - ws->tl[ic] - ws->tn[ic]);
-            rp = e1 > rp || isnan(e1) ? e1 : rp;
-            rt = e2 > rt || isnan(e2) ? e2 : rt;
+            const double e = fabs((qp_h0(ws, ic, c) + ws->pg[ic]) + ws->tt[ic] - ws->ts[ic]);
+            residual = e > residual || isnan(e) ? e : residual;
         }
-        const double residual = fmax(rp, rt / fmax(w, 1.0));
         if (!(residual <= TK_QP_RESIDUAL)) break;
         memcpy(ws->ipdx, ws->tdx, sizeof(double) * (size_t)(N + 1) * M);
         memcpy(ws->ipdu, ws->tdu, sizeof(double) * (size_t)N * M);
@@ -1748,7 +1753,7 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
     for (size_t ic = 0; ic < n1; ++ic) {
         const int i = (int)(ic / NR), c = (int)(ic % NR);
         if (!QP_ROW(ws, i, c)) continue;
-        const double h = ws->rho[ic] - ws->bnd[c];
+        const double h = qp_h0(ws, ic, c);
         pen0 += pos_part(-h);
         pen += pos_part(-(h + ws->chg[ic]));
     }
@@ -1943,6 +1948,17 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
                 restore = 0.0;
                 continue;
             }
+            if (slope >= 0 && elastic && mu > o->mu0 && !refreshed) {
+                /* an elastic step that is no descent direction at a large mu: the decrease left lies
+                 * below the interior point's accuracy, which more mu does not mend: again at mu0 */
+                double unused;
+                refreshed = 1;
+                mu = o->mu0;
+                ok = elastic_qp(ws, w, mu, &unused);
+                fresh = 1;
+                rows_settled = ok;
+                continue;
+            }
             if (slope < 0) {
                 t0 = now();
                 found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
@@ -1982,10 +1998,13 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             break;
         }
         memcpy(out->K, ws->K, sizeof(double) * (size_t)N * MM);
-        /* Levenberg-Marquardt schedule: a full step relaxes the regularisation, a step cut to a
-         * quarter or less raises it for the next model */
-        if (alpha == 1.0) {
+        /* Levenberg-Marquardt schedule: a full step that realised at least TK_RATIO of the model's
+         * decrease relaxes the regularisation; one that realised less, or a step cut to a quarter
+         * or less, raises it for the next model */
+        if (alpha == 1.0 && phi - phi_new >= TK_RATIO * pred) {
             mu = mu / 10 > o->mu_min ? mu / 10 : o->mu_min;
+        } else if (alpha == 1.0) {
+            mu = 10 * mu < o->mu_max ? 10 * mu : o->mu_max;
         } else if (alpha <= 0.25) {
             const double f = 1 / alpha > 10 ? 1 / alpha : 10;
             const double m2 = f * mu;
