@@ -64,3 +64,21 @@ def test_penalty_steering_raises_w_where_the_cost_pulls_rows_in():
     assert max(h["penalty"] for h in c0.history) >= 1.0
     assert (c0.status, c0.iterations) == (p0.status, p0.iterations)
     assert abs(c0.cost - p0.cost) <= fuzz.AGREE_TOL * abs(p0.cost)
+
+
+def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
+    """panda, two spheres, three windows: from the Adapt path the iteration ends with the elbow 9.5 cm
+    inside a sphere, a stationary point of the violation; restarted from the LQR path, on the same
+    problem (the Adapt path stays the reference), it converges at Ipopt's cost, C = NumPy."""
+    import toolkit
+
+    problem = fuzz.make_case(SEED, 134).problem()
+    c = toolkit.solve(problem)
+    first = c.info["restart"]
+    assert first["first_status"] == "line_search_failed" and first["first_max_violation"] > 1e-2
+    assert c.status == "converged" and c.max_violation <= 1e-4
+    assert np.allclose(c.problem.x_ref, c.reference[0])  # the problem solved is the Adapt path's
+    r = fuzz.run_case(SEED, 134, numpy_every=1, polish=False)
+    assert r["planner"]["restarted"] and r["numpy"]["restarted"]
+    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["c_vs_numpy"]["same_status"] and r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL

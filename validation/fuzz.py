@@ -22,7 +22,8 @@ solved (its reference path included), from the same initial path (what ``validat
   minimum, not a defect.
 - every ``numpy_every``-th case is solved by the NumPy reference too: C and NumPy must agree.
 
-Prints a table and a summary, writes validation/results/fuzz_<seed>.json.
+Prints a table (a status marked * came from the solve restarted at the other initial path, after
+the first ended outside the rows) and a summary, writes validation/results/fuzz_<seed>.json.
 """
 
 from __future__ import annotations
@@ -206,7 +207,7 @@ def stationary(cost: float, polish: dict) -> bool:
 def _summary(result) -> dict:
     out = {"status": result.status, "iterations": result.iterations, "cost": float(result.cost),
            "max_violation": float(result.max_violation), "ee_error": float(result.ee_error),
-           "solve_time_s": float(result.solve_time),
+           "solve_time_s": float(result.solve_time), "restarted": "restart" in result.info,
            "nan": not (np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
                        and _finite(float(result.cost)))}
     return out
@@ -249,6 +250,7 @@ def summarise(records: list[dict]) -> dict:
         "above_ipopt": [{"index": r["case"]["index"], "gap": r["cost_gap"], "stationary": r.get("stationary")}
                         for r in above],
         "converged_but_infeasible_or_not_stationary": bad_converged,
+        "restarted": [r["case"]["index"] for r in solved if r["planner"].get("restarted")],
         "nan": sum(r["planner"]["nan"] for r in solved),
         "numpy_cases": len(numpy), "numpy_agree": len(agree),
         "numpy_disagree": [r["case"]["index"] for r in numpy if r not in agree],
@@ -271,7 +273,8 @@ def row(r: dict) -> str:
     stat = {True: "yes", False: "NO", None: "-"}[r.get("stationary")]
     numpy = "-" if "numpy" not in r else ("same" if r["c_vs_numpy"]["same_status"]
                                           and r["c_vs_numpy"]["cost_rel"] <= 1e-6 else "DIFF")
-    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c['windows']):>4}{len(c['spheres']):>4} {p['status']:<19}"
+    status = p["status"] + ("*" if p.get("restarted") else "")  # * : from the other initial path
+    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c['windows']):>4}{len(c['spheres']):>4} {status:<19}"
             f"{p['iterations']:>4}{r['cost_gap']:>10.1e}{p['max_violation']:>9.1e}{1e3 * p['ee_error']:>8.2f}"
             f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
 

@@ -7,14 +7,18 @@
 
 On fine grids the optimal methods start from a solve on a coarser grid (:mod:`.coarse`, option
 ``coarse_dt``). The optimal methods solve ``problem.with_reference(initial path)``: the returned result carries that
-problem as ``result.problem`` so that Ipopt can be run on the very same problem.
+problem as ``result.problem`` so that Ipopt can be run on the very same problem. A solve that ends
+outside the rows (a local infeasibility) is run once more from the other optimal method's initial
+path, on the same problem (``_restart``).
 """
 
 from __future__ import annotations
 
 import time
 
-from ..result import CONVERGED, Result
+import numpy as np
+
+from ..result import CONVERGED, INFEASIBLE_START, Result
 from . import coarse
 from .adapt import adapt_path
 from .ilqr import ILQROptions, ProjectedILQR
@@ -91,10 +95,12 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
                            "coarse_status": rc.status, "coarse_iterations": rc.iterations,
                            "coarse_cost": rc.cost, "coarse_time_s": coarse_time, "coarse_history": rc.history}
         result = _solve(solver, solved, settings, xs_init, us_init)
-        result.method = method
         result.solve_time += path_time + coarse_time
         result.info["initial_path_time_s"] = path_time
         result.info.update(coarse_info)
+        if result.status not in (CONVERGED, INFEASIBLE_START) and not feasible(solved, result, settings):
+            result = _restart(solver, solved, settings, method, result)
+        result.method = method
     goal_info = problem.joint_goal_info
     result.info["joint_goal"] = goal_info
     if goal_info.get("source") == "ik":
@@ -103,6 +109,43 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     result.problem = solved
     result.reference = (xs_ref, us_ref)
     return result
+
+
+def feasible(problem, result, settings) -> bool:
+    """Every row of stages 1..N holds within its tolerance (ILQROptions.tol_joint, tol_obstacle), as
+    the solver's own test of a converged iterate."""
+    xs, us = result.xs, result.us
+    if problem.nc:
+        tol = np.where(np.array(problem.constraint_kinds) == "joint", settings.tol_joint, settings.tol_obstacle)
+        if np.any(-problem.clearances(xs[1:]) > tol):
+            return False
+    return bool(np.all(np.abs(us) - problem.velocity_limit <= settings.tol_joint))
+
+
+def _restart(solver, problem, settings, method, first) -> Result:
+    """An optimal method's solve that ended outside the rows, from the other method's initial path.
+
+    From an initial path through an obstacle the iteration can end at a stationary point of the
+    violation, a local infeasibility the merit cannot leave (a panda case held its elbow 9.5 cm
+    inside a sphere, the penalty weight raised to 6e4); the other initial path, on the same problem
+    (the same reference), starts elsewhere. The second solve's result is taken if it is converged or
+    feasible; ``result.info["restart"]`` says what the first ended with (or, kept, what the second did)."""
+    other = "optimal-lqr" if method == "optimal-adapt" else "optimal-adapt"
+    t0 = time.perf_counter()
+    xs_init, us_init = initial_path(problem, other, loop=solver.adapt_loop if solver else None)
+    path_time = time.perf_counter() - t0
+    second = _solve(solver, problem, settings, xs_init, us_init)
+    second.solve_time += path_time
+    if second.status == CONVERGED or feasible(problem, second, settings):
+        info = {"from": f"the {other} initial path", "first_status": first.status, "first_cost": first.cost,
+                "first_max_violation": first.max_violation, "first_iterations": first.iterations}
+        second.solve_time += first.solve_time
+        second.info.update({"initial_path_time_s": path_time, "restart": info})
+        return second
+    first.solve_time += second.solve_time
+    first.info["restart"] = {"from": f"the {other} initial path", "status": second.status, "cost": second.cost,
+                             "max_violation": second.max_violation, "kept": "the first solve's result"}
+    return first
 
 
 def _solve(solver, problem, settings, xs_init, us_init) -> Result:
