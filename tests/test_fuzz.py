@@ -28,6 +28,33 @@ def test_fuzz_case_matches_ipopt(index):
     assert r["stationary"], r["polish_drop"]  # Ipopt from the planner's solution does not improve it
 
 
+# cases the previous release did not converge, each mended by one mechanism (docs/method.md,
+# "Globalisation"): 5, a row 7e-6 m inside a sphere that the elastic QP paid to restore (rows inside
+# their tolerance enter at their boundary); 155, a duality bound of 1e-5 over 5000 rows (nu = w -
+# lambda held exactly, the interior point to a mean gap of 1e-11); 3, an elastic step no descent
+# direction at mu = 0.04 (solved again at mu0); 156, full steps realising 3 % of the model's
+# decrease to max_iterations (such a step raises mu)
+MENDED = (5, 155, 3, 156)
+
+
+@pytest.mark.parametrize("index", MENDED)
+def test_fuzz_case_mended(index):
+    r = fuzz.run_case(SEED, index, numpy_every=0)
+    p = r["planner"]
+    assert r["ipopt"]["status"] == "converged"
+    assert p["status"] == "converged" and not p["restarted"], p
+    assert p["max_violation"] <= fuzz.FEASIBLE_TOL
+    assert r["stationary"], r["polish_drop"]
+    assert r["cost_gap"] <= fuzz.GAP_TOL or index == 156  # 156: another local minimum, 2.2x Ipopt's cost
+
+
+@pytest.mark.parametrize("index", (5, 155))
+def test_fuzz_mended_case_c_matches_numpy(index):
+    r = fuzz.run_case(SEED, index, numpy_every=1, polish=False)
+    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+
+
 def test_fuzz_c_matches_numpy():
     r = fuzz.run_case(SEED, 7, numpy_every=1, polish=False)
     assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
