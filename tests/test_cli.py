@@ -237,3 +237,16 @@ def test_usage_errors_are_one_line(capsys):
     assert "unrecognized arguments: --bogus" in one_line_error(*run(capsys, "solve", "fetch_reach", "--bogus")[::2])
     assert "--lock expects JOINT=VALUE" in one_line_error(*run(capsys, "robot", "fetch", "--lock", "x")[::2])
     assert "output file" in one_line_error(*run(capsys, "bench", "--out", "/")[::2])
+
+
+def test_solve_says_when_it_restarted_from_the_other_initial_path(capsys, tmp_path):
+    """Fuzz case 134 ends 9.5 cm inside a sphere from the Adapt path and converges from the LQR path:
+    the solve's line and its JSON say so."""
+    path = tmp_path / "case134.py"
+    path.write_text("from validation import fuzz\n\n\ndef make_problem():\n    return fuzz.make_case(0, 134).problem()\n")
+    code, out, _ = run(capsys, "solve", str(path))
+    assert code == 0, out
+    assert "restarted from the optimal-lqr initial path: the first solve ended line_search_failed" in out
+    code, out, _ = run(capsys, "solve", str(path), "--json")
+    restart = json.loads(out.splitlines()[-1])["restart"]
+    assert restart["first_status"] == "line_search_failed" and restart["first_max_violation"] > 1e-2

@@ -157,9 +157,23 @@ def _print_solve(args, problem, result, summary) -> int:
               f"{result.solve_time:.3f} s; cost {result.cost:.6g}, max violation {result.max_violation:.2e}, "
               f"end-effector error {1000 * result.ee_error:.3f} mm (N = {problem.N}, dt = {problem.dt:g} s)")
         _print_joint_goal(problem)
+        _print_restart(result.to_json())
         for f in summary.get("files", []):
             print(f"  wrote {f}")
     return 0 if result.status == "converged" else 1
+
+
+def _print_restart(planner: dict) -> None:
+    """One line when the solve was restarted from the other initial path (planner.methods._restart)."""
+    r = planner.get("restart")
+    if not r:
+        return
+    if "first_status" in r:
+        print(f"  restarted from {r['from']}: the first solve ended {r['first_status']} with a row violated by "
+              f"{r['first_max_violation']:.2e} (cost {r['first_cost']:.6g})")
+    else:
+        print(f"  restarted from {r['from']}, which ended {r['status']} with a row violated by "
+              f"{r['max_violation']:.2e}: the first solve's result is kept")
 
 
 def _print_joint_goal(problem) -> None:
@@ -212,6 +226,7 @@ def _print_validate(args, problem, summary) -> None:
     print(f"  cost gap (J_planner - J_ipopt)/|J_ipopt| = {summary['cost_gap']:.3e}")
     print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad; speedup t_ipopt/t_planner = "
           f"{summary['speedup']:.2f}")
+    _print_restart(p)
     _print_joint_goal(problem)
     for f in summary.get("files", []):
         print(f"  wrote {f}")
