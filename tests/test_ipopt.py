@@ -67,3 +67,19 @@ def test_unknown_method_and_option():
         toolkit.solve(pb, method="magic")
     with pytest.raises(TypeError, match="unknown option"):
         toolkit.solve(pb, method="ipopt", tolerance=1)
+
+
+def test_trust_radius_keeps_the_states_near_the_warm_start():
+    """solve_ipopt(trust_radius=r): every state within r of the warm start's (the fuzz harness's
+    local-minimum test); without it the same solve moves farther."""
+    from toolkit.reference import solve_ipopt
+
+    robot = Robot.load("fetch")
+    pb = Problem(robot, goal=[0.81, -0.05, 0.80], T=0.5, dt=0.05)
+    start = (pb.x_ref, pb.u_ref)
+    free = solve_ipopt(pb, warm_start=start)
+    boxed = solve_ipopt(pb, warm_start=start, trust_radius=0.01)
+    assert free.status == boxed.status == "converged"
+    assert np.max(np.abs(free.xs - pb.x_ref)) > 0.05
+    assert np.max(np.abs(boxed.xs - pb.x_ref)) <= 0.01 + 1e-6  # Ipopt relaxes bounds by ~1e-8 (relative)
+    assert boxed.cost > free.cost

@@ -15,16 +15,17 @@ def solve(problem, method: str = "optimal-adapt", backend: str | None = None, **
     default) or "python" (the NumPy reference); options are the fields of
     :class:`toolkit.planner.ilqr.ILQROptions`, e.g. constraint_mode="field".
     ipopt: direct transcription solved by Ipopt (backend "casadi"; options warm_start=(xs, us),
-    ipopt={...}).
+    ipopt={...}, trust_radius=r: every state within r rad of the warm start's).
     """
     if method == "ipopt":
         from .reference import solve_ipopt
 
         _check_backend(method, backend, ("casadi",))
-        unknown = set(options) - {"warm_start", "ipopt"}
+        unknown = set(options) - {"warm_start", "ipopt", "trust_radius"}
         if unknown:
             raise TypeError(f"unknown option(s) for method 'ipopt': {', '.join(sorted(unknown))}")
-        return solve_ipopt(problem, warm_start=options.get("warm_start"), options=options.get("ipopt"))
+        return solve_ipopt(problem, warm_start=options.get("warm_start"), options=options.get("ipopt"),
+                           trust_radius=options.get("trust_radius"))
     if method in PLANNER_METHODS:
         from .planner.methods import plan
 

@@ -13,11 +13,14 @@ Solved by ``toolkit.solve`` (Optimal-Adapt, C backend) and by Ipopt on the very 
 solved (its reference path included), from the same initial path (what ``validate`` does). Then:
 
 - ``stationary``: Ipopt started at the planner's solution, with a small initial barrier parameter
-  and bound push (POLISH_OPTIONS: at Ipopt's defaults the barrier first pushes the iterate off its
-  active rows, and a talos case wandered 3.2 rad into another basin). A point that satisfies the problem's
+  and bound push (POLISH_OPTIONS), every state kept within POLISH_RADIUS of the planner's: a local
+  minimum stays (the box's optimum is inside it). Unbounded, Ipopt walked from local minima into
+  other basins, 1.6-3.2 rad away (from its own solution of a kinova case too): its barrier pushes
+  the iterate off the active rows before it settles. A point that satisfies the problem's
   optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL (1 + |J|)``
   above the cost Ipopt reaches from there (the scale of the planner's own stopping test,
-  tol (1 + |Phi|)). Run for every case the planner calls converged and every
+  tol (1 + |Phi|)), and no state of the box's optimum at the box's edge (descent goes on beyond
+  it). Run for every case the planner calls converged and every
   case whose cost is above Ipopt's; a case above Ipopt's that is stationary is a different local
   minimum, not a defect.
 - every ``numpy_every``-th case is solved by the NumPy reference too: C and NumPy must agree.
@@ -51,6 +54,7 @@ POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at mo
 FEASIBLE_TOL = 1e-4  # largest row violation (m or rad) of a feasible planner result: the obstacle rows' tolerance
 AGREE_TOL = 1e-9    # C and NumPy costs (relative) when both converge
 POLISH_OPTIONS = {"mu_init": 1e-7, "bound_push": 1e-9, "bound_frac": 1e-9}  # start Ipopt at the point
+POLISH_RADIUS = 0.05  # rad: the neighbourhood of the planner's solution in which Ipopt looks
 
 
 @dataclass
@@ -182,11 +186,12 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["cost_gap"] = (planner.cost - ipopt.cost) / max(abs(ipopt.cost), 1e-12)
     record["max_state_diff"] = float(np.max(np.abs(planner.xs - ipopt.xs)))
     if polish and (planner.status == "converged" or record["cost_gap"] > GAP_TOL):
-        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us), options=POLISH_OPTIONS)
+        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us), options=POLISH_OPTIONS,
+                               trust_radius=POLISH_RADIUS)
         record["polish"] = _summary(polished)
         record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
         record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
-        record["stationary"] = stationary(planner.cost, record["polish"])
+        record["stationary"] = stationary(planner.cost, record["polish"], record["polish_state_diff"])
     if numpy_every and index % numpy_every == 0 and backend != "python":
         reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
         record["numpy"] = _summary(reference)
@@ -198,10 +203,12 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     return record
 
 
-def stationary(cost: float, polish: dict) -> bool:
-    """Ipopt from the planner's solution (``polish``, its record entry) converged and lowered ``cost``
-    by at most POLISH_TOL (1 + |cost|)."""
-    return polish["status"] == "converged" and cost - polish["cost"] <= POLISH_TOL * (1 + abs(cost))
+def stationary(cost: float, polish: dict, moved: float) -> bool:
+    """Ipopt from the planner's solution within POLISH_RADIUS (``polish``, its record entry; ``moved``
+    its largest state change) converged inside the box and lowered ``cost`` by at most
+    POLISH_TOL (1 + |cost|)."""
+    inside = moved < POLISH_RADIUS - 1e-6
+    return polish["status"] == "converged" and inside and cost - polish["cost"] <= POLISH_TOL * (1 + abs(cost))
 
 
 def _summary(result) -> dict:

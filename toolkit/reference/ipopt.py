@@ -59,8 +59,11 @@ def transcribe(problem, symbolic="SX"):
     return nlp, bounds
 
 
-def solve_ipopt(problem, warm_start=None, options=None) -> Result:
-    """Solve ``problem`` with Ipopt. warm_start: (xs, us) initial guess (default: the reference path)."""
+def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Result:
+    """Solve ``problem`` with Ipopt. warm_start: (xs, us) initial guess (default: the reference path).
+
+    trust_radius (rad): also keep every state within this of the warm start's, a test of local
+    optimality (a local minimum of the problem is one of this one, inside the box)."""
     nq, N = problem.nq, problem.N
     t_build = time.perf_counter()
     nlp, bounds = transcribe(problem)
@@ -72,6 +75,10 @@ def solve_ipopt(problem, warm_start=None, options=None) -> Result:
     xs0, us0 = np.array(xs0, dtype=float), np.array(us0, dtype=float)
     xs0[0] = problem.q0
     guess = np.concatenate([xs0.ravel(), us0.ravel()])
+    if trust_radius is not None:
+        n = xs0.size  # the states lead the variables
+        bounds["lbx"][:n] = np.maximum(bounds["lbx"][:n], xs0.ravel() - trust_radius)
+        bounds["ubx"][:n] = np.minimum(bounds["ubx"][:n], xs0.ravel() + trust_radius)
     t0 = time.perf_counter()
     try:
         sol = solver(x0=guess, **bounds)
