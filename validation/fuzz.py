@@ -19,8 +19,8 @@ solved (its reference path included), from the same initial path (what ``validat
   the iterate off the active rows before it settles. A point that satisfies the problem's
   optimality conditions keeps its cost: the planner's cost is at most ``POLISH_TOL (1 + |J|)``
   above the cost Ipopt reaches from there (the scale of the planner's own stopping test,
-  tol (1 + |Phi|)), and no state of the box's optimum at the box's edge (descent goes on beyond
-  it). Run for every case the planner calls converged and every
+  tol (1 + |Phi|)), and, if the box's optimum is lower, none of its states at the box's edge (the
+  descent goes on beyond it). Run for every case the planner calls converged and every
   case whose cost is above Ipopt's; a case above Ipopt's that is stationary is a different local
   minimum, not a defect.
 - every ``numpy_every``-th case is solved by the NumPy reference too: C and NumPy must agree.
@@ -205,10 +205,12 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
 
 def stationary(cost: float, polish: dict, moved: float) -> bool:
     """Ipopt from the planner's solution within POLISH_RADIUS (``polish``, its record entry; ``moved``
-    its largest state change) converged inside the box and lowered ``cost`` by at most
-    POLISH_TOL (1 + |cost|)."""
+    its largest state change) converged and lowered ``cost`` by at most POLISH_TOL (1 + |cost|), and
+    a lower cost lies inside the box (at its edge the descent goes on beyond it; a higher cost at the
+    edge is Ipopt restoring a row the planner holds within its tolerance)."""
+    drop = cost - polish["cost"]
     inside = moved < POLISH_RADIUS - 1e-6
-    return polish["status"] == "converged" and inside and cost - polish["cost"] <= POLISH_TOL * (1 + abs(cost))
+    return polish["status"] == "converged" and drop <= POLISH_TOL * (1 + abs(cost)) and (inside or drop <= 0)
 
 
 def _summary(result) -> dict:
