@@ -157,7 +157,7 @@ def _print_solve(args, problem, result, summary) -> int:
               f"{result.solve_time:.3f} s; cost {result.cost:.6g}, max violation {result.max_violation:.2e}, "
               f"end-effector error {1000 * result.ee_error:.3f} mm (N = {problem.N}, dt = {problem.dt:g} s)")
         _print_joint_goal(problem)
-        _print_restart(result.to_json())
+        _print_restart(summary)
         for f in summary.get("files", []):
             print(f"  wrote {f}")
     return 0 if result.status == "converged" else 1

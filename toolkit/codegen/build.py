@@ -372,9 +372,11 @@ class CSolver:
     def _row_data(self):
         """Per-clearance-row tolerances and bands, as in ProjectedILQR.__init__ (the velocity rows take
         options.tol_joint, passed in tk_options)."""
+        from ..planner.ilqr import clearance_tolerances
+
         o, pb = self.options, self.problem
         joint = np.array(pb.constraint_kinds) == "joint"
-        row_tol = np.where(joint, o.tol_joint, o.tol_obstacle).astype(float)
+        row_tol = clearance_tolerances(pb, o)
         rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle).astype(float)
         rho_b = np.full(pb.nc, float(o.rho_b))
         return row_tol, rho_0, rho_b, rho_0 / 10

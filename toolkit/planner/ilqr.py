@@ -50,6 +50,13 @@ RATIO = 0.25
 CURVATURE = ("auto", "on", "off")
 
 
+def clearance_tolerances(problem, options) -> np.ndarray:
+    """Each clearance row's hard-violation tolerance: options.tol_joint (rad) for a joint window row,
+    options.tol_obstacle (m) for an obstacle row."""
+    joint = np.array(problem.constraint_kinds) == "joint"
+    return np.where(joint, options.tol_joint, options.tol_obstacle).astype(float)
+
+
 def terminal_curvature(problem, options) -> bool:
     """Whether Q_N gets the terminal residual's curvature (linearize.convexify).
 
@@ -170,7 +177,7 @@ class ProjectedILQR:
                          for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
         self.parallel = [(v, w) for v, w in self.parallel if w]
         joint = kinds == "joint"
-        self.row_tol = np.r_[np.where(joint, o.tol_joint, o.tol_obstacle), np.full(nv, o.tol_joint)]
+        self.row_tol = np.r_[clearance_tolerances(problem, o), np.full(nv, o.tol_joint)]
         # a free row predicted past its boundary by more than this is added: the LQ step keeps the
         # rows on the safe side to first order, and the merit tolerates (row_tol) what the rows'
         # curvature leaves inside after the nonlinear step
@@ -367,14 +374,14 @@ class ProjectedILQR:
     def elastic_step(self, model, mu, w):
         """The S-l1QP step (l1qp.solve) with the merit's weight w: (solution, the rows at their
         boundary in it, the largest multiplier of a row it meets)."""
-        h0 = model.rows - self.bound
+        h = model.rows - self.bound
         # a row short of its boundary but within its tolerance is one the merit does not count: the
         # QP keeps it from going deeper (h0 = 0), and neither pays cost to restore it nor earns w for
         # it (where it did, its step raised the merit and no bound certified the point: a kinova
         # case stopped 7e-6 m inside a sphere, 1e-4 m allowed, at Ipopt's cost)
-        h0 = np.where((h0 < 0) & (model.rows + self.row_tol >= 0), 0.0, h0)
+        h0 = np.where((h < 0) & (model.rows + self.row_tol >= 0), 0.0, h)
         sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu)
-        predicted = model.rows - self.bound + self.row_change(model, sol.dx, sol.du)
+        predicted = h + self.row_change(model, sol.dx, sol.du)
         proposed = predicted <= self.cross_tol
         proposed[0] = False
         proposed = self._one_per_input(np.zeros_like(proposed), proposed)

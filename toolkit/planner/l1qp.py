@@ -15,10 +15,11 @@ or finds no descent (a path through an obstacle, rows merged by the rank cut), t
 
 Interior point (Mehrotra's predictor-corrector). With slacks s = h + t >= 0 and multipliers lambda
 (of h + t >= 0) and nu (of t >= 0), lambda + nu = w (held exactly, dnu = -dlambda), a Newton step
-on s lambda = t nu = sigma gap eliminates (ds, dt, dlambda, dnu) row by row: what is left is an LQ problem in (dx, du) in which each
-row adds W g g^T to its stage's Hessian, W = S T / (S + T) with S = lambda / s, T = nu / t, solved by
-one Riccati recursion (two per iteration). The weights of the active rows grow as 1 / gap: the loop
-stops at GAP, or keeps its last iterate when rounding has taken the Newton systems' accuracy.
+on s lambda = t nu = sigma gap eliminates (ds, dt, dlambda, dnu) row by row: what is left is an LQ
+problem in (dx, du) in which each row adds W g g^T to its stage's Hessian, W = S T / (S + T) with
+S = lambda / s, T = nu / t, solved by one Riccati recursion (two per iteration). The weights of the
+active rows grow as 1 / gap: the loop stops at GAP, or keeps its last iterate when rounding has taken
+the Newton systems' accuracy.
 """
 
 from __future__ import annotations

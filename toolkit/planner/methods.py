@@ -21,7 +21,7 @@ import numpy as np
 from ..result import CONVERGED, INFEASIBLE_START, Result
 from . import coarse
 from .adapt import adapt_path
-from .ilqr import ILQROptions, ProjectedILQR
+from .ilqr import ILQROptions, ProjectedILQR, clearance_tolerances
 from .lqr import lqr_path
 
 METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
@@ -115,10 +115,8 @@ def feasible(problem, result, settings) -> bool:
     """Every row of stages 1..N holds within its tolerance (ILQROptions.tol_joint, tol_obstacle), as
     the solver's own test of a converged iterate."""
     xs, us = result.xs, result.us
-    if problem.nc:
-        tol = np.where(np.array(problem.constraint_kinds) == "joint", settings.tol_joint, settings.tol_obstacle)
-        if np.any(-problem.clearances(xs[1:]) > tol):
-            return False
+    if problem.nc and np.any(-problem.clearances(xs[1:]) > clearance_tolerances(problem, settings)):
+        return False
     return bool(np.all(np.abs(us) - problem.velocity_limit <= settings.tol_joint))
 
 

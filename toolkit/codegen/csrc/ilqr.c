@@ -109,7 +109,7 @@ struct tk_workspace {
     const tk_options *opt;
     const tk_data *data;
     /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
-     * Newton directions, the elimination's S, T, a, b, r_p, r_t, the trial iterate; per stage the
+     * Newton directions, the elimination's S, T, a, b, r_p, the trial iterate; per stage the
      * Newton system's blocks, gains and step, the QP's iterate d and its gains */
     double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *pg;
     double *ts, *tt, *tl, *tn;
@@ -1527,7 +1527,7 @@ static inline double qp_h0(const tk_workspace *ws, size_t ic, int c)
  * complementarity target (and, with corr, Mehrotra's terms qds qdl, qdt qdn of the affine step);
  * writes ddx, ddu, Kn and the directions qds, qdt, qdl, qdn; returns 1 where a Quu is not positive
  * definite */
-static int qp_newton(tk_workspace *ws, double w, double mu, double target, int corr)
+static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
 {
     const int N = ws->N;
     const size_t n1 = (size_t)(N + 1) * NR;
@@ -1666,14 +1666,14 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
     memset(ws->ipdu, 0, sizeof(double) * (size_t)N * M);
     memset(ws->ipK, 0, sizeof(double) * (size_t)N * MM);
     double gap = qp_gap(ws, ws->ps, ws->pt, ws->pl, ws->pn, rows);
-    if (!rows && !qp_newton(ws, w, mu, 0.0, 0)) {
+    if (!rows && !qp_newton(ws, mu, 0.0, 0)) {
         memcpy(ws->ipdx, ws->ddx, sizeof(double) * (size_t)(N + 1) * M);
         memcpy(ws->ipdu, ws->ddu, sizeof(double) * (size_t)N * M);
         memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * MM);
     }
     for (int it = 0; rows && gap > TK_QP_GAP && it < TK_QP_MAX_ITER; ++it) {
         ++ws->n_backward;
-        if (qp_newton(ws, w, mu, 0.0, 0)) break;
+        if (qp_newton(ws, mu, 0.0, 0)) break;
         double ap = qp_fraction(ws, ws->ps, ws->pds), ad = qp_fraction(ws, ws->pl, ws->pdl);
         double a2 = qp_fraction(ws, ws->pt, ws->pdt), d2 = qp_fraction(ws, ws->pn, ws->pdn);
         ap = a2 < ap ? a2 : ap;
@@ -1687,7 +1687,7 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
         const double ratio = qp_gap(ws, ws->ts, ws->tt, ws->tl, ws->tn, rows) / gap;
         const double sigma = ratio * ratio * ratio;
         ++ws->n_backward;
-        if (qp_newton(ws, w, mu, sigma * gap, 1)) break;
+        if (qp_newton(ws, mu, sigma * gap, 1)) break;
         ap = qp_fraction(ws, ws->ps, ws->pds);
         ad = qp_fraction(ws, ws->pl, ws->pdl);
         a2 = qp_fraction(ws, ws->pt, ws->pdt);
