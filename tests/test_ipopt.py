@@ -83,3 +83,10 @@ def test_trust_radius_keeps_the_states_near_the_warm_start():
     assert np.max(np.abs(free.xs - pb.x_ref)) > 0.05
     assert np.max(np.abs(boxed.xs - pb.x_ref)) <= 0.01 + 1e-6  # Ipopt relaxes bounds by ~1e-8 (relative)
     assert boxed.cost > free.cost
+
+
+@pytest.mark.parametrize("radius", (-0.1, float("nan"), float("inf"), "wide", [0.1, 0.2]))
+def test_trust_radius_must_be_a_non_negative_number(radius):
+    pb = Problem(Robot.load("fetch"), goal=[0.81, -0.05, 0.80], T=0.5, dt=0.05)
+    with pytest.raises(ValueError, match="trust_radius must be"):
+        toolkit.solve(pb, method="ipopt", trust_radius=radius)

@@ -18,6 +18,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from ..checks import positive
 from ..result import CONVERGED, FAILED, INFEASIBLE_START, MAX_ITERATIONS, Result
 
 DEFAULT_OPTIONS = {"tol": 1e-8, "max_iter": 3000, "print_level": 0, "sb": "yes", "mu_strategy": "adaptive"}
@@ -64,6 +65,8 @@ def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Re
 
     trust_radius (rad): also keep every state within this of the warm start's, a test of local
     optimality (a local minimum of the problem is one of this one, inside the box)."""
+    if trust_radius is not None:
+        trust_radius = positive(trust_radius, "trust_radius", allow_zero=True)
     nq, N = problem.nq, problem.N
     t_build = time.perf_counter()
     nlp, bounds = transcribe(problem)
