@@ -55,6 +55,26 @@ def test_fuzz_mended_case_c_matches_numpy(index):
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
+def test_fuzz_tail_counted_by_the_stop_test():
+    """Seed 1, case 80 (talos, one sphere): steps sliding along the sphere's arc, their merit changes
+    contracting at r ~ 0.75, had stopped the planner 1.9e-5 above Ipopt's cost (a step's change at tol
+    with ten times tol left). The stop tests now count the tail, change / (1 - r); C = NumPy on it."""
+    r = fuzz.run_case(1, 80, numpy_every=1)
+    p = r["planner"]
+    assert p["status"] == r["numpy"]["status"] == "converged" and not p["restarted"], p
+    assert r["cost_gap"] <= fuzz.POLISH_TOL, r["cost_gap"]
+    assert r["stationary"], r["polish_drop"]
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+
+
+def test_tail_rate():
+    from toolkit.planner.ilqr import TAIL_RATE, tail_rate
+
+    assert tail_rate((None, None)) == tail_rate((None, 1.0)) == tail_rate((0.0, 1.0)) == 0.0
+    assert tail_rate((4.0, 1.0)) == 0.25
+    assert tail_rate((1.0, 3.0)) == TAIL_RATE  # a growing change: the largest rate the tests allow
+
+
 def test_fuzz_c_matches_numpy():
     r = fuzz.run_case(SEED, 7, numpy_every=1, polish=False)
     assert r["planner"]["status"] == r["numpy"]["status"] == "converged"

@@ -47,6 +47,17 @@ W_STEER_MIN = 1.0
 RATIO = 0.25
 """A full step that realises less than this fraction of the merit model's decrease raises mu."""
 
+TAIL_RATE = 0.9
+"""The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here."""
+
+
+
+def tail_rate(changes) -> float:
+    """r = the last step's merit change over the one before, capped at TAIL_RATE; 0 before two steps."""
+    before, last = changes
+    return min(last / before, TAIL_RATE) if before and last is not None else 0.0
+
+
 CURVATURE = ("auto", "on", "off")
 
 
@@ -76,7 +87,7 @@ class ILQROptions:
     """Solver settings; defaults follow the design reference."""
 
     constraint_mode: str = "pin"     # "pin" (mode B) or "field" (mode F, the paper's literal reading)
-    max_iter: int = 50
+    max_iter: int = 100              # tails along constraint arcs took 50-60 in the fuzz harness
     tol: float = 1e-6                # relative merit change |dPhi| <= tol (1 + |Phi|)   (§3.9 a)
     tol_joint: float = 1e-6          # hard violation allowed on joint rows, rad           (§3.9 b)
     tol_obstacle: float = 1e-4       # ... on obstacle rows, m
@@ -432,6 +443,7 @@ class ProjectedILQR:
         active = self._one_per_input(np.zeros_like(active), active)
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nq, pb.nq)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
+        changes = (None, None)  # the merit changes of the last two steps
         for it in range(o.max_iter):
             rho = model.rows
             delta = self.targets(rho)
@@ -451,11 +463,15 @@ class ProjectedILQR:
             phi = self.merit(model.cost, rho, w)
             found, pred, slope, flat, fresh, refreshed = None, float("nan"), float("nan"), False, True, False
             small = o.tol * (1 + abs(phi))
+            # a linear tail leaves change / (1 - r) where a step's change is small: the stop tests
+            # compare to small (1 - r) what they measure
+            small_flat = small * (1 - tail_rate(changes))
             for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
-                if fresh and (sol.bound <= small if isinstance(sol, l1qp.L1QPSolution) else abs(slope - restore) <= small):
+                if fresh and (sol.bound <= small_flat if isinstance(sol, l1qp.L1QPSolution)
+                              else abs(slope - restore) <= small_flat):
                     # the projected step's first-order effect is only that of moving its rows to their
                     # targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0,
                     # stationary; the elastic QP certifies that no step lowers its objective by more
@@ -525,7 +541,11 @@ class ProjectedILQR:
             active = proposed
             # a full step that changes the merit by less than tol: a step cut short changes it
             # little wherever it is (a ur5 case "converged" 1e-3 above Ipopt after alpha = 2^-9)
-            small_change = alpha == 1.0 and abs(phi - phi_new) <= o.tol * (1 + abs(phi))
+            # and that a linear tail would follow with changes r, r^2, ... times it (r the ratio of the
+            # last two full steps' changes): their sum change / (1 - r) counts (talos cases sliding
+            # along a sphere had stopped at change = tol with ten times tol left, r ~ 0.9)
+            changes = (changes[1], abs(phi - phi_new))
+            small_change = alpha == 1.0 and changes[1] / (1 - tail_rate(changes)) <= small
             if settled and small_change and np.all(np.maximum(0.0, -rho_new[1:]) <= self.row_tol):
                 status = CONVERGED
                 break

@@ -55,6 +55,7 @@ typedef struct {
 #define TK_W_MAX 1e8          /* ilqr.W_MAX */
 #define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
 #define TK_RATIO 0.25         /* ilqr.RATIO */
+#define TK_TAIL_RATE 0.9      /* ilqr.TAIL_RATE */
 
 struct tk_workspace {
     /* the generated kernels' work vector first, at the 64-byte aligned start of the block
@@ -521,6 +522,14 @@ static double violation_of(const tk_workspace *ws, const double *rho, int ncol)
 }
 
 static double violation(const tk_workspace *ws, const double *rho) { return violation_of(ws, rho, NR); }
+
+/* r = the last step's merit change over the one before, capped at TK_TAIL_RATE; 0 before two steps
+ * (a change of -1 is none; ilqr.tail_rate) */
+static double tail_rate(double before, double last)
+{
+    if (before <= 0 || last < 0) return 0.0;
+    return last / before < TK_TAIL_RATE ? last / before : TK_TAIL_RATE;
+}
 
 static int feasible(const tk_workspace *ws, const double *rho)
 {
@@ -1896,6 +1905,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     double mu = o->mu0;
     double w = o->w_h;  /* exact-penalty weight: never below twice the largest holding multiplier */
     int status = TK_MAX_ITERATIONS, it = 0;
+    double change_before = -1.0, change_last = -1.0;  /* the merit changes of the last two steps (-1: none) */
     for (it = 0; it < o->max_iter; ++it) {
         targets(ws);
         memcpy(ws->prev_active, ws->active, n1);
@@ -1914,6 +1924,9 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
         const double phi = merit(ws, ws->cost, ws->rho, w);
         const double stop = o->tol * (1 + fabs(phi));
+        /* a linear tail leaves change / (1 - r) where a step's change is small: the stop tests
+         * compare to stop (1 - r) what they measure (ilqr.tail_rate) */
+        const double stop_flat = stop * (1 - tail_rate(change_before, change_last));
         int found = 0;
         int flat = 0;
         double alpha = 0.0, phi_new = 0.0, cost_new = 0.0, pred = NAN, slope = NAN;
@@ -1921,7 +1934,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (fresh && (elastic ? ws->qp_bound <= stop : fabs(slope - restore) <= stop)) {
+            if (fresh && (elastic ? ws->qp_bound <= stop_flat : fabs(slope - restore) <= stop_flat)) {
                 /* the projected step's first-order effect is only that of moving its rows to their
                  * targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary;
                  * the elastic QP certifies that no step lowers its objective by more than stop. A step
@@ -2016,7 +2029,11 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
         const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
         memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
-        const int small = alpha == 1.0 && fabs(phi - phi_new) <= stop;  /* a full step (a cut one changes little) */
+        /* a full step (a cut one changes little) whose change, with the linear tail that would follow
+         * it, is small */
+        change_before = change_last;
+        change_last = fabs(phi - phi_new);
+        const int small = alpha == 1.0 && change_last / (1 - tail_rate(change_before, change_last)) <= stop;
         if (settled && small && feasible(ws, ws->rho_new)) {
             status = TK_CONVERGED;
             ++it;
