@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 
 import pytest
 
@@ -66,8 +67,9 @@ def test_set_value_rejected_by_the_problem_names_the_key(capsys, pair, says):
 def test_set_unknown_key_lists_the_make_problem_keywords(capsys):
     err = one_line_error(*run(capsys, "solve", "fetch_reach", "--set", "foo=1")[::2])
     assert "--set foo=1:" in err and "no keyword 'foo'" in err
-    for name in ("goal", "T", "dt", "q0", "joint_limits", "obstacles", "allow_infeasible_start", "w_T", "w_q"):
-        assert f" {name}," in err or err.rstrip().endswith(f" {name}"), name
+    for name in ("goal", "T", "dt", "q0", "joint_limits", "obstacles", "allow_infeasible_start", "w_T", "w_q",
+                 "max_iter", "tol", "constraint_mode"):  # the problem's keywords and the solver's options
+        assert re.search(rf" {name}[,;]", err) or err.rstrip().endswith(f" {name}"), name
     err = one_line_error(*run(capsys, "solve", "fetch_reach", "--set", "=3")[::2])
     assert "--set expects KEY=VALUE" in err
 
@@ -250,3 +252,11 @@ def test_solve_says_when_it_restarted_from_the_other_initial_path(capsys, tmp_pa
     code, out, _ = run(capsys, "solve", str(path), "--json")
     restart = json.loads(out.splitlines()[-1])["restart"]
     assert restart["first_status"] == "line_search_failed" and restart["first_max_violation"] > 1e-2
+
+
+def test_set_takes_solver_options_too(capsys):
+    code, out, err = run(capsys, "solve", "fetch_reach", "--set", "dt=0.01", "--set", "max_iter=200", "--set", "tol=1e-7")
+    assert code == 0, err
+    assert "converged" in out
+    err = one_line_error(*run(capsys, "solve", "fetch_reach", "--set", "max_iter=-1")[::2])
+    assert "--set max_iter=-1:" in err and "max_iter" in err

@@ -159,7 +159,7 @@ def test_kernels_are_the_problem_functions(name, overrides):
         assert np.max(np.abs(a - b), initial=0.0) <= 1e-12 * max(1.0, np.max(np.abs(b), initial=0.0))
 
     for i in rng.choice(problem.N, 6, replace=False):
-        ins = (xs[i], us[i], problem.x_ref[i], problem.u_ref[i], sqrt_w[i], problem.goal)
+        ins = (xs[i], us[i], problem.x_ref[i], problem.u_ref[i], sqrt_w[i], problem.param_data)
         l, q, Q, r, R, P = (np.array(o) for o in funcs["tk_stage_gn"](*ins))
         close(q.ravel(), model.q[i])
         close(Q.reshape(nq, nq).T, model.Q[i])  # the kernel's storage is row-major: CasADi sees M^T
@@ -168,17 +168,17 @@ def test_kernels_are_the_problem_functions(name, overrides):
         close(P.reshape(nq, nq).T, model.P[i])
         close(l, problem.stage_cost(*ins))
         close(funcs["tk_stage_cost"](*ins), problem.stage_cost(*ins))
-        cl = (xs[i], problem.lower, problem.upper, problem.obstacle_data)
+        cl = (xs[i], problem.lower, problem.upper, problem.obstacle_data, problem.param_data)
         rho, drho = (np.array(o) for o in funcs["tk_clearance_jac"](*cl))
         close(rho.ravel(), model.rho[i])
         close(drho.reshape(nq, problem.nc).T, model.drho[i])
         close(np.array(funcs["tk_clearance"](*cl)).ravel(), problem.clearance(*cl))
-    phi, qN, QN, CN = (np.array(o) for o in funcs["tk_terminal_gn"](xs[-1], problem.goal, problem.q_goal))
+    phi, qN, QN, CN = (np.array(o) for o in funcs["tk_terminal_gn"](xs[-1], problem.param_data, problem.q_goal))
     close(qN.ravel(), model.q_terminal)
     close(QN.reshape(nq, nq).T, model.Q_terminal)  # Gauss-Newton (the Linearizer's default, no curvature)
-    close(CN.reshape(nq, nq).T, np.array(Linearizer(problem).terminal(xs[-1], problem.goal, problem.q_goal)[3]))
-    close(funcs["tk_terminal_cost"](xs[-1], problem.goal, problem.q_goal),
-          problem.terminal_cost(xs[-1], problem.goal, problem.q_goal))
+    close(CN.reshape(nq, nq).T, np.array(Linearizer(problem).terminal(xs[-1], problem.param_data, problem.q_goal)[3]))
+    close(funcs["tk_terminal_cost"](xs[-1], problem.param_data, problem.q_goal),
+          problem.terminal_cost(xs[-1], problem.param_data, problem.q_goal))
 
 
 # -- (b) C against NumPy, iteration by iteration -------------------------------------------------

@@ -178,7 +178,7 @@ int main(void)
     const int N = TK_BUNDLED_N, nq = tk_planner_nq();
     tk_planner_options opt;
     tk_planner_default_options(&opt);
-    CHECK(opt.max_iter == 50 && opt.constraint_mode == TK_MODE_PIN && opt.tol == 1e-6);
+    CHECK(opt.max_iter == 100 && opt.constraint_mode == TK_MODE_PIN && opt.tol == 1e-6);
     CHECK(tk_planner_create(0, NULL) == NULL);
     opt.max_inner = 0;
     CHECK(tk_planner_create(N, &opt) == NULL);
@@ -211,6 +211,15 @@ int main(void)
     double v[7] = {1, 1, 1, 0, 1, 1, 1};
     CHECK(tk_planner_set_velocity_limit(p, v) == TK_PLANNER_EINVAL);
     CHECK(tk_planner_set_goal(p, NULL) == TK_PLANNER_EINVAL);
+    /* the runtime parameters: one, "goal" (3 numbers); unknown names and NaN refused */
+    CHECK(tk_planner_nparams() == 3 && tk_planner_nw() == 2);
+    CHECK(strcmp(tk_planner_param_name(0), "goal") == 0 && tk_planner_param_size(0) == 3);
+    CHECK(tk_planner_param_name(1) == NULL && tk_planner_param_size(1) == 0);
+    double g[3] = {0.8, 0.0, NAN};
+    CHECK(tk_planner_set_param(p, "goal", g) == TK_PLANNER_EINVAL);
+    g[2] = 0.8;
+    CHECK(tk_planner_set_param(p, "gaol", g) == TK_PLANNER_EINVAL);
+    CHECK(tk_planner_set_param(p, "goal", g) == TK_PLANNER_OK);
     CHECK(tk_bundled_load(p) == TK_PLANNER_OK);
 
     CHECK(tk_planner_coarse_output(p) == NULL); /* no solve yet */
@@ -221,7 +230,7 @@ int main(void)
     const int it1 = tk_planner_iterations(p);
 
     opt = tk_bundled_options;
-    opt.max_iter = 51;
+    opt.max_iter = tk_bundled_options.max_iter + 1; /* past the capacity given at create */
     CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_ECAPACITY);
     opt.max_iter = 1; /* the coarse solve too: the fine solve starts from its first iterate */
     CHECK(tk_planner_set_options(p, &opt) == TK_PLANNER_OK);
@@ -299,7 +308,7 @@ def test_data_are_exact(package, python_result):
     for name, value in [("tk_bundled_x_ref", pb.x_ref), ("tk_bundled_u_ref", pb.u_ref),
                         ("tk_bundled_xs_init", xs_ref), ("tk_bundled_us_init", us_ref),
                         ("tk_bundled_sqrt_w", pb.stage_weights()), ("tk_bundled_q0", pb.q0),
-                        ("tk_bundled_goal", pb.goal), ("tk_bundled_q_goal", pb.q_goal),
+                        ("tk_bundled_params", pb.param_data), ("tk_bundled_q_goal", pb.q_goal),
                         ("tk_bundled_lower", pb.lower), ("tk_bundled_upper", pb.upper),
                         ("tk_bundled_velocity_limit", pb.velocity_limit)]:
         got = _c_array_values(text, name)

@@ -71,7 +71,7 @@ def test_clearance_rows_and_jacobian(fetch):
     pf, R = fetch.fk(s.frame)(q)
     centre = np.array(pf).ravel() + np.array(R) @ s.offset
     assert rho[a] == pytest.approx(np.linalg.norm(centre - obstacle.center) - s.radius - obstacle.radius, abs=1e-14)
-    D = np.array(pb.clearance_jacobian(q, pb.lower, pb.upper, pb.obstacle_data))
+    D = np.array(pb.clearance_jacobian(q, pb.lower, pb.upper, pb.obstacle_data, pb.param_data))
     h = 1e-6
     fd = np.column_stack([(pb.clearances(q + h * e) - pb.clearances(q - h * e)) / (2 * h) for e in np.eye(pb.nq)])
     assert np.max(np.abs(D - fd)) < 1e-7

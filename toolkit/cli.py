@@ -65,27 +65,60 @@ def _named(flag: str, keys, raw: dict, reason: str) -> str:
     return f"{shown}: {reason}" if shown else reason
 
 
+def _solver_keys() -> list[str]:
+    from .planner.ilqr import ILQROptions
+
+    return list(ILQROptions.__dataclass_fields__)
+
+
+def _split_set(args) -> tuple[list[str], list[str]]:
+    """``--set`` pairs: (those for make_problem, those that are solver options). A key is the
+    problem's if make_problem takes it, else a solver option if it is a field of ILQROptions."""
+    from .problem.registry import _make_problem, problem_file, problem_keywords
+
+    pairs = getattr(args, "set", None) or []
+    if not pairs:
+        return [], []
+    try:
+        accepted = problem_keywords(_make_problem(problem_file(args.problem))) or []
+    except (ValueError, OSError):
+        return pairs, []  # the file's own error is reported by _load
+    solver = set(_solver_keys()) - set(accepted)
+    return ([p for p in pairs if p.partition("=")[0] not in solver],
+            [p for p in pairs if p.partition("=")[0] in solver])
+
+
 def _load(args):
     """The problem of ``args.problem`` with ``--set`` (checked before make_problem runs: keywords,
-    number types, at most registry.MAX_STAGES stages); errors name the --set input or the file."""
+    number types, at most registry.MAX_STAGES stages); errors name the --set input or the file. The
+    solver options among the --set keys are _planner_options'."""
     from .problem.registry import OverrideError, load_checked, parse_overrides
 
+    pairs, _ = _split_set(args)
     try:
-        return load_checked(args.problem, parse_overrides(args.set))
+        return load_checked(args.problem, parse_overrides(pairs))
     except OverrideError as err:
-        raise ValueError(_named("--set", err.keys, _raw(args.set), err.reason)) from None
+        reason = err.reason
+        if "has no keyword" in reason:
+            reason += f"; solver options are: {', '.join(_solver_keys())}"
+        raise ValueError(_named("--set", err.keys, _raw(pairs), reason)) from None
 
 
 def _planner_options(args) -> dict:
-    """``--option KEY=VALUE`` (fields of ILQROptions, checked by name and value) and ``--coarse-dt``."""
+    """``--option KEY=VALUE`` and the solver options among ``--set`` (fields of ILQROptions, checked by
+    name and value), and ``--coarse-dt``."""
     from .planner.ilqr import ILQROptions
     from .problem.registry import parse_overrides
 
-    options = parse_overrides(args.option, "--option")
-    raw = _raw(args.option)
+    _, from_set = _split_set(args)
+    pairs = list(args.option) + from_set
+    options = parse_overrides(pairs, "--option")
+    raw = {**_raw(args.option), **_raw(from_set)}
+    flag = {p.partition("=")[0]: "--set" for p in from_set}
     if getattr(args, "method", None) == "ipopt" and (options or args.coarse_dt is not None):
-        raise ValueError("--option and --coarse-dt set the planner's options; method 'ipopt' takes none")
-    fields = list(ILQROptions.__dataclass_fields__)
+        raise ValueError("--option, solver options in --set and --coarse-dt set the planner's options; "
+                         "method 'ipopt' takes none")
+    fields = _solver_keys()
     for key in options:
         if key not in fields:
             hint = " (use --coarse-dt)" if key == "coarse_dt" else ""
@@ -94,8 +127,9 @@ def _planner_options(args) -> dict:
     try:
         ILQROptions(**options)
     except (ValueError, TypeError) as err:
-        named = [k for k in options if re.search(rf"(?<!\w){re.escape(k)}(?!\w)", str(err))]
-        raise ValueError(_named("--option", named or list(options), raw, str(err))) from None
+        named = [k for k in options if re.search(rf"(?<!\w){re.escape(k)}(?!\w)", str(err))] or list(options)
+        shown = " ".join(f"{flag.get(k, '--option')} {raw.get(k, k)}" for k in named)
+        raise ValueError(f"{shown}: {err}") from None
     if args.coarse_dt is not None:
         options["coarse_dt"] = args.coarse_dt
     return options

@@ -140,6 +140,128 @@ def make_case(seed: int, index: int) -> Case:
     return Case(seed, index, name, N, dt, q0, goal, windows, spheres, start)
 
 
+@dataclass
+class StatementCase:
+    """A case of the "statement" family: a problem stated with terms (toolkit.terms) and shapes."""
+
+    seed: int
+    index: int
+    robot: str
+    N: int
+    dt: float
+    q0: np.ndarray
+    goal: np.ndarray
+    R_goal: np.ndarray | None = None          # a pose goal's rotation (None: a position goal)
+    via: tuple | None = None                  # (position, time)
+    reference: bool = False                   # the reference-tracking term with a ramp
+    obstacles: list = field(default_factory=list)   # shape dicts (toolkit.problem.shapes.shape)
+    floor: float | None = None                # a custom constraint: the end effector above this height
+    start: str = "home"
+
+    def describe(self) -> dict:
+        return {"family": "statement", "seed": self.seed, "index": self.index, "robot": self.robot, "N": self.N,
+                "dt": self.dt, "start": self.start, "q0": self.q0.tolist(), "goal": self.goal.tolist(),
+                "R_goal": None if self.R_goal is None else self.R_goal.tolist(),
+                "via": None if self.via is None else [list(self.via[0]), self.via[1]], "reference": self.reference,
+                "obstacles": self.obstacles, "floor": self.floor}
+
+    def problem(self):
+        from toolkit import Problem, terms
+
+        robot = _robot(self.robot)
+        pb = Problem(robot, T=self.N * self.dt, dt=self.dt, q0=self.q0, obstacles=self.obstacles)
+        pb.add_cost(terms.control(), weight=1e-1)
+        if self.reference:
+            pb.add_cost(terms.reference(), weight=1.0, profile=lambda s: 1 - s)
+        if self.via is not None:
+            pb.add_cost(terms.via_point(self.via[0], t=self.via[1]), weight=1e2)
+        if self.R_goal is None:
+            pb.add_cost(terms.ee_position(self.goal), weight=1e4, stage="terminal")
+        else:
+            pb.add_cost(terms.ee_pose(self.goal, self.R_goal), weight=1e4, stage="terminal")
+        pb.add_cost(terms.posture(), weight=1e-2, stage="terminal")
+        if self.floor is not None:
+            fk = robot.fk()
+            pb.add_constraint(lambda x, floor: fk(x)[0][2] - floor, lower=0.0, name="ee_above",
+                              params={"floor": self.floor})
+        return pb
+
+
+def make_statement_case(seed: int, index: int) -> StatementCase:
+    """Case ``index`` of the "statement" family (its own generator: [seed, index, 1]): a position or
+    pose goal of a random configuration, sometimes a via-point (the end effector half-way along a
+    random configuration path), a ramped reference term, 0-2 obstacles of the four kinds near the
+    straight path (clear of the start's link spheres and of the goal by 2 cm), and sometimes the end
+    effector held above a height below both its start and its goal."""
+    from toolkit.problem.geometry import default_link_spheres
+
+    rng = np.random.default_rng([seed, index, 1])
+    name = ROBOTS[index % len(ROBOTS)]
+    robot = _robot(name)
+    N, dt = int(rng.integers(50, 121)), 0.02
+    start = "home" if rng.random() < 0.5 else "random"
+    q0 = robot.home.copy() if start == "home" else _random_configuration(rng, robot, robot.home)
+    q_target = _random_configuration(rng, robot, q0)
+    p_goal = _ee(robot, q_target)
+    R_goal = np.array(robot.fk()(q_target)[1]) if rng.random() < 0.4 else None
+    via = None
+    if rng.random() < 0.3:
+        q_mid = 0.5 * (q0 + q_target) + rng.normal(scale=0.2, size=robot.nq)
+        via = (_ee(robot, np.clip(q_mid, robot.lower, robot.upper)).tolist(), round(0.5 * N) * dt)
+    reference = bool(rng.random() < 0.3)
+    links = default_link_spheres(robot)
+    centres0 = _link_centres(robot, links, q0)
+    radii = np.array([l.radius for l in links])
+    p0 = _ee(robot, q0)
+    obstacles = []
+    for _ in range(int(rng.integers(0, 3))):
+        kind = str(rng.choice(["sphere", "box", "capsule", "plane"]))
+        for _attempt in range(20):
+            c = p0 + rng.uniform(0.3, 0.7) * (p_goal - p0) + rng.normal(scale=0.08, size=3)
+            size = float(rng.uniform(0.04, 0.1))
+            if kind == "sphere":
+                shape = {"kind": "sphere", "center": c.tolist(), "radius": size}
+            elif kind == "box":
+                axis = rng.normal(size=3)
+                shape = {"kind": "box", "center": c.tolist(), "size": rng.uniform(0.05, 0.2, size=3).tolist(),
+                         "rotation": _rotation(axis, float(rng.uniform(0, np.pi))).tolist()}
+            elif kind == "capsule":
+                d = rng.normal(size=3)
+                d *= rng.uniform(0.05, 0.15) / np.linalg.norm(d)
+                shape = {"kind": "capsule", "a": (c - d).tolist(), "b": (c + d).tolist(), "radius": size}
+            else:  # a table top below the start's lowest link sphere and the goal
+                height = min(float(np.min(centres0[:, 2] - radii)), float(p_goal[2]) - 0.1) - rng.uniform(0.02, 0.1)
+                shape = {"kind": "plane", "normal": [0.0, 0.0, 1.0], "offset": height}
+            if _clear(shape, centres0, radii, p_goal):
+                obstacles.append(shape)
+                break
+    floor = None
+    if rng.random() < 0.3:
+        floor = float(min(p0[2], p_goal[2]) - rng.uniform(0.0, 0.05))
+    return StatementCase(seed, index, name, N, dt, q0, p_goal, R_goal, via, reference, obstacles, floor, start)
+
+
+def _rotation(axis, angle) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _clear(shape_dict, centres0, radii, p_goal, margin: float = 0.02) -> bool:
+    """The obstacle keeps 2 cm from every link sphere at the start and from the goal point (+ the
+    largest link radius)."""
+    from toolkit.problem.shapes import shape
+
+    obstacle = shape(shape_dict)
+    d0 = min(obstacle.signed_distance(c) - r for c, r in zip(centres0, radii))
+    return d0 > margin and obstacle.signed_distance(p_goal) > float(np.max(radii)) + margin
+
+
+FAMILIES = {"reach": make_case, "statement": make_statement_case}
+"""Case generators: "reach" (the paper's problem, random windows and spheres) and "statement"
+(problems stated with terms and the four obstacle shapes)."""
+
+
 def _ee(robot, q) -> np.ndarray:
     return np.array(robot.fk()(q)[0]).ravel()
 
@@ -157,12 +279,12 @@ def _finite(*values) -> bool:
 
 
 def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, options: dict | None = None,
-             backend: str = "c") -> dict:
-    """Solve one case by the planner and by Ipopt; the record of the table and the JSON."""
+             backend: str = "c", family: str = "reach") -> dict:
+    """Solve one case (of ``family``, FAMILIES) by the planner and by Ipopt; the record of the table and the JSON."""
     import toolkit
     from toolkit.reference import solve_ipopt
 
-    case = make_case(seed, index)
+    case = FAMILIES[family](seed, index)
     record = {"case": case.describe()}
     try:
         problem = case.problem()
@@ -170,7 +292,6 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["refused"] = str(err)
         return record
     record["nc"] = problem.nc
-    record["joint_goal"] = problem.joint_goal_info
     t0 = time.perf_counter()
     try:
         planner = toolkit.solve(problem, method="optimal-adapt", backend=backend, **(options or {}))
@@ -179,6 +300,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
         record["traceback"] = traceback.format_exc()
         return record
     record["planner_wall_s"] = time.perf_counter() - t0
+    record["joint_goal"] = problem.joint_goal_info
     solved = planner.problem
     record["planner"] = _summary(planner)
     ipopt = solve_ipopt(solved, warm_start=planner.reference)
@@ -223,9 +345,9 @@ def _summary(result) -> dict:
 
 
 def _safe_run(args) -> dict:
-    seed, index, numpy_every, polish, options, backend = args
+    seed, index, numpy_every, polish, options, backend, family = args
     try:
-        return run_case(seed, index, numpy_every, polish, options, backend)
+        return run_case(seed, index, numpy_every, polish, options, backend, family)
     except Exception as err:  # noqa: BLE001
         return {"case": {"seed": seed, "index": index}, "harness_error": f"{type(err).__name__}: {err}",
                 "traceback": traceback.format_exc()}
@@ -283,7 +405,7 @@ def row(r: dict) -> str:
     numpy = "-" if "numpy" not in r else ("same" if r["c_vs_numpy"]["same_status"]
                                           and r["c_vs_numpy"]["cost_rel"] <= 1e-6 else "DIFF")
     status = p["status"] + ("*" if p.get("restarted") else "")  # * : from the other initial path
-    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c['windows']):>4}{len(c['spheres']):>4} {status:<19}"
+    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c.get('windows', {})):>4}{len(c.get('spheres', c.get('obstacles', []))):>4} {status:<19}"
             f"{p['iterations']:>4}{r['cost_gap']:>10.1e}{p['max_violation']:>9.1e}{1e3 * p['ee_error']:>8.2f}"
             f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
 
@@ -298,6 +420,9 @@ def main(argv=None) -> int:
     parser.add_argument("--no-polish", action="store_true", help="skip Ipopt from the planner's solution")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="planner option")
     parser.add_argument("--backend", default="c", choices=("c", "python"), help="the planner's backend")
+    parser.add_argument("--family", default="reach", choices=tuple(FAMILIES),
+                        help="reach: the paper's problem with random windows and spheres; statement: problems "
+                             "stated with terms (pose goals, via-points, a height constraint) and the four shapes")
     parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json; "
                                                     "a --case replay writes only to an --out given)")
     args = parser.parse_args(argv)
@@ -312,7 +437,7 @@ def main(argv=None) -> int:
     indices = args.case if args.case is not None else list(range(args.cases))
     if args.seed < 0 or min(indices, default=0) < 0 or args.cases < 1:
         parser.error("--seed, --case and --cases must be non-negative (--cases at least 1)")
-    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options, args.backend) for k in indices]
+    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options, args.backend, args.family) for k in indices]
     print(HEADER, flush=True)
     records = []
     t0 = time.perf_counter()
@@ -328,10 +453,12 @@ def main(argv=None) -> int:
     summary = summarise(records)
     summary["wall_time_s"] = time.perf_counter() - t0
     print(json.dumps(summary, indent=1))
-    out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"fuzz_{args.seed}.json"
+    stem = f"fuzz_{args.seed}" if args.family == "reach" else f"fuzz_{args.family}_{args.seed}"
+    out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"{stem}.json"
     if args.case is None or args.out:  # a replay does not overwrite the seed's results unless told where to write
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"seed": args.seed, "options": options, "summary": summary, "cases": records},
+        out.write_text(json.dumps({"seed": args.seed, "family": args.family, "options": options, "summary": summary,
+                                   "cases": records},
                                   indent=1, default=float))
         print(f"wrote {out}")
     return 0

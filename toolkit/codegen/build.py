@@ -254,7 +254,7 @@ class _Options(ctypes.Structure):
 
 
 class _Data(ctypes.Structure):
-    _fields_ = [(n, _dp) for n in ("q0", "goal", "q_goal", "lower", "upper", "obstacles", "x_ref", "u_ref",
+    _fields_ = [(n, _dp) for n in ("q0", "params", "q_goal", "lower", "upper", "obstacles", "x_ref", "u_ref",
                                    "sqrt_w", "velocity_limit", "row_tol", "rho_0", "rho_b", "eps_rho")]
 
 
@@ -308,7 +308,7 @@ class CSolver:
 
     The workspace for the problem's horizon is taken here from the pool of workspaces that earlier
     solvers of the same library and horizon gave back (else allocated); a solve allocates nothing
-    in C. The runtime data (q0, goal, q_goal, joint windows, obstacles, reference, weights over
+    in C. The runtime data (q0, parameters, q_goal, joint windows, obstacles, reference, weights over
     time) are read from the problem at every solve, so a problem derived with
     ``with_reference`` can reuse the library (the key depends on the generated code only).
     """
@@ -386,10 +386,11 @@ class CSolver:
         pb, c = self.problem, np.ascontiguousarray
         row_tol, rho_0, rho_b, eps_rho = self._row_data()
         keep = {
-            "q0": c(pb.q0, float), "goal": c(pb.goal, float), "q_goal": c(pb.q_goal, float),
+            "q0": c(pb.q0, float), "params": c(pb.param_data if pb.n_params else np.zeros(1), float),
+            "q_goal": c(pb.q_goal_data(), float),
             "lower": c(pb.lower, float), "upper": c(pb.upper, float),
             "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
-            "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights(), float),
+            "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights() if pb.n_profiled else np.zeros(1), float),
             "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if pb.nc else np.zeros(1)),
             "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
             "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),

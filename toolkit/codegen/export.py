@@ -201,6 +201,16 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float) -> str:
         f"static const int tk_row_joint[{nca}] = {{{', '.join(str(j) for _, _, j, _ in kinds)}}};",
         f"static const int tk_row_side[{nca}] = {{{', '.join(str(s) for _, _, _, s in kinds)}}};",
         "",
+        "/* the runtime parameters (Problem.params): names, offsets into the TK_NP numbers, the statement's",
+        " * values (a planner starts with them) */",
+        f"#define TK_PLANNER_NPARAMS {len(problem.params)}",
+        f"static const char *const tk_param_names[{max(len(problem.params), 1)}] = {{"
+        f"{', '.join(c_string(n) for n in problem.params) or c_string('')}}};",
+        f"static const int tk_param_offsets[{len(problem.params) + 1}] = "
+        f"{{{', '.join(str(int(v)) for v in np.cumsum([0] + [v.size for v in problem.params.values()]))}}};",
+        _c_array("static const double tk_param_defaults[TK_NP > 0 ? TK_NP : 1]",
+                 problem.param_data if problem.n_params else np.zeros(1), comment=True).rstrip(),
+        "",
         "/* the coarse start: factor of the coarse grid (1: none in this package), its dt = factor * TK_DT */",
         f"#define TK_PLANNER_COARSE_FACTOR {factor}",
         f"#define TK_PLANNER_COARSE_DT {c_double(coarse_dt)}  /* {coarse_dt!r} s: the coarse set's TK_DT */",
@@ -246,7 +256,7 @@ extern "C" {{
 #define TK_BUNDLED_N {N}       /* horizon: N = T / dt stages */
 #define TK_BUNDLED_NQ {nq}
 #define TK_BUNDLED_NC {problem.nc}
-#define TK_BUNDLED_NOBS {problem.obstacle_data.size // 4}
+#define TK_BUNDLED_NOBS {len(problem.obstacles)}
 
 extern const char tk_bundled_problem[];    /* problem name */
 extern const char tk_bundled_method[];     /* "optimal-adapt": reference = initial nominal = the Adapt path */
@@ -254,13 +264,13 @@ extern const char tk_bundled_robot[];
 extern const double tk_bundled_T;          /* s, horizon (dt = TK_DT is compiled in) */
 
 extern const double tk_bundled_q0[TK_NQ];          /* start, rad */
-extern const double tk_bundled_goal[3];            /* end-effector goal, world, m */
+extern const double tk_bundled_params[TK_NP > 0 ? TK_NP : 1]; /* the runtime parameters (planner_config.h names them) */
 extern const double tk_bundled_q_goal[TK_NQ];      /* joint goal of the terminal cost (IK of the goal) */
 extern const double tk_bundled_lower[TK_NQ];       /* joint windows (model limits tightened), rad */
 extern const double tk_bundled_upper[TK_NQ];
 extern const double tk_bundled_velocity_limit[TK_NQ]; /* rad/s (INFINITY: none) */
-extern const double tk_bundled_obstacles[TK_NOBS > 0 ? 4 * TK_NOBS : 1]; /* (cx, cy, cz, r) per obstacle, m */
-extern const double tk_bundled_sqrt_w[TK_BUNDLED_N * 2];   /* (sqrt w_x(t_i), sqrt w_p(t_i)) per stage */
+extern const double tk_bundled_obstacles[TK_NOBS_DATA > 0 ? TK_NOBS_DATA : 1]; /* each obstacle's numbers, m */
+extern const double tk_bundled_sqrt_w[TK_NW > 0 ? TK_BUNDLED_N * TK_NW : 1]; /* sqrt(w profile(t_i)) per stage */
 extern const double tk_bundled_x_ref[(TK_BUNDLED_N + 1) * TK_NQ]; /* reference path, stage-major */
 extern const double tk_bundled_u_ref[TK_BUNDLED_N * TK_NQ];
 extern const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NQ]; /* initial nominal (the solver uses */
@@ -309,12 +319,13 @@ def _problem_data_c(problem, name, method, options, xs_ref, us_ref, factor: int)
         f"const double tk_bundled_T = {c_double(problem.T)};  /* {problem.T!r} */",
         "",
         _c_array("const double tk_bundled_q0[TK_NQ]", problem.q0, comment=True),
-        _c_array("const double tk_bundled_goal[3]", problem.goal, comment=True),
+        _c_array("const double tk_bundled_params[TK_NP > 0 ? TK_NP : 1]",
+                 problem.param_data if problem.n_params else np.zeros(1), comment=True),
         _c_array("const double tk_bundled_q_goal[TK_NQ]", problem.q_goal, comment=True),
         _c_array("const double tk_bundled_lower[TK_NQ]", problem.lower, comment=True),
         _c_array("const double tk_bundled_upper[TK_NQ]", problem.upper, comment=True),
         _c_array("const double tk_bundled_velocity_limit[TK_NQ]", problem.velocity_limit, comment=True),
-        _c_array("const double tk_bundled_obstacles[TK_NOBS > 0 ? 4 * TK_NOBS : 1]", obstacles,
+        _c_array("const double tk_bundled_obstacles[TK_NOBS_DATA > 0 ? TK_NOBS_DATA : 1]", obstacles,
                  comment=obstacles.size > 0),
         "const tk_bundled_weights_t tk_bundled_weights = {",
         *(f"    .{f.name:<6} = {c_double(getattr(w, f.name))},  /* {getattr(w, f.name)!r} */"
@@ -323,7 +334,8 @@ def _problem_data_c(problem, name, method, options, xs_ref, us_ref, factor: int)
         "",
         f"const tk_planner_options tk_bundled_options = {_options_initializer(options, factor > 1)};",
         "",
-        _c_array("const double tk_bundled_sqrt_w[TK_BUNDLED_N * 2]", problem.stage_weights()),
+        _c_array("const double tk_bundled_sqrt_w[TK_NW > 0 ? TK_BUNDLED_N * TK_NW : 1]",
+                 problem.stage_weights() if problem.n_profiled else np.zeros(1)),
         _c_array("const double tk_bundled_x_ref[(TK_BUNDLED_N + 1) * TK_NQ]", problem.x_ref, per_line=problem.nq),
         _c_array("const double tk_bundled_u_ref[TK_BUNDLED_N * TK_NQ]", problem.u_ref, per_line=problem.nq),
         _c_array("const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NQ]", xs_ref, per_line=problem.nq),
@@ -334,7 +346,7 @@ def _problem_data_c(problem, name, method, options, xs_ref, us_ref, factor: int)
     if (!p || tk_planner_horizon(p) != TK_BUNDLED_N) return TK_PLANNER_EINVAL;
     if ((e = tk_planner_set_options(p, &tk_bundled_options))) return e;
     if ((e = tk_planner_set_x0(p, tk_bundled_q0))) return e;
-    if ((e = tk_planner_set_goal(p, tk_bundled_goal))) return e;
+    if ((e = tk_planner_set_params(p, tk_bundled_params))) return e;
     if ((e = tk_planner_set_joint_goal(p, tk_bundled_q_goal))) return e;
     if ((e = tk_planner_set_joint_windows(p, tk_bundled_lower, tk_bundled_upper))) return e;
     if ((e = tk_planner_set_velocity_limit(p, tk_bundled_velocity_limit))) return e;
@@ -430,7 +442,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
     values = {"PROBLEM": label, "PROJECT": "tk_planner_" + re.sub(r"\W", "_", label), "METHOD": method,
               "TOOLKIT_VERSION": __version__, "CASADI_VERSION": ca.__version__, "NQ": solved.nq, "NC": solved.nc,
-              "NOBS": solved.obstacle_data.size // 4, "DT": repr(solved.dt), "N": solved.N, "T": repr(solved.T),
+              "NOBS": len(solved.obstacles), "DT": repr(solved.dt), "N": solved.N, "T": repr(solved.T),
               "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
               "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
               "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),

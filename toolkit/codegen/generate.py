@@ -12,22 +12,25 @@ written **row-major** (CasADi is column-major, so the generator emits the transp
 ================== ====================================== ==========================================
 kernel             inputs                                 outputs
 ================== ====================================== ==========================================
-tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, goal       l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
+tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, p          l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
                                                           P (nq, nq): the Gauss-Newton blocks of
                                                           l = 1/2 ||r_i||^2 (linearize.stage_model)
-tk_terminal_gn     x, goal, q_goal                        phi, q_N, Q_N (Gauss-Newton), C_N (nq, nq):
+tk_terminal_gn     x, p, q_goal                           phi, q_N, Q_N (Gauss-Newton), C_N (nq, nq):
                                                           the residual's curvature
                                                           (linearize.terminal_model)
-tk_clearance_jac   x, lower, upper, obstacles             rho (nc), drho/dx (nc, nq)
-tk_clearance       x, lower, upper, obstacles             rho (nc)
-tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, goal       l (line search)
-tk_terminal_cost   x, goal, q_goal                        phi (line search)
+tk_clearance_jac   x, lower, upper, obstacles, p          rho (nc), drho/dx (nc, nq)
+tk_clearance       x, lower, upper, obstacles, p          rho (nc)
+tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, p          l (line search)
+tk_terminal_cost   x, p, q_goal                           phi (line search)
 ================== ====================================== ==========================================
 
 The dynamics are not generated: the C core uses the structure x+ = x + dt u (A = I, B = dt I,
 no defect), which :func:`check_dynamics` verifies on the problem's ``dynamics`` Function.
-``problem_config.h`` carries the dimensions (TK_NQ, TK_NC, TK_NOBS), dt, the kernels' work
-sizes, and the structure read off the CasADi sparsity patterns:
+p is the problem's runtime parameters (Problem.param_data: goals, rotations, the user's
+parameters), sqrt_w the profiled running terms' weights at the stage (Problem.stage_weights()).
+``problem_config.h`` carries the dimensions (TK_NQ, TK_NC, TK_NOBS obstacles, TK_NOBS_DATA
+numbers of them, TK_NP parameters, TK_NW profiled terms), dt, the kernels' work sizes, and the
+structure read off the CasADi sparsity patterns:
 
 - TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
 - TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
@@ -101,7 +104,7 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     nq = problem.nq
     x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
     x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
-    sqrt_w, goal, q_goal = ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3), ca.SX.sym("q_goal", nq)
+    sqrt_w, p, q_goal = ca.SX.sym("sqrt_w", problem.n_profiled), ca.SX.sym("p", problem.n_params), ca.SX.sym("q_goal", nq)
     lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
     obstacles = ca.SX.sym("obstacles", problem.obstacle_data.size)
     opts = {"cse": True}
@@ -110,8 +113,8 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
         # CasADi stores column-major: the transpose's storage is M row-major
         return ca.densify(M.T)
 
-    stage_in, stage_names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
-    l, q, Q, r, R, P = stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal)
+    stage_in, stage_names = [x, u, x_ref, u_ref, sqrt_w, p], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
+    l, q, Q, r, R, P = stage_model(problem, x, u, x_ref, u_ref, sqrt_w, p)
     p_zero = P.nnz() == 0 or all(ca.is_equal(P.nz[k], 0) for k in range(P.nnz()))
     r_const = np.array(ca.evalf(ca.densify(R))) if R.is_constant() else None
     rows, cols = R.sparsity().get_triplet()
@@ -121,22 +124,22 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
         prefix + "stage_gn", stage_in,
         [ca.densify(l), ca.densify(q), dense_rowmajor(Q), ca.densify(r), dense_rowmajor(R), dense_rowmajor(P)],
         stage_names, ["l", "q", "Q", "r", "R", "P"], opts)
-    phi, qN, QN, CN = terminal_model(problem, x, goal, q_goal)
+    phi, qN, QN, CN = terminal_model(problem, x, p, q_goal)
     funcs["tk_terminal_gn"] = ca.Function(
-        prefix + "terminal_gn", [x, goal, q_goal],
+        prefix + "terminal_gn", [x, p, q_goal],
         [ca.densify(phi), ca.densify(qN), dense_rowmajor(QN), dense_rowmajor(CN)],
-        ["x", "goal", "q_goal"], ["phi", "q_N", "Q_N", "C_N"], opts)
-    clear_in, clear_names = [x, lower, upper, obstacles], ["x", "lower", "upper", "obstacles"]
-    rho = problem.clearance(x, lower, upper, obstacles)
-    drho = problem.clearance_jacobian(x, lower, upper, obstacles)
+        ["x", "p", "q_goal"], ["phi", "q_N", "Q_N", "C_N"], opts)
+    clear_in, clear_names = [x, lower, upper, obstacles, p], ["x", "lower", "upper", "obstacles", "p"]
+    rho = problem.clearance(x, lower, upper, obstacles, p)
+    drho = problem.clearance_jacobian(x, lower, upper, obstacles, p)
     funcs["tk_clearance_jac"] = ca.Function(prefix + "clearance_jac", clear_in, [ca.densify(rho), dense_rowmajor(drho)],
                                             clear_names, ["rho", "drho"], opts)
     funcs["tk_clearance"] = ca.Function(prefix + "clearance", clear_in, [ca.densify(rho)], clear_names, ["rho"], opts)
     funcs["tk_stage_cost"] = ca.Function(prefix + "stage_cost", stage_in,
                                          [ca.densify(problem.stage_cost(*stage_in))], stage_names, ["l"], opts)
-    funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, goal, q_goal],
-                                            [ca.densify(problem.terminal_cost(x, goal, q_goal))],
-                                            ["x", "goal", "q_goal"], ["phi"], opts)
+    funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, p, q_goal],
+                                            [ca.densify(problem.terminal_cost(x, p, q_goal))],
+                                            ["x", "p", "q_goal"], ["phi"], opts)
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
@@ -163,7 +166,7 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
     for name in KERNELS:
         cg.add(funcs[name])
     cg.generate(str(directory) + "/")
-    n_obs = problem.obstacle_data.size // 4
+    n_obs = len(problem.obstacles)
     sz = {k: max(int(getattr(f, "sz_" + k)()) for f in funcs.values()) for k in ("arg", "res", "iw", "w")}
     config = _config_header(problem, n_obs, structure, sz, prefix)
     (directory / "problem_config.h").write_text(config)
@@ -190,7 +193,10 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
            *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)] if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* state = input dimension (joint positions / velocities) */",
         f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
-        f"#define TK_NOBS {n_obs}        /* obstacles (4 numbers each: centre, radius) */",
+        f"#define TK_NOBS {n_obs}        /* obstacles */",
+        f"#define TK_NOBS_DATA {problem.obstacle_data.size}   /* their numbers (Problem.obstacle_data) */",
+        f"#define TK_NP {problem.n_params}          /* runtime parameters (Problem.param_data) */",
+        f"#define TK_NW {problem.n_profiled}          /* profiled running terms (columns of sqrt_w) */",
         f"#define TK_DT {problem.dt!r}    /* x+ = x + dt u: A = I, B = dt I */",
         "#ifndef TK_P_ZERO",
         f"#define TK_P_ZERO {int(p_zero)}      /* cross Hessian P structurally zero */",

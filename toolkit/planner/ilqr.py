@@ -75,11 +75,14 @@ def terminal_curvature(problem, options) -> bool:
     converges fastest (fetch_reach: 3 iterations, against 7 with the curvature). Where the windows
     keep the goal out of reach the terminal residual stays at centimetres, and w_T sum r_k d2p_k
     (about 160 d2p for 1.6 cm) is what curves the cost along the end effector's nullspace, which
-    Gauss-Newton sees flat (steps there overshot 60-fold). "auto" reads the joint goal's report."""
+    Gauss-Newton sees flat (steps there overshot 60-fold). So do the obstacles and the constraints
+    where every configuration that reaches the goal violates them (panda_custom: an elbow held above
+    0.6 m leaves the goal 2.2 cm away; without the curvature the steps crept to max_iterations).
+    "auto" reads the joint goal's report: on where it is not reached, or reached only outside the rows."""
     if options.curvature != "auto":
         return options.curvature == "on"
-    info = getattr(problem, "joint_goal_info", {})
-    return info.get("source") == "ik" and not info.get("reached", True)
+    info = getattr(problem, "joint_goal_info", None) or {}
+    return info.get("source") == "ik" and not (info.get("reached", True) and info.get("clear", True))
 
 
 @dataclass

@@ -55,18 +55,18 @@ def cost_change(model, dx, du) -> tuple[float, float]:
     return float(linear), float(quadratic)
 
 
-def stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal):
+def stage_model(problem, x, u, x_ref, u_ref, sqrt_w, p):
     """Symbolic Gauss-Newton (l, q, Q, r, R, P) of one stage (see the module docstring)."""
-    res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, goal)
+    res = problem.stage_residual(x, u, x_ref, u_ref, sqrt_w, p)
     Jx, Ju = ca.jacobian(res, x), ca.jacobian(res, u)
     return 0.5 * ca.sumsqr(res), Jx.T @ res, Jx.T @ Jx, Ju.T @ res, Ju.T @ Ju, Ju.T @ Jx
 
 
-def terminal_model(problem, x, goal, q_goal):
+def terminal_model(problem, x, p, q_goal):
     """Symbolic (phi, q_N, Q_N^GN, C_N) of the terminal cost: the Gauss-Newton Hessian J^T J and the
     residual curvature C_N = sum_k r_k d2r_k/dx2 (the exact Hessian is their sum); the solver uses
     J^T J + the positive part of C_N (convexify)."""
-    res = problem.terminal_residual(x, goal, q_goal)
+    res = problem.terminal_residual(x, p, q_goal)
     J = ca.jacobian(res, x)
     phi = 0.5 * ca.sumsqr(res)
     qN = J.T @ res
@@ -90,30 +90,31 @@ class Linearizer:
         self.curvature = curvature  # add the terminal residual's convexified curvature to Q_N
         nq, N = problem.nq, problem.N
         x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
-        x_ref, u_ref, sqrt_w, goal = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq), ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3)
-        stage = ca.Function("stage_model", [x, u, x_ref, u_ref, sqrt_w, goal],
-                            list(stage_model(problem, x, u, x_ref, u_ref, sqrt_w, goal)))
+        x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
+        sqrt_w, p = ca.SX.sym("sqrt_w", problem.n_profiled), ca.SX.sym("p", problem.n_params)
+        stage = ca.Function("stage_model", [x, u, x_ref, u_ref, sqrt_w, p],
+                            list(stage_model(problem, x, u, x_ref, u_ref, sqrt_w, p)))
         self.stage = stage.map(N)
         q_goal = ca.SX.sym("q_goal", nq)
-        self.terminal = ca.Function("terminal_model", [x, goal, q_goal], list(terminal_model(problem, x, goal, q_goal)))
+        self.terminal = ca.Function("terminal_model", [x, p, q_goal], list(terminal_model(problem, x, p, q_goal)))
         f = problem.dynamics(x, u)
         self.dynamics = ca.Function("dynamics_jac", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)]).map(N)
         lo, up, obs = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq), ca.SX.sym("obstacles", problem.obstacle_data.size)
-        self.clearance = ca.Function("clearance_and_jacobian", [x, lo, up, obs],
-                                     [problem.clearance(x, lo, up, obs), problem.clearance_jacobian(x, lo, up, obs)]
+        self.clearance = ca.Function("clearance_and_jacobian", [x, lo, up, obs, p],
+                                     [problem.clearance(x, lo, up, obs, p), problem.clearance_jacobian(x, lo, up, obs, p)]
                                      ).map(N + 1)
         self.sqrt_w = problem.stage_weights().T
 
     def __call__(self, xs: np.ndarray, us: np.ndarray) -> LocalModel:
         pb, nq, N = self.problem, self.problem.nq, self.problem.N
-        out = self.stage(xs[:-1].T, us.T, pb.x_ref[:-1].T, pb.u_ref.T, self.sqrt_w, pb.goal)
+        out = self.stage(xs[:-1].T, us.T, pb.x_ref[:-1].T, pb.u_ref.T, self.sqrt_w, pb.param_data)
         l, q, Q, r, R, P = (np.array(o) for o in out)
-        phi, qN, QN, CN = (np.array(o) for o in self.terminal(xs[-1], pb.goal, pb.q_goal))
+        phi, qN, QN, CN = (np.array(o) for o in self.terminal(xs[-1], pb.param_data, pb.q_goal_data()))
         if self.curvature:
             QN = convexify(QN, CN)
         A, B = (np.array(o) for o in self.dynamics(xs[:-1].T, us.T))
         nc = pb.nc
-        rho, drho = self.clearance(xs.T, pb.lower, pb.upper, pb.obstacle_data)
+        rho, drho = self.clearance(xs.T, pb.lower, pb.upper, pb.obstacle_data, pb.param_data)
         return LocalModel(
             cost=float(np.sum(l) + phi.item()),
             q=q.T, Q=_blocks(Q, N, nq, nq), r=r.T, R=_blocks(R, N, nq, nq), P=_blocks(P, N, nq, nq),

@@ -60,6 +60,7 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; backends are: {', '.join(BACKENDS)}")
     settings = ILQROptions.from_options(options, f"method {method!r}")  # checked before any work
+    problem.q_goal  # the joint goal, solved now if not given: the initial paths and the solver's options read it
     factor = coarse.factor(problem.N, problem.dt, coarse_dt)
     factor = 1 if method == "adapt" else factor
     coarse_problem = problem.coarsened(factor) if factor > 1 else None

@@ -1,11 +1,4 @@
-"""Spheres: obstacles in the world, and spheres attached to the arm's links.
-
-An obstacle row keeps one link sphere away from one obstacle sphere (design §4.1):
-
-    rho(q) = ||p_s(q) - c_o|| - r_s - r_o        (rho >= 0 is safe)
-
-One row per pair, no min over pairs: a min is not smooth and would hide rank information.
-"""
+"""Spheres attached to the arm's links, which obstacle rows keep out of the obstacles (:mod:`.shapes`)."""
 
 from __future__ import annotations
 
@@ -15,18 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..checks import array, positive
-
-
-@dataclass(frozen=True)
-class Sphere:
-    """An obstacle: a sphere in world coordinates (metres)."""
-
-    center: np.ndarray
-    radius: float
-
-    def __init__(self, center, radius):
-        object.__setattr__(self, "center", array(center, (3,), "Sphere center"))
-        object.__setattr__(self, "radius", positive(radius, "Sphere radius"))
 
 
 @dataclass(frozen=True)

@@ -1,20 +1,33 @@
-"""The optimal control problem of the paper (eq. 1-4), stated once for every solver.
+"""The optimal control problem, stated once for every solver: a robot, a horizon, a start, and terms.
 
-    minimise   J = phi(x_N) + sum_{i<N} l_i(x_i, u_i)
+    minimise   J = sum_terminal 1/2 w ||r(x_N)||^2 + sum_{i<N} sum_running 1/2 dt w(t_i) ||r(x_i, u_i)||^2
     subject to x_0 = q0,  x_{i+1} = x_i + dt u_i,  rho_c(x_i) >= 0 (i = 1..N),  |u_i| <= u_max
 
-x are joint positions, u joint velocities. The cost is design reference §5, written as
-Gauss-Newton residuals (l = 1/2 ||r||^2) so that every solver reads the same expressions:
+x are joint positions, u joint velocities. The cost is a list of terms (:mod:`.terms`), each a
+Gauss-Newton residual with a weight, a stage and optionally a time profile; the inequalities are
+clearances rho(x) >= 0 (h = -rho <= 0 in the paper's notation): the lower and upper rows of every
+joint window (the model's limits, tightened by ``joint_limits``), one row per (link sphere,
+obstacle) pair (:mod:`.shapes`), and the rows of the user's own constraints (lower <= h(x) <= upper).
 
-    r_i = sqrt(dt) [ sqrt(w_x(t_i)) (x_i - x_ref_i); sqrt(w_p(t_i)) (p(x_i) - p_goal);
-                     sqrt(w_du) (u_i - u_ref_i);     sqrt(w_u) u_i ]
-    r_N = [ sqrt(w_T) (p(x_N) - p_goal); sqrt(w_q) (x_N - q_goal) ]
-    w_x(t) = w_x0 (1 - t/T) + w_xmin,   w_p(t) = w_p0 (t/T)^4     (as data: stage_weights())
+The paper's reaching problem (design reference §5) is ``Problem(robot, goal=..., T=..., dt=...)``,
+built from the same terms:
 
-The inequalities are clearances rho(x) >= 0 (h = -rho <= 0 in the paper's notation): lower and
-upper rows of every joint window (the model's limits, tightened by ``joint_limits``), and one row
-per (link sphere, obstacle) pair. The parts are CasADi Functions with the runtime data (goal,
-windows, obstacles, reference) as inputs, so the generated C solver can change them.
+    running  reference()        weight 1, profile w_x(t) = w_x0 (1 - t/T) + w_xmin
+             ee_position(goal)  weight 1, profile w_p(t) = w_p0 (t/T)^4
+             control_tracking() w_du,     control() w_u
+    terminal ee_position(goal)  w_T,      posture() (toward the joint goal q_goal) w_q
+
+The parts are CasADi Functions of the runtime data (the parameters p of the terms: goals,
+rotations; the windows; the obstacles' numbers; the reference path; the profiled weights), so one
+compiled solver serves every value:
+
+    stage_residual / stage_cost     (x, u, x_ref, u_ref, sqrt_w, p)
+    terminal_residual / terminal_cost (x, p, q_goal)
+    clearance / clearance_jacobian  (x, lower, upper, obstacles, p)
+
+sqrt_w holds sqrt(w profile(t_i)) of the profiled running terms, one column each
+(stage_weights()); a term without a profile has its weight in the graph, a constant (the C
+backend's structure detection reads it: R constant and diagonal for the paper's problem).
 """
 
 from __future__ import annotations
@@ -29,12 +42,16 @@ import numpy as np
 
 from .. import checks
 from ..checks import array
-from .geometry import LinkSphere, Sphere, default_link_spheres
+from . import terms
+from .geometry import LinkSphere, default_link_spheres
+from .shapes import shape
+
+STAGES = ("running", "terminal")
 
 
 @dataclass(frozen=True)
 class Weights:
-    """Cost weights of design §5 (defaults tuned in the design prototype)."""
+    """Cost weights of the paper's problem, design §5 (defaults tuned in the design prototype)."""
 
     w_x0: float = 1.0     # tracking of the reference path, early
     w_xmin: float = 1e-2  # tracking floor, late
@@ -45,52 +62,259 @@ class Weights:
     w_q: float = 1e-2     # terminal joint goal (resolves the redundancy)
 
 
-class Problem:
-    """A reaching problem for ``robot``: end-effector ``goal`` (world, m) within horizon ``T`` (s).
+@dataclass
+class CostTerm:
+    """A term of the statement: its residual (``spec``), weight, stage and profile."""
 
-    Keyword overrides of the cost weights: any field of :class:`Weights` (e.g. ``w_T=1e3``).
+    name: str
+    spec: terms.TermSpec
+    weight: float
+    stage: str
+    profile: object = None  # None (constant weight), a callable of t/T, an array (N,), ("at", t)
+
+    @property
+    def profiled(self) -> bool:
+        return self.stage == "running" and self.profile is not None
+
+    def describe(self) -> dict:
+        profile = None if self.profile is None else ("at t = %g s" % self.profile[1] if isinstance(self.profile, tuple)
+                                                     else "time profile")
+        return {"name": self.name, "term": self.spec.name, "weight": self.weight, "stage": self.stage,
+                "profile": profile, "params": sorted(self.spec.params)}
+
+
+@dataclass
+class Constraint:
+    """lower <= h(x) <= upper, a user's constraint on the state (``fn(x, **params)``)."""
+
+    name: str
+    fn: object
+    lower: np.ndarray
+    upper: np.ndarray
+    params: dict
+
+    def describe(self) -> dict:
+        return {"name": self.name, "lower": self.lower.tolist(), "upper": self.upper.tolist(),
+                "params": sorted(self.params)}
+
+
+class Problem:
+    """A problem for ``robot`` over horizon ``T`` (s) in steps ``dt`` (s), from ``q0`` (default home).
+
+    With ``goal`` (world, m): the paper's reaching problem (module docstring), whose weights are
+    keyword overrides (any field of :class:`Weights`, e.g. ``w_T=1e3``). Without: the dynamics and
+    the limits only; state the cost with :meth:`add_cost`, constraints with :meth:`add_constraint`
+    and obstacles with :meth:`add_obstacle`.
     ``joint_limits``: {joint name: (lower, upper)} windows that tighten the model's limits.
-    ``obstacles``: world spheres kept away from ``link_spheres`` (default: along the arm's links).
-    ``x_ref``/``u_ref``: the reference path tracked by the cost (default: constant at q0).
-    ``q_goal``: the joint goal of the terminal cost (default: IK of the goal from q0).
+    ``obstacles``: Sphere, Box, Plane, Capsule (world) kept away from ``link_spheres`` (default:
+    along the arm's links).
+    ``x_ref``/``u_ref``: the reference path (default: constant at q0), read by terms.reference().
+    ``q_goal``: the joint goal of the initial paths and of terms.posture() (default: IK of the
+    terminal frame goals, solved when first needed).
     """
 
-    def __init__(self, robot, goal, T: float, dt: float, q0=None, joint_limits=None, obstacles=(),
+    def __init__(self, robot, goal=None, T=None, dt=None, q0=None, joint_limits=None, obstacles=(),
                  link_spheres=None, velocity_limits: bool = True, x_ref=None, u_ref=None, q_goal=None,
                  allow_infeasible_start: bool = False, **weights):
         self.robot = robot
         self.nq = robot.nq
-        self.goal = array(goal, (3,), "goal")
+        if T is None or dt is None:
+            raise ValueError(f"Problem needs the horizon T and the step dt (seconds), got T={T!r}, dt={dt!r}")
         self.T, self.dt, self.N = _horizon(T, dt)
         self.q0 = robot.home.copy() if q0 is None else array(q0, (self.nq,), "q0")
         unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
         if unknown:
             raise TypeError(f"unknown keyword(s) {', '.join(sorted(unknown))}; cost weights are "
                             f"{', '.join(f.name for f in dataclasses.fields(Weights))}")
+        if weights and goal is None:
+            raise ValueError(f"the weights {', '.join(sorted(weights))} are those of the paper's reaching problem, "
+                             "which needs goal=; state other costs with add_cost")
         for k, v in weights.items():
             if not (math.isfinite(float(v)) and float(v) >= 0):
                 raise ValueError(f"weight {k} must be a finite number >= 0, got {v}")
         self.weights = Weights(**{k: float(v) for k, v in weights.items()})
         self.joint_limits = dict(joint_limits or {})
         self.lower, self.upper = self._windows(self.joint_limits)
-        self.obstacles = [o if isinstance(o, Sphere) else Sphere(**o) for o in obstacles]
-        if link_spheres is None:
-            link_spheres = default_link_spheres(robot) if self.obstacles else []
-        self.link_spheres = [s if isinstance(s, LinkSphere) else LinkSphere(**s) for s in link_spheres]
+        self.obstacles = [shape(o) for o in obstacles]
+        self._default_link_spheres = link_spheres is None
+        self.link_spheres = [] if link_spheres is None else [s if isinstance(s, LinkSphere) else LinkSphere(**s)
+                                                              for s in link_spheres]
+        if self._default_link_spheres and self.obstacles:
+            self.link_spheres = default_link_spheres(robot)
         for s in self.link_spheres:
             robot.frame_id(s.frame)  # unknown frame -> clear error
         self.velocity_limit = robot.velocity_limit.copy() if velocity_limits else np.full(self.nq, np.inf)
         self.allow_infeasible_start = allow_infeasible_start
-        self._build_functions()
-        self._check_start()
-        if q_goal is None:
-            self.q_goal, self.joint_goal_info = self.joint_goal()
-        else:
-            self.q_goal, self.joint_goal_info = array(q_goal, (self.nq,), "q_goal"), {"source": "given"}
         self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
         self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
+        self.costs: list[CostTerm] = []
+        self.constraints: list[Constraint] = []
+        self.params: dict[str, np.ndarray] = {}
+        self._q_goal, self.joint_goal_info = None, None
+        if q_goal is not None:
+            self._q_goal, self.joint_goal_info = array(q_goal, (self.nq,), "q_goal"), {"source": "given"}
+        self._building = True
+        if goal is not None:
+            self._add_paper_terms(array(goal, (3,), "goal"))
+        self._building = False
+        self._build_functions()
+        self._check_start()
+        if goal is not None and self._q_goal is None:
+            self.q_goal  # the paper's problem: its joint goal (and its report) at once
+
+    def _add_paper_terms(self, goal):
+        """The paper's cost (design §5) as terms: module docstring."""
+        w = self.weights
+        self.add_cost(terms.reference(), weight=1.0, profile=lambda s: w.w_x0 * (1 - s) + w.w_xmin, name="reference")
+        self.add_cost(terms.ee_position(goal), weight=1.0, profile=lambda s: w.w_p0 * s ** 4, name="goal_pull")
+        self.add_cost(terms.control_tracking(), weight=w.w_du, name="control_tracking")
+        self.add_cost(terms.control(), weight=w.w_u, name="control")
+        self.add_cost(terms.ee_position(goal), weight=w.w_T, stage="terminal", name="goal")
+        self.add_cost(terms.posture(), weight=w.w_q, stage="terminal", name="joint_goal")
+
+    # -- the statement ---------------------------------------------------------------------------------
+    def add_cost(self, term, weight: float = 1.0, stage: str = "running", profile=None, name: str | None = None,
+                 params: dict | None = None) -> "Problem":
+        """Add 1/2 w ||r||^2 (terminal) or sum_i 1/2 dt w profile(t_i / T) ||r_i||^2 (running).
+
+        ``term``: a :mod:`toolkit.terms` term, or a callable fn(x[, u], **params) returning a CasADi
+        residual (``params``: its runtime parameters' defaults). ``profile``: a callable of the
+        stages' normalised times s = t_i / T (a NumPy array) returning one factor >= 0 per stage,
+        or N factors. Returns the problem (calls chain)."""
+        if not isinstance(term, terms.TermSpec):
+            term = terms.custom(term, name=name or "custom", params=params)
+        elif params:
+            raise ValueError(f"params= is for a custom callable; the term {term.name!r} names its own")
+        if stage not in STAGES:
+            raise ValueError(f"stage must be one of {', '.join(STAGES)}, got {stage!r}")
+        if stage == "terminal" and term.running_only:
+            raise ValueError(f"the term {term.name!r} reads the control u, which the terminal stage has not")
+        weight = checks.positive(weight, f"weight of cost term {name or term.name!r}", allow_zero=True)
+        taken = {c.name for c in self.costs}
+        if name in taken:
+            raise ValueError(f"a cost term named {name!r} exists already; give this one another name=")
+        if name is None:  # the term's own name, then with its stage, then numbered
+            candidates = [term.name, f"{term.name}_{stage}"] + [f"{term.name}_{stage}{k}" for k in range(2, 99)]
+            name = next(n for n in candidates if n not in taken)
+        if term.profile is not None:
+            if profile is not None:
+                raise ValueError(f"the term {name!r} brings its own profile (a via-point's time)")
+            if stage != "running":
+                raise ValueError(f"the term {name!r} is a running term (it acts at one time)")
+            profile = term.profile
+        cost = CostTerm(name, term, weight, stage, profile)
+        self._merge_params(term.params, f"cost term {name!r}")
+        self.costs.append(cost)
+        if cost.profiled:
+            self._profile(cost)  # checked now: a bad profile is named at once
+        if not self._building:
+            self._build_functions()
+        return self
+
+    def add_constraint(self, fn, lower=-np.inf, upper=np.inf, name: str | None = None,
+                       params: dict | None = None) -> "Problem":
+        """Add lower <= h(x) <= upper at every stage i >= 1, h = fn(x, **params) a CasADi expression
+        of the state (scalar or vector; bounds broadcast; one side may be infinite)."""
+        if not callable(fn):
+            raise ValueError(f"a constraint must be a callable fn(x, **params), got {fn!r}")
+        name = name or f"constraint{len(self.constraints)}"
+        if name in {c.name for c in self.constraints}:
+            raise ValueError(f"a constraint named {name!r} exists already; give this one another name=")
+        params = {str(k): np.atleast_1d(np.asarray(v, float)).ravel().copy() for k, v in (params or {}).items()}
+        if terms._positional(fn, set(params), name) != 1:
+            raise NotImplementedError(f"constraint {name!r}: constraints are on the state, fn(x, **params); a "
+                                      "constraint on the control is a velocity limit (Problem(velocity_limits=...))")
+        h = self._constraint_expression(fn, params, name)
+        lo = np.broadcast_to(np.asarray(lower, float), (h.numel(),)).copy()
+        up = np.broadcast_to(np.asarray(upper, float), (h.numel(),)).copy()
+        if np.any(np.isnan(lo)) or np.any(np.isnan(up)) or np.any(lo == np.inf) or np.any(up == -np.inf):
+            raise ValueError(f"constraint {name!r}: bounds must be numbers (lower < inf, upper > -inf), "
+                             f"got lower={lower!r}, upper={upper!r}")
+        if np.any(lo > up):
+            raise ValueError(f"constraint {name!r}: lower {lo.tolist()} exceeds upper {up.tolist()}")
+        if not np.any(np.isfinite(lo) | np.isfinite(up)):
+            raise ValueError(f"constraint {name!r} has no finite bound")
+        self._merge_params(params, f"constraint {name!r}")
+        self.constraints.append(Constraint(name, fn, lo, up, params))
+        self._build_functions()
+        self._check_start()
+        return self
+
+    def add_obstacle(self, obstacle) -> "Problem":
+        """Keep every link sphere out of a Sphere, Box, Plane or Capsule (world coordinates)."""
+        self.obstacles.append(shape(obstacle))
+        if self._default_link_spheres and not self.link_spheres:
+            self.link_spheres = default_link_spheres(self.robot)
+        self._build_functions()
+        self._check_start()
+        return self
+
+    def _merge_params(self, params: dict, owner: str) -> None:
+        for k, v in params.items():
+            v = np.asarray(v, float).ravel()
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"parameter {k!r} of {owner} has non-finite entries: {v.tolist()}")
+            if k in self.params and not np.array_equal(self.params[k], v):
+                raise ValueError(f"parameter {k!r} of {owner} = {v.tolist()} differs from the parameter of that "
+                                 f"name already stated ({self.params[k].tolist()}): name one of them otherwise")
+            self.params.setdefault(k, v.copy())
+
+    def _constraint_expression(self, fn, params, name):
+        x = ca.SX.sym("x", self.nq)
+        try:
+            h = fn(x, **{k: ca.SX.sym(k, v.size) for k, v in params.items()})
+        except Exception as err:  # noqa: BLE001 - a user's expression: say whose
+            raise ValueError(f"constraint {name!r}: fn(x) failed on CasADi symbols: {type(err).__name__}: {err}") from None
+        return _sx(h, f"constraint {name!r}")
+
+    # -- runtime parameters ------------------------------------------------------------------------------
+    @property
+    def param_data(self) -> np.ndarray:
+        """The parameters as the flat vector the Functions take (``params`` in their order)."""
+        return np.concatenate(list(self.params.values())) if self.params else np.zeros(0)
+
+    @property
+    def n_params(self) -> int:
+        """The size of param_data (the Functions' input p)."""
+        return int(self.param_data.size)
+
+    @property
+    def n_profiled(self) -> int:
+        """The number of profiled running terms (the columns of stage_weights(), the input sqrt_w)."""
+        return sum(c.profiled for c in self.costs)
+
+    @property
+    def goal(self):
+        """The end-effector position goal (the parameter "goal"), or None."""
+        return self.params.get("goal")
+
+    def with_params(self, **values) -> "Problem":
+        """A copy with new values of named parameters (same Functions: the same compiled solver). The
+        joint goal is solved again unless it was given."""
+        other = self._copy()
+        for k, v in values.items():
+            if k not in self.params:
+                raise ValueError(f"unknown parameter {k!r}; the problem's parameters are: "
+                                 f"{', '.join(self.params) or 'none'}")
+            size = self.params[k].size
+            try:  # a number for a parameter of one, a 3x3 matrix for a rotation (row-major)
+                v = np.asarray(v, float).ravel() if np.size(v) == size else v
+            except (TypeError, ValueError):
+                pass
+            other.params[k] = array(v, (size,), f"parameter {k}")
+        if self.joint_goal_info is None or self.joint_goal_info.get("source") != "given":
+            other._q_goal, other.joint_goal_info = None, None
+        return other
+
+    def _copy(self) -> "Problem":
+        other = object.__new__(Problem)
+        other.__dict__.update(self.__dict__)
+        other.params = {k: v.copy() for k, v in self.params.items()}
+        other.costs, other.constraints, other.obstacles = list(self.costs), list(self.constraints), list(self.obstacles)
+        return other
 
     # -- construction helpers ------------------------------------------------------------------
+
     def _windows(self, joint_limits):
         lower, upper = self.robot.lower.copy(), self.robot.upper.copy()
         for name, window in joint_limits.items():
@@ -113,25 +337,44 @@ class Problem:
             lower[k], upper[k] = new_lo, new_hi
         return lower, upper
 
+    # -- the joint goal ----------------------------------------------------------------------------------
+    @property
+    def q_goal(self) -> np.ndarray:
+        """The joint goal of the initial paths and of terms.posture(): given, or solved from the terminal
+        frame goals when first asked for (:meth:`joint_goal`)."""
+        if self._q_goal is None:
+            self._q_goal, self.joint_goal_info = self.joint_goal()
+        return self._q_goal
+
+    def q_goal_data(self) -> np.ndarray:
+        """q_goal as the Functions' input: solved if a term reads it, else any value (q0)."""
+        if self._q_goal is None and not any(c.spec.reads_joint_goal for c in self.costs):
+            return self.q0
+        return self.q_goal
+
+    def _frame_goals(self):
+        return [c for c in self.costs if c.stage == "terminal" and c.spec.frame_goal is not None]
+
     def joint_goal(self) -> tuple[np.ndarray, dict]:
-        """The joint goal of the terminal cost and of the initial paths, and how it was found.
+        """The joint goal of the initial paths (and of terms.posture()), and how it was found.
 
-        IK of the goal from q0 (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows, the
-        model's limits and the travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the
-        obstacles (seeded restarts until a clear configuration reaches the goal), continuous joints at
-        the equivalent angle nearest q0. A goal that no configuration inside the model's limits
-        reaches is refused (ValueError with the miss distance); one that the windows or the travel
-        keep out of reach gives the closest configuration inside them, with a warning and
-        ``reached=False`` in the report. Report keys: source, reached, error_m, clear (of the
-        obstacles), binding (the windows, limits and travel bounds at which q_goal sits).
+        From the terminal frame goals: a single end-effector position goal by IK from q0
+        (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows, the model's limits and the
+        travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts
+        until a clear configuration reaches the goal), continuous joints at the equivalent angle
+        nearest q0; several frame goals, or an orientation, by Ipopt on their weighted sum inside the
+        same bounds, clear of the obstacles and the constraints. A position goal that no
+        configuration inside the model's limits reaches is refused (ValueError with the miss
+        distance); one that the windows or the travel keep out of reach gives the closest
+        configuration inside them, with a warning and ``reached=False`` in the report. Report keys:
+        source, reached, error_m, clear (of the obstacles), binding (the windows, limits and travel
+        bounds at which q_goal sits).
         """
-        from ..planner.ik import solve_ik
-
-        robot, obstacle_rows = self.robot, np.array(self.constraint_kinds) == "obstacle"
-
-        def clear(q):
-            return not obstacle_rows.any() or bool(np.all(self.clearances(q)[obstacle_rows] >= 0.0))
-
+        goals = self._frame_goals()
+        if not goals:
+            raise ValueError("the problem has no joint goal: the initial paths of the paper's methods need one. "
+                             "State a terminal frame goal (terms.ee_position, ee_pose, ee_orientation, with "
+                             "stage='terminal') or pass q_goal=")
         lower = np.minimum(self.lower, self.q0)  # q0 may sit outside with allow_infeasible_start
         upper = np.maximum(self.upper, self.q0)
         # no path of the horizon turns joint j farther than vmax_j T from q0: the joint goal stays
@@ -140,13 +383,16 @@ class Problem:
         travel = self.velocity_limit * self.T
         windows = lower, upper
         lower, upper = np.maximum(lower, self.q0 - travel), np.minimum(upper, self.q0 + travel)
-        ik = solve_ik(robot, self.goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
-                      restarts=8, accept=clear)
-        if not ik.converged:
-            # reachable at all inside the model's limits? If not, the goal is bad input: this raises,
-            # naming the goal and the miss distance
-            solve_ik(robot, self.goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True, restarts=8)
-        at = np.abs(ik.q - lower) < 1e-9, np.abs(ik.q - upper) < 1e-9
+        frame, position, rotation = goals[0].spec.frame_goal
+        if len(goals) == 1 and frame is None and rotation is None:
+            q, reached, error, clear = self._ik_position(self.params[position], lower, upper)
+            if not clear:  # every IK run ended in an obstacle or a constraint: the closest clear configuration
+                nlp = self._ik_frames(goals, lower, upper)
+                if nlp[3]:
+                    q, reached, error, clear = nlp
+        else:
+            q, reached, error, clear = self._ik_frames(goals, lower, upper)
+        at = np.abs(q - lower) < 1e-9, np.abs(q - upper) < 1e-9
 
         def why(side, k, name):
             if (lower, upper)[side][k] != windows[side][k]:
@@ -154,17 +400,56 @@ class Problem:
             return " (window)" if name in self.joint_limits else " (model limit)"
 
         binding = [f"{name}{'>=' if side == 0 else '<='}{(lower if side == 0 else upper)[k]:.6g}"
-                   + why(side, k, name) for side in (0, 1) for k, name in enumerate(robot.joint_names) if at[side][k]]
-        info = {"source": "ik", "reached": bool(ik.converged), "error_m": float(ik.error), "clear": ik.accepted,
-                "binding": binding}
-        if not ik.converged:
-            warnings.warn(f"the goal cannot be reached within the joint windows and the travel of the horizon: "
-                          f"the closest configuration inside them leaves the end effector {ik.error:.4g} m away "
-                          f"(at {', '.join(binding) or 'no bound'}); planning toward it", stacklevel=3)
-        elif not ik.accepted:
+                   + why(side, k, name) for side in (0, 1) for k, name in enumerate(self.robot.joint_names) if at[side][k]]
+        info = {"source": "ik", "reached": bool(reached), "error_m": float(error), "clear": clear, "binding": binding}
+        if not reached:
+            within = "the joint windows and the travel of the horizon" + (
+                ", clear of the obstacles and the constraints" if any(k != "joint" for k in self.constraint_kinds) else "")
+            warnings.warn(f"the goal cannot be reached within {within}: "
+                          f"the closest configuration inside them leaves the end effector {error:.4g} m away "
+                          f"(at {', '.join(binding) or 'no bound'}); planning toward it", stacklevel=4)
+        elif not clear:
             warnings.warn("no configuration found that reaches the goal clear of the obstacles; the joint goal "
-                          "touches an obstacle", stacklevel=3)
-        return ik.q, info
+                          "touches an obstacle", stacklevel=4)
+        return q, info
+
+    def _clear(self, q, tol: float = 0.0) -> bool:
+        rows = np.array(self.constraint_kinds) != "joint"
+        return not rows.any() or bool(np.all(self.clearances(q)[rows] >= -tol))
+
+    def _ik_position(self, p_goal, lower, upper):
+        from ..planner.ik import solve_ik
+
+        robot = self.robot
+        ik = solve_ik(robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
+                      restarts=8, accept=self._clear)
+        if not ik.converged:
+            # reachable at all inside the model's limits? If not, the goal is bad input: this raises,
+            # naming the goal and the miss distance
+            solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True, restarts=8)
+        return ik.q, ik.converged, ik.error, ik.accepted
+
+    def _ik_frames(self, goals, lower, upper, tol: float = 1e-6):
+        """Ipopt on sum w 1/2 ||r(q)||^2 over the terminal frame goals (+ 1e-6 1/2 ||q - q0||^2, the
+        redundancy), lower <= q <= upper, the obstacle and constraint rows >= 0; from q0. ``reached``:
+        every frame goal's residual below 1e-4 (m, rad); ``error``: the largest position miss (m)."""
+        q = ca.SX.sym("q", self.nq)
+        stage = terms.Stage(q, None, ca.DM(self.q0), ca.DM.zeros(self.nq), ca.DM(self.q0), self.robot)
+        p = self._param_symbols(ca.DM(self.param_data))
+        residuals = [c.spec.residual(stage, **{k: p[k] for k in c.spec.params}) for c in goals]
+        J = sum(0.5 * c.weight * ca.sumsqr(r) for c, r in zip(goals, residuals)) + 0.5e-6 * ca.sumsqr(q - self.q0)
+        rows = np.array(self.constraint_kinds) != "joint"
+        g = self.clearance(q, self.lower, self.upper, self.obstacle_data, self.param_data)[np.flatnonzero(rows).tolist()] \
+            if rows.any() else ca.SX(0, 1)
+        solver = ca.nlpsol("joint_goal", "ipopt", {"x": q, "f": J, "g": g},
+                           {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
+        out = solver(x0=np.clip(self.q0, lower, upper), lbx=lower, ubx=upper, lbg=0, ubg=np.inf)
+        q_opt = np.array(out["x"]).ravel()
+        miss = ca.Function("miss", [q], residuals)
+        values = [np.array(v).ravel() for v in miss(q_opt)] if len(goals) > 1 else [np.array(miss(q_opt)).ravel()]
+        reached = all(np.linalg.norm(v) < 1e-4 for v in values)
+        error = max((np.linalg.norm(v[:3]) for c, v in zip(goals, values) if c.spec.frame_goal[1]), default=0.0)
+        return q_opt, reached, error, self._clear(q_opt, tol=1e-6)  # Ipopt holds g >= 0 to its tolerance
 
     def _check_start(self):
         robot, q0 = self.robot, self.q0
@@ -173,97 +458,156 @@ class Problem:
         if outside:
             n, v, lo, hi = outside[0]
             raise ValueError(f"q0 is outside the joint limits: {n} = {v:g} not in [{lo:g}, {hi:g}]")
-        if self.allow_infeasible_start:
+        if self.allow_infeasible_start or not self.nc:
             return
         rho = self.clearances(q0)
         bad = np.flatnonzero(rho < 0)
         if bad.size:
             k = bad[np.argmin(rho[bad])]
-            where = ("is inside an obstacle" if self.constraint_kinds[k] == "obstacle" else "is outside a joint window")
-            unit = "rad" if self.constraint_kinds[k] == "joint" else "m"
-            raise ValueError(f"q0 {where}: constraint {self.constraint_names[k]} is violated by {-rho[k]:.4g} {unit}; "
+            where = {"obstacle": "is inside an obstacle", "joint": "is outside a joint window"}.get(
+                self.constraint_kinds[k], "violates a constraint")
+            unit = {"joint": " rad", "obstacle": " m"}.get(self.constraint_kinds[k], "")
+            raise ValueError(f"q0 {where}: constraint {self.constraint_names[k]} is violated by {-rho[k]:.4g}{unit}; "
                              "pass allow_infeasible_start=True to let the solver report it instead")
 
     # -- symbolic parts -------------------------------------------------------------------------------
+    def _param_symbols(self, p):
+        """{name: the slice of p (SX or DM) that holds that parameter}."""
+        out, k = {}, 0
+        for name, v in self.params.items():
+            out[name] = p[k:k + v.size]
+            k += v.size
+        return out
+
+    def _residual(self, cost, stage, p):
+        try:
+            r = cost.spec.residual(stage, **{k: p[k] for k in cost.spec.params})
+        except Exception as err:  # noqa: BLE001 - a user's expression: say whose
+            raise ValueError(f"cost term {cost.name!r}: its residual failed on CasADi symbols: "
+                             f"{type(err).__name__}: {err}") from None
+        return _sx(r, f"cost term {cost.name!r}")
+
     def _build_functions(self):
         nq, robot = self.nq, self.robot
         x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
-        x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
-        goal, q_goal = ca.SX.sym("goal", 3), ca.SX.sym("q_goal", nq)
-        w = self.weights
-        p = robot.fk()(x)[0]
+        x_ref, u_ref, q_goal = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq), ca.SX.sym("q_goal", nq)
+        p_all = ca.SX.sym("p", self.param_data.size)
+        p = self._param_symbols(p_all)
 
         self.dynamics = ca.Function("dynamics", [x, u], [x + self.dt * u], ["x", "u"], ["x_next"])
 
-        # the time-varying weights enter as data, sqrt_w = (sqrt w_x(t_i), sqrt w_p(t_i)) per stage
-        # (stage_weights()): no sqrt in the graph, whose derivative at w_p(0) = 0 would be infinite
-        sqrt_w = ca.SX.sym("sqrt_w", 2)
-        r = math.sqrt(self.dt) * ca.vertcat(sqrt_w[0] * (x - x_ref), sqrt_w[1] * (p - goal),
-                                            math.sqrt(w.w_du) * (u - u_ref), math.sqrt(w.w_u) * u)
-        ins, names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
+        # a profiled term's weight enters as data, sqrt_w[k] = sqrt(w profile(t_i)) per stage
+        # (stage_weights()): no sqrt in the graph, whose derivative at a zero profile would be infinite
+        running = [c for c in self.costs if c.stage == "running"]
+        sqrt_w = ca.SX.sym("sqrt_w", sum(c.profiled for c in running))
+        stage, parts, k = terms.Stage(x, u, x_ref, u_ref, q_goal, robot), [], 0
+        for c in running:
+            r = self._residual(c, stage, p)
+            parts.append((sqrt_w[k] if c.profiled else math.sqrt(c.weight)) * r)
+            k += c.profiled
+        r = math.sqrt(self.dt) * ca.vertcat(*parts) if parts else ca.SX(0, 1)
+        ins, names = [x, u, x_ref, u_ref, sqrt_w, p_all], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
         self.stage_residual = ca.Function("stage_residual", ins, [r], names, ["r"])
         self.stage_cost = ca.Function("stage_cost", ins, [0.5 * ca.sumsqr(r)], names, ["l"])
-        rN = ca.vertcat(math.sqrt(w.w_T) * (p - goal), math.sqrt(w.w_q) * (x - q_goal))
-        self.terminal_residual = ca.Function("terminal_residual", [x, goal, q_goal], [rN],
-                                             ["x", "goal", "q_goal"], ["r"])
-        self.terminal_cost = ca.Function("terminal_cost", [x, goal, q_goal], [0.5 * ca.sumsqr(rN)],
-                                         ["x", "goal", "q_goal"], ["phi"])
+        terminal = terms.Stage(x, None, x_ref, u_ref, q_goal, robot)
+        parts = [math.sqrt(c.weight) * self._residual(c, terminal, p) for c in self.costs if c.stage == "terminal"]
+        rN = ca.vertcat(*parts) if parts else ca.SX(0, 1)
+        self.terminal_residual = ca.Function("terminal_residual", [x, p_all, q_goal], [rN], ["x", "p", "q_goal"], ["r"])
+        self.terminal_cost = ca.Function("terminal_cost", [x, p_all, q_goal], [0.5 * ca.sumsqr(rN)],
+                                         ["x", "p", "q_goal"], ["phi"])
 
-        # clearance rows: rho >= 0 is safe. Joint windows first (priority level 1), then obstacles.
+        # clearance rows: rho >= 0 is safe. Joint windows first (priority level 1), then obstacles,
+        # then the user's constraints
         lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
-        n_obs = len(self.obstacles)
-        obstacles = ca.SX.sym("obstacles", 4, n_obs)  # columns (cx, cy, cz, r)
+        obstacles = ca.SX.sym("obstacles", self.obstacle_data.size)
         rows, names, kinds, joints = [], [], [], []  # joints: the joint of a window row, -1 otherwise
         for k, name in enumerate(robot.joint_names):
             if np.isfinite(self.lower[k]):
                 rows.append(x[k] - lower[k]); names.append(f"{name}>=lower"); kinds.append("joint"); joints.append(k)
             if np.isfinite(self.upper[k]):
                 rows.append(upper[k] - x[k]); names.append(f"{name}<=upper"); kinds.append("joint"); joints.append(k)
+        offsets = np.cumsum([0] + [o.size for o in self.obstacles])
         for a, sphere in enumerate(self.link_spheres):
             pf, R = robot.fk(sphere.frame)(x)
             centre = pf + R @ ca.DM(sphere.offset)
-            for b in range(n_obs):
-                d = centre - obstacles[:3, b]
-                rows.append(ca.sqrt(ca.sumsqr(d)) - sphere.radius - obstacles[3, b])
+            for b, obstacle in enumerate(self.obstacles):
+                rows.append(obstacle.clearance(centre, obstacles[offsets[b]:offsets[b + 1]], sphere.radius))
                 names.append(f"sphere{a}@{sphere.frame}~obstacle{b}"); kinds.append("obstacle"); joints.append(-1)
+        for con in self.constraints:
+            h = _sx(con.fn(x, **{k: p[k] for k in con.params}), f"constraint {con.name!r}")
+            for j in range(h.numel()):
+                label = con.name if h.numel() == 1 else f"{con.name}[{j}]"
+                for side, bound in (("lower", con.lower[j]), ("upper", con.upper[j])):
+                    if np.isfinite(bound):
+                        rows.append(h[j] - bound if side == "lower" else bound - h[j])
+                        names.append(f"{label}{'>=' if side == 'lower' else '<='}{bound:g}")
+                        kinds.append("custom"); joints.append(-1)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.constraint_names, self.constraint_kinds, self.constraint_joints = names, kinds, joints
         self.nc = len(names)
-        ins, in_names = [x, lower, upper, ca.vec(obstacles)], ["x", "lower", "upper", "obstacles"]
+        ins, in_names = [x, lower, upper, obstacles, p_all], ["x", "lower", "upper", "obstacles", "p"]
         self.clearance = ca.Function("clearance", ins, [rho], in_names, ["rho"])
         self.clearance_jacobian = ca.Function("clearance_jacobian", ins, [ca.jacobian(rho, x)], in_names, ["drho_dx"])
 
     # -- runtime data and numeric helpers --------------------------------------------------------------
     @property
     def obstacle_data(self) -> np.ndarray:
-        """Obstacles as the flat (4 * n_obs) vector the clearance functions take."""
-        return np.concatenate([np.r_[o.center, o.radius] for o in self.obstacles]) if self.obstacles else np.zeros(0)
+        """The obstacles' numbers as the flat vector the clearance functions take (each shape's data())."""
+        return np.concatenate([o.data() for o in self.obstacles]) if self.obstacles else np.zeros(0)
 
     @property
     def times(self) -> np.ndarray:
         return self.dt * np.arange(self.N + 1)
 
-    def stage_weights(self) -> np.ndarray:
-        """(N, 2) sqrt of the time-varying weights (w_x(t_i), w_p(t_i)), design §5.
+    def _profile(self, cost) -> np.ndarray:
+        """The factors profile(t_i / T) of a profiled running term at the N stages (checked)."""
+        s = np.arange(self.N) / self.N  # t_i / T as a ratio of integers: a coarse grid's are the knots'
+        profile = cost.profile
+        if isinstance(profile, tuple):  # ("at", t): a via-point
+            i = int(round(profile[1] / self.dt))
+            if i >= self.N:
+                raise ValueError(f"cost term {cost.name!r}: t = {profile[1]:g} s is at or past the horizon's last "
+                                 f"running stage ({(self.N - 1) * self.dt:g} s); a goal at T is a terminal term")
+            values = np.zeros(self.N)
+            values[i] = 1.0 / self.dt
+        elif callable(profile):
+            try:
+                values = np.broadcast_to(np.asarray(profile(s), float), (self.N,)).copy()
+            except Exception as err:  # noqa: BLE001
+                raise ValueError(f"cost term {cost.name!r}: profile(s) must return one factor per stage (an array "
+                                 f"of {self.N}) for the array s = t_i / T: {type(err).__name__}: {err}") from None
+        else:
+            try:
+                values = np.asarray(profile, float).reshape(self.N)
+            except (TypeError, ValueError):
+                raise ValueError(f"cost term {cost.name!r}: profile must be a callable of t / T or {self.N} "
+                                 f"factors, got {profile!r}") from None
+        if not np.all(np.isfinite(values) & (values >= 0)):
+            k = int(np.flatnonzero(~(np.isfinite(values) & (values >= 0)))[0])
+            raise ValueError(f"cost term {cost.name!r}: profile factors must be finite and >= 0, got {values[k]} "
+                             f"at stage {k}")
+        return values
 
-        t_i / T = i / N, computed as that ratio of integers, so that a coarser grid's weights are
-        exactly this grid's at the coarse knots (Problem.coarsened, the exported coarse start)."""
-        t, w = np.arange(self.N) / self.N, self.weights
-        return np.sqrt(np.column_stack([w.w_x0 * (1 - t) + w.w_xmin, w.w_p0 * t ** 4]))
+    def stage_weights(self) -> np.ndarray:
+        """(N, n) sqrt(w profile(t_i / T)) of the n profiled running terms (the paper's: w_x(t_i), w_p(t_i),
+        design §5)."""
+        columns = [np.sqrt(c.weight * self._profile(c)) for c in self.costs if c.profiled]
+        return np.column_stack(columns) if columns else np.zeros((self.N, 0))
 
     def clearances(self, xs) -> np.ndarray:
         """rho at one state (nq,) -> (nc,), or at many (K, nq) -> (K, nc)."""
         xs = np.asarray(xs, dtype=float)
         single = xs.ndim == 1
         X = xs.reshape(-1, self.nq)
-        rho = np.array(self.clearance.map(X.shape[0])(X.T, self.lower, self.upper, self.obstacle_data)).T
+        rho = np.array(self.clearance.map(X.shape[0])(X.T, self.lower, self.upper, self.obstacle_data,
+                                                      self.param_data)).T
         return rho[0] if single else rho
 
     def cost(self, xs, us) -> float:
         xs, us = np.asarray(xs), np.asarray(us)
         stage = self.stage_cost.map(self.N)(xs[:-1].T, us.T, self.x_ref[:-1].T, self.u_ref.T,
-                                            self.stage_weights().T, self.goal)
-        return float(np.sum(np.array(stage)) + float(self.terminal_cost(xs[-1], self.goal, self.q_goal)))
+                                            self.stage_weights().T, self.param_data)
+        return float(np.sum(np.array(stage)) + float(self.terminal_cost(xs[-1], self.param_data, self.q_goal_data())))
 
     def max_violation(self, xs, us) -> float:
         """Largest violation over stages 1..N: clearances (rad or m), velocity limits (rad/s), dynamics."""
@@ -281,43 +625,66 @@ class Problem:
         return np.array(self.robot.fk().map(xs.shape[0])(xs.T)[0]).T
 
     def ee_error(self, xs) -> float:
+        """Distance of the last end-effector position to the position goal (m); 0 without one (no goal to miss)."""
+        if self.goal is None:
+            return 0.0
         return float(np.linalg.norm(self.ee_positions(np.asarray(xs)[-1:])[0] - self.goal))
 
     def with_reference(self, x_ref, u_ref) -> "Problem":
         """A copy tracking another reference path (e.g. the planner's initial path)."""
-        other = object.__new__(Problem)
-        other.__dict__.update(self.__dict__)
+        other = self._copy()
         other.x_ref = array(x_ref, (self.N + 1, self.nq), "x_ref")
         other.u_ref = array(u_ref, (self.N, self.nq), "u_ref")
         return other
 
     def coarsened(self, factor: int) -> "Problem":
-        """The same problem on the grid dt * factor (N / factor stages): same robot, goal, windows,
-        obstacles, weights, limits and joint goal; the reference is sampled at the coarse knots
-        (positions) and averaged over each block of ``factor`` stages (velocities)."""
+        """The same problem on the grid dt * factor (N / factor stages): same robot, terms, parameters,
+        windows, obstacles, constraints, limits and joint goal; the reference is sampled at the coarse
+        knots (positions) and averaged over each block of ``factor`` stages (velocities); the profiled
+        weights are sampled at the knots."""
         if not checks.is_integer(factor) or factor < 1:
             raise ValueError(f"factor must be a positive integer, got {factor!r}")
         if self.N % factor:
             raise ValueError(f"factor {factor} does not divide the horizon N = {self.N}")
         from ..planner.coarse import restrict
 
-        x_ref, u_ref = restrict(self.x_ref, self.u_ref, factor)
+        q_goal = self.q_goal_data()  # the fine problem's joint goal: the coarse plans toward the same
+        coarse = self._copy()
         # dt as T / N of the coarse grid: the same double as a problem stated on that grid (and its
         # compiled C library, keyed by the generated code, dt included, is the same one)
-        coarse = Problem(self.robot, self.goal, self.T, self.T / (self.N // factor), q0=self.q0,
-                         joint_limits=self.joint_limits,
-                         obstacles=self.obstacles, link_spheres=self.link_spheres, q_goal=self.q_goal,
-                         x_ref=x_ref, u_ref=u_ref, allow_infeasible_start=self.allow_infeasible_start,
-                         **dataclasses.asdict(self.weights))
+        coarse.T, coarse.dt, coarse.N = _horizon(self.T, self.T / (self.N // factor))
+        coarse.x_ref, coarse.u_ref = restrict(self.x_ref, self.u_ref, factor)
         coarse.velocity_limit = self.velocity_limit.copy()
-        coarse.joint_goal_info = self.joint_goal_info
+        coarse._q_goal = None if self._q_goal is None else q_goal
+        # profiled weights: the fine grid's at the coarse knots (for a profile of t / T, its values there;
+        # a via-point keeps its fine weight 1 / dt at its knot, and one between knots is left to the
+        # fine solve: the coarse solve is a start), as the exported package samples them
+        coarse.costs = [dataclasses.replace(c, profile=self._profile(c)[::factor]) if c.profiled else c
+                        for c in self.costs]
+        coarse._build_functions()
         return coarse
 
     def describe(self) -> dict:
-        return {"robot": self.robot.name, "goal": self.goal.tolist(), "T": self.T, "dt": self.dt, "N": self.N,
-                "nq": self.nq, "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},
-                "obstacles": [{"center": o.center.tolist(), "radius": o.radius} for o in self.obstacles],
-                "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights)}
+        return {"robot": self.robot.name, "goal": None if self.goal is None else self.goal.tolist(), "T": self.T,
+                "dt": self.dt, "N": self.N, "nq": self.nq,
+                "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},
+                "obstacles": [o.describe() for o in self.obstacles],
+                "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights),
+                "costs": [c.describe() for c in self.costs], "constraints": [c.describe() for c in self.constraints],
+                "params": {k: v.tolist() for k, v in self.params.items()}}
+
+
+def _sx(value, owner) -> ca.SX:
+    """A term's or a constraint's value as an SX column (a number or a DM is a constant)."""
+    if isinstance(value, (ca.MX,)):
+        raise ValueError(f"{owner}: the expression must be CasADi SX (of the x, u it was given), got MX")
+    try:
+        value = ca.SX(value)
+    except Exception:  # noqa: BLE001
+        raise ValueError(f"{owner}: the expression must be a CasADi SX, a number or an array, got {value!r}") from None
+    if value.size2() != 1:
+        value = ca.vec(value)
+    return value
 
 
 def _horizon(T, dt):

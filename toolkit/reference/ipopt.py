@@ -38,14 +38,15 @@ def transcribe(problem, symbolic="SX"):
     sym = getattr(ca, symbolic)
     X, U = sym.sym("X", nq, N + 1), sym.sym("U", nq, N)
     stage = problem.stage_cost.map(N)(X[:, :-1], U, problem.x_ref[:-1].T, problem.u_ref.T,
-                                      problem.stage_weights().T, problem.goal)
-    J = ca.sum2(stage) + problem.terminal_cost(X[:, -1], problem.goal, problem.q_goal)
+                                      problem.stage_weights().T, problem.param_data)
+    J = ca.sum2(stage) + problem.terminal_cost(X[:, -1], problem.param_data, problem.q_goal_data())
     defects = problem.dynamics.map(N)(X[:, :-1], U) - X[:, 1:]
     g = [ca.vec(defects)]
     lbg, ubg = [np.zeros(nq * N)], [np.zeros(nq * N)]
     rows = [k for k, kind in enumerate(problem.constraint_kinds) if kind != "joint"]
     if rows:
-        rho = problem.clearance.map(N)(X[:, 1:], problem.lower, problem.upper, problem.obstacle_data)[rows, :]
+        rho = problem.clearance.map(N)(X[:, 1:], problem.lower, problem.upper, problem.obstacle_data,
+                                       problem.param_data)[rows, :]
         g.append(ca.vec(rho))
         lbg.append(np.zeros(len(rows) * N))
         ubg.append(np.full(len(rows) * N, np.inf))

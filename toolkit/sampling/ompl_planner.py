@@ -285,7 +285,7 @@ def _min_clearance_evaluator(problem):
     if problem.nc == 0:
         return lambda q: math.inf
     x = ca.SX.sym("x", problem.nq)
-    rho = problem.clearance(x, problem.lower, problem.upper, problem.obstacle_data)
+    rho = problem.clearance(x, problem.lower, problem.upper, problem.obstacle_data, problem.param_data)
     value = ca.mmin(rho)
     if hasattr(ca, "cse"):  # CasADi >= 3.6: merge the kinematic chain shared by the link spheres (~3x faster)
         value = ca.cse(value)

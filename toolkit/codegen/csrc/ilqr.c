@@ -253,14 +253,14 @@ static void stage_inputs(tk_workspace *ws, const double *xs, const double *us, i
     ws->arg[1] = us + i * M;
     ws->arg[2] = D->x_ref + i * M;
     ws->arg[3] = D->u_ref + i * M;
-    ws->arg[4] = D->sqrt_w + 2 * i;
-    ws->arg[5] = D->goal;
+    ws->arg[4] = D->sqrt_w + TK_NW * i;
+    ws->arg[5] = D->params;
 }
 
 static void terminal_inputs(tk_workspace *ws, const double *x)
 {
     ws->arg[0] = x;
-    ws->arg[1] = ws->data->goal;
+    ws->arg[1] = ws->data->params;
     ws->arg[2] = ws->data->q_goal;
 }
 
@@ -270,6 +270,7 @@ static void clearance_inputs(tk_workspace *ws, const double *x)
     ws->arg[1] = ws->data->lower;
     ws->arg[2] = ws->data->upper;
     ws->arg[3] = ws->data->obstacles;
+    ws->arg[4] = ws->data->params;
 }
 
 /* ProjectedILQR.rows, the velocity part: rows NC + 2j (vmax_j - u_{i-1,j}) and NC + 2j + 1

@@ -48,13 +48,13 @@ typedef struct {
 /* Runtime data of the problem (borrowed pointers, read only). */
 typedef struct {
     const double *q0;              /* nq */
-    const double *goal;            /* 3 */
+    const double *params;          /* TK_NP: the runtime parameters (Problem.param_data) */
     const double *q_goal;          /* nq */
     const double *lower, *upper;   /* nq: joint windows */
-    const double *obstacles;       /* 4 * TK_NOBS: (cx, cy, cz, r) per obstacle */
+    const double *obstacles;       /* TK_NOBS_DATA: each obstacle's numbers (Problem.obstacle_data) */
     const double *x_ref;           /* (N + 1) * nq */
     const double *u_ref;           /* N * nq */
-    const double *sqrt_w;          /* N * 2: (sqrt w_x(t_i), sqrt w_p(t_i)) */
+    const double *sqrt_w;          /* N * TK_NW: sqrt(w profile(t_i)) of the profiled running terms */
     const double *velocity_limit;  /* nq, +inf allowed */
     const double *row_tol;         /* nc: hard-violation tolerance per row (rad or m) */
     const double *rho_0;           /* nc: potential-field band */

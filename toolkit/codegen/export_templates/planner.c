@@ -10,7 +10,9 @@
 
 #define NQ TK_NQ
 #define NCA (TK_NC > 0 ? TK_NC : 1)
-#define NOBSA (TK_NOBS > 0 ? 4 * TK_NOBS : 1)
+#define NOBSA (TK_NOBS_DATA > 0 ? TK_NOBS_DATA : 1)
+#define NPA (TK_NP > 0 ? TK_NP : 1)
+#define NW TK_NW /* columns of sqrt_w: the profiled running terms */
 #define COARSE TK_PLANNER_COARSE_FACTOR
 
 typedef struct tkc_workspace tkc_workspace_t; /* the coarse grid's workspace (opaque) */
@@ -23,9 +25,10 @@ size_t tkc_workspace_bytes(int N);
 int tkc_solve(tkc_workspace_t *ws, const tk_options *opt, const tk_data *data, const double *us_init, tk_output *out);
 #endif
 
-enum { SET_X0 = 1, SET_GOAL = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
+enum { SET_X0 = 1, SET_PARAMS = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
        SET_REFERENCE = 64, SET_INITIAL = 128 };
-#define SET_REQUIRED (SET_X0 | SET_GOAL | SET_QGOAL | SET_WINDOWS | SET_WEIGHTS | SET_REFERENCE | SET_INITIAL \
+/* the parameters start at the statement's values (tk_param_defaults): setting them is optional */
+#define SET_REQUIRED (SET_X0 | SET_QGOAL | SET_WINDOWS | SET_REFERENCE | SET_INITIAL | (NW > 0 ? SET_WEIGHTS : 0) \
                       | (TK_NOBS > 0 ? SET_OBSTACLES : 0))
 
 struct tk_planner {
@@ -36,7 +39,7 @@ struct tk_planner {
     tk_options opt;
     tk_data data;
     tk_output out;
-    double q0[NQ], goal[3], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], obstacles[NOBSA];
+    double q0[NQ], params[NPA], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], obstacles[NOBSA];
     double row_tol[NCA], rho_0[NCA], rho_b[NCA], eps_rho[NCA];
     double *x_ref, *u_ref, *sqrt_w, *us_init; /* in the same block, after the struct */
     /* the coarse start: Nc = N / COARSE stages (0: none), its workspace, data and results */
@@ -55,6 +58,13 @@ void tk_planner_default_options(tk_planner_options *opt)
 int tk_planner_nq(void) { return TK_NQ; }
 int tk_planner_nc(void) { return TK_NC; }
 int tk_planner_nobs(void) { return TK_NOBS; }
+int tk_planner_nparams(void) { return TK_NP; }
+int tk_planner_nw(void) { return TK_NW; }
+const char *tk_planner_param_name(int k) { return k >= 0 && k < TK_PLANNER_NPARAMS ? tk_param_names[k] : NULL; }
+int tk_planner_param_size(int k)
+{
+    return k >= 0 && k < TK_PLANNER_NPARAMS ? tk_param_offsets[k + 1] - tk_param_offsets[k] : 0;
+}
 double tk_planner_dt(void) { return TK_DT; }
 int tk_planner_coarse_factor(void) { return COARSE; }
 int tk_planner_curvature_auto(void) { return TK_PLANNER_CURVATURE_AUTO; }
@@ -91,7 +101,7 @@ static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
     solve_offsets_t o;
     o.x_ref = take(l, N1 * NQ * d);
     o.u_ref = take(l, Nn * NQ * d);
-    o.sqrt_w = take(l, Nn * 2 * d);
+    o.sqrt_w = take(l, Nn * (NW > 0 ? NW : 1) * d);
     o.us_init = take(l, Nn * NQ * d);
     o.xs = take(l, N1 * NQ * d);
     o.us = take(l, Nn * NQ * d);
@@ -258,8 +268,9 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     }
 #endif
     for (int j = 0; j < NQ; ++j) p->vmax[j] = tk_model_velocity_limit[j];
+    for (int k = 0; k < TK_NP; ++k) p->params[k] = tk_param_defaults[k];
     p->data.q0 = p->q0;
-    p->data.goal = p->goal;
+    p->data.params = p->params;
     p->data.q_goal = p->q_goal;
     p->data.lower = p->lower;
     p->data.upper = p->upper;
@@ -333,11 +344,32 @@ int tk_planner_set_x0(tk_planner *p, const double *q0)
     return TK_PLANNER_OK;
 }
 
+int tk_planner_set_params(tk_planner *p, const double *params)
+{
+    if (!p) return TK_PLANNER_EINVAL;
+    if (TK_NP > 0 && copy_finite(p->params, params, TK_NP)) return TK_PLANNER_EINVAL;
+    p->set |= SET_PARAMS;
+    return TK_PLANNER_OK;
+}
+
+int tk_planner_set_param(tk_planner *p, const char *name, const double *value)
+{
+    if (!p || !name) return TK_PLANNER_EINVAL;
+    for (int k = 0; k < TK_PLANNER_NPARAMS; ++k)
+        if (strcmp(name, tk_param_names[k]) == 0) {
+            const int at = tk_param_offsets[k], n = tk_param_offsets[k + 1] - at;
+            double v[NPA];
+            if (copy_finite(v, value, (size_t)n)) return TK_PLANNER_EINVAL;
+            memcpy(p->params + at, v, (size_t)n * sizeof(double));
+            p->set |= SET_PARAMS;
+            return TK_PLANNER_OK;
+        }
+    return TK_PLANNER_EINVAL;
+}
+
 int tk_planner_set_goal(tk_planner *p, const double *goal)
 {
-    if (!p || copy_finite(p->goal, goal, 3)) return TK_PLANNER_EINVAL;
-    p->set |= SET_GOAL;
-    return TK_PLANNER_OK;
+    return tk_planner_set_param(p, "goal", goal);
 }
 
 int tk_planner_set_joint_goal(tk_planner *p, const double *q_goal)
@@ -383,15 +415,18 @@ int tk_planner_set_obstacles(tk_planner *p, const double *obstacles)
         p->set |= SET_OBSTACLES;
         return TK_PLANNER_OK;
     }
-    if (copy_finite(p->obstacles, obstacles, 4 * (size_t)TK_NOBS)) return TK_PLANNER_EINVAL;
+    if (copy_finite(p->obstacles, obstacles, (size_t)TK_NOBS_DATA)) return TK_PLANNER_EINVAL;
     p->set |= SET_OBSTACLES;
     return TK_PLANNER_OK;
 }
 
 int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w)
 {
-    if (!p || !sqrt_w || !all_finite(sqrt_w, (size_t)p->N * 2)) return TK_PLANNER_EINVAL;
-    memcpy(p->sqrt_w, sqrt_w, (size_t)p->N * 2 * sizeof(double));
+    if (!p) return TK_PLANNER_EINVAL;
+    if (NW > 0) {
+        if (!sqrt_w || !all_finite(sqrt_w, (size_t)p->N * NW)) return TK_PLANNER_EINVAL;
+        memcpy(p->sqrt_w, sqrt_w, (size_t)p->N * NW * sizeof(double));
+    }
     p->set |= SET_WEIGHTS;
     return TK_PLANNER_OK;
 }
@@ -433,8 +468,7 @@ static void restrict_to_coarse(tk_planner *p)
     for (int i = 0; i <= Nc; ++i)
         memcpy(p->cx_ref + (size_t)i * NQ, p->x_ref + (size_t)i * COARSE * NQ, NQ * sizeof(double));
     for (int i = 0; i < Nc; ++i) {
-        p->csqrt_w[2 * i] = p->sqrt_w[2 * (size_t)i * COARSE];
-        p->csqrt_w[2 * i + 1] = p->sqrt_w[2 * (size_t)i * COARSE + 1];
+        for (int k = 0; k < NW; ++k) p->csqrt_w[(size_t)i * NW + k] = p->sqrt_w[(size_t)i * COARSE * NW + k];
         for (int j = 0; j < NQ; ++j) {
             p->cu_ref[(size_t)i * NQ + j] = block_mean(p->u_ref, i, j);
             p->cus_init[(size_t)i * NQ + j] = block_mean(p->us_init, i, j);

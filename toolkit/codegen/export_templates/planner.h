@@ -5,10 +5,12 @@
  * The solver is the projected constrained iLQR of the toolkit's C backend (ilqr.h), with the
  * problem's CasADi kernels compiled in (tk_kernels.c). Fixed at export time: the robot, the
  * dimensions (nq = @NQ@ joints, nc = @NC@ clearance rows per stage, @NOBS@ obstacles), dt = @DT@ s,
- * the cost weights w_du, w_u, w_T, w_q, the link spheres, and which joint-window sides have a row.
- * Given at run time: the horizon N, the start x0, the end-effector goal and joint goal, the joint
- * windows, the velocity limits, the obstacle positions and radii, the time-varying weights, the
- * reference path, the initial controls and the solver options.
+ * the cost terms and their constant weights, the obstacles' kinds, the user's constraints, the link
+ * spheres, and which joint-window sides have a row. Given at run time: the horizon N, the start x0,
+ * the runtime parameters (goals, rotations: tk_planner_set_param; they start at the exported
+ * statement's values), the joint goal, the joint windows, the velocity limits, the obstacles'
+ * placements and sizes, the profiled weights, the reference path, the initial controls and the
+ * solver options.
  *
  * Usage (see main.c for a complete program):
  *
@@ -16,7 +18,7 @@
  *     tk_planner_default_options(&opt);             // the defaults of toolkit ILQROptions()
  *     tk_planner *p = tk_planner_create(N, &opt);   // every allocation happens here, once
  *     tk_planner_set_x0(p, q0);
- *     tk_planner_set_goal(p, goal);
+ *     tk_planner_set_goal(p, goal);                 // the parameter "goal" (tk_planner_set_param)
  *     tk_planner_set_joint_goal(p, q_goal);
  *     tk_planner_set_joint_windows(p, lower, upper);
  *     tk_planner_set_stage_weights(p, sqrt_w);
@@ -137,6 +139,10 @@ const char *tk_planner_options_error(const tk_planner_options *opt);
 int tk_planner_nq(void);                  /* joints (state = input dimension) */
 int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
+int tk_planner_nparams(void);             /* runtime parameters: their numbers (TK_NP) */
+int tk_planner_nw(void);                  /* profiled running terms (columns of sqrt_w) */
+const char *tk_planner_param_name(int k); /* the k-th named parameter (NULL past the last) */
+int tk_planner_param_size(int k);         /* its numbers (0 past the last) */
 double tk_planner_dt(void);               /* s */
 int tk_planner_coarse_factor(void);       /* coarse start's grid: factor * dt (1: the package has none) */
 int tk_planner_curvature_auto(void);      /* what TK_CURVATURE_AUTO means in this package: 1 on, 0 off */
@@ -168,7 +174,16 @@ int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt);
  * windows is accepted; the solve then reports TK_INFEASIBLE_START. */
 int tk_planner_set_x0(tk_planner *p, const double *q0);
 
-/* End-effector goal (3, world frame, m). */
+/* All runtime parameters (tk_planner_nparams() of them, the layout of Problem.param_data: names and
+ * sizes by tk_planner_param_name / tk_planner_param_size). A planner starts with the exported
+ * statement's values. */
+int tk_planner_set_params(tk_planner *p, const double *params);
+
+/* One named parameter (e.g. "goal": 3 numbers, world frame, m; "R_goal": 9, a rotation row-major);
+ * TK_PLANNER_EINVAL for an unknown name or a non-finite value. */
+int tk_planner_set_param(tk_planner *p, const char *name, const double *value);
+
+/* The end-effector goal (3, world frame, m): tk_planner_set_param(p, "goal", goal). */
 int tk_planner_set_goal(tk_planner *p, const double *goal);
 
 /* Joint goal of the terminal cost (nq): an IK solution of the goal (the Python Problem computes it
@@ -184,11 +199,14 @@ int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const doubl
  * vmax_j -+ u_j >= 0 (pinned when active, tolerance tol_joint); +inf: no rows. */
 int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax);
 
-/* Obstacles (4 * nobs numbers: centre x, y, z and radius of each sphere, m). */
+/* Obstacles (the numbers of Problem.obstacle_data, each obstacle's in turn: a sphere cx, cy, cz, r;
+ * a plane nx, ny, nz, offset (unit normal); a capsule a, b, r; a box centre, half sizes, rotation
+ * row-major: 15; m). */
 int tk_planner_set_obstacles(tk_planner *p, const double *obstacles);
 
-/* Time-varying weights sqrt_w (N x 2): (sqrt w_x(t_i), sqrt w_p(t_i)) at t_i = i dt, with
- * w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4 (Problem.stage_weights()). */
+/* Profiled weights sqrt_w (N x nw, nw = tk_planner_nw()): sqrt(w profile(t_i / T)) of each profiled
+ * running term at t_i = i dt (Problem.stage_weights(); for the paper's problem (sqrt w_x(t_i),
+ * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0. */
 int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w);
 
 /* Reference path tracked by the cost: x_ref ((N + 1) x nq), u_ref (N x nq). The Optimal-Adapt

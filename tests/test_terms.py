@@ -1,0 +1,232 @@
+"""The composable statement: every built-in cost term and every obstacle shape, where it is active,
+solved by the planner (C, and NumPy for C = NumPy) and by Ipopt on the very same statement.
+
+Tolerances: cost within 1e-6 relative of Ipopt's from the same start (the planner at tol = 1e-9);
+rows within the solver's tolerances; C = NumPy: same status and iterations, cost to 1e-9.
+"""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import toolkit
+from toolkit import Box, Capsule, Plane, Problem, Robot, Sphere, terms
+from toolkit.problem.terms import log3
+
+TOL = dict(tol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return Robot.load("panda")
+
+
+def ee(robot, q):
+    p, R = robot.fk()(q)
+    return np.array(p).ravel(), np.array(R)
+
+
+def base(robot, T=0.6, dt=0.02, **kw):
+    pb = Problem(robot, T=T, dt=dt, **kw)
+    pb.add_cost(terms.control(), weight=1e-1)
+    return pb
+
+
+def check(pb, gap=1e-6, numpy=True):
+    r = toolkit.solve(pb, **TOL)
+    assert r.status == "converged", (r.status, r.iterations)
+    ref = toolkit.solve(r.problem, method="ipopt", warm_start=r.reference)
+    assert ref.status == "converged"
+    assert (r.cost - ref.cost) / abs(ref.cost) <= gap, (r.cost, ref.cost)
+    assert r.max_violation <= 1e-4
+    if numpy:
+        n = toolkit.solve(pb, backend="python", **TOL)
+        assert n.status == r.status and n.iterations == r.iterations
+        assert abs(n.cost - r.cost) <= 1e-9 * abs(r.cost)
+    return r
+
+
+def test_log3_is_pinocchios_and_smooth_at_the_goal():
+    R = ca.SX.sym("R", 3, 3)
+    f = ca.Function("log3", [R], [log3(R)])
+    rng = np.random.default_rng(3)
+    for angle in (1e-9, 1e-4, 0.3, 2.0, 3.1):
+        w = rng.normal(size=3)
+        M = pin.exp3(angle * w / np.linalg.norm(w))
+        np.testing.assert_allclose(np.array(f(M)).ravel(), pin.log3(M), atol=1e-13)
+    # the residual's Jacobian at the goal: finite, and the rotation vector's (identity in w)
+    w = ca.SX.sym("w", 3)
+    Rw = ca.SX.eye(3) + ca.skew(w)  # first order in w: log3 = w + O(|w|^2)
+    J = np.array(ca.Function("J", [w], [ca.jacobian(log3(Rw), w)])(np.zeros(3)))
+    np.testing.assert_allclose(J, np.eye(3), atol=1e-12)
+
+
+def test_the_papers_problem_is_made_of_terms(panda):
+    pb = Problem(panda, goal=[0.45, -0.35, 0.35], T=0.5, dt=0.05)
+    assert [c.name for c in pb.costs] == ["reference", "goal_pull", "control_tracking", "control", "goal",
+                                          "joint_goal"]
+    assert list(pb.params) == ["goal"] and pb.n_profiled == 2
+
+
+def test_pose_goal(panda):
+    q_target = panda.home + np.array([0.3, -0.2, 0.1, 0.2, 0.1, 0.3, -0.4])
+    p_goal, R_goal = ee(panda, q_target)
+    pb = base(panda)
+    pb.add_cost(terms.ee_pose(p_goal, R_goal), weight=1e4, stage="terminal")
+    pb.add_cost(terms.posture(), weight=1e-2, stage="terminal")
+    r = check(pb)
+    p, R = ee(panda, r.xs[-1])
+    assert np.linalg.norm(p - p_goal) < 2e-3 and np.linalg.norm(pin.log3(R_goal.T @ R)) < 5e-3
+    assert pb.joint_goal_info["reached"]
+
+
+def test_orientation_alone_and_another_frame(panda):
+    q_target = panda.home + np.array([0.2, 0.1, -0.2, 0.3, 0.0, -0.2, 0.5])
+    _, R_goal = ee(panda, q_target)
+    p4 = np.array(panda.fk("panda_link4")(q_target)[0]).ravel()
+    pb = base(panda)
+    pb.add_cost(terms.ee_orientation(R_goal), weight=1e3, stage="terminal")
+    pb.add_cost(terms.frame_position("panda_link4", p4), weight=1e3, stage="terminal")
+    pb.add_cost(terms.posture(), weight=1e-2, stage="terminal")
+    check(pb)
+
+
+def test_posture_reference_and_control_tracking(panda):
+    N, dt = 30, 0.02
+    q_goal = panda.home + 0.3
+    x_ref = np.linspace(panda.home, q_goal, N + 1)
+    u_ref = np.diff(x_ref, axis=0) / dt
+    pb = Problem(panda, T=N * dt, dt=dt, x_ref=x_ref, u_ref=u_ref + 0.1, q_goal=q_goal)
+    pb.add_cost(terms.reference(), weight=1.0, profile=lambda s: 1 - s)
+    pb.add_cost(terms.control_tracking(), weight=1e-2)
+    pb.add_cost(terms.posture(q_goal - 0.05), weight=1e-1)  # running, toward a named parameter
+    pb.add_cost(terms.posture(), weight=10.0, stage="terminal")
+    check(pb)
+
+
+def test_via_point(panda):
+    p_via = ee(panda, panda.home + np.array([0.3, 0.2, 0.0, 0.2, 0.0, 0.1, 0.0]))[0]
+    p_goal = ee(panda, panda.home + np.array([0.5, 0.0, 0.1, 0.3, 0.0, 0.0, 0.0]))[0]
+    pb = base(panda)
+    pb.add_cost(terms.via_point(p_via, t=0.3), weight=1e3)
+    pb.add_cost(terms.ee_position(p_goal), weight=1e3, stage="terminal")
+    r = check(pb)
+    assert np.linalg.norm(ee(panda, r.xs[15])[0] - p_via) < 0.02  # pulled through the via-point
+
+
+def test_custom_cost_and_constraint_with_parameters(panda):
+    start = ee(panda, panda.home)[0]
+    p_goal = start + np.array([0.15, 0.3, 0.0])  # a sideways reach: free, it dips 1.8 cm below the start
+    z_min = float(start[2]) - 0.005
+    pb = base(panda)
+    pb.add_cost(terms.ee_position(p_goal), weight=1e3, stage="terminal")
+    fk = panda.fk()
+    # keep the gripper's approach axis pointing down, and the end effector above a height (a parameter)
+    pb.add_cost(lambda x, u: fk(x)[1][:, 2] - ca.DM([0, 0, -1]), weight=1.0, name="down")
+    pb.add_constraint(lambda x, height: fk(x)[0][2] - height, lower=0.0, name="above", params={"height": z_min})
+    r = check(pb)
+    z = np.array([ee(panda, x)[0][2] for x in r.xs])
+    assert z.min() >= z_min - 1e-4 and z[1:-1].min() <= z_min + 1e-6  # held, and active on the way
+    moved = r.problem.with_params(height=z_min - 0.1)
+    assert moved.n_params == pb.n_params and moved.params["height"][0] == pytest.approx(z_min - 0.1)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "box", "plane", "capsule"])
+def test_each_obstacle_shape_where_it_is_active(panda, kind):
+    start, goal = ee(panda, panda.home)[0], np.array([0.45, -0.35, 0.35])
+    mid = 0.5 * (start + goal)
+    obstacle = {"sphere": Sphere(mid, 0.06),
+                "box": Box(mid, [0.08, 0.08, 0.08], rotation=pin.exp3(np.array([0.3, 0.2, 0.5]))),
+                "plane": Plane([0, 0, 1], 0.285),  # a table top 6 mm above the free path's lowest link sphere
+                "capsule": Capsule(mid - [0.0, 0.1, 0.0], mid + [0.0, 0.1, 0.0], 0.04)}[kind]
+    pb = Problem(panda, goal=goal, T=2.0, dt=0.02, obstacles=[obstacle])
+    r = check(pb)
+    rows = r.problem.clearances(r.xs[1:])
+    obstacle_rows = np.array(pb.constraint_kinds) == "obstacle"
+    assert rows[:, obstacle_rows].min() >= -1e-4
+    assert rows[:, obstacle_rows].min() <= 1e-3  # active
+
+
+def test_bad_statements_get_clear_errors(panda):
+    pb = Problem(panda, T=0.5, dt=0.05)
+    with pytest.raises(ValueError, match="no joint goal"):
+        pb.q_goal
+    with pytest.raises(ValueError, match="reads the control"):
+        pb.add_cost(terms.control(), stage="terminal")
+    with pytest.raises(ValueError, match="stage must be one of"):
+        pb.add_cost(terms.control(), stage="middle")
+    pb.add_cost(terms.ee_position([0.4, 0, 0.5]), stage="terminal", weight=1.0, name="reach")
+    with pytest.raises(ValueError, match="parameter 'goal' .* differs"):
+        pb.add_cost(terms.ee_position([0.5, 0, 0.5]), stage="terminal", name="other")
+    with pytest.raises(ValueError, match="a cost term named 'reach' exists"):
+        pb.add_cost(terms.ee_position([0.4, 0, 0.5]), stage="terminal", name="reach")
+    with pytest.raises(ValueError, match="profile factors must be finite and >= 0"):
+        pb.add_cost(terms.control(), profile=lambda s: s - 0.5, name="bad")
+    with pytest.raises(ValueError, match="lower .* exceeds upper"):
+        pb.add_constraint(lambda x: x[0], lower=1.0, upper=0.0)
+    with pytest.raises(ValueError, match="no finite bound"):
+        pb.add_constraint(lambda x: x[0])
+    with pytest.raises(NotImplementedError, match="constraints are on the state"):
+        pb.add_constraint(lambda x, u: u[0], upper=1.0)
+    with pytest.raises(ValueError, match="failed on CasADi symbols"):
+        pb.add_constraint(lambda x: x[99], upper=1.0)
+    with pytest.raises(ValueError, match="at or past the horizon"):
+        pb.add_cost(terms.via_point([0.4, 0, 0.5], t=0.5))
+    with pytest.raises(ValueError, match="unknown parameter 'gaol'"):
+        pb.with_params(gaol=[0, 0, 0])
+    with pytest.raises(ValueError, match="the paper's reaching problem"):
+        Problem(panda, T=0.5, dt=0.05, w_T=1.0)
+    with pytest.raises(ValueError, match="rotation matrix"):
+        terms.ee_orientation(np.diag([1.0, 1.0, -1.0]))
+
+
+def dense(xs, per_step=10):
+    """The joint path between the knots (x moves linearly over a step: u is held), per_step samples each."""
+    s = np.linspace(0, 1, per_step, endpoint=False)[:, None, None]
+    inner = (xs[:-1][None] * (1 - s) + xs[1:][None] * s).transpose(1, 0, 2).reshape(-1, xs.shape[1])
+    return np.vstack([inner, xs[-1:]])
+
+
+def test_fetch_table_keeps_every_link_sphere_out_between_the_knots():
+    from toolkit.problem.registry import load_problem
+
+    pb = load_problem("fetch_table")  # dt = 10 ms: 30 rows active at the knots
+    r = check(pb, gap=1e-5, numpy=False)  # (C = NumPy on a box and a plane: above)
+    obstacle = np.array(pb.constraint_kinds) == "obstacle"
+    rows = r.problem.clearances(dense(r.xs)[1:])[:, obstacle]
+    # the table and the box, on the whole trajectory: between the knots a sphere's arc cuts its chord
+    # by up to 2e-5 m into the box, inside the obstacle rows' tolerance (1e-4 m; at dt = 20 ms, 1.03e-4)
+    assert rows.min() >= -1e-4, rows.min()
+    assert r.ee_error < 1e-3
+
+
+def test_panda_pose_reaches_its_orientation():
+    from toolkit.problem.registry import load_problem
+
+    pb = load_problem("panda_pose")
+    r = toolkit.solve(pb)
+    assert r.status == "converged"
+    R = ee(pb.robot, r.xs[-1])[1]
+    assert np.linalg.norm(pin.log3(pb.params["R_goal"].reshape(3, 3).T @ R)) < 1e-4
+    assert r.ee_error < 1e-3
+
+
+def test_panda_custom_holds_its_own_constraint():
+    from toolkit.problem.registry import load_problem
+
+    pb = load_problem("panda_custom", dt=0.02)
+    r = check(pb, gap=1e-5)
+    elbow = pb.robot.fk("panda_link4")
+    z = np.array([float(elbow(x)[0][2]) for x in r.xs])
+    assert z.min() >= 0.58 - 1e-4 and z.min() <= 0.58 + 1e-6  # active: free, it would end at 0.575 m
+    assert r.ee_error < 1e-3
+    # at 0.6 m no configuration reaches the goal: the joint goal is the closest one that keeps the
+    # elbow up (not an IK solution through the constraint), and the planner reaches Ipopt's optimum
+    high = load_problem("panda_custom", dt=0.02, elbow_height=0.6)
+    r = check(high, gap=1e-5, numpy=False)
+    assert high.joint_goal_info["clear"] and not high.joint_goal_info["reached"]
+    assert high.clearances(high.q_goal).min() >= -1e-6
+    assert 0.01 < r.ee_error < 0.013
