@@ -361,3 +361,34 @@ def test_export_options_and_errors(problem, tmp_path):
         export_package(problem, tmp_path / "bad", max_iterations=3)
     with pytest.raises(ValueError, match="cannot export method"):
         export_package(problem, tmp_path / "bad", method="adapt")
+
+
+@needs_cmake
+def test_fetch_table_package_plans_to_new_goals_without_python(tmp_path):
+    """The package of fetch_table (a plane and a box) re-plans from its start to three new goals in C
+    alone (tk_planner_plan: the IK and the Adapt path in C): each trajectory equals plan() of the
+    problem with that goal (the Python C backend, its IK in NumPy) to 1e-9, no heap call."""
+    pb = load_problem("fetch_table", dt=0.02)
+    pkg = export_package(pb, tmp_path / "pkg", name="fetch_table")
+    out = run_example(build_package(pkg.directory, tmp_path / "build", count_allocs=True).executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["heap_allocations_during_replans"] == 0
+    assert len(out["replans"]) == 3
+    for replan in out["replans"]:
+        ref = plan(load_problem("fetch_table", dt=0.02, goal=replan["goal"]), "optimal-adapt", backend="c")
+        assert replan["status"] == ref.status == "converged" and replan["iterations"] == ref.iterations
+        xs = np.array(replan["xs"], dtype=float)
+        assert np.max(np.abs(xs - ref.xs)) <= TOL
+        assert abs(replan["cost"] - ref.cost) <= TOL * abs(ref.cost)
+        assert replan["joint_goal_reached"] and replan["joint_goal_clear"]
+    goals = np.array([r["goal"] for r in out["replans"]])
+    assert np.min(np.linalg.norm(goals - pb.goal, axis=1)) >= 0.05 - 1e-12  # new goals, 5 cm or more away
+
+
+@needs_cmake
+def test_a_pose_package_says_it_cannot_plan_on_its_own(tmp_path):
+    pb = load_problem("panda_pose", dt=0.02)
+    pkg = export_package(pb, tmp_path / "pkg", name="panda_pose")
+    out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["status"] == "converged" and out["replans"] is None  # TK_PLANNER_ENOTSUP: its IK is Ipopt's

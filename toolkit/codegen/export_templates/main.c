@@ -185,6 +185,58 @@ int main(int argc, char **argv)
     history(out);
     matrix("xs", tk_planner_xs(p), N + 1, nq);
     matrix("us", tk_planner_us(p), N, nq);
+
+    /* re-plan from the bundled start to three new goals, the bundled one moved by 5 cm, with no outside
+     * help: the joint goal (IK) and the Adapt path in C (tk_planner_plan); "replans" is null in a
+     * package that cannot (TK_PLANNER_ENOTSUP) */
+    printf(",\n\"replans\": ");
+    long replan_heap_calls = 0;
+#if TK_BUNDLED_GOAL_OFFSET < 0
+    printf("null");
+#else
+    static const double moves[3][3] = {{0.05, 0.0, 0.0}, {0.0, -0.05, 0.0}, {-0.05, 0.0, 0.05}};
+    for (int k = 0; k < 3; ++k) {
+        double goal[3];
+        for (int r = 0; r < 3; ++r) goal[r] = tk_bundled_params[TK_BUNDLED_GOAL_OFFSET + r] + moves[k][r];
+        const long h0 = HEAP_CALLS();
+        const double t0 = now();
+        status = tk_planner_plan(p, tk_bundled_q0, goal);
+        const double t_plan = now() - t0;
+        replan_heap_calls += HEAP_CALLS() - h0;
+        if (status == TK_PLANNER_ENOTSUP) {
+            printf("null");
+            break;
+        }
+        if (status < 0) {
+            fprintf(stderr, "tk_planner_plan: %s\n", tk_planner_status_name(status));
+            return 2;
+        }
+        int reached = 0, clear = 0;
+        double error_m = 0.0;
+        tk_planner_joint_goal_report(p, &reached, &clear, &error_m);
+        printf(k ? ",\n{\"goal\": [" : "[\n{\"goal\": [");
+        for (int r = 0; r < 3; ++r) {
+            if (r) printf(", ");
+            num(goal[r]);
+        }
+        printf("], \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
+               tk_planner_iterations(p));
+        num(tk_planner_cost(p));
+        printf(", \"plan_time_s\": ");
+        num(t_plan);
+        printf(", \"joint_goal_reached\": %s, \"joint_goal_clear\": %s", reached ? "true" : "false",
+               clear ? "true" : "false");
+        matrix("xs", tk_planner_xs(p), N + 1, nq);
+        printf("}");
+        if (k == 2) printf("]");
+    }
+#endif
+#ifdef TK_COUNT_ALLOCS
+    printf(",\n\"heap_allocations_during_replans\": %ld", replan_heap_calls);
+#else
+    (void)replan_heap_calls;
+    printf(",\n\"heap_allocations_during_replans\": null");
+#endif
     printf("}\n");
 
     free(times);

@@ -48,6 +48,10 @@ struct tk_planner {
     tk_data cdata;
     tk_output cout;
     double *cx_ref, *cu_ref, *csqrt_w, *cus_init, *us_start; /* us_start: the prolonged solution (N x nq) */
+    int curvature_auto;                 /* "auto" resolved: for the bundled problem, or by tk_planner_plan */
+    double *taus;                       /* tk_planner_plan: the Adapt path's torques (N x nq) */
+    int goal_reached, goal_clear;       /* tk_planner_plan: the joint goal's report */
+    double goal_error;
 };
 
 void tk_planner_default_options(tk_planner_options *opt)
@@ -92,7 +96,7 @@ typedef struct {
 
 typedef struct {
     solve_offsets_t fine, coarse;
-    size_t us_start, total;
+    size_t us_start, taus, total;
 } offsets_t;
 
 static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
@@ -124,6 +128,7 @@ static offsets_t offsets(int N, int capacity)
         o.coarse = solve_offsets(&l, Nc, capacity);
         o.us_start = take(&l, (size_t)N * NQ * sizeof(double));
     }
+    o.taus = take(&l, (size_t)N * NQ * sizeof(double));
     o.total = l.off;
     return o;
 }
@@ -215,7 +220,7 @@ static void apply_options(tk_planner *p, const tk_planner_options *o)
     p->opt.max_inner = o->max_inner;
     p->opt.max_mu_increases = o->max_mu_increases;
     p->opt.clip_velocity = o->clip_velocity != 0;
-    p->opt.curvature = o->curvature == TK_CURVATURE_AUTO ? TK_PLANNER_CURVATURE_AUTO : o->curvature == TK_CURVATURE_ON;
+    p->opt.curvature = o->curvature == TK_CURVATURE_AUTO ? p->curvature_auto : o->curvature == TK_CURVATURE_ON;
     /* per-row tolerances and bands, as ProjectedILQR.__init__ */
     for (int c = 0; c < TK_NC; ++c) {
         const int joint = tk_row_joint[c] >= 0;
@@ -249,6 +254,8 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->u_ref = (double *)(base + o.fine.u_ref);
     p->sqrt_w = (double *)(base + o.fine.sqrt_w);
     p->us_init = (double *)(base + o.fine.us_init);
+    p->taus = (double *)(base + o.taus);
+    p->curvature_auto = TK_PLANNER_CURVATURE_AUTO;
     bind_output(&p->out, base, &o.fine);
     p->Nc = coarse_horizon(N);
 #if COARSE > 1
@@ -497,6 +504,248 @@ int tk_planner_solve(tk_planner *p)
     return p->status;
 }
 
+/* -- planning toward a new goal: the joint goal (IK) and the Adapt path, in C ------------------- */
+
+#if TK_PLANNER_PLANS
+#include "adapt.h"
+#include "tk_robot.h"
+#include "tk_robot_sizes.h"
+
+#define TK_PI 3.141592653589793 /* numpy.pi */
+
+typedef int (*robot_kernel)(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+
+/* one call of a tk_robot kernel, its work arrays on the stack */
+static void robot_call(robot_kernel f, const double *const *in, int n_in, double *const *out, int n_out)
+{
+    const casadi_real *arg[TK_ROBOT_SZ_ARG > 0 ? TK_ROBOT_SZ_ARG : 1];
+    casadi_real *res[TK_ROBOT_SZ_RES > 0 ? TK_ROBOT_SZ_RES : 1];
+    casadi_int iw[TK_ROBOT_SZ_IW > 0 ? TK_ROBOT_SZ_IW : 1];
+    casadi_real w[TK_ROBOT_SZ_W > 0 ? TK_ROBOT_SZ_W : 1];
+    for (int k = 0; k < n_in; ++k) arg[k] = in[k];
+    for (int k = 0; k < n_out; ++k) res[k] = out[k];
+    f(arg, res, iw, w, 0);
+}
+
+typedef struct {
+    double q[NQ], p[3], e[3], J[3 * NQ]; /* J column-major (CasADi's): J[r + 3 c] */
+    double error;
+    int converged, accepted;
+} ik_run;
+
+static void ik_evaluate(ik_run *s, const double *p_goal)
+{
+    const double *in[1] = {s->q};
+    double *out[2] = {s->p, s->J};
+    robot_call(tk_robot_ik, in, 1, out, 2);
+    for (int r = 0; r < 3; ++r) s->e[r] = p_goal[r] - s->p[r];
+    s->error = sqrt(s->e[0] * s->e[0] + s->e[1] * s->e[1] + s->e[2] * s->e[2]);
+}
+
+/* A X = B for a 3 x 3 A (row-major) and B (3 x nq, row-major, overwritten by X): Gaussian elimination
+ * with partial pivoting (numpy.linalg.solve, LAPACK gesv) */
+static void solve3(double A[9], double *B)
+{
+    for (int j = 0; j < 3; ++j) {
+        int piv = j;
+        for (int i = j + 1; i < 3; ++i)
+            if (fabs(A[3 * i + j]) > fabs(A[3 * piv + j])) piv = i;
+        if (piv != j) {
+            for (int k = 0; k < 3; ++k) { const double t = A[3 * j + k]; A[3 * j + k] = A[3 * piv + k]; A[3 * piv + k] = t; }
+            for (int k = 0; k < NQ; ++k) { const double t = B[NQ * j + k]; B[NQ * j + k] = B[NQ * piv + k]; B[NQ * piv + k] = t; }
+        }
+        for (int i = j + 1; i < 3; ++i) {
+            const double l = A[3 * i + j] / A[3 * j + j];
+            for (int k = j; k < 3; ++k) A[3 * i + k] -= l * A[3 * j + k];
+            for (int k = 0; k < NQ; ++k) B[NQ * i + k] -= l * B[NQ * j + k];
+        }
+    }
+    for (int j = 2; j >= 0; --j)
+        for (int k = 0; k < NQ; ++k) {
+            double v = B[NQ * j + k];
+            for (int i = j + 1; i < 3; ++i) v -= A[3 * j + i] * B[NQ * i + k];
+            B[NQ * j + k] = v / A[3 * j + j];
+        }
+}
+
+/* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q */
+static void ik_iterate(ik_run *s, const double *p_goal, const double *q_start, const double *lower, const double *upper)
+{
+    ik_run trial;
+    ik_evaluate(s, p_goal);
+    double mu = 1.0;
+    int iterations = 0, stalled = 0;
+    for (;;) {
+        if (s->error < TK_IK_TOL || iterations >= TK_IK_MAX_ITER) break;
+        ++iterations;
+        const double lam2 = TK_IK_DAMPING * TK_IK_DAMPING + 0.5 * mu * s->error * s->error;
+        const double k_pull = s->error >= TK_IK_POLISH ? TK_IK_PULL : 0.0;
+        unsigned char free_[NQ];
+        double dq[NQ], X[3 * NQ], Jf[3 * NQ]; /* X = A^-1 Jf, Jf row-major */
+        for (int j = 0; j < NQ; ++j) free_[j] = 1;
+        for (int pass = 0; pass < NQ + 1; ++pass) {
+            double A[9];
+            for (int r = 0; r < 3; ++r)
+                for (int j = 0; j < NQ; ++j) Jf[NQ * r + j] = free_[j] ? s->J[r + 3 * j] : 0.0;
+            for (int r = 0; r < 3; ++r)
+                for (int c = 0; c < 3; ++c) {
+                    double v = 0.0;
+                    for (int j = 0; j < NQ; ++j) v += Jf[NQ * r + j] * Jf[NQ * c + j];
+                    A[3 * r + c] = v + (r == c ? lam2 : 0.0);
+                }
+            memcpy(X, Jf, sizeof X);
+            solve3(A, X);
+            for (int j = 0; j < NQ; ++j) dq[j] = X[j] * s->e[0] + X[NQ + j] * s->e[1] + X[2 * NQ + j] * s->e[2];
+            if (k_pull) { /* dq += k_pull (r - Jf^T (X r)), r the pull toward q_start over the free joints */
+                double rr[NQ], xr[3] = {0.0, 0.0, 0.0};
+                for (int j = 0; j < NQ; ++j) rr[j] = free_[j] ? q_start[j] - s->q[j] : 0.0;
+                for (int r = 0; r < 3; ++r)
+                    for (int j = 0; j < NQ; ++j) xr[r] += X[NQ * r + j] * rr[j];
+                for (int j = 0; j < NQ; ++j)
+                    dq[j] += k_pull * (rr[j] - (Jf[j] * xr[0] + Jf[NQ + j] * xr[1] + Jf[2 * NQ + j] * xr[2]));
+            }
+            int pushed = 0;
+            for (int j = 0; j < NQ; ++j)
+                if (free_[j] && ((s->q[j] <= lower[j] && dq[j] < 0) || (s->q[j] >= upper[j] && dq[j] > 0))) {
+                    free_[j] = 0;
+                    pushed = 1;
+                }
+            if (!pushed) break;
+        }
+        for (int j = 0; j < NQ; ++j) {
+            const double v = s->q[j] + dq[j];
+            trial.q[j] = v < lower[j] ? lower[j] : (v > upper[j] ? upper[j] : v);
+        }
+        ik_evaluate(&trial, p_goal);
+        if (trial.error < s->error) {
+            stalled = s->error - trial.error <= 1e-10 + 1e-9 * s->error ? stalled + 1 : 0;
+            memcpy(s->q, trial.q, sizeof s->q);
+            memcpy(s->p, trial.p, sizeof s->p);
+            memcpy(s->e, trial.e, sizeof s->e);
+            memcpy(s->J, trial.J, sizeof s->J);
+            s->error = trial.error;
+            mu = mu / 3.0 > 1e-3 ? mu / 3.0 : 1e-3;
+            if (stalled >= 3) break;
+        } else {
+            mu *= 10.0;
+            if (mu > 1e8) break;
+        }
+    }
+    s->converged = s->error < TK_IK_TOL;
+}
+
+/* Problem._clear: every obstacle and constraint row >= 0 at q */
+static int ik_clear(const tk_planner *p, const double *q)
+{
+#if TK_NC > 0
+    double rho[TK_NC];
+    const double *in[5] = {q, p->lower, p->upper, p->obstacles, p->params};
+    double *out[1] = {rho};
+    robot_call(tk_robot_clear, in, 5, out, 1);
+    for (int c = 0; c < TK_NC; ++c)
+        if (tk_row_joint[c] < 0 && !(rho[c] >= 0.0)) return 0;
+#else
+    (void)p, (void)q;
+#endif
+    return 1;
+}
+
+static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, const double *q_start,
+                        const double *lower, const double *upper)
+{
+    ik_iterate(s, p_goal, q_start, lower, upper);
+    for (int j = 0; j < NQ; ++j) /* continuous joints without bounds: the equivalent angle nearest q_start */
+        if (tk_robot_continuous[j] && !isfinite(lower[j]) && !isfinite(upper[j]))
+            s->q[j] -= 2 * TK_PI * nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
+    s->accepted = ik_clear(p, s->q);
+}
+
+static int ik_better(const ik_run *a, const ik_run *b) /* (not accepted, error) ranks lower */
+{
+    return (!a->accepted) < (!b->accepted) || ((!a->accepted) == (!b->accepted) && a->error < b->error);
+}
+
+int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
+{
+    if (!p) return TK_PLANNER_EINVAL;
+    if (!(p->set & SET_WINDOWS)) return TK_PLANNER_EUNSET;
+    int e = tk_planner_set_x0(p, x0);
+    if (e) return e;
+    double g[3];
+    if (copy_finite(g, goal, 3)) return TK_PLANNER_EINVAL;
+    memcpy(p->params + TK_PLAN_GOAL_OFFSET, g, sizeof g);
+    /* Problem.joint_goal: bounds = the windows (widened to x0) within the travel of the horizon */
+    const double T = p->N * TK_DT;
+    double lower[NQ], upper[NQ], lo[NQ], up[NQ];
+    for (int j = 0; j < NQ; ++j) {
+        const double travel = p->vmax[j] * T;
+        lower[j] = p->lower[j] < p->q0[j] ? p->lower[j] : p->q0[j];
+        upper[j] = p->upper[j] > p->q0[j] ? p->upper[j] : p->q0[j];
+        if (p->q0[j] - travel > lower[j]) lower[j] = p->q0[j] - travel;
+        if (p->q0[j] + travel < upper[j]) upper[j] = p->q0[j] + travel;
+        lo[j] = isfinite(lower[j]) ? lower[j] : p->q0[j] - TK_PI; /* the restarts' draws */
+        up[j] = isfinite(upper[j]) ? upper[j] : p->q0[j] + TK_PI;
+    }
+    ik_run best, trial;
+    for (int j = 0; j < NQ; ++j) best.q[j] = p->q0[j] < lower[j] ? lower[j] : (p->q0[j] > upper[j] ? upper[j] : p->q0[j]);
+    ik_run_from(p, &best, g, p->q0, lower, upper);
+    for (int k = 0; k < TK_IK_RESTARTS && !(best.converged && best.accepted); ++k) {
+        for (int j = 0; j < NQ; ++j) trial.q[j] = lo[j] + (up[j] - lo[j]) * tk_ik_uniform[NQ * k + j];
+        ik_run_from(p, &trial, g, p->q0, lower, upper);
+        if (ik_better(&trial, &best)) best = trial;
+    }
+    p->goal_reached = best.converged;
+    p->goal_clear = best.accepted;
+    p->goal_error = best.error;
+    memcpy(p->q_goal, best.q, sizeof p->q_goal);
+    p->set |= SET_QGOAL | SET_PARAMS;
+    /* ilqr.terminal_curvature, "auto": on where the joint goal is not reached, or only outside the rows */
+    p->curvature_auto = !(best.converged && best.accepted);
+    apply_options(p, &p->popt);
+    /* the Adapt path (adapt.adapt_path with AdaptGains.for_robot(robot, x0)): the reference and the start */
+    double m[NQ], gamma[NQ], decay[NQ], gain_in[NQ], scratch[3 * NQ];
+    const double *in[1] = {p->q0};
+    double *out[1] = {m};
+    robot_call(tk_robot_mass, in, 1, out, 1);
+    for (int j = 0; j < NQ; ++j) {
+        const double drive = tk_adapt_usable[j] ? tk_model_effort[j] / tk_model_velocity_limit[j]
+                                                : m[j] / TK_ADAPT_FALLBACK_TAU_V;
+        const double d_hat = tk_model_damping[j] > drive ? tk_model_damping[j] : drive;
+        const double m_hat = m[j] > TK_ADAPT_TAU_MIN * d_hat ? m[j] : TK_ADAPT_TAU_MIN * d_hat;
+        gamma[j] = TK_ADAPT_RATE * d_hat;
+        decay[j] = 1.0 - TK_DT * d_hat / m_hat;
+        gain_in[j] = TK_DT / m_hat;
+        if (!(decay[j] > -1.0)) return TK_PLANNER_EINVAL; /* the estimated model unstable at this dt */
+    }
+    tk_adapt_path(p->N, NQ, TK_DT, p->q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->x_ref,
+                  p->u_ref, p->taus, scratch);
+    memcpy(p->us_init, p->u_ref, (size_t)p->N * NQ * sizeof(double));
+    p->set |= SET_REFERENCE | SET_INITIAL;
+    return tk_planner_solve(p);
+}
+
+int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m)
+{
+    if (!p) return TK_PLANNER_EINVAL;
+    if (reached) *reached = p->goal_reached;
+    if (clear) *clear = p->goal_clear;
+    if (error_m) *error_m = p->goal_error;
+    return TK_PLANNER_OK;
+}
+#else
+int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
+{
+    (void)p, (void)x0, (void)goal;
+    return TK_PLANNER_ENOTSUP;
+}
+
+int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m)
+{
+    (void)p, (void)reached, (void)clear, (void)error_m;
+    return TK_PLANNER_ENOTSUP;
+}
+#endif
+
 const double *tk_planner_xs(const tk_planner *p) { return p ? p->out.xs : NULL; }
 const double *tk_planner_us(const tk_planner *p) { return p ? p->out.us : NULL; }
 const double *tk_planner_gains(const tk_planner *p) { return p ? p->out.K : NULL; }
@@ -523,6 +772,7 @@ const char *tk_planner_status_name(int status)
     case TK_PLANNER_EUNSET: return "data_not_set";
     case TK_PLANNER_ECAPACITY: return "capacity_exceeded";
     case TK_PLANNER_NOT_SOLVED: return "not_solved";
+    case TK_PLANNER_ENOTSUP: return "not_supported";
     default: return "unknown";
     }
 }

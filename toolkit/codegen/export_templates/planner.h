@@ -65,7 +65,8 @@ enum {
     TK_PLANNER_ENOMEM = -2,    /* tk_planner_create: out of memory */
     TK_PLANNER_EUNSET = -3,    /* tk_planner_solve: some required data was never set */
     TK_PLANNER_ECAPACITY = -4, /* tk_planner_set_options: max_iter above the capacity given at create */
-    TK_PLANNER_NOT_SOLVED = -5 /* tk_planner_status before the first successful solve */
+    TK_PLANNER_NOT_SOLVED = -5, /* tk_planner_status before the first successful solve */
+    TK_PLANNER_ENOTSUP = -6    /* tk_planner_plan in a package that cannot plan on its own */
 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions, same names, meanings, units
@@ -215,6 +216,23 @@ int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u
 
 /* Initial controls (N x nq): the solve starts from their rollout from x0. */
 int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
+
+/* Plan from x0 toward the end-effector goal (3, world, m) with no outside help, as toolkit's
+ * plan(problem, "optimal-adapt", backend="c") does for the problem with that start and goal: sets
+ * x0 and the goal parameter, solves the joint goal by the toolkit's IK (inside the windows, the
+ * model's limits and the travel of the horizon, clear of the obstacles and the constraints, 8
+ * seeded restarts), runs the Adapt path toward it (the reference and the initial controls), resolves
+ * curvature "auto" for it, and solves. The windows (and the obstacles, the weights) must be set
+ * (tk_bundled_load sets them). Returns the solve's status, or TK_PLANNER_ENOTSUP in a package whose
+ * joint goal is not an end-effector position IK (a pose goal: Ipopt in the toolkit) or whose method
+ * is optimal-lqr. Differs from the toolkit where no IK run keeps clear of the rows: the toolkit
+ * then finds the closest clear configuration with Ipopt, the package keeps the best run
+ * (tk_planner_joint_goal_report says clear = 0). Allocates nothing. */
+int tk_planner_plan(tk_planner *p, const double *x0, const double *goal);
+
+/* The last tk_planner_plan's joint goal: reached (the IK converged to 1e-6 m), clear (of the rows),
+ * and the end effector's distance to the goal there (m). */
+int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m);
 
 /* Solve. Returns the solver status (>= 0) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
  * the windows, the stage weights, the reference, the initial controls or (nobs > 0) the obstacles
