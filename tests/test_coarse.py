@@ -11,7 +11,7 @@ import pytest
 
 from test_codegen import assert_same_run, rel
 from toolkit.planner import coarse
-from toolkit.planner.methods import plan
+from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
 
 

@@ -19,7 +19,8 @@ import pytest
 from toolkit.codegen import KERNELS, CSolver, build_library
 from toolkit.planner.ilqr import ILQROptions, ProjectedILQR
 from toolkit.planner.linearize import Linearizer
-from toolkit.planner.methods import initial_path, plan
+from toolkit.methods import plan
+from toolkit.planner.methods import initial_path
 from toolkit.problem.registry import load_problem
 
 # (problem, load_problem overrides) of the iteration-by-iteration comparisons. fetch_joint_limited

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from toolkit.codegen.export import build_package, c_double, export_package, run_example
-from toolkit.planner.methods import plan
+from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
 
 PROBLEM, OVERRIDES = "fetch_joint_limited", dict(dt=0.005)

@@ -104,7 +104,7 @@ def test_joint_goal_and_reference_defaults(fetch):
     (dict(joint_limits={"shoulder_pan_joint": (math.nan, 0.1)}), "contains NaN"),
     (dict(joint_limits={"shoulder_pan_joint": (0.05, 0.1)}), "q0 is outside a joint window: constraint shoulder_pan_joint>=lower is violated by 0.05 rad"),
     (dict(obstacles=[Sphere(center=[0.40, 0.53, 0.71], radius=0.05)]), "q0 is inside an obstacle: constraint sphere"),
-    (dict(w_T=-1.0), "weight w_T must be a finite number >= 0"),
+    (dict(w_T=-1.0), "weight w_T must be non-negative and finite"),
 ])
 def test_bad_input_names_the_field(fetch, kw, message):
     with pytest.raises(ValueError) as err:

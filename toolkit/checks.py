@@ -57,3 +57,41 @@ def is_integer(value) -> bool:
 def is_number(value) -> bool:
     """A finite real number (int, float or NumPy), not a bool and not a string."""
     return not isinstance(value, bool) and isinstance(value, (int, float, np.number)) and math.isfinite(value)
+
+
+def joint_windows(robot, joint_limits: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The model's limits tightened by ``joint_limits`` ({joint name: (lower, upper)}): each window a
+    pair of numbers, lower < upper, of a planned joint, intersecting the model's limits."""
+    lower, upper = robot.lower.copy(), robot.upper.copy()
+    for name, window in joint_limits.items():
+        if name not in robot.joint_names:
+            raise ValueError(f"unknown joint {name!r} in joint_limits; planned joints are: "
+                             f"{', '.join(robot.joint_names)}")
+        try:
+            lo, hi = (float(w) for w in window)
+        except (TypeError, ValueError):
+            raise ValueError(f"joint_limits[{name!r}] must be a pair (lower, upper), got {window!r}") from None
+        if math.isnan(lo) or math.isnan(hi):
+            raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) contains NaN")
+        if lo >= hi:
+            raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) is inverted or empty: lower must be < upper")
+        k = robot.joint_names.index(name)
+        new_lo, new_hi = max(lo, lower[k]), min(hi, upper[k])
+        if new_lo >= new_hi:
+            raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) does not intersect the model's limits "
+                             f"[{lower[k]:g}, {upper[k]:g}]: the window is empty")
+        lower[k], upper[k] = new_lo, new_hi
+    return lower, upper
+
+
+def horizon(T, dt) -> tuple[float, float, int]:
+    """(T, dt, N = T / dt): both positive seconds, T a whole multiple of dt."""
+    T, dt = float(T), float(dt)
+    if not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+    if not math.isfinite(T) or T <= 0:
+        raise ValueError(f"T must be a positive number of seconds, got {T}")
+    N = round(T / dt)
+    if N < 1 or abs(N * dt - T) > 1e-9 * max(1.0, T):
+        raise ValueError(f"T = {T} s is not a multiple of dt = {dt} s (T/dt = {T / dt:.6g})")
+    return T, dt, N

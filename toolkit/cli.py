@@ -198,7 +198,7 @@ def _print_solve(args, problem, result, summary) -> int:
 
 
 def _print_restart(planner: dict) -> None:
-    """One line when the solve was restarted from the other initial path (planner.methods._restart)."""
+    """One line when the solve was restarted from the other initial path (toolkit.methods._restart)."""
     r = planner.get("restart")
     if not r:
         return

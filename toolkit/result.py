@@ -48,7 +48,7 @@ class Result:
         if problem is not None:
             out.update({"N": problem.N, "nq": problem.nq, "dt": problem.dt})
         out.update({k: v for k, v in self.info.items() if isinstance(v, (str, int, float, bool))})
-        if "restart" in self.info:  # planner.methods._restart: what the first solve ended with
+        if "restart" in self.info:  # toolkit.methods._restart: what the first solve ended with
             out["restart"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                               for k, v in self.info["restart"].items()}
         return out

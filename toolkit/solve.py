@@ -27,7 +27,7 @@ def solve(problem, method: str = "optimal-adapt", backend: str | None = None, **
         return solve_ipopt(problem, warm_start=options.get("warm_start"), options=options.get("ipopt"),
                            trust_radius=options.get("trust_radius"))
     if method in PLANNER_METHODS:
-        from .planner.methods import plan
+        from .methods import plan
 
         _check_backend(method, backend, ("c", "python"))
         return plan(problem, method, backend=backend or "c", **options)

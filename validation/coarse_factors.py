@@ -13,7 +13,7 @@ import json
 import statistics
 from pathlib import Path
 
-from toolkit.planner.methods import plan
+from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
 
 CASES = [("fetch_joint_limited", {}), ("fetch_joint_limited", {"constraint_mode": "field"}),

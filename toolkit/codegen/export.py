@@ -474,7 +474,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     ``problem``: a :class:`toolkit.Problem`, or a name in problems/ or a .py path (loaded with
     :func:`toolkit.problem.registry.load_problem`, no overrides). ``method``: ``optimal-adapt``
     (default) or ``optimal-lqr``; its initial path becomes the reference and the initial nominal,
-    as in :func:`toolkit.planner.methods.plan`. ``options``: fields of
+    as in :func:`toolkit.methods.plan`. ``options``: fields of
     :class:`~toolkit.planner.ilqr.ILQROptions`, bundled as ``tk_bundled_options``. ``name``: the
     problem's label in the package (default: the problem name, or ``<robot>_problem``).
 
@@ -484,7 +484,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     C backend builds, else ``"python"``. The choice is recorded in manifest.json. (The two agree to
     about 1e-12, bitwise on the bundled problems.)
 
-    ``coarse_dt``: the coarse start, as in :func:`~toolkit.planner.methods.plan`. When the problem's
+    ``coarse_dt``: the coarse start, as in :func:`~toolkit.methods.plan`. When the problem's
     grid admits one (factor f >= 2), the package also holds the kernels of the grid f * dt
     (``src/coarse/``, C names ``tkc_``, against which the core is compiled a second time) and
     ``tk_planner_solve`` first solves there, as ``plan()`` does; ``coarse_start = 0`` in the options

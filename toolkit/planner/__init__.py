@@ -2,8 +2,8 @@
 
 Submodules (import them explicitly; this package imports nothing heavy):
 
-- :mod:`toolkit.planner.methods` -- the methods by name (optimal-adapt, optimal-lqr, adapt): initial
-  path, then the projected iLQR; :func:`~toolkit.planner.methods.plan`.
+- :mod:`toolkit.planner.methods` -- the methods by name (optimal-adapt, optimal-lqr, adapt) and their
+  initial paths; the methods over both backends are :func:`toolkit.methods.plan`.
 - :mod:`toolkit.planner.coarse` -- the coarse start: solve on a coarser grid first (our addition).
 - :mod:`toolkit.planner.ik` -- damped least-squares IK for the joint goal (design §2.3).
 - :mod:`toolkit.planner.adapt` -- the adaptive initial path (design §2.1-2.2).

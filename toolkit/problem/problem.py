@@ -120,7 +120,7 @@ class Problem:
         self.nq = robot.nq
         if T is None or dt is None:
             raise ValueError(f"Problem needs the horizon T and the step dt (seconds), got T={T!r}, dt={dt!r}")
-        self.T, self.dt, self.N = _horizon(T, dt)
+        self.T, self.dt, self.N = checks.horizon(T, dt)
         self.q0 = robot.home.copy() if q0 is None else array(q0, (self.nq,), "q0")
         unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
         if unknown:
@@ -129,12 +129,9 @@ class Problem:
         if weights and goal is None:
             raise ValueError(f"the weights {', '.join(sorted(weights))} are those of the paper's reaching problem, "
                              "which needs goal=; state other costs with add_cost")
-        for k, v in weights.items():
-            if not (math.isfinite(float(v)) and float(v) >= 0):
-                raise ValueError(f"weight {k} must be a finite number >= 0, got {v}")
-        self.weights = Weights(**{k: float(v) for k, v in weights.items()})
+        self.weights = Weights(**{k: checks.positive(v, f"weight {k}", allow_zero=True) for k, v in weights.items()})
         self.joint_limits = dict(joint_limits or {})
-        self.lower, self.upper = self._windows(self.joint_limits)
+        self.lower, self.upper = checks.joint_windows(robot, self.joint_limits)
         self.obstacles = [shape(o) for o in obstacles]
         self._default_link_spheres = link_spheres is None
         self.link_spheres = [] if link_spheres is None else [s if isinstance(s, LinkSphere) else LinkSphere(**s)
@@ -314,28 +311,6 @@ class Problem:
         return other
 
     # -- construction helpers ------------------------------------------------------------------
-
-    def _windows(self, joint_limits):
-        lower, upper = self.robot.lower.copy(), self.robot.upper.copy()
-        for name, window in joint_limits.items():
-            if name not in self.robot.joint_names:
-                raise ValueError(f"unknown joint {name!r} in joint_limits; planned joints are: "
-                                 f"{', '.join(self.robot.joint_names)}")
-            try:
-                lo, hi = (float(w) for w in window)
-            except (TypeError, ValueError):
-                raise ValueError(f"joint_limits[{name!r}] must be a pair (lower, upper), got {window!r}") from None
-            if math.isnan(lo) or math.isnan(hi):
-                raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) contains NaN")
-            if lo >= hi:
-                raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) is inverted or empty: lower must be < upper")
-            k = self.robot.joint_names.index(name)
-            new_lo, new_hi = max(lo, lower[k]), min(hi, upper[k])
-            if new_lo >= new_hi:
-                raise ValueError(f"joint_limits[{name!r}] = ({lo}, {hi}) does not intersect the model's limits "
-                                 f"[{lower[k]:g}, {upper[k]:g}]: the window is empty")
-            lower[k], upper[k] = new_lo, new_hi
-        return lower, upper
 
     # -- the joint goal ----------------------------------------------------------------------------------
     @property
@@ -652,7 +627,7 @@ class Problem:
         coarse = self._copy()
         # dt as T / N of the coarse grid: the same double as a problem stated on that grid (and its
         # compiled C library, keyed by the generated code, dt included, is the same one)
-        coarse.T, coarse.dt, coarse.N = _horizon(self.T, self.T / (self.N // factor))
+        coarse.T, coarse.dt, coarse.N = checks.horizon(self.T, self.T / (self.N // factor))
         coarse.x_ref, coarse.u_ref = restrict(self.x_ref, self.u_ref, factor)
         coarse.velocity_limit = self.velocity_limit.copy()
         coarse._q_goal = None if self._q_goal is None else q_goal
@@ -685,15 +660,3 @@ def _sx(value, owner) -> ca.SX:
     if value.size2() != 1:
         value = ca.vec(value)
     return value
-
-
-def _horizon(T, dt):
-    T, dt = float(T), float(dt)
-    if not math.isfinite(dt) or dt <= 0:
-        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
-    if not math.isfinite(T) or T <= 0:
-        raise ValueError(f"T must be a positive number of seconds, got {T}")
-    N = round(T / dt)
-    if N < 1 or abs(N * dt - T) > 1e-9 * max(1.0, T):
-        raise ValueError(f"T = {T} s is not a multiple of dt = {dt} s (T/dt = {T / dt:.6g})")
-    return T, dt, N

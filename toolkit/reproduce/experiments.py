@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..planner.ik import solve_ik
-from ..planner.methods import plan
+from ..methods import plan
 from ..problem import Problem
 from ..robot import Robot
 
