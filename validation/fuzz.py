@@ -2,6 +2,13 @@
 
     OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 [--seed 0] [--workers 2]
     OMP_NUM_THREADS=1 python validation/fuzz.py --seed 0 --case 17      # replay one case alone
+    OMP_NUM_THREADS=1 python validation/fuzz.py --family statement --cases 140   # the composable statement
+
+Family "statement" (make_statement_case, generator [seed, index, 1]): problems stated with terms
+and shapes, Problem(robot, T, dt, q0) + control effort, a terminal position or pose goal (40 %),
+sometimes a via-point half-way and a ramped reference term, 0-2 obstacles drawn from sphere, box
+(oriented), capsule and plane (a table below the start and the goal), and sometimes the end
+effector held above a height by a custom constraint; written to fuzz_statement_<seed>.json.
 
 Case ``index`` of seed ``seed`` is drawn from ``numpy.random.default_rng([seed, index])`` alone, so
 it replays without the others. Each case: a catalogue robot (in turn), N = 100..200 stages of
