@@ -129,3 +129,35 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
     assert r["planner"]["restarted"] and r["numpy"]["restarted"]
     assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
     assert r["c_vs_numpy"]["same_status"] and r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
+
+
+# the "statement" family (problems stated with terms and the four shapes): a box and a pose goal
+# (xarm7), a plane with a reference term (ur5, with a box), capsules with a via-point (tiago), a
+# pose goal held above a height (talos), and case 81 (tiago, a via-point and a height): it had
+# "converged" 3.7e-5 above Ipopt where the step's whole first-order decrease was that of moving its
+# held rows to their boundary (the flat test now takes such a step)
+STATEMENT = (2, 13, 32, 45, 81)
+
+
+@pytest.mark.parametrize("index", STATEMENT)
+def test_statement_case_matches_ipopt(index):
+    r = fuzz.run_case(SEED, index, numpy_every=0, family="statement")
+    assert "planner" in r, r.get("planner_error") or r.get("refused")
+    p = r["planner"]
+    assert r["ipopt"]["status"] == "converged"
+    assert p["status"] == "converged" and not p["nan"], (p, r["case"])
+    assert p["max_violation"] <= fuzz.FEASIBLE_TOL
+    assert r["cost_gap"] <= fuzz.GAP_TOL, r["cost_gap"]
+    assert r["stationary"], r["polish_drop"]
+
+
+def test_statement_case_c_matches_numpy():
+    r = fuzz.run_case(SEED, 32, numpy_every=1, polish=False, family="statement")  # two capsules, a via-point
+    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+
+
+def test_statement_cases_replay_alone():
+    a, b = fuzz.make_statement_case(SEED, 13), fuzz.make_statement_case(SEED, 13)
+    assert a.describe() == b.describe()
+    assert {o["kind"] for o in a.obstacles} == {"box", "plane"}

@@ -474,10 +474,11 @@ class ProjectedILQR:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
                 if fresh and (sol.bound <= small_flat if isinstance(sol, l1qp.L1QPSolution)
-                              else abs(slope - restore) <= small_flat):
+                              else abs(slope - restore) <= small_flat and restore >= -small_flat):
                     # the projected step's first-order effect is only that of moving its rows to their
                     # targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0,
-                    # stationary; the elastic QP certifies that no step lowers its objective by more
+                    # stationary, unless that move itself lowers the merit by more than small (rows
+                    # held off their boundary: a tiago case "converged" 3.7e-5 above Ipopt); the elastic QP certifies that no step lowers its objective by more
                     # than small (its decrease along d plus the duality gap). A step shrunk by a
                     # large mu is flat wherever it is (a kinova case at mu = 5e5, 3e-4 above Ipopt):
                     # the step is first solved again at mu0
