@@ -95,3 +95,16 @@ def horizon(T, dt) -> tuple[float, float, int]:
     if N < 1 or abs(N * dt - T) > 1e-9 * max(1.0, T):
         raise ValueError(f"T = {T} s is not a multiple of dt = {dt} s (T/dt = {T / dt:.6g})")
     return T, dt, N
+
+
+def rotation(value, name: str) -> np.ndarray:
+    """A 3x3 rotation matrix (R^T R = I to 1e-9, det R = +1), a copy."""
+    R = array(value, (3, 3), name)
+    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
+        raise ValueError(f"{name} must be a rotation matrix (R^T R = I to 1e-9, det R = +1), got {np.round(R, 6).tolist()}")
+    return R
+
+
+def param_defaults(params: dict | None) -> dict:
+    """Named runtime parameters' defaults as flat float vectors (a number is a vector of one)."""
+    return {str(k): np.atleast_1d(np.asarray(v, float)).ravel().copy() for k, v in (params or {}).items()}

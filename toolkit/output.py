@@ -91,7 +91,8 @@ def _clearance_curves(problem, xs) -> list[tuple[str, np.ndarray]]:
         if rows:
             curves.append((f"{obstacle.kind} {b} (m)", rho[:, rows].min(axis=1)))
     for con in problem.constraints:
-        rows = [k for k, n in enumerate(names) if kinds[k] == "custom" and n.startswith(con.name)]
+        rows = [k for k, n in enumerate(names)  # its rows: the name, then "[j]", ">=" or "<="
+                if kinds[k] == "custom" and n.startswith(con.name) and n[len(con.name)] in "[<>"]
         if rows:
             curves.append((f"{con.name}", rho[:, rows].min(axis=1)))
     return curves

@@ -65,7 +65,9 @@ POLISH_RADIUS = 0.05  # rad: the neighbourhood of the planner's solution in whic
 
 
 @dataclass
-class Case:
+class _Drawn:
+    """What every family's case has: where it was drawn, the robot, the grid, the start, the goal."""
+
     seed: int
     index: int
     robot: str
@@ -73,6 +75,10 @@ class Case:
     dt: float
     q0: np.ndarray
     goal: np.ndarray
+
+
+@dataclass
+class Case(_Drawn):
     windows: dict = field(default_factory=dict)
     spheres: list = field(default_factory=list)   # (center, radius)
     start: str = "home"
@@ -148,16 +154,9 @@ def make_case(seed: int, index: int) -> Case:
 
 
 @dataclass
-class StatementCase:
+class StatementCase(_Drawn):
     """A case of the "statement" family: a problem stated with terms (toolkit.terms) and shapes."""
 
-    seed: int
-    index: int
-    robot: str
-    N: int
-    dt: float
-    q0: np.ndarray
-    goal: np.ndarray
     R_goal: np.ndarray | None = None          # a pose goal's rotation (None: a position goal)
     via: tuple | None = None                  # (position, time)
     reference: bool = False                   # the reference-tracking term with a ramp

@@ -207,7 +207,7 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         f"static const char *const tk_param_names[{max(len(problem.params), 1)}] = {{"
         f"{', '.join(c_string(n) for n in problem.params) or c_string('')}}};",
         f"static const int tk_param_offsets[{len(problem.params) + 1}] = "
-        f"{{{', '.join(str(int(v)) for v in np.cumsum([0] + [v.size for v in problem.params.values()]))}}};",
+        f"{{{', '.join(str(k) for k in [start for start, _ in problem.param_slices.values()] + [problem.n_params])}}};",
         _c_array("static const double tk_param_defaults[TK_NP > 0 ? TK_NP : 1]",
                  problem.param_data if problem.n_params else np.zeros(1), comment=True).rstrip(),
         "",
@@ -239,12 +239,7 @@ def _goal_offset(problem) -> int:
     goals = [c for c in problem._frame_goals() if c.spec.frame_goal[0] is None and c.spec.frame_goal[1]]
     if not goals:
         return -1
-    name = goals[0].spec.frame_goal[1]
-    return int(np.cumsum([0] + [v.size for v in problem.params.values()])[list(problem.params).index(name)])
-
-
-IK_RESTARTS = 8
-"""Seeded restarts of the exported IK (Problem.joint_goal: solve_ik(..., restarts=8))."""
+    return problem.param_slices[goals[0].spec.frame_goal[1]][0]
 
 
 def plans_on_its_own(problem, method: str) -> bool:
@@ -294,13 +289,14 @@ def _plan_config(problem, method: str) -> list[str]:
     """planner_config.h's part for tk_planner_plan: whether the package plans, the goal parameter's
     offset, the IK's settings and restart draws, and the model's numbers of the Adapt gains."""
     from ..planner import adapt
+    from ..problem.problem import JOINT_GOAL_RESTARTS
 
     robot, nq = problem.robot, problem.nq
     if not plans_on_its_own(problem, method):
         return ["/* tk_planner_plan: not in this package (its joint goal is not an end-effector position IK,",
                 " * or its method is not optimal-adapt) */", "#define TK_PLANNER_PLANS 0", ""]
     name, offset = problem._frame_goals()[0].spec.frame_goal[1], _goal_offset(problem)
-    uniforms = np.random.default_rng(0).random((IK_RESTARTS, nq))  # solve_ik's seeded restarts: the same draws
+    uniforms = np.random.default_rng(0).random((JOINT_GOAL_RESTARTS, nq))  # solve_ik's seeded restarts: the same draws
     damping = np.nan_to_num(np.asarray(robot.damping, float), nan=0.0)
     effort, vel = np.asarray(robot.effort_limit, float), np.asarray(robot.velocity_limit, float)
     usable = np.isfinite(effort) & np.isfinite(vel) & (effort > 0) & (vel > 0)
@@ -311,8 +307,8 @@ def _plan_config(problem, method: str) -> list[str]:
         "#define TK_PLANNER_PLANS 1",
         f"#define TK_PLAN_GOAL_OFFSET {offset}  /* the parameter {c_string(name)} in params */",
         "#define TK_IK_PULL 1e-2", "#define TK_IK_DAMPING 1e-3", "#define TK_IK_TOL 1e-6",
-        "#define TK_IK_MAX_ITER 200", "#define TK_IK_POLISH 1e-3", f"#define TK_IK_RESTARTS {IK_RESTARTS}",
-        _c_array(f"static const double tk_ik_uniform[{IK_RESTARTS} * TK_NQ]", uniforms).rstrip(),
+        "#define TK_IK_MAX_ITER 200", "#define TK_IK_POLISH 1e-3", f"#define TK_IK_RESTARTS {JOINT_GOAL_RESTARTS}",
+        _c_array(f"static const double tk_ik_uniform[{JOINT_GOAL_RESTARTS} * TK_NQ]", uniforms).rstrip(),
         f"static const unsigned char tk_robot_continuous[TK_NQ] = "
         f"{{{', '.join(str(int(v)) for v in np.asarray(robot.continuous, bool))}}};",
         _c_array("static const double tk_model_damping[TK_NQ]", damping, comment=True).rstrip(),

@@ -51,7 +51,6 @@ TAIL_RATE = 0.9
 """The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here."""
 
 
-
 def tail_rate(changes) -> float:
     """r = the last step's merit change over the one before, capped at TAIL_RATE; 0 before two steps."""
     before, last = changes
@@ -478,8 +477,9 @@ class ProjectedILQR:
                     # the projected step's first-order effect is only that of moving its rows to their
                     # targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0,
                     # stationary, unless that move itself lowers the merit by more than small (rows
-                    # held off their boundary: a tiago case "converged" 3.7e-5 above Ipopt); the elastic QP certifies that no step lowers its objective by more
-                    # than small (its decrease along d plus the duality gap). A step shrunk by a
+                    # held off their boundary: a tiago case "converged" 3.7e-5 above Ipopt); the
+                    # elastic QP certifies that no step lowers its objective by more than small (its
+                    # decrease along d plus the duality gap). A step shrunk by a
                     # large mu is flat wherever it is (a kinova case at mu = 5e5, 3e-4 above Ipopt):
                     # the step is first solved again at mu0
                     if mu > o.mu0 and not refreshed:
@@ -546,7 +546,7 @@ class ProjectedILQR:
             # a full step that changes the merit by less than tol: a step cut short changes it
             # little wherever it is (a ur5 case "converged" 1e-3 above Ipopt after alpha = 2^-9)
             # and that a linear tail would follow with changes r, r^2, ... times it (r the ratio of the
-            # last two full steps' changes): their sum change / (1 - r) counts (talos cases sliding
+            # last two steps' changes): their sum change / (1 - r) counts (talos cases sliding
             # along a sphere had stopped at change = tol with ten times tol left, r ~ 0.9)
             changes = (changes[1], abs(phi - phi_new))
             small_change = alpha == 1.0 and changes[1] / (1 - tail_rate(changes)) <= small

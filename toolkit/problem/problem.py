@@ -48,6 +48,9 @@ from .shapes import shape
 
 STAGES = ("running", "terminal")
 
+JOINT_GOAL_RESTARTS = 8
+"""Seeded restarts of the IK of a position goal (solve_ik's restarts; the exported package holds their draws)."""
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -217,7 +220,7 @@ class Problem:
         name = name or f"constraint{len(self.constraints)}"
         if name in {c.name for c in self.constraints}:
             raise ValueError(f"a constraint named {name!r} exists already; give this one another name=")
-        params = {str(k): np.atleast_1d(np.asarray(v, float)).ravel().copy() for k, v in (params or {}).items()}
+        params = checks.param_defaults(params)
         if terms._positional(fn, set(params), name) != 1:
             raise NotImplementedError(f"constraint {name!r}: constraints are on the state, fn(x, **params); a "
                                       "constraint on the control is a velocity limit (Problem(velocity_limits=...))")
@@ -271,6 +274,15 @@ class Problem:
         return np.concatenate(list(self.params.values())) if self.params else np.zeros(0)
 
     @property
+    def param_slices(self) -> dict[str, tuple[int, int]]:
+        """{name: (start, stop)} of each parameter in param_data."""
+        out, k = {}, 0
+        for name, v in self.params.items():
+            out[name] = (k, k + v.size)
+            k += v.size
+        return out
+
+    @property
     def n_params(self) -> int:
         """The size of param_data (the Functions' input p)."""
         return int(self.param_data.size)
@@ -309,8 +321,6 @@ class Problem:
         other.params = {k: v.copy() for k, v in self.params.items()}
         other.costs, other.constraints, other.obstacles = list(self.costs), list(self.constraints), list(self.obstacles)
         return other
-
-    # -- construction helpers ------------------------------------------------------------------
 
     # -- the joint goal ----------------------------------------------------------------------------------
     @property
@@ -397,14 +407,15 @@ class Problem:
 
         robot = self.robot
         ik = solve_ik(robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
-                      restarts=8, accept=self._clear)
+                      restarts=JOINT_GOAL_RESTARTS, accept=self._clear)
         if not ik.converged:
             # reachable at all inside the model's limits? If not, the goal is bad input: this raises,
             # naming the goal and the miss distance
-            solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True, restarts=8)
+            solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
+                     restarts=JOINT_GOAL_RESTARTS)
         return ik.q, ik.converged, ik.error, ik.accepted
 
-    def _ik_frames(self, goals, lower, upper, tol: float = 1e-6):
+    def _ik_frames(self, goals, lower, upper):
         """Ipopt on sum w 1/2 ||r(q)||^2 over the terminal frame goals (+ 1e-6 1/2 ||q - q0||^2, the
         redundancy), lower <= q <= upper, the obstacle and constraint rows >= 0; from q0. ``reached``:
         every frame goal's residual below 1e-4 (m, rad); ``error``: the largest position miss (m)."""
@@ -420,8 +431,7 @@ class Problem:
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
         out = solver(x0=np.clip(self.q0, lower, upper), lbx=lower, ubx=upper, lbg=0, ubg=np.inf)
         q_opt = np.array(out["x"]).ravel()
-        miss = ca.Function("miss", [q], residuals)
-        values = [np.array(v).ravel() for v in miss(q_opt)] if len(goals) > 1 else [np.array(miss(q_opt)).ravel()]
+        values = [np.array(v).ravel() for v in ca.Function("miss", [q], residuals).call([q_opt])]
         reached = all(np.linalg.norm(v) < 1e-4 for v in values)
         error = max((np.linalg.norm(v[:3]) for c, v in zip(goals, values) if c.spec.frame_goal[1]), default=0.0)
         return q_opt, reached, error, self._clear(q_opt, tol=1e-6)  # Ipopt holds g >= 0 to its tolerance
@@ -448,11 +458,7 @@ class Problem:
     # -- symbolic parts -------------------------------------------------------------------------------
     def _param_symbols(self, p):
         """{name: the slice of p (SX or DM) that holds that parameter}."""
-        out, k = {}, 0
-        for name, v in self.params.items():
-            out[name] = p[k:k + v.size]
-            k += v.size
-        return out
+        return {name: p[start:stop] for name, (start, stop) in self.param_slices.items()}
 
     def _residual(self, cost, stage, p):
         try:

@@ -35,6 +35,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from .. import checks
 from ..checks import array, positive
 
 BOX_EPS = 1e-9
@@ -164,11 +165,7 @@ class Box(Shape):
         self.edges = array(size, (3,), "Box size")
         if np.any(self.edges <= 0):
             raise ValueError(f"Box size must be three positive edge lengths, got {self.edges.tolist()}")
-        R = np.eye(3) if rotation is None else array(rotation, (3, 3), "Box rotation")
-        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
-            raise ValueError("Box rotation must be a rotation matrix (R^T R = I to 1e-9, det R = +1), got "
-                             f"{np.round(R, 6).tolist()}")
-        self.rotation = R
+        self.rotation = np.eye(3) if rotation is None else checks.rotation(rotation, "Box rotation")
 
     def data(self):
         return np.r_[self.center, 0.5 * self.edges, self.rotation.ravel()]  # rotation row-major

@@ -29,6 +29,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .. import checks
 from ..checks import array
 
 
@@ -74,13 +75,6 @@ def _rotation(robot, frame, x):
     return robot.fk(frame)(x)[1]
 
 
-def _rotation_data(R, name) -> np.ndarray:
-    R = array(R, (3, 3), name)
-    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
-        raise ValueError(f"{name} must be a rotation matrix (R^T R = I to 1e-9, det R = +1), got {np.round(R, 6).tolist()}")
-    return R.ravel()  # row-major
-
-
 def _matrix(v):
     """The 3x3 SX matrix of 9 row-major numbers (CasADi reshapes column-major)."""
     return ca.reshape(v, 3, 3).T
@@ -114,7 +108,7 @@ def ee_orientation(R_goal, frame: str | None = None, param: str | None = None) -
     """r = log(R_goal^T R_frame(q)) (rad): the frame's rotation at ``R_goal`` (3x3, world), a runtime
     parameter of 9 numbers (row-major) named ``param`` (default "R_goal", or "<frame>_R_goal")."""
     name = param or ("R_goal" if frame is None else f"{frame}_R_goal")
-    data = _rotation_data(R_goal, f"{name} (ee_orientation goal)")
+    data = checks.rotation(R_goal, f"{name} (ee_orientation goal)").ravel()  # row-major
 
     def residual(stage, **p):
         return log3(_matrix(p[name]).T @ _rotation(stage.robot, frame, stage.x))
@@ -188,7 +182,7 @@ def custom(fn: Callable, name: str = "custom", params: dict | None = None) -> Te
     or scalar."""
     if not callable(fn):
         raise ValueError(f"a custom cost term must be a callable fn(x[, u], **params), got {fn!r}")
-    params = {str(k): np.atleast_1d(np.asarray(v, float)).ravel().copy() for k, v in (params or {}).items()}
+    params = checks.param_defaults(params)
     positional = _positional(fn, set(params), name)
     if positional not in (1, 2):
         raise ValueError(f"custom term {name!r}: fn must take x or (x, u) before its parameters, "
@@ -207,10 +201,10 @@ def _positional(fn, keywords, name) -> int:
         sig = inspect.signature(fn)
     except (TypeError, ValueError):
         return 2
-    names = [p.name for p in sig.parameters.values()
-             if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is p.empty]
-    missing = keywords - {p.name for p in sig.parameters.values()} if not any(
-        p.kind == p.VAR_KEYWORD for p in sig.parameters.values()) else set()
-    if missing:
-        raise ValueError(f"{name!r}: fn takes no argument named {', '.join(sorted(missing))} (its params)")
-    return len([n for n in names if n not in keywords])
+    parameters = sig.parameters.values()
+    if not any(p.kind == p.VAR_KEYWORD for p in parameters):
+        missing = keywords - {p.name for p in parameters}
+        if missing:
+            raise ValueError(f"{name!r}: fn takes no argument named {', '.join(sorted(missing))} (its params)")
+    return len([p for p in parameters if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+                and p.default is p.empty and p.name not in keywords])

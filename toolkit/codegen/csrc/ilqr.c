@@ -1935,7 +1935,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (fresh && (elastic ? ws->qp_bound <= stop_flat : fabs(slope - restore) <= stop_flat && restore >= -stop_flat)) {
+            if (fresh && (elastic ? ws->qp_bound <= stop_flat
+                                  : fabs(slope - restore) <= stop_flat && restore >= -stop_flat)) {
                 /* the projected step's first-order effect is only that of moving its rows to their
                  * targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary
                  * unless that move itself lowers the merit by more than stop_flat;
