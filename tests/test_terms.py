@@ -235,3 +235,22 @@ def test_panda_custom_holds_its_own_constraint():
     assert high.joint_goal_info["clear"] and not high.joint_goal_info["reached"]
     assert high.clearances(high.q_goal).min() >= -1e-6
     assert 0.01 < r.ee_error < 0.013
+
+
+def test_a_refused_addition_leaves_the_problem_as_it_was(panda):
+    pb = Problem(panda, T=0.4, dt=0.02)
+    with pytest.raises(ValueError, match="cost term 'bad': the expression must be a CasADi SX"):
+        pb.add_cost(lambda x, u: "abc", name="bad")
+    with pytest.raises(ValueError, match="profile must be a callable of t / T or 20 factors"):
+        pb.add_cost(terms.control(), profile=[1, 2, 3], name="ramp")
+    with pytest.raises(ValueError, match="q0 is inside an obstacle"):
+        pb.add_obstacle(Plane([0, 0, 1], 2.0))  # every link below the plane
+    with pytest.raises(ValueError, match="custom term 'h': fn takes no argument named height"):
+        pb.add_cost(lambda x, u: x, name="h", params={"height": 1.0})
+    with pytest.raises(ValueError, match="q0 violates a constraint"):
+        pb.add_constraint(lambda x, z: x[0] - z, lower=0.0, name="above", params={"z": 10.0})
+    assert pb.costs == [] and pb.obstacles == [] and pb.constraints == [] and pb.params == {}
+    nc = pb.nc
+    pb.add_cost(terms.control()).add_cost(terms.ee_position([0.4, 0.1, 0.5]), weight=1e3, stage="terminal")
+    assert pb.nc == nc and list(pb.params) == ["goal"]
+    assert toolkit.solve(pb).status == "converged"

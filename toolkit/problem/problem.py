@@ -203,13 +203,14 @@ class Problem:
                 raise ValueError(f"the term {name!r} is a running term (it acts at one time)")
             profile = term.profile
         cost = CostTerm(name, term, weight, stage, profile)
-        self._merge_params(term.params, f"cost term {name!r}")
-        self.costs.append(cost)
-        if cost.profiled:
-            self._profile(cost)  # checked now: a bad profile is named at once
-        if not self._building:
-            self._build_functions()
-        return self
+
+        def add():
+            self._merge_params(term.params, f"cost term {name!r}")
+            self.costs.append(cost)
+            if cost.profiled:
+                self._profile(cost)  # checked now: a bad profile is named at once
+
+        return self._amend(add)
 
     def add_constraint(self, fn, lower=-np.inf, upper=np.inf, name: str | None = None,
                        params: dict | None = None) -> "Problem":
@@ -221,7 +222,7 @@ class Problem:
         if name in {c.name for c in self.constraints}:
             raise ValueError(f"a constraint named {name!r} exists already; give this one another name=")
         params = checks.param_defaults(params)
-        if terms._positional(fn, set(params), name) != 1:
+        if terms._positional(fn, set(params), f"constraint {name!r}") != 1:
             raise NotImplementedError(f"constraint {name!r}: constraints are on the state, fn(x, **params); a "
                                       "constraint on the control is a velocity limit (Problem(velocity_limits=...))")
         h = self._constraint_expression(fn, params, name)
@@ -234,19 +235,39 @@ class Problem:
             raise ValueError(f"constraint {name!r}: lower {lo.tolist()} exceeds upper {up.tolist()}")
         if not np.any(np.isfinite(lo) | np.isfinite(up)):
             raise ValueError(f"constraint {name!r} has no finite bound")
-        self._merge_params(params, f"constraint {name!r}")
-        self.constraints.append(Constraint(name, fn, lo, up, params))
-        self._build_functions()
-        self._check_start()
-        return self
+
+        def add():
+            self._merge_params(params, f"constraint {name!r}")
+            self.constraints.append(Constraint(name, fn, lo, up, params))
+
+        return self._amend(add)
 
     def add_obstacle(self, obstacle) -> "Problem":
         """Keep every link sphere out of a Sphere, Box, Plane or Capsule (world coordinates)."""
-        self.obstacles.append(shape(obstacle))
-        if self._default_link_spheres and not self.link_spheres:
-            self.link_spheres = default_link_spheres(self.robot)
-        self._build_functions()
-        self._check_start()
+        obstacle = shape(obstacle)
+
+        def add():
+            self.obstacles.append(obstacle)
+            if self._default_link_spheres and not self.link_spheres:
+                self.link_spheres = default_link_spheres(self.robot)
+
+        return self._amend(add)
+
+    def _amend(self, add) -> "Problem":
+        """Run ``add`` (which extends the statement), rebuild the Functions and check the start; on an
+        error the problem is left as it was (the error is raised)."""
+        saved = (list(self.costs), list(self.constraints), list(self.obstacles), dict(self.params),
+                 list(self.link_spheres))
+        try:
+            add()
+            if not self._building:
+                self._build_functions()
+                self._check_start()
+        except Exception:
+            self.costs, self.constraints, self.obstacles, self.params, self.link_spheres = saved
+            if not self._building:
+                self._build_functions()
+            raise
         return self
 
     def _merge_params(self, params: dict, owner: str) -> None:

@@ -183,7 +183,7 @@ def custom(fn: Callable, name: str = "custom", params: dict | None = None) -> Te
     if not callable(fn):
         raise ValueError(f"a custom cost term must be a callable fn(x[, u], **params), got {fn!r}")
     params = checks.param_defaults(params)
-    positional = _positional(fn, set(params), name)
+    positional = _positional(fn, set(params), f"custom term {name!r}")
     if positional not in (1, 2):
         raise ValueError(f"custom term {name!r}: fn must take x or (x, u) before its parameters, "
                          f"it takes {positional} positional argument(s)")
@@ -195,8 +195,9 @@ def custom(fn: Callable, name: str = "custom", params: dict | None = None) -> Te
     return TermSpec(name, residual, params, running_only=positional == 2)
 
 
-def _positional(fn, keywords, name) -> int:
-    """The number of positional parameters of fn beyond those named in ``keywords``."""
+def _positional(fn, keywords, owner) -> int:
+    """The number of positional parameters of fn beyond those named in ``keywords`` (``owner``: the
+    term or constraint named in the error)."""
     try:
         sig = inspect.signature(fn)
     except (TypeError, ValueError):
@@ -205,6 +206,6 @@ def _positional(fn, keywords, name) -> int:
     if not any(p.kind == p.VAR_KEYWORD for p in parameters):
         missing = keywords - {p.name for p in parameters}
         if missing:
-            raise ValueError(f"{name!r}: fn takes no argument named {', '.join(sorted(missing))} (its params)")
+            raise ValueError(f"{owner}: fn takes no argument named {', '.join(sorted(missing))} (one of its params)")
     return len([p for p in parameters if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
                 and p.default is p.empty and p.name not in keywords])
