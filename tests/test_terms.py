@@ -180,6 +180,8 @@ def test_bad_statements_get_clear_errors(panda):
         pb.add_constraint(lambda x: x[99], upper=1.0)
     with pytest.raises(ValueError, match="at or past the horizon"):
         pb.add_cost(terms.via_point([0.4, 0, 0.5], t=0.5))
+    with pytest.raises(ValueError, match="parameter 'h' must be a number or an array of numbers, got 'abc'"):
+        pb.add_constraint(lambda x, h: x[0] - h, lower=0.0, params={"h": "abc"})
     with pytest.raises(ValueError, match="unknown parameter 'gaol'"):
         pb.with_params(gaol=[0, 0, 0])
     with pytest.raises(ValueError, match="the paper's reaching problem"):

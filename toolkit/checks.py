@@ -107,4 +107,10 @@ def rotation(value, name: str) -> np.ndarray:
 
 def param_defaults(params: dict | None) -> dict:
     """Named runtime parameters' defaults as flat float vectors (a number is a vector of one)."""
-    return {str(k): np.atleast_1d(np.asarray(v, float)).ravel().copy() for k, v in (params or {}).items()}
+    out = {}
+    for k, v in (params or {}).items():
+        try:
+            out[str(k)] = np.atleast_1d(np.asarray(v, float)).ravel().copy()
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {k!r} must be a number or an array of numbers, got {v!r}") from None
+    return out
