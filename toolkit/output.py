@@ -1,14 +1,16 @@
-"""Writing a solved trajectory: NPZ arrays and a PNG plot.
+"""Writing a solved trajectory: NPZ arrays and two PNG plots.
 
 ``trajectory.npz`` holds t (N+1,) in s, xs (N+1, nq) in rad, us (N, nq) in rad/s, ee (N+1, 3) in m,
 goal (3,) (NaN without a position goal), joint_names (nq,); ``result.json`` the solve summary;
 ``trajectory.png`` the end-effector x/y/z, the joint angles and the obstacles' and constraints'
-clearances over time.
+clearances over time; ``scene.png`` the obstacles, the end-effector path and the arm's link spheres
+at the start and the end, seen from above (x-y) and from the side (x-z).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -18,7 +20,7 @@ import numpy as np
 def solution_names(compare_method: str | None = None) -> list[str]:
     """The files :func:`write_solution` writes (``compare_method``: the method of its ``compare``)."""
     return ["trajectory.npz"] + ([f"trajectory_{compare_method}.npz"] if compare_method else []) + \
-        ["result.json", "trajectory.png"]
+        ["result.json", "trajectory.png", "scene.png"]
 
 
 def check_output_dir(out_dir, names=()) -> Path:
@@ -57,9 +59,9 @@ def check_output_file(path) -> Path:
 
 
 def write_solution(problem, result, out_dir, summary: dict | None = None, compare=None) -> list[Path]:
-    """Write trajectory.npz, result.json and trajectory.png; ``compare``: a second result (e.g. Ipopt)
-    drawn dashed in the plot and saved as trajectory_<method>.npz. (:func:`check_output_dir` checks
-    the folder beforehand.)"""
+    """Write trajectory.npz, result.json, trajectory.png and scene.png; ``compare``: a second result
+    (e.g. Ipopt) drawn dashed in the plots and saved as trajectory_<method>.npz.
+    (:func:`check_output_dir` checks the folder beforehand.)"""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = [_write_npz(problem, result, out / "trajectory.npz")]
@@ -67,9 +69,11 @@ def write_solution(problem, result, out_dir, summary: dict | None = None, compar
         files.append(_write_npz(problem, compare, out / f"trajectory_{compare.method}.npz"))
     js = out / "result.json"
     js.write_text(json.dumps(summary if summary is not None else result.to_json(problem), indent=2))
-    png = out / "trajectory.png"
-    plot_trajectory(problem, [result] + ([compare] if compare is not None else []), png)
-    return files + [js, png]
+    results = [result] + ([compare] if compare is not None else [])
+    png, scene = out / "trajectory.png", out / "scene.png"
+    plot_trajectory(problem, results, png)
+    plot_scene(problem, results, scene)
+    return files + [js, png, scene]
 
 
 def _write_npz(problem, result, path: Path) -> Path:
@@ -153,6 +157,205 @@ def plot_trajectory(problem, results, path) -> None:
         axes[2].set_ylabel("smallest clearance")
         axes[2].legend(title="obstacles (m), constraints;\n0: the boundary", title_fontsize=7, **legend)
     axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+# -- the scene: obstacles, path and arm in two orthographic views ---------------------------------------
+
+VIEWS = {"top": (0, 1), "side": (0, 2)}
+"""The scene's views: the world axes each draws (x-y seen from above, x-z seen from the side)."""
+
+_AXIS_NAMES = "xyz"
+_CIRCLE = np.linspace(0.0, 2.0 * np.pi, 73)[:-1]  # a circle's outline: 72 points, 5 degrees apart
+
+
+def obstacle_geometry(problem) -> list[tuple[str, str, np.ndarray]]:
+    """(label, kind, numbers) of each obstacle, the numbers sliced from ``problem.obstacle_data``:
+    the vector the clearance rows read, so the plot shows each obstacle where the solver saw it."""
+    data, out, k = problem.obstacle_data, [], 0
+    for b, obstacle in enumerate(problem.obstacles):
+        out.append((f"{obstacle.kind} {b}", obstacle.kind, data[k:k + obstacle.size]))
+        k += obstacle.size
+    return out
+
+
+def _box_corners(d) -> np.ndarray:
+    """(8, 3) world corners of a box from its data: centre, half sizes, rotation row-major."""
+    c, h, R = d[:3], d[3:6], d[6:15].reshape(3, 3)
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    return c + (signs * h) @ R.T
+
+
+def _solid_extent(kind: str, d) -> tuple[np.ndarray, float] | None:
+    """(points, radius): a finite obstacle is inside the union of balls of ``radius`` around ``points``
+    (what the view must cover); None for a plane, which has no extent."""
+    if kind == "sphere":
+        return d[None, :3], float(d[3])
+    if kind == "capsule":
+        return np.array([d[:3], d[3:6]]), float(d[6])
+    if kind == "box":
+        return _box_corners(d), 0.0
+    return None
+
+
+def link_sphere_centres(problem, q) -> np.ndarray:
+    """(S, 3) world centres of ``problem.link_spheres`` at the configuration q, by the formula of the
+    clearance rows (Problem._build_functions): the frame's position plus its rotation times the offset."""
+    centres = []
+    for sphere in problem.link_spheres:
+        p, R = problem.robot.fk(sphere.frame)(q)
+        centres.append(np.array(p).ravel() + np.array(R) @ sphere.offset)
+    return np.array(centres).reshape(-1, 3)
+
+
+def scene_bounds(problem, points=None, radii=0.0, margin: float = 0.05):
+    """(lo, hi) (3,) each: a world box holding ``points`` (K, 3) with balls of ``radii`` (K or one) around
+    them, every finite obstacle and each plane's point nearest the box's centre (so its boundary is in
+    view), widened by ``margin`` of the largest side (at least 2 cm)."""
+    points = np.zeros((0, 3)) if points is None else np.asarray(points, float).reshape(-1, 3)
+    radii = np.broadcast_to(np.asarray(radii, float), (len(points),))
+    lows, highs = [points - radii[:, None]], [points + radii[:, None]]
+    planes = []
+    for _, kind, d in obstacle_geometry(problem):
+        extent = _solid_extent(kind, d)
+        if extent is None:
+            planes.append(d)
+        else:
+            lows.append(extent[0] - extent[1])
+            highs.append(extent[0] + extent[1])
+    lo, hi = np.vstack(lows).min(axis=0, initial=np.inf), np.vstack(highs).max(axis=0, initial=-np.inf)
+    if not np.all(np.isfinite(lo)):  # nothing to cover: a planes-only scene is seen around the origin
+        lo, hi = np.zeros(3), np.zeros(3)
+    for d in planes:
+        n, centre = d[:3], 0.5 * (lo + hi)
+        foot = centre - (n @ centre - d[3]) * n  # n is a unit vector (Plane normalises it)
+        lo, hi = np.minimum(lo, foot), np.maximum(hi, foot)
+    pad = max(margin * float(np.max(hi - lo)), 0.02)
+    return lo - pad, hi + pad
+
+
+def _hull(points) -> np.ndarray:
+    """(K, 2) the convex hull of 2D points, counter-clockwise; empty if they span no area."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return points[ConvexHull(points).vertices]
+    except (QhullError, ValueError):  # fewer than 3 points, or all on a line
+        return np.zeros((0, 2))
+
+
+def _stadium(a, b, r) -> np.ndarray:
+    """(K, 2) the outline of the 2D points within r of the segment a-b: a half circle around each end
+    joined by the two straight sides (a == b, a capsule seen end-on: the two halves make a circle)."""
+    d = b - a
+    heading = math.atan2(d[1], d[0])  # 0 when a == b: any heading gives the circle
+    half = heading + np.linspace(-0.5 * np.pi, 0.5 * np.pi, 37)  # 5 degrees apart
+    return np.vstack([b + r * np.c_[np.cos(half), np.sin(half)],
+                      a + r * np.c_[np.cos(half + np.pi), np.sin(half + np.pi)]])
+
+
+def _blocked_part_of_box(d, lo, hi) -> np.ndarray:
+    """(K, 3) vertices of the scene box [lo, hi] cut by a plane's half-space n.p <= offset (the blocked
+    side): the box's corners on that side and the points where the box's edges cross the plane."""
+    n, offset = d[:3], d[3]
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    side = corners @ n - offset
+    vertices = [corners[side <= 0]]
+    for i in range(8):
+        for j in range(i + 1, 8):
+            is_edge = np.count_nonzero(corners[i] != corners[j]) == 1
+            if is_edge and side[i] * side[j] < 0:
+                vertices.append([corners[i] + side[i] / (side[i] - side[j]) * (corners[j] - corners[i])])
+    return np.vstack(vertices)
+
+
+def _outline(kind: str, d, axes, lo, hi) -> np.ndarray:
+    """(K, 2) the closed outline of one obstacle seen along the axis not in ``axes``: the orthographic
+    projection of the solid (a plane's: the blocked part of the scene box [lo, hi])."""
+    ax = list(axes)
+    if kind == "sphere":  # every projection of a ball is a disk of its radius
+        return d[ax] + d[3] * np.c_[np.cos(_CIRCLE), np.sin(_CIRCLE)]
+    if kind == "capsule":  # the projected segment swept by a disk
+        return _stadium(d[ax], d[[a + 3 for a in ax]], d[6])
+    if kind == "box":
+        return _hull(_box_corners(d)[:, ax])
+    if kind == "plane":
+        return _hull(_blocked_part_of_box(d, lo, hi)[:, ax])
+    raise ValueError(f"no outline for the obstacle kind {kind!r}")
+
+
+def scene_outlines(problem, bounds=None) -> list[tuple[str, str, np.ndarray]]:
+    """(label, view, (K, 2) closed outline in that view's axes, m) of each obstacle in each of VIEWS, as
+    plot_scene draws them; ``bounds``: the scene box (lo, hi) that clips the planes (default
+    scene_bounds(problem)). An outline with no area (a plane clear of the box) is left out."""
+    lo, hi = scene_bounds(problem) if bounds is None else bounds
+    out = []
+    for label, kind, d in obstacle_geometry(problem):
+        for view, axes in VIEWS.items():
+            outline = _outline(kind, d, axes, lo, hi)
+            if len(outline):
+                out.append((label, view, outline))
+    return out
+
+
+def plot_scene(problem, results, path) -> None:
+    """The obstacles (shaded, in their true shape and pose, from the numbers the solver read; a plane as
+    the part of the view's box on its blocked side, which fills a view that looks along its normal),
+    each result's end-effector path (the first solid, the others dashed), the start and the
+    goal, and the link spheres at the start and at the first result's end, seen from above (x-y) and
+    from the side (x-z) at equal scale. Without obstacles the views show the path alone (and the link
+    spheres, if the problem has any)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon
+
+    results = results if isinstance(results, (list, tuple)) else [results]
+    paths = [problem.ee_positions(r.xs) for r in results]
+    radii = np.array([s.radius for s in problem.link_spheres])
+    arms = [("arm at the start", link_sphere_centres(problem, results[0].xs[0]), "0.80"),
+            ("arm at the end", link_sphere_centres(problem, results[0].xs[-1]), "0.55")]
+    goal = [] if problem.goal is None else [problem.goal]
+    points = np.vstack(paths + goal + [c for _, c, _ in arms])
+    point_radii = np.r_[np.zeros(sum(len(p) for p in paths) + len(goal)), radii, radii]
+    lo, hi = scene_bounds(problem, points, point_radii)
+    outlines = scene_outlines(problem, (lo, hi))
+    colours = {label: f"C{b}" for b, (label, _, _) in enumerate(obstacle_geometry(problem))}  # as the clearance panel's
+
+    # the figure's height follows the taller view at equal scale, so no band of white is left above it
+    tall = max(hi[1] - lo[1], hi[2] - lo[2]) / (hi[0] - lo[0])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 1.2 + 4.6 * min(max(tall, 0.4), 1.6)))
+    styles = ["-", "--", ":", "-."]
+    for ax, (view, (i, j)) in zip(axes, VIEWS.items()):
+        for label, v, outline in outlines:  # filled beneath the arm, outlined above it: both stay visible
+            if v == view:
+                fill = 0.15 if label.startswith("plane") else 0.35  # a plane seen face-on shades the whole view
+                ax.add_patch(Polygon(outline, facecolor=colours[label], alpha=fill, lw=0, zorder=1, label=label))
+                ax.add_patch(Polygon(outline, fill=False, edgecolor=colours[label], lw=1.2, zorder=3))
+        for label, centres, grey in arms:
+            for k, (c, r) in enumerate(zip(centres, radii)):
+                ax.add_patch(Circle(c[[i, j]], r, facecolor=grey, edgecolor="0.4", lw=0.4, alpha=0.4, zorder=2,
+                                    label=label if k == 0 else None))
+        for n, (result, ee) in enumerate(zip(results, paths)):
+            ax.plot(ee[:, i], ee[:, j], color="k", ls=styles[n % 4], lw=1.4, zorder=4,
+                    label=f"end effector ({result.method})" if len(results) > 1 else "end effector")
+        ax.plot(*paths[0][0, [i, j]], "o", color="white", mec="k", ms=7, zorder=5, label="start")
+        if problem.goal is not None:
+            ax.plot(*problem.goal[[i, j]], "*", color="gold", mec="k", ms=13, zorder=5, label="goal")
+        ax.set_xlim(lo[i], hi[i])
+        ax.set_ylim(lo[j], hi[j])
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel(f"{_AXIS_NAMES[i]} (m)")
+        ax.set_ylabel(f"{_AXIS_NAMES[j]} (m)")
+        ax.set_title(f"{view} view ({_AXIS_NAMES[i]}-{_AXIS_NAMES[j]})", fontsize=10)
+        ax.grid(lw=0.3, alpha=0.5)
+    scene = "the obstacles as the solver saw them" if problem.obstacles else "no obstacles"
+    fig.suptitle(f"{problem.robot.name}: {' vs '.join(f'{r.method} ({r.backend})' for r in results)}; {scene}",
+                 fontsize=10)
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
