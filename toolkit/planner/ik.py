@@ -1,11 +1,13 @@
-"""Position inverse kinematics: the joint goal x_goal = IK(p_goal) of the adaptive path (design §2.3).
+"""Inverse kinematics: the joint goal x_goal = IK(p_goal[, R_goal]) of the adaptive path (design §2.3).
 
-Damped least squares (Levenberg-Marquardt) on the robot's CasADi forward kinematics and position
-Jacobian, with a nullspace pull toward the start configuration. Each iteration, with
-e = p_goal - p(q) and J = dp/dq (3 x nq) at q:
+Damped least squares (Levenberg-Marquardt) on the robot's CasADi forward kinematics and frame
+Jacobian, with a nullspace pull toward the start configuration. Each iteration, with the task error
+e = p_goal - p(q) and J = dp/dq (3 x nq) at q (a pose goal: e = (p_goal - p(q), -s log(R_goal^T R(q))),
+J = (dp/dq, s dlog/dq), 6 rows, s = sqrt(rotation_weight) the weight of radians against metres,
+the residual of terms.ee_orientation):
 
     lam2  = damping^2 + 0.5 mu |e|^2                                (Sugihara's damping, see below)
-    A     = J J^T + lam2 I_3
+    A     = J J^T + lam2 I
     dq    = J^T A^-1 e  +  pull (I - J^T A^-1 J) (q_start - q)
 
 - Task part: the damped minimum-norm step toward the goal. The error-dependent damping
@@ -58,8 +60,10 @@ class IKResult:
     """Outcome of :func:`solve_ik`.
 
     q: joint configuration found (nq,). error: |p_goal - p(q)| in metres. iterations: iterations
-    used (Jacobian evaluations). converged: error < tol. p: end-effector position at q (3,).
-    message: one line for logs (the reason for stopping). accepted: q passed ``accept``.
+    used (Jacobian evaluations). converged: error < tol (and rotation_error < tol). p: end-effector
+    position at q (3,). message: one line for logs (the reason for stopping). accepted: q passed
+    ``accept``. rotation_error: |log(R_goal^T R(q))| in radians (0 without R_goal). residual: |e|,
+    the weighted task error the iteration lowers (= error without R_goal).
     """
 
     q: np.ndarray
@@ -68,26 +72,39 @@ class IKResult:
     converged: bool
     p: np.ndarray = field(default_factory=lambda: np.zeros(3))
     message: str = ""
+    rotation_error: float = 0.0
+    residual: float = 0.0
     accepted: bool = True
 
 
-def ik_function(robot, frame: str | None = None) -> ca.Function:
-    """q -> (p (3), J (3 x nq)): FK position and position Jacobian in one CasADi call (cached per robot)."""
+def ik_function(robot, frame: str | None = None, orientation: bool = False) -> ca.Function:
+    """q -> (p (3), J (3 x nq)): FK position and position Jacobian in one CasADi call (cached per robot).
+    ``orientation``: (q, R_goal (9, row-major)) -> (p, J, r, Jr), r = log(R_goal^T R(q)) (rad, the
+    residual of terms.ee_orientation) and Jr = dr/dq (3 x nq)."""
+    from ..problem.terms import _matrix, log3
+
     frames = _CACHE.setdefault(robot, {})
-    key = robot.ee_frame if frame is None else frame
+    key = (robot.ee_frame if frame is None else frame, orientation)
     if key not in frames:
         q = ca.SX.sym("q", robot.nq)
-        p, _ = robot.fk(key)(q)
-        J = robot.jacobian(key)(q)
-        frames[key] = ca.Function(f"ik_pJ_{key}", [q], [p, J], ["q"], ["p", "J"])
+        p, R = robot.fk(key[0])(q)
+        J = robot.jacobian(key[0])(q)
+        if orientation:
+            R_goal = ca.SX.sym("R_goal", 9)
+            r = log3(_matrix(R_goal).T @ R)
+            frames[key] = ca.Function(f"ik_pose_{key[0]}", [q, R_goal], [p, J, r, ca.jacobian(r, q)],
+                                      ["q", "R_goal"], ["p", "J", "r", "Jr"])
+        else:
+            frames[key] = ca.Function(f"ik_pJ_{key[0]}", [q], [p, J], ["q"], ["p", "J"])
     return frames[key]
 
 
 def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
              max_iter: int = 200, respect_limits: bool = False, strict: bool = True,
              frame: str | None = None, polish: float = 1e-3, restarts: int = 3, lower=None,
-             upper=None, accept=None) -> IKResult:
-    """Joint configuration whose end-effector (or ``frame``) position is ``p_goal``.
+             upper=None, accept=None, R_goal=None, rotation_weight: float = 1.0) -> IKResult:
+    """Joint configuration whose end-effector (or ``frame``) position is ``p_goal`` (and rotation
+    ``R_goal``).
 
     Parameters
     ----------
@@ -109,6 +126,9 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     accept : optional predicate on q (e.g. clear of the obstacles). A run whose q fails it does not
         end the search: the restarts go on, and the best accepted run (smallest error) is returned,
         or, if none is accepted, the best run (``IKResult.accepted`` says which).
+    R_goal : optional (3, 3) rotation of the frame (world); reached when |log(R_goal^T R)| < tol too.
+    rotation_weight : the weight of the squared rotation error (rad^2) against the squared position
+        error (m^2) in the task error |e|^2 (a problem passes its terms' weights' ratio).
 
     Returns
     -------
@@ -146,23 +166,41 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
             j = outside[0]
             raise ValueError(f"q_start is outside the joint limits with respect_limits=True: "
                              f"{robot.joint_names[j]} = {q_start[j]:.6g} not in [{lower[j]:.6g}, {upper[j]:.6g}]")
-    fun = ik_function(robot, frame)
     if not isinstance(restarts, (int, np.integer)) or restarts < 0:
         raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
+    if R_goal is None:
+        fun = ik_function(robot, frame)
+
+        def evaluate(q):
+            p, J = fun(q)
+            p = np.asarray(p).ravel()
+            return p, p_goal - p, np.asarray(J), 0.0
+    else:
+        from ..checks import rotation
+
+        R_row = rotation(R_goal, "R_goal").ravel()
+        scale = np.sqrt(positive(rotation_weight, "rotation_weight"))
+        fun = ik_function(robot, frame, orientation=True)
+
+        def evaluate(q):  # e = (p_goal - p, -s r), J = (dp/dq, s dr/dq): the step lowers |e|
+            p, J, r, Jr = fun(q, R_row)
+            p, r = np.asarray(p).ravel(), np.asarray(r).ravel()
+            return p, np.r_[p_goal - p, -scale * r], np.vstack([np.asarray(J), scale * np.asarray(Jr)]), \
+                float(np.linalg.norm(r))
 
     q0 = np.clip(q_start, lower, upper) if respect_limits else q_start.copy()
     turn = np.asarray(robot.continuous, bool) & ~np.isfinite(lower) & ~np.isfinite(upper)
 
     def run(q):
-        result = _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+        result = _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
         # continuous joints without bounds: the equivalent angle nearest q_start (same pose)
         turns = np.where(turn, np.round((result.q - q_start) / (2 * np.pi)), 0.0)
         result.q -= 2 * np.pi * turns
         result.accepted = accept is None or bool(accept(result.q))
         return result
 
-    def rank(result):  # accepted first, then the smallest error
-        return (not result.accepted, result.error)
+    def rank(result):  # accepted first, then the smallest task error
+        return (not result.accepted, result.residual)
 
     best = run(q0)
     total = best.iterations
@@ -191,30 +229,30 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
             head = f"goal ({goal}) m was not reached by {name}{where}{limits} within max_iter = {max_iter}"
         else:
             head = f"goal ({goal}) m is out of reach of {name}{where}{limits}"
-        exc = ValueError(f"{head}: the closest end-effector position found is {best.error:.4g} m away, "
+        rotation = "" if R_goal is None else f", its rotation {best.rotation_error:.4g} rad away,"
+        exc = ValueError(f"{head}: the closest end-effector position found is {best.error:.4g} m away{rotation} "
                          f"at ({reached}) m (tol {tol:g} m, {starts}, {total} iterations)")
         exc.result = best
         raise exc
     return best
 
 
-def _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits,
+def _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits,
              polish) -> IKResult:
-    """One Levenberg-Marquardt run from q (see the module docstring)."""
+    """One Levenberg-Marquardt run from q (see the module docstring); evaluate(q) -> (p, e, J, the
+    rotation error in rad)."""
     nq = q.size
-
-    def evaluate(q):
-        p, J = fun(q)
-        p = np.asarray(p).ravel()
-        return p, p_goal - p, np.asarray(J)
-
-    p, e, J = evaluate(q)
+    p, e, J, rot = evaluate(q)
     err = float(np.linalg.norm(e))
     mu, iterations, message, stalled = 1.0, 0, "", 0
-    eye3 = np.eye(3)
+    eye = np.eye(e.size)
+
+    def reached(e, rot):
+        return float(np.linalg.norm(e[:3])) < tol and rot < tol
+
     while True:
-        if err < tol:
-            message = f"converged: error {err:.3g} m < tol {tol:g} m"
+        if reached(e, rot):
+            message = f"converged: error {err:.3g} < tol {tol:g} (m, rad)"
             break
         if iterations >= max_iter:
             message = f"stopped after max_iter = {max_iter} iterations"
@@ -225,8 +263,8 @@ def _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter
         free = np.ones(nq, dtype=bool)
         for _ in range(nq + 1 if respect_limits else 1):
             Jf = J * free
-            A = Jf @ Jf.T + lam2 * eye3
-            AinvJ = np.linalg.solve(A, Jf)              # 3 x nq
+            A = Jf @ Jf.T + lam2 * eye
+            AinvJ = np.linalg.solve(A, Jf)              # rows x nq
             dq = AinvJ.T @ e
             if k_pull:
                 r = (q_start - q) * free
@@ -240,12 +278,12 @@ def _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter
         q_new = q + dq
         if respect_limits:
             q_new = np.clip(q_new, lower, upper)
-        p_new, e_new, J_new = evaluate(q_new)
+        p_new, e_new, J_new, rot_new = evaluate(q_new)
         err_new = float(np.linalg.norm(e_new))
         if err_new < err:
             # accepted: count stalls (negligible decrease), then relax the damping
             stalled = stalled + 1 if err - err_new <= 1e-10 + 1e-9 * err else 0
-            q, p, e, J, err = q_new, p_new, e_new, J_new, err_new
+            q, p, e, J, err, rot = q_new, p_new, e_new, J_new, err_new, rot_new
             mu = max(mu / 3.0, 1e-3)
             if stalled >= 3:
                 message = "stopped: the error no longer decreases"
@@ -255,4 +293,5 @@ def _iterate(fun, p_goal, q, q_start, lower, upper, pull, damping, tol, max_iter
             if mu > 1e8:
                 message = "stopped: no step decreases the error"
                 break
-    return IKResult(q=q, error=err, iterations=iterations, converged=err < tol, p=p, message=message)
+    return IKResult(q=q, error=float(np.linalg.norm(e[:3])), iterations=iterations, converged=reached(e, rot), p=p,
+                    message=message, rotation_error=rot, residual=err)

@@ -364,12 +364,17 @@ class Problem:
     def joint_goal(self) -> tuple[np.ndarray, dict]:
         """The joint goal of the initial paths (and of terms.posture()), and how it was found.
 
-        From the terminal frame goals: a single end-effector position goal by IK from q0
-        (:func:`toolkit.planner.ik.solve_ik`) inside the joint windows, the model's limits and the
-        travel of the horizon (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts
-        until a clear configuration reaches the goal), continuous joints at the equivalent angle
-        nearest q0; several frame goals, or an orientation, by Ipopt on their weighted sum inside the
-        same bounds, clear of the obstacles and the constraints. A position goal that no
+        From the terminal frame goals: the goals of one frame, a position and optionally a rotation
+        (ee_position, ee_pose, ee_position + ee_orientation), by IK from q0
+        (:func:`toolkit.planner.ik.solve_ik`, the rotation weighed against the position by the terms'
+        weights) inside the joint windows, the model's limits and the travel of the horizon
+        (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts until a clear
+        configuration reaches the goal), continuous joints at the equivalent angle nearest q0. Where
+        no clear IK run reaches the goal (out of reach, or only inside an obstacle), Ipopt on the
+        goals' weighted cost inside the same bounds with the obstacle and constraint rows as
+        constraints gives the closest clear configuration, taken if its cost is lower (the IK's
+        runs ignore the rows: the closest clear configuration may touch one). Other frame goals
+        (several frames, a rotation alone) by that Ipopt problem. A position goal that no
         configuration inside the model's limits reaches is refused (ValueError with the miss
         distance); one that the windows or the travel keep out of reach gives the closest
         configuration inside them, with a warning and ``reached=False`` in the report. Report keys:
@@ -389,15 +394,18 @@ class Problem:
         travel = self.velocity_limit * self.T
         windows = lower, upper
         lower, upper = np.maximum(lower, self.q0 - travel), np.minimum(upper, self.q0 + travel)
-        frame, position, rotation = goals[0].spec.frame_goal
-        if len(goals) == 1 and frame is None and rotation is None:
-            q, reached, error, clear = self._ik_position(self.params[position], lower, upper)
-            if not clear:  # every IK run ended in an obstacle or a constraint: the closest clear configuration
-                nlp = self._ik_frames(goals, lower, upper)
-                if nlp[3]:
-                    q, reached, error, clear = nlp
-        else:
+        task = self._ik_task(goals)
+        if task is None:
             q, reached, error, clear = self._ik_frames(goals, lower, upper)
+        else:
+            q, reached, error, clear = self._ik_position(*task, lower, upper)
+            if not (reached and clear):
+                nlp = self._ik_frames(goals, lower, upper)
+                # the NLP's configuration if it is the only clear one, or clearly closer (a relative
+                # 1e-6: the same point found twice keeps the IK's, which the exported package computes)
+                closer = self._goal_cost(goals, nlp[0]) < (1 - 1e-6) * self._goal_cost(goals, q)
+                if nlp[3] and (not clear or closer):
+                    q, reached, error, clear = nlp
         at = np.abs(q - lower) < 1e-9, np.abs(q - upper) < 1e-9
 
         def why(side, k, name):
@@ -423,18 +431,43 @@ class Problem:
         rows = np.array(self.constraint_kinds) != "joint"
         return not rows.any() or bool(np.all(self.clearances(q)[rows] >= -tol))
 
-    def _ik_position(self, p_goal, lower, upper):
+    def _ik_task(self, goals):
+        """(frame, p_goal, R_goal or None, rotation weight) of frame goals that solve_ik takes: one
+        frame, one position, at most one rotation; else None."""
+        frames = {c.spec.frame_goal[0] for c in goals}
+        positions = [c for c in goals if c.spec.frame_goal[1]]
+        rotations = [c for c in goals if c.spec.frame_goal[2]]
+        if len(frames) != 1 or len(positions) != 1 or len(rotations) > 1:
+            return None
+        position = positions[0]
+        p_goal = self.params[position.spec.frame_goal[1]]
+        if not rotations:
+            return position.spec.frame_goal[0], p_goal, None, 1.0
+        rotation = rotations[0]  # ee_pose: one term, one weight for metres and radians
+        weight = 1.0 if rotation is position else rotation.weight / position.weight
+        return position.spec.frame_goal[0], p_goal, self.params[rotation.spec.frame_goal[2]].reshape(3, 3), weight
+
+    def _ik_position(self, frame, p_goal, R_goal, rotation_weight, lower, upper):
         from ..planner.ik import solve_ik
 
         robot = self.robot
         ik = solve_ik(robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
-                      restarts=JOINT_GOAL_RESTARTS, accept=self._clear)
-        if not ik.converged:
-            # reachable at all inside the model's limits? If not, the goal is bad input: this raises,
-            # naming the goal and the miss distance
+                      restarts=JOINT_GOAL_RESTARTS, accept=self._clear, frame=frame, R_goal=R_goal,
+                      rotation_weight=rotation_weight)
+        if ik.error >= 1e-6:  # solve_ik's tol
+            # the position reachable at all inside the model's limits? If not, the goal is bad input:
+            # this raises, naming the goal and the miss distance
             solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
-                     restarts=JOINT_GOAL_RESTARTS)
+                     restarts=JOINT_GOAL_RESTARTS, frame=frame)
         return ik.q, ik.converged, ik.error, ik.accepted
+
+    def _goal_cost(self, goals, q) -> float:
+        """sum w 1/2 ||r(q)||^2 over the terminal frame goals (the terminal cost they add)."""
+        x = ca.SX.sym("q", self.nq)
+        stage = terms.Stage(x, None, ca.DM(self.q0), ca.DM.zeros(self.nq), ca.DM(self.q0), self.robot)
+        p = self._param_symbols(ca.DM(self.param_data))
+        J = sum(0.5 * c.weight * ca.sumsqr(c.spec.residual(stage, **{k: p[k] for k in c.spec.params})) for c in goals)
+        return float(ca.Function("goal_cost", [x], [J])(q))
 
     def _ik_frames(self, goals, lower, upper):
         """Ipopt on sum w 1/2 ||r(q)||^2 over the terminal frame goals (+ 1e-6 1/2 ||q - q0||^2, the
@@ -451,7 +484,7 @@ class Problem:
         solver = ca.nlpsol("joint_goal", "ipopt", {"x": q, "f": J, "g": g},
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
         out = solver(x0=np.clip(self.q0, lower, upper), lbx=lower, ubx=upper, lbg=0, ubg=np.inf)
-        q_opt = np.array(out["x"]).ravel()
+        q_opt = np.clip(np.array(out["x"]).ravel(), lower, upper)  # Ipopt relaxes the bounds by 1e-8
         values = [np.array(v).ravel() for v in ca.Function("miss", [q], residuals).call([q_opt])]
         reached = all(np.linalg.norm(v) < 1e-4 for v in values)
         error = max((np.linalg.norm(v[:3]) for c, v in zip(goals, values) if c.spec.frame_goal[1]), default=0.0)
