@@ -35,15 +35,16 @@ def base(robot, T=0.6, dt=0.02, **kw):
     return pb
 
 
-def check(pb, gap=1e-6, numpy=True):
-    r = toolkit.solve(pb, **TOL)
+def check(pb, gap=1e-6, numpy=True, **options):
+    options = {**TOL, **options}
+    r = toolkit.solve(pb, **options)
     assert r.status == "converged", (r.status, r.iterations)
     ref = toolkit.solve(r.problem, method="ipopt", warm_start=r.reference)
     assert ref.status == "converged"
     assert (r.cost - ref.cost) / abs(ref.cost) <= gap, (r.cost, ref.cost)
     assert r.max_violation <= 1e-4
     if numpy:
-        n = toolkit.solve(pb, backend="python", **TOL)
+        n = toolkit.solve(pb, backend="python", **options)
         assert n.status == r.status and n.iterations == r.iterations
         assert abs(n.cost - r.cost) <= 1e-9 * abs(r.cost)
         for a, b in zip(n.history, r.history):  # iteration by iteration: the same steps and rows, the
@@ -174,8 +175,6 @@ def test_bad_statements_get_clear_errors(panda):
         pb.add_constraint(lambda x: x[0], lower=1.0, upper=0.0)
     with pytest.raises(ValueError, match="no finite bound"):
         pb.add_constraint(lambda x: x[0])
-    with pytest.raises(NotImplementedError, match="constraints are on the state"):
-        pb.add_constraint(lambda x, u: u[0], upper=1.0)
     with pytest.raises(ValueError, match="failed on CasADi symbols"):
         pb.add_constraint(lambda x: x[99], upper=1.0)
     with pytest.raises(ValueError, match="at or past the horizon"):
@@ -188,6 +187,72 @@ def test_bad_statements_get_clear_errors(panda):
         Problem(panda, T=0.5, dt=0.05, w_T=1.0)
     with pytest.raises(ValueError, match="rotation matrix"):
         terms.ee_orientation(np.diag([1.0, 1.0, -1.0]))
+
+
+def reaching(panda, T=1.0):
+    """The paper's problem on the panda: the end effector fastest early (0.66 m/s at 0.14 s, 0.06 m/s at
+    the end), u_0 + 0.5 x_1 largest (0.032) half-way."""
+    goal = ee(panda, panda.home + np.array([0.6, 0.3, 0.2, -0.3, 0.2, 0.3, 0.1]))[0]
+    return Problem(panda, goal=goal, T=T, dt=0.02)
+
+
+def ee_speed(panda, xs, us):
+    J = panda.jacobian()
+    return np.array([np.linalg.norm(np.array(J(x)) @ u) for x, u in zip(xs[:-1], us)])
+
+
+def test_mixed_end_effector_speed_limit(panda):
+    pb = reaching(panda)
+    J = panda.jacobian()
+    pb.add_constraint(lambda x, u, v_max: ca.sumsqr(J(x) @ u) - v_max ** 2, upper=0.0, name="ee_speed",
+                      params={"v_max": 0.5})
+    assert pb.ni == 1 and pb.input_row_names == ["ee_speed<=0"]
+    # the Gauss-Newton model lacks the row's curvature (2 lambda J^T J in R): the rows converge linearly
+    # (rate 0.7), and with the default tolerance (1e-4 m^2/s^2) they stop at its edge, 1e-5 below
+    # Ipopt's cost; at 1e-6 the planner ends 1.4e-7 below it
+    r = check(pb, tol_obstacle=1e-6)
+    rows = r.problem.input_row_values(r.xs, r.us)  # stages 0..N-1
+    assert rows.shape == (pb.N, 1) and rows.min() >= -1e-6
+    speed = ee_speed(panda, r.xs, r.us)
+    assert speed.max() <= 0.5 + 1e-5
+    held = speed > 0.5 - 1e-4
+    assert 10 < held.sum() < pb.N - 10 and held[0] and not held[-1]  # active early, free later
+    faster = r.problem.with_params(v_max=0.8)  # a runtime parameter: the same compiled solver
+    assert ee_speed(panda, *(lambda s: (s.xs, s.us))(toolkit.solve(faster))).max() > 0.6
+
+
+def test_mixed_linear_row_on_state_and_control(panda):
+    pb = reaching(panda)
+    pb.add_constraint(lambda x, u: ca.vertcat(u[0] + 0.5 * x[1], u[1]), lower=[-np.inf, -5.0],
+                      upper=[0.02, np.inf], name="lin")
+    assert pb.input_row_names == ["lin[0]<=0.02", "lin[1]>=-5"]
+    r = check(pb)
+    rows = r.problem.input_row_values(r.xs, r.us)
+    assert rows.min() >= -1e-9
+    h = r.us[:, 0] + 0.5 * r.xs[:-1, 1]
+    assert np.all(h <= 0.02 + 1e-9) and np.sum(h > 0.02 - 1e-9) >= 5  # active half-way
+    free = toolkit.solve(reaching(panda))
+    assert np.max(free.us[:, 0] + 0.5 * free.xs[:-1, 1]) > 0.03  # without the row it is exceeded
+
+
+def test_bad_mixed_constraints_get_clear_errors(panda):
+    pb = Problem(panda, T=0.4, dt=0.02)
+    for bounds, message in ((dict(upper=np.nan), "constraint 'm': bounds must be numbers"),
+                            (dict(lower=1.0, upper=0.0), r"constraint 'm': lower \[1.0\] exceeds upper \[0.0\]"),
+                            (dict(), "constraint 'm' has no finite bound")):
+        with pytest.raises(ValueError, match=message):
+            pb.add_constraint(lambda x, u: u[0] + x[0], name="m", **bounds)
+    with pytest.raises(ValueError, match=r"constraint 'm': fn\(x, u\) failed on CasADi symbols: .*"):
+        pb.add_constraint(lambda x, u: u[99], upper=1.0, name="m")
+    with pytest.raises(ValueError, match="constraint 'm': fn must take the state.* it takes 3 positional"):
+        pb.add_constraint(lambda x, u, w: u[0], upper=1.0, name="m")
+    with pytest.raises(ValueError, match="constraint 'm': fn takes no argument named c"):
+        pb.add_constraint(lambda x, u: u[0], upper=1.0, name="m", params={"c": 1.0})
+    assert pb.constraints == [] and pb.ni == 0 and pb.params == {}  # each refusal left the problem as it was
+    pb.add_constraint(lambda x, u: u[0], upper=1.0, name="m")
+    with pytest.raises(ValueError, match="a constraint named 'm' exists"):
+        pb.add_constraint(lambda x, u: u[1], upper=1.0, name="m")
+    assert pb.ni == 1 and pb.constraints[0].describe()["on"] == "state and control"
 
 
 def dense(xs, per_step=10):

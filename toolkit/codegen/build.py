@@ -89,7 +89,7 @@ _BUILT: dict[str, BuiltLibrary] = {}
 """Libraries built or found in this process, by the fingerprint of everything generate() reads."""
 
 PROBLEM_FUNCTIONS = ("stage_residual", "terminal_residual", "stage_cost", "terminal_cost", "clearance",
-                     "clearance_jacobian", "dynamics")
+                     "clearance_jacobian", "input_rows", "input_rows_jacobian", "dynamics")
 """The problem's CasADi Functions that the generated code is made of (generate.kernel_functions)."""
 
 
@@ -286,7 +286,7 @@ def load(path) -> ctypes.CDLL:
                              ctypes.POINTER(_Output)]
     lib.tk_evaluate.restype = None
     lib.tk_evaluate.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Data), _dp, _dp, _dp, _dp]
-    for name in ("tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_p_zero"):
+    for name in ("tk_config_nq", "tk_config_nc", "tk_config_ni", "tk_config_nobs", "tk_config_p_zero"):
         getattr(lib, name).restype = ctypes.c_int
     lib.tk_config_dt.restype = ctypes.c_double
     lib.tk_adapt_path.restype = None
@@ -322,7 +322,8 @@ class CSolver:
         self.library = build_library(problem, cache_dir=cache_dir, defines=defines)
         self._lib = load(self.library.path)
         lib = self._lib
-        if (lib.tk_config_nq(), lib.tk_config_nc()) != (problem.nq, problem.nc) or lib.tk_config_dt() != problem.dt:
+        if ((lib.tk_config_nq(), lib.tk_config_nc(), lib.tk_config_ni()) != (problem.nq, problem.nc, problem.ni)
+                or lib.tk_config_dt() != problem.dt):
             raise RuntimeError("the loaded library does not match the problem (stale cache?)")
         self._pool_key = (str(self.library.path), problem.N)
         pool = _WORKSPACES.get(self._pool_key)
@@ -370,13 +371,14 @@ class CSolver:
                         curvature=int(terminal_curvature(self.problem, o)))
 
     def _row_data(self):
-        """Per-clearance-row tolerances and bands, as in ProjectedILQR.__init__ (the velocity rows take
-        options.tol_joint, passed in tk_options)."""
-        from ..planner.ilqr import clearance_tolerances
+        """Per-row tolerances (the clearances, then the mixed constraints' input rows) and the clearance
+        rows' bands, as in ProjectedILQR.__init__ (the velocity rows take options.tol_joint, passed in
+        tk_options)."""
+        from ..planner.ilqr import clearance_tolerances, input_row_tolerances
 
         o, pb = self.options, self.problem
         joint = np.array(pb.constraint_kinds) == "joint"
-        row_tol = clearance_tolerances(pb, o)
+        row_tol = np.r_[clearance_tolerances(pb, o), input_row_tolerances(pb, o)]
         rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle).astype(float)
         rho_b = np.full(pb.nc, float(o.rho_b))
         return row_tol, rho_0, rho_b, rho_0 / 10
@@ -391,7 +393,7 @@ class CSolver:
             "lower": c(pb.lower, float), "upper": c(pb.upper, float),
             "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
             "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights() if pb.n_profiled else np.zeros(1), float),
-            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if pb.nc else np.zeros(1)),
+            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if row_tol.size else np.zeros(1)),
             "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
             "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),
         }

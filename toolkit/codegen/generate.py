@@ -20,6 +20,9 @@ tk_terminal_gn     x, p, q_goal                           phi, q_N, Q_N (Gauss-N
                                                           (linearize.terminal_model)
 tk_clearance_jac   x, lower, upper, obstacles, p          rho (nc), drho/dx (nc, nq)
 tk_clearance       x, lower, upper, obstacles, p          rho (nc)
+tk_input_rows_jac  x, u, p                               rho (ni), F = drho/dx (ni, nq), E = drho/du
+                                                          (ni, nq): the mixed constraints' input rows
+tk_input_rows      x, u, p                                rho (ni)
 tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, p          l (line search)
 tk_terminal_cost   x, p, q_goal                           phi (line search)
 ================== ====================================== ==========================================
@@ -29,7 +32,8 @@ no defect), which :func:`check_dynamics` verifies on the problem's ``dynamics`` 
 p is the problem's runtime parameters (Problem.param_data: goals, rotations, the user's
 parameters), sqrt_w the profiled running terms' weights at the stage (Problem.stage_weights()).
 ``problem_config.h`` carries the dimensions (TK_NQ, TK_NC, TK_NOBS obstacles, TK_NOBS_DATA
-numbers of them, TK_NP parameters, TK_NW profiled terms), dt, the kernels' work sizes, and the
+numbers of them, TK_NP parameters, TK_NW profiled terms, TK_NI input rows of the mixed constraints),
+dt, the kernels' work sizes, and the
 structure read off the CasADi sparsity patterns:
 
 - TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
@@ -55,8 +59,8 @@ import numpy as np
 
 from ..planner.linearize import stage_model, terminal_model
 
-KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_stage_cost",
-           "tk_terminal_cost")
+KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_input_rows_jac",
+           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -135,6 +139,14 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     funcs["tk_clearance_jac"] = ca.Function(prefix + "clearance_jac", clear_in, [ca.densify(rho), dense_rowmajor(drho)],
                                             clear_names, ["rho", "drho"], opts)
     funcs["tk_clearance"] = ca.Function(prefix + "clearance", clear_in, [ca.densify(rho)], clear_names, ["rho"], opts)
+    input_in, input_names = [x, u, p], ["x", "u", "p"]
+    rho_u = problem.input_rows(x, u, p)
+    F, E = problem.input_rows_jacobian(x, u, p)
+    funcs["tk_input_rows_jac"] = ca.Function(prefix + "input_rows_jac", input_in,
+                                             [ca.densify(rho_u), dense_rowmajor(F), dense_rowmajor(E)],
+                                             input_names, ["rho", "F", "E"], opts)
+    funcs["tk_input_rows"] = ca.Function(prefix + "input_rows", input_in, [ca.densify(rho_u)], input_names, ["rho"],
+                                         opts)
     funcs["tk_stage_cost"] = ca.Function(prefix + "stage_cost", stage_in,
                                          [ca.densify(problem.stage_cost(*stage_in))], stage_names, ["l"], opts)
     funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, p, q_goal],
@@ -175,7 +187,8 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
 
 
 CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
-              "tk_evaluate", "tk_config_nq", "tk_config_nc", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
+              "tk_evaluate", "tk_config_nq", "tk_config_nc", "tk_config_ni", "tk_config_nobs", "tk_config_dt",
+              "tk_config_p_zero")
 """The public names of the solver core (ilqr.h), renamed for a kernel set with another prefix."""
 
 
@@ -193,6 +206,7 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
            *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)] if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* state = input dimension (joint positions / velocities) */",
         f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
+        f"#define TK_NI {problem.ni}          /* input rows of the mixed constraints per stage */",
         f"#define TK_NOBS {n_obs}        /* obstacles */",
         f"#define TK_NOBS_DATA {problem.obstacle_data.size}   /* their numbers (Problem.obstacle_data) */",
         f"#define TK_NP {problem.n_params}          /* runtime parameters (Problem.param_data) */",

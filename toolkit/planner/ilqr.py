@@ -67,6 +67,12 @@ def clearance_tolerances(problem, options) -> np.ndarray:
     return np.where(joint, options.tol_joint, options.tol_obstacle).astype(float)
 
 
+def input_row_tolerances(problem, options) -> np.ndarray:
+    """Each mixed constraint's input row's hard-violation tolerance: a custom state row's,
+    options.tol_obstacle (in the row's own units)."""
+    return np.full(problem.ni, options.tol_obstacle)
+
+
 def terminal_curvature(problem, options) -> bool:
     """Whether Q_N gets the terminal residual's curvature (linearize.convexify).
 
@@ -173,13 +179,15 @@ class ProjectedILQR:
         self.problem = problem
         self.options = options or ILQROptions()
         self.linearize = Linearizer(problem, curvature=terminal_curvature(problem, self.options))
-        # rows: the problem's clearances (nc, stages 0..N), then two velocity rows per joint with a
-        # finite limit, vmax - u_{i-1} >= 0 and vmax + u_{i-1} >= 0, at row stage i = 1..N (the
-        # stage whose state rows are also moved onto u_{i-1}, design §3.2); pinned in both modes
+        # rows: the problem's clearances (nc, stages 0..N), then the input rows, which act on u_{i-1}
+        # at row stage i = 1..N (the stage whose state rows are also moved onto u_{i-1}, design §3.2),
+        # pinned in both modes: two velocity rows per joint with a finite limit, vmax - u_{i-1} >= 0
+        # and vmax + u_{i-1} >= 0 (constant gradients), then the ni rows of the mixed constraints,
+        # rho(x_{i-1}, u_{i-1}) >= 0 (gradients F on dx_{i-1}, E on du_{i-1} from the model)
         o, kinds = self.options, np.array(problem.constraint_kinds)
-        self.nc = problem.nc
+        self.nc, self.ni = problem.nc, problem.ni
         self.velocity_joints = np.flatnonzero(np.isfinite(problem.velocity_limit))
-        nv = 2 * self.velocity_joints.size
+        nv = self.nv = 2 * self.velocity_joints.size
         self.velocity_gradient = np.zeros((nv, problem.nq))  # d rho / d u of the velocity rows
         self.velocity_gradient[0::2, self.velocity_joints] = -np.eye(self.velocity_joints.size)
         self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
@@ -190,7 +198,7 @@ class ProjectedILQR:
                          for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
         self.parallel = [(v, w) for v, w in self.parallel if w]
         joint = kinds == "joint"
-        self.row_tol = np.r_[clearance_tolerances(problem, o), np.full(nv, o.tol_joint)]
+        self.row_tol = np.r_[clearance_tolerances(problem, o), np.full(nv, o.tol_joint), input_row_tolerances(problem, o)]
         # a free row predicted past its boundary by more than this is added: the LQ step keeps the
         # rows on the safe side to first order, and the merit tolerates (row_tol) what the rows'
         # curvature leaves inside after the nonlinear step
@@ -198,7 +206,7 @@ class ProjectedILQR:
         self.rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle)
         self.rho_b = np.full(self.nc, o.rho_b)
         self.eps_rho = self.rho_0 / 10
-        self.bound = np.r_[active_set.boundary(o.constraint_mode, self.rho_b, self.rho_0), np.zeros(nv)]
+        self.bound = np.r_[active_set.boundary(o.constraint_mode, self.rho_b, self.rho_0), np.zeros(nv + self.ni)]
 
     # -- pieces ----------------------------------------------------------------------------------
     def rollout(self, xs, us, K=None, k=None, alpha: float = 0.0):
@@ -220,23 +228,35 @@ class ProjectedILQR:
             xs_new[i + 1] = x
         return xs_new, us_new
 
-    def rows(self, rho_state, us) -> np.ndarray:
-        """Every row at stages 0..N: the clearances, then the velocity rows (+inf at stage 0)."""
+    def rows(self, rho_state, us, rho_input) -> np.ndarray:
+        """Every row at stages 0..N: the clearances, then the input rows at row stage i of u_{i-1} (+inf
+        at stage 0): the velocity rows, then the mixed rows (``rho_input``, (N, ni))."""
         vmax = self.problem.velocity_limit[self.velocity_joints]
         u = us[:, self.velocity_joints]
-        velocity = np.empty((us.shape[0] + 1, 2 * vmax.size))
-        velocity[0] = np.inf
-        velocity[1:, 0::2], velocity[1:, 1::2] = vmax - u, vmax + u
-        return np.hstack([np.asarray(rho_state).reshape(us.shape[0] + 1, self.nc), velocity])
+        inputs = np.empty((us.shape[0] + 1, 2 * vmax.size + self.ni))
+        inputs[0] = np.inf
+        inputs[1:, 0:self.nv:2], inputs[1:, 1:self.nv:2] = vmax - u, vmax + u
+        inputs[1:, self.nv:] = rho_input
+        return np.hstack([np.asarray(rho_state).reshape(us.shape[0] + 1, self.nc), inputs])
+
+    def trial_rows(self, xs, us) -> np.ndarray:
+        """rows() of a trajectory (the line search's trial)."""
+        pb = self.problem
+        rho_state = pb.clearances(xs) if pb.nc else np.zeros((pb.N + 1, 0))
+        return self.rows(rho_state, us, pb.input_row_values(xs, us) if self.ni else np.zeros((pb.N, 0)))
 
     def row_change(self, model, dx, du) -> np.ndarray:
-        """The rows' first-order change along (dx, du), stages 0..N."""
-        velocity = np.zeros((du.shape[0] + 1, self.velocity_gradient.shape[0]))
-        velocity[1:] = du @ self.velocity_gradient.T
-        return np.hstack([np.einsum("icn,in->ic", model.drho, dx), velocity])
+        """The rows' first-order change along (dx, du), stages 0..N: drho dx_i for the clearances,
+        E du_{i-1} + F dx_{i-1} for the input rows of row stage i (velocity rows: E = -+e_j, F = 0)."""
+        inputs = np.zeros((du.shape[0] + 1, self.nv + self.ni))
+        inputs[1:, :self.nv] = du @ self.velocity_gradient.T
+        if self.ni:
+            inputs[1:, self.nv:] = (np.einsum("ikm,im->ik", model.input_E, du)
+                                    + np.einsum("ikn,in->ik", model.input_F, dx[:-1]))
+        return np.hstack([np.einsum("icn,in->ic", model.drho, dx), inputs])
 
     def targets(self, rho) -> np.ndarray:
-        """delta for every row: the mode's target for the clearances, the pin for velocity rows."""
+        """delta for every row: the mode's target for the clearances, the pin for the input rows."""
         o = self.options
         return np.hstack([active_set.targets(o.constraint_mode, rho[:, :self.nc], self.rho_b, self.rho_0,
                                              self.eps_rho), -rho[:, self.nc:]])
@@ -303,7 +323,15 @@ class ProjectedILQR:
         nc = self.nc
         C = [model.drho[i][active[i, :nc]] for i in range(N + 1)]
         d = [delta[i, :nc][active[i, :nc]] for i in range(N + 1)]
-        Eu = [self.velocity_gradient[active[i + 1, nc:]] for i in range(N)]
+        # the input rows of row stage i + 1 on stage i, Eu du_i + D dx_i = eu (design §3.2's state-input
+        # rows): the velocity rows (D = 0) above the mixed rows, in column order (their multipliers
+        # nu_input come back in that order, step())
+        velocity, mixed = slice(nc, nc + self.nv), slice(nc + self.nv, None)
+        Eu = [self.velocity_gradient[active[i + 1, velocity]] for i in range(N)]
+        D = [np.zeros((e.shape[0], pb.nq)) for e in Eu]
+        if self.ni:
+            Eu = [np.vstack([Eu[i], model.input_E[i][active[i + 1, mixed]]]) for i in range(N)]
+            D = [np.vstack([D[i], model.input_F[i][active[i + 1, mixed]]]) for i in range(N)]
         eu = [delta[i + 1, nc:][active[i + 1, nc:]] for i in range(N)]
         q, Q, qN, QN = model.q, model.Q, model.q_terminal, model.Q_terminal
         if model.elastic.any():  # clearance rows of x_i only (_model)
@@ -318,16 +346,17 @@ class ProjectedILQR:
                     QN += beta * np.outer(g, g)
                     qN += beta * rho * g
         return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=model.r,
-                         R=model.R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d,
-                         D=[np.zeros((e.shape[0], pb.nq)) for e in eu], Eu=Eu, eu=eu)
+                         R=model.R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d, D=D, Eu=Eu, eu=eu)
 
     def _model(self, xs, us):
         """The local model with every row (``rows``) and the rows violated at the nominal (``elastic``,
         while one of them lies deeper than ELASTIC_FLOOR)."""
         model = self.linearize(xs, us)
-        model.rows = self.rows(model.rho, us)
+        model.rows = self.rows(model.rho, us, model.input_rho)
         model.elastic = model.rows < -self.row_tol
-        model.elastic[:, self.nc:] = False  # a velocity row bounds u_{i-1} alone: pinned, it is always met
+        # an input row acts on u_{i-1} directly: pinned, it is met (a velocity row always; a mixed row
+        # as far as its E has rank), so it is never elastic
+        model.elastic[:, self.nc:] = False
         model.elastic[0] = False
         if not np.any(model.rows[model.elastic] < -ELASTIC_FLOOR):
             # near feasibility the violated rows are pinned: the penalty's slope w |rho| / floor
@@ -393,7 +422,7 @@ class ProjectedILQR:
         # it (where it did, its step raised the merit and no bound certified the point: a kinova
         # case stopped 7e-6 m inside a sphere, 1e-4 m allowed, at Ipopt's cost)
         h0 = np.where((h < 0) & (model.rows + self.row_tol >= 0), 0.0, h)
-        sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu)
+        sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu, model.input_F, model.input_E)
         predicted = h + self.row_change(model, sol.dx, sol.du)
         proposed = predicted <= self.cross_tol
         proposed[0] = False
@@ -424,7 +453,7 @@ class ProjectedILQR:
             xs_new, us_new = self.rollout(xs, us, sol.K, sol.k, alpha)
             if np.all(np.isfinite(xs_new)):
                 cost = pb.cost(xs_new, us_new)
-                rho = self.rows(pb.clearances(xs_new) if pb.nc else np.zeros((pb.N + 1, 0)), us_new)
+                rho = self.trial_rows(xs_new, us_new)
                 phi_new = self.merit(cost, rho, w)
                 if np.isfinite(phi_new) and phi_new <= phi + o.c1 * alpha * slope:
                     return alpha, xs_new, us_new, cost, rho, phi_new

@@ -2,8 +2,9 @@
 the step of the projected iLQR where its primal-dual active-set rule does not settle.
 
 Over deviations d = (dx, du) along the dynamics dx_{i+1} = A_i dx_i + B_i du_i, dx_0 = 0, with every
-row of stages 1..N, h = rho - bound + drho . d >= 0 (clearances on dx_i, velocity rows on du_{i-1}),
-made elastic with the exact-penalty weight w:
+row of stages 1..N, h = rho - bound + drho . d >= 0 (clearances on dx_i, input rows on (dx_{i-1}, du_{i-1}):
+the velocity rows on du_{i-1} alone, the mixed rows E du_{i-1} + F dx_{i-1}), made elastic with the
+exact-penalty weight w:
 
     minimise  f(d) + w sum t    subject to  h(d) + t >= 0,  t >= 0                  (S-l1QP)
 
@@ -16,7 +17,8 @@ or finds no descent (a path through an obstacle, rows merged by the rank cut), t
 Interior point (Mehrotra's predictor-corrector). With slacks s = h + t >= 0 and multipliers lambda
 (of h + t >= 0) and nu (of t >= 0), lambda + nu = w (held exactly, dnu = -dlambda), a Newton step
 on s lambda = t nu = sigma gap eliminates (ds, dt, dlambda, dnu) row by row: what is left is an LQ
-problem in (dx, du) in which each row adds W g g^T to its stage's Hessian, W = S T / (S + T) with
+problem in (dx, du) in which each row adds W g g^T to its stage's Hessian (a mixed row's g = (F, E):
+to Q, R and the cross term P of stage i - 1), W = S T / (S + T) with
 S = lambda / s, T = nu / t, solved by one Riccati recursion (two per iteration). The weights of the
 active rows grow as 1 / gap: the loop stops at GAP, or keeps its last iterate when rounding has taken
 the Newton systems' accuracy.
@@ -86,16 +88,18 @@ def riccati(A, B, Q, R, P, qx, qu, QN, qN):
     return dx, du, K
 
 
-def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
+def solve(model, h0, Gx, Gu, w: float, mu: float, Hx=None, Hu=None) -> L1QPSolution:
     """Solve the S-l1QP of a step.
 
     model: the local model (fields A, B, q, Q, r, R, P, q_terminal, Q_terminal of linearize.LocalModel);
-    h0 (N+1, nc + nv): every row minus its boundary at the nominal (+inf rows and stage 0 are left
+    h0 (N+1, nc + nv + ni): every row minus its boundary at the nominal (+inf rows and stage 0 are left
     out); Gx (N+1, nc, n): the clearance rows' gradients on dx_i; Gu (nv, m): the velocity rows'
-    gradients on du_{i-1}; w >= 0: the penalty weight; mu: added to R."""
+    gradients on du_{i-1}; Hx, Hu (N, ni, n), (N, ni, m): the mixed rows' gradients F on dx_{i-1} and
+    E on du_{i-1} (None: no mixed rows); w >= 0: the penalty weight; mu: added to R."""
     A, B = model.A, model.B
     N, n, m = B.shape
-    nc = Gx.shape[1]
+    nc, nv = Gx.shape[1], Gu.shape[0]
+    ni = 0 if Hx is None else Hx.shape[1]
     R = model.R + mu * np.eye(m)
     # at w = 0 a row's slack costs nothing, so no row constrains the step: the QP is the unconstrained
     # LQ (the interior point, with lambda + nu = 0, would have no complementarity to follow and stop at d = 0)
@@ -108,7 +112,9 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
         """drho . d of every row (0 at stage 0)."""
         out = np.zeros_like(h0)
         out[:, :nc] = np.einsum("icn,in->ic", Gx, dx)
-        out[1:, nc:] = du @ Gu.T
+        out[1:, nc:nc + nv] = du @ Gu.T
+        if ni:
+            out[1:, nc + nv:] = np.einsum("ikm,im->ik", Hu, du) + np.einsum("ikn,in->ik", Hx, dx[:-1])
         return out
 
     def newton(dx, du, s, t, lam, nu, target, corr_s, corr_t):
@@ -129,10 +135,18 @@ def solve(model, h0, Gx, Gu, w: float, mu: float) -> L1QPSolution:
                             (model.q_terminal + model.Q_terminal @ dx[-1])[None]])
         Q = Q + np.einsum("ic,icn,icm->inm", W[:, :nc], Gx, Gx)
         q = q - np.einsum("ic,icn->in", coef[:, :nc], Gx)
-        Ru = R + np.einsum("ic,cm,ck->imk", W[1:, nc:], Gu, Gu)
+        Ru = R + np.einsum("ic,cm,ck->imk", W[1:, nc:nc + nv], Gu, Gu)
         qu = (model.r + np.einsum("imn,in->im", R, du) + np.einsum("imn,in->im", model.P, dx[:-1])
-              - coef[1:, nc:] @ Gu)
-        out = riccati(A, B, Q[:-1], Ru, model.P, q[:-1], qu, Q[-1], q[-1])
+              - coef[1:, nc:nc + nv] @ Gu)
+        P = model.P
+        if ni:  # the mixed rows of row stage i on stage i - 1: W (F, E)^T (F, E) and -coef (F, E)
+            Wi, ci = W[1:, nc + nv:], coef[1:, nc + nv:]
+            Q[:-1] += np.einsum("ik,ikn,ikj->inj", Wi, Hx, Hx)
+            q[:-1] -= np.einsum("ik,ikn->in", ci, Hx)
+            Ru = Ru + np.einsum("ik,ikm,ikj->imj", Wi, Hu, Hu)
+            qu = qu - np.einsum("ik,ikm->im", ci, Hu)
+            P = P + np.einsum("ik,ikm,ikn->imn", Wi, Hu, Hx)
+        out = riccati(A, B, Q[:-1], Ru, P, q[:-1], qu, Q[-1], q[-1])
         if out is None:
             return None
         ddx, ddu, K = out

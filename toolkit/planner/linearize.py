@@ -6,6 +6,7 @@ Built from the problem's own CasADi Functions, so the planner cannot drift from 
     phi = 1/2 ||r_N||^2:  q_N = dphi/dx,  Q_N = d2phi/dx2
     x_{i+1} = f(x_i, u_i):  A = df/dx,  B = df/du
     clearances: rho(x_i) and drho/dx at i = 1..N
+    input rows: rho(x_i, u_i), F = drho/dx and E = drho/du at i = 0..N-1
 
 The stage Hessians are Gauss-Newton (J^T J of the stage residual). The terminal one is J^T J too,
 plus, with ``curvature`` (ILQROptions.curvature: by default when the joint goal cannot be reached
@@ -43,6 +44,9 @@ class LocalModel:
     B: np.ndarray
     rho: np.ndarray       # (N+1, nc), row 0 at x_0 (cannot be influenced)
     drho: np.ndarray      # (N+1, nc, nq)
+    input_rho: np.ndarray  # (N, ni) the input rows rho(x_i, u_i) of stages 0..N-1 (row stages 1..N)
+    input_F: np.ndarray    # (N, ni, nq) their d rho / dx_i
+    input_E: np.ndarray    # (N, ni, nq) their d rho / du_i
 
 
 def cost_change(model, dx, du) -> tuple[float, float]:
@@ -103,6 +107,8 @@ class Linearizer:
         self.clearance = ca.Function("clearance_and_jacobian", [x, lo, up, obs, p],
                                      [problem.clearance(x, lo, up, obs, p), problem.clearance_jacobian(x, lo, up, obs, p)]
                                      ).map(N + 1)
+        self.input_rows = ca.Function("input_rows_and_jacobian", [x, u, p],
+                                      [problem.input_rows(x, u, p), *problem.input_rows_jacobian(x, u, p)]).map(N)
         self.sqrt_w = problem.stage_weights().T
 
     def __call__(self, xs: np.ndarray, us: np.ndarray) -> LocalModel:
@@ -115,12 +121,19 @@ class Linearizer:
         A, B = (np.array(o) for o in self.dynamics(xs[:-1].T, us.T))
         nc = pb.nc
         rho, drho = self.clearance(xs.T, pb.lower, pb.upper, pb.obstacle_data, pb.param_data)
+        ni = pb.ni
+        if ni:
+            rho_u, F, E = (np.array(o) for o in self.input_rows(xs[:-1].T, us.T, pb.param_data))
+            rho_u, F, E = rho_u.T.reshape(N, ni), _blocks(F, N, ni, nq), _blocks(E, N, ni, nq)
+        else:
+            rho_u, F, E = np.zeros((N, 0)), np.zeros((N, 0, nq)), np.zeros((N, 0, nq))
         return LocalModel(
             cost=float(np.sum(l) + phi.item()),
             q=q.T, Q=_blocks(Q, N, nq, nq), r=r.T, R=_blocks(R, N, nq, nq), P=_blocks(P, N, nq, nq),
             q_terminal=qN.ravel(), Q_terminal=QN,
             A=_blocks(A, N, nq, nq), B=_blocks(B, N, nq, nq),
-            rho=np.array(rho).T.reshape(N + 1, nc), drho=_blocks(np.array(drho), N + 1, nc, nq))
+            rho=np.array(rho).T.reshape(N + 1, nc), drho=_blocks(np.array(drho), N + 1, nc, nq),
+            input_rho=rho_u, input_F=F, input_E=E)
 
 
 def _blocks(M: np.ndarray, N: int, rows: int, cols: int) -> np.ndarray:

@@ -1,13 +1,15 @@
 """The optimal control problem, stated once for every solver: a robot, a horizon, a start, and terms.
 
     minimise   J = sum_terminal 1/2 w ||r(x_N)||^2 + sum_{i<N} sum_running 1/2 dt w(t_i) ||r(x_i, u_i)||^2
-    subject to x_0 = q0,  x_{i+1} = x_i + dt u_i,  rho_c(x_i) >= 0 (i = 1..N),  |u_i| <= u_max
+    subject to x_0 = q0,  x_{i+1} = x_i + dt u_i,  rho_c(x_i) >= 0 (i = 1..N),  |u_i| <= u_max,
+               rho_k(x_i, u_i) >= 0 (i = 0..N-1)
 
 x are joint positions, u joint velocities. The cost is a list of terms (:mod:`.terms`), each a
 Gauss-Newton residual with a weight, a stage and optionally a time profile; the inequalities are
 clearances rho(x) >= 0 (h = -rho <= 0 in the paper's notation): the lower and upper rows of every
 joint window (the model's limits, tightened by ``joint_limits``), one row per (link sphere,
-obstacle) pair (:mod:`.shapes`), and the rows of the user's own constraints (lower <= h(x) <= upper).
+obstacle) pair (:mod:`.shapes`), and the rows of the user's own constraints (lower <= h(x) <= upper);
+the user's mixed constraints, lower <= h(x, u) <= upper, give the input rows rho_k(x_i, u_i).
 
 The paper's reaching problem (design reference §5) is ``Problem(robot, goal=..., T=..., dt=...)``,
 built from the same terms:
@@ -24,6 +26,7 @@ compiled solver serves every value:
     stage_residual / stage_cost     (x, u, x_ref, u_ref, sqrt_w, p)
     terminal_residual / terminal_cost (x, p, q_goal)
     clearance / clearance_jacobian  (x, lower, upper, obstacles, p)
+    input_rows / input_rows_jacobian (x, u, p)
 
 sqrt_w holds sqrt(w profile(t_i)) of the profiled running terms, one column each
 (stage_weights()); a term without a profile has its weight in the graph, a constant (the C
@@ -88,17 +91,19 @@ class CostTerm:
 
 @dataclass
 class Constraint:
-    """lower <= h(x) <= upper, a user's constraint on the state (``fn(x, **params)``)."""
+    """lower <= h <= upper, a user's constraint: on the state, h = fn(x, **params) at stages 1..N, or
+    on the state and the control (``mixed``), h = fn(x, u, **params) at stages 0..N-1."""
 
     name: str
     fn: object
     lower: np.ndarray
     upper: np.ndarray
     params: dict
+    mixed: bool = False
 
     def describe(self) -> dict:
-        return {"name": self.name, "lower": self.lower.tolist(), "upper": self.upper.tolist(),
-                "params": sorted(self.params)}
+        return {"name": self.name, "on": "state and control" if self.mixed else "state", "lower": self.lower.tolist(),
+                "upper": self.upper.tolist(), "params": sorted(self.params)}
 
 
 class Problem:
@@ -214,18 +219,22 @@ class Problem:
 
     def add_constraint(self, fn, lower=-np.inf, upper=np.inf, name: str | None = None,
                        params: dict | None = None) -> "Problem":
-        """Add lower <= h(x) <= upper at every stage i >= 1, h = fn(x, **params) a CasADi expression
-        of the state (scalar or vector; bounds broadcast; one side may be infinite)."""
+        """Add lower <= h <= upper: h = fn(x, **params), a CasADi expression of the state, at every
+        stage i >= 1; or h = fn(x, u, **params), of the state and the control, at every stage
+        i = 0..N-1 (a mixed row: the planner holds it on u_i, docs/method.md). Scalar or vector; bounds
+        broadcast; one side may be infinite."""
         if not callable(fn):
-            raise ValueError(f"a constraint must be a callable fn(x, **params), got {fn!r}")
+            raise ValueError(f"a constraint must be a callable fn(x, **params) or fn(x, u, **params), got {fn!r}")
         name = name or f"constraint{len(self.constraints)}"
         if name in {c.name for c in self.constraints}:
             raise ValueError(f"a constraint named {name!r} exists already; give this one another name=")
         params = checks.param_defaults(params)
-        if terms._positional(fn, set(params), f"constraint {name!r}") != 1:
-            raise NotImplementedError(f"constraint {name!r}: constraints are on the state, fn(x, **params); a "
-                                      "constraint on the control is a velocity limit (Problem(velocity_limits=...))")
-        h = self._constraint_expression(fn, params, name)
+        positional = terms._positional(fn, set(params), f"constraint {name!r}")
+        if positional not in (1, 2):
+            raise ValueError(f"constraint {name!r}: fn must take the state, fn(x, **params), or the state and the "
+                             f"control, fn(x, u, **params); it takes {positional} positional arguments")
+        mixed = positional == 2
+        h = self._constraint_expression(fn, params, name, mixed)
         lo = np.broadcast_to(np.asarray(lower, float), (h.numel(),)).copy()
         up = np.broadcast_to(np.asarray(upper, float), (h.numel(),)).copy()
         if np.any(np.isnan(lo)) or np.any(np.isnan(up)) or np.any(lo == np.inf) or np.any(up == -np.inf):
@@ -238,7 +247,7 @@ class Problem:
 
         def add():
             self._merge_params(params, f"constraint {name!r}")
-            self.constraints.append(Constraint(name, fn, lo, up, params))
+            self.constraints.append(Constraint(name, fn, lo, up, params, mixed))
 
         return self._amend(add)
 
@@ -280,12 +289,13 @@ class Problem:
                                  f"name already stated ({self.params[k].tolist()}): name one of them otherwise")
             self.params.setdefault(k, v.copy())
 
-    def _constraint_expression(self, fn, params, name):
-        x = ca.SX.sym("x", self.nq)
+    def _constraint_expression(self, fn, params, name, mixed=False):
+        x, u = ca.SX.sym("x", self.nq), ca.SX.sym("u", self.nq)
         try:
-            h = fn(x, **{k: ca.SX.sym(k, v.size) for k, v in params.items()})
+            h = fn(*((x, u) if mixed else (x,)), **{k: ca.SX.sym(k, v.size) for k, v in params.items()})
         except Exception as err:  # noqa: BLE001 - a user's expression: say whose
-            raise ValueError(f"constraint {name!r}: fn(x) failed on CasADi symbols: {type(err).__name__}: {err}") from None
+            raise ValueError(f"constraint {name!r}: fn({'x, u' if mixed else 'x'}) failed on CasADi symbols: "
+                             f"{type(err).__name__}: {err}") from None
         return _sx(h, f"constraint {name!r}")
 
     # -- runtime parameters ------------------------------------------------------------------------------
@@ -569,20 +579,29 @@ class Problem:
                 rows.append(obstacle.clearance(centre, obstacles[offsets[b]:offsets[b + 1]], sphere.radius))
                 names.append(f"sphere{a}@{sphere.frame}~obstacle{b}"); kinds.append("obstacle"); joints.append(-1)
         for con in self.constraints:
-            h = _sx(con.fn(x, **{k: p[k] for k in con.params}), f"constraint {con.name!r}")
-            for j in range(h.numel()):
-                label = con.name if h.numel() == 1 else f"{con.name}[{j}]"
-                for side, bound in (("lower", con.lower[j]), ("upper", con.upper[j])):
-                    if np.isfinite(bound):
-                        rows.append(h[j] - bound if side == "lower" else bound - h[j])
-                        names.append(f"{label}{'>=' if side == 'lower' else '<='}{bound:g}")
-                        kinds.append("custom"); joints.append(-1)
+            if not con.mixed:
+                n = len(names)
+                names += _bound_rows(con, con.fn(x, **{k: p[k] for k in con.params}), rows)
+                kinds += ["custom"] * (len(names) - n); joints += [-1] * (len(names) - n)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.constraint_names, self.constraint_kinds, self.constraint_joints = names, kinds, joints
         self.nc = len(names)
         ins, in_names = [x, lower, upper, obstacles, p_all], ["x", "lower", "upper", "obstacles", "p"]
         self.clearance = ca.Function("clearance", ins, [rho], in_names, ["rho"])
         self.clearance_jacobian = ca.Function("clearance_jacobian", ins, [ca.jacobian(rho, x)], in_names, ["drho_dx"])
+
+        # input rows: the mixed constraints' rows rho(x_i, u_i) >= 0 of stages i = 0..N-1, which the
+        # planner holds on u_i (row stage i + 1, as the velocity limits; docs/method.md "Mixed rows")
+        rows, names = [], []
+        for con in self.constraints:
+            if con.mixed:
+                names += _bound_rows(con, con.fn(x, u, **{k: p[k] for k in con.params}), rows)
+        rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
+        self.input_row_names, self.ni = names, len(names)
+        ins, in_names = [x, u, p_all], ["x", "u", "p"]
+        self.input_rows = ca.Function("input_rows", ins, [rho], in_names, ["rho"])
+        self.input_rows_jacobian = ca.Function("input_rows_jacobian", ins, [ca.jacobian(rho, x), ca.jacobian(rho, u)],
+                                               in_names, ["drho_dx", "drho_du"])
 
     # -- runtime data and numeric helpers --------------------------------------------------------------
     @property
@@ -644,12 +663,20 @@ class Problem:
                                             self.stage_weights().T, self.param_data)
         return float(np.sum(np.array(stage)) + float(self.terminal_cost(xs[-1], self.param_data, self.q_goal_data())))
 
+    def input_row_values(self, xs, us) -> np.ndarray:
+        """(N, ni) the input rows rho(x_i, u_i) of the mixed constraints at stages 0..N-1 (>= 0 holds)."""
+        xs, us = np.asarray(xs, dtype=float), np.asarray(us, dtype=float)
+        return np.array(self.input_rows.map(self.N)(xs[:-1].T, us.T, self.param_data)).T.reshape(self.N, self.ni)
+
     def max_violation(self, xs, us) -> float:
-        """Largest violation over stages 1..N: clearances (rad or m), velocity limits (rad/s), dynamics."""
+        """Largest violation: clearances over stages 1..N (rad or m), the mixed constraints' rows over
+        stages 0..N-1, velocity limits (rad/s), dynamics."""
         xs, us = np.asarray(xs), np.asarray(us)
         worst = 0.0
         if self.nc:
             worst = max(worst, float(np.max(-self.clearances(xs[1:]), initial=0.0)))
+        if self.ni:
+            worst = max(worst, float(np.max(-self.input_row_values(xs, us), initial=0.0)))
         worst = max(worst, float(np.max(np.abs(us) - self.velocity_limit, initial=0.0)))
         worst = max(worst, float(np.max(np.abs(xs[1:] - xs[:-1] - self.dt * us), initial=0.0)))
         worst = max(worst, float(np.max(np.abs(xs[0] - self.q0))))
@@ -707,6 +734,19 @@ class Problem:
                 "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights),
                 "costs": [c.describe() for c in self.costs], "constraints": [c.describe() for c in self.constraints],
                 "params": {k: v.tolist() for k, v in self.params.items()}}
+
+
+def _bound_rows(con, h, rows) -> list[str]:
+    """Append the rows h_j - lower_j >= 0 and upper_j - h_j >= 0 of ``con``'s finite bounds to ``rows``;
+    returns their names."""
+    h, names = _sx(h, f"constraint {con.name!r}"), []
+    for j in range(h.numel()):
+        label = con.name if h.numel() == 1 else f"{con.name}[{j}]"
+        for side, bound in (("lower", con.lower[j]), ("upper", con.upper[j])):
+            if np.isfinite(bound):
+                rows.append(h[j] - bound if side == "lower" else bound - h[j])
+                names.append(f"{label}{'>=' if side == 'lower' else '<='}{bound:g}")
+    return names
 
 
 def _sx(value, owner) -> ca.SX:

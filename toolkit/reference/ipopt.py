@@ -5,7 +5,8 @@ equality constraints and every inequality is hard:
 
     min  sum_i l_i(x_i, u_i) + phi(x_N)
     s.t. x_0 = q0 (variable bounds),  x_{i+1} - x_i - dt u_i = 0,
-         rho(x_i) >= 0 (i = 1..N),    -u_max <= u_i <= u_max
+         rho(x_i) >= 0 (i = 1..N),    -u_max <= u_i <= u_max,
+         rho(x_i, u_i) >= 0 (i = 0..N-1, the mixed constraints' rows)
 
 The NLP is built on SX from the problem's own Functions (mapped over the stages), so Ipopt
 gets exact first and second derivatives with the problem's sparsity.
@@ -32,7 +33,7 @@ def transcribe(problem, symbolic="SX"):
     """The NLP dict, bounds and variable layout of the direct transcription.
 
     Joint windows are linear in x, so they are variable bounds on x_1..x_N; the other clearance
-    rows (obstacles) are general constraints.
+    rows (obstacles) and the mixed rows on (x_i, u_i) are general constraints.
     """
     nq, N = problem.nq, problem.N
     sym = getattr(ca, symbolic)
@@ -50,6 +51,10 @@ def transcribe(problem, symbolic="SX"):
         g.append(ca.vec(rho))
         lbg.append(np.zeros(len(rows) * N))
         ubg.append(np.full(len(rows) * N, np.inf))
+    if problem.ni:
+        g.append(ca.vec(problem.input_rows.map(N)(X[:, :-1], U, problem.param_data)))
+        lbg.append(np.zeros(problem.ni * N))
+        ubg.append(np.full(problem.ni * N, np.inf))
     lbx_X = np.tile(problem.lower[:, None], (1, N + 1))
     ubx_X = np.tile(problem.upper[:, None], (1, N + 1))
     lbx_X[:, 0] = ubx_X[:, 0] = problem.q0

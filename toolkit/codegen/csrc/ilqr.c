@@ -17,7 +17,10 @@
 #define MM (TK_NQ * TK_NQ)
 #define NC TK_NC
 #define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no clearance rows */
-#define NR (TK_NC + 2 * TK_NQ)      /* rows per stage: the clearances, then the velocity rows (ilqr.h) */
+#define NI TK_NI                    /* input rows of the mixed constraints per stage */
+#define NIA (TK_NI > 0 ? TK_NI : 1)
+#define NX (TK_NC + 2 * TK_NQ)      /* the first mixed row, after the clearances and the velocity rows */
+#define NR (NX + TK_NI)             /* rows per stage: the clearances, then the input rows (ilqr.h) */
 #define DT TK_DT
 #ifndef TK_R_CONST
 #define TK_R_CONST 0
@@ -68,6 +71,8 @@ struct tk_workspace {
     double cost;
     double *q, *Q, *r, *R, *P, qN[M], QN[MM], CN[MM];  /* CN: the terminal residual's curvature */
     double *rho, *drho, *rho_new, *rho0;
+    /* the mixed rows' gradients at stage i = 0..N-1 (rows of row stage i + 1): F = drho/dx_i, E = drho/du_i */
+    double *hF, *hE;
     /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
     double bnd[NR], rtol[NR];
     /* elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
@@ -117,6 +122,7 @@ struct tk_workspace {
     double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
     double qp_w;      /* the penalty weight of the QP being solved */
     double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
+    double *Pq;  /* the Newton system's cross terms: P + the mixed rows' W E F^T (TK_NI > 0 only) */
 };
 
 /* ------------------------------------------------------------------------------------------ */
@@ -154,6 +160,8 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->drho = carve(&c, N1 * NCA * M * d);
     ws->rho_new = carve(&c, N1 * NR * d);
     ws->rho0 = carve(&c, NCA * d);
+    ws->hF = carve(&c, Nn * NIA * M * d);
+    ws->hE = carve(&c, Nn * NIA * M * d);
     ws->active = carve(&c, N1 * NR);
     ws->new_active = carve(&c, N1 * NR);
     ws->prev_active = carve(&c, N1 * NR);
@@ -196,6 +204,7 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->ipK = carve(&c, Nn * MM * d);
     ws->tdx = carve(&c, N1 * M * d);
     ws->tdu = carve(&c, Nn * M * d);
+    ws->Pq = carve(&c, (NI ? Nn * MM : 1) * d);
     return c.off + 64;
 }
 
@@ -231,6 +240,7 @@ void tk_destroy(tk_workspace *ws) { free(ws); }
 int tk_horizon(const tk_workspace *ws) { return ws->N; }
 int tk_config_nq(void) { return TK_NQ; }
 int tk_config_nc(void) { return TK_NC; }
+int tk_config_ni(void) { return TK_NI; }
 int tk_config_nobs(void) { return TK_NOBS; }
 double tk_config_dt(void) { return TK_DT; }
 int tk_config_p_zero(void) { return TK_P_ZERO; }
@@ -289,6 +299,25 @@ static void velocity_rows(const tk_workspace *ws, double *rho, const double *us)
     }
 }
 
+/* ProjectedILQR.rows, the mixed rows: rho(x_{i-1}, u_{i-1}) at row stage i = 1..N (stage 0 is +inf,
+ * from velocity_rows); with jac, also their gradients F, E of stage i - 1 (hF, hE) */
+static void input_rows(tk_workspace *ws, double *rho, const double *xs, const double *us, int jac)
+{
+    for (int i = 0; i < ws->N; ++i) {
+        ws->arg[0] = xs + (size_t)i * M;
+        ws->arg[1] = us + (size_t)i * M;
+        ws->arg[2] = ws->data->params;
+        ws->res[0] = rho + (size_t)(i + 1) * NR + NX;
+        if (jac) {
+            ws->res[1] = ws->hF + (size_t)i * NI * M;
+            ws->res[2] = ws->hE + (size_t)i * NI * M;
+            tk_input_rows_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
+        } else {
+            tk_input_rows(ws->arg, ws->res, ws->iw, ws->w, 0);
+        }
+    }
+}
+
 /* linearize.convexify: Q_N += the positive semidefinite part of sym(C_N). For a symmetric A,
  * (A + |A|) / 2 with |A| = V Sigma V^T from the SVD A V = U Sigma (one-sided Jacobi): the
  * eigenvalues' positive parts on the same eigenvectors, unique also for repeated eigenvalues. */
@@ -339,6 +368,7 @@ static void linearize(tk_workspace *ws)
         }
     }
     velocity_rows(ws, ws->rho, ws->us);
+    if (NI) input_rows(ws, ws->rho, ws->xs, ws->us, 1);
     /* rows violated at the nominal are elastic while one of them lies deeper than the floor; near
      * feasibility they are pinned instead (ProjectedILQR._model) */
     int n_elastic = 0, deep = 0;
@@ -381,6 +411,7 @@ static double evaluate_trial(tk_workspace *ws, const double *xs, const double *u
         }
     }
     velocity_rows(ws, ws->rho_new, us);
+    if (NI) input_rows(ws, ws->rho_new, xs, us, 0);
     return cost;
 }
 
@@ -431,7 +462,8 @@ static int rollout(tk_workspace *ws, const double *us_nom, const double *K, cons
 /* active set (active_set.py)                                                                 */
 
 /* ProjectedILQR.bound and row_tol of every row: the mode's boundary and the row's tolerance for the
- * clearances (tk_data), 0 and tol_joint for the velocity rows */
+ * clearances (tk_data), 0 and tol_joint for the velocity rows, 0 and the row's tolerance (tk_data) for
+ * the mixed rows */
 static void row_constants(tk_workspace *ws)
 {
     const tk_data *D = ws->data;
@@ -441,7 +473,7 @@ static void row_constants(tk_workspace *ws)
             ws->rtol[c] = D->row_tol[c];
         } else {
             ws->bnd[c] = 0.0;
-            ws->rtol[c] = ws->opt->tol_joint;
+            ws->rtol[c] = c < NX ? ws->opt->tol_joint : D->row_tol[NC + c - NX];
         }
     }
 }
@@ -540,13 +572,18 @@ static int feasible(const tk_workspace *ws, const double *rho)
     return 1;
 }
 
-/* Problem.max_violation at (xs, us) with rows rho: clearances over stages 1..N, velocity limits,
- * dynamics, x_0 */
+/* Problem.max_violation at (xs, us) with rows rho: clearances over stages 1..N, the mixed rows (of
+ * stages 0..N-1, at row stages 1..N), velocity limits, dynamics, x_0 */
 static double max_violation(const tk_workspace *ws, const double *xs, const double *us, const double *rho)
 {
     const int N = ws->N;
     const double *vmax = ws->data->velocity_limit;
     double v = violation_of(ws, rho, NC);
+    for (int i = 1; i <= N; ++i)
+        for (int c = NX; c < NR; ++c) {
+            const double x = -rho[(size_t)i * NR + c];
+            v = (x > v || isnan(x)) ? x : v;
+        }
     for (int i = 0; i < N; ++i)
         for (int j = 0; j < M; ++j) {
             const double speed = fabs(us[i * M + j]) - vmax[j];
@@ -724,11 +761,12 @@ static void stage_targets(tk_workspace *ws, int i)
     support(ws, i);
 }
 
-/* The rows of stage i: E du + F dx = e, first the input rows (the active velocity rows of row stage
- * i + 1, in column order: E = -e_j for vmax - u_j, +e_j for vmax + u_j, F = 0), then the state rows
- * of stage i + 1 that pass the relative-degree test (E = C B = dt C, F = C A = C), as
+/* The rows of stage i: E du + F dx = e, first the input rows (the active input rows of row stage
+ * i + 1, in column order: a velocity row's E = -e_j for vmax - u_j, +e_j for vmax + u_j, F = 0; a
+ * mixed row's E = drho/du_i, F = drho/dx_i from the model, hE and hF), then the state rows of stage
+ * i + 1 that pass the relative-degree test (E = C B = dt C, F = C A = C), as
  * lq.stack_stage_constraints stacks Eu_i above C_{i+1} B_i. rowidx holds each row's column (>= NC:
- * a velocity row). */
+ * an input row, >= NX: a mixed row). */
 static void project_stage(tk_workspace *ws, int i)
 {
     const tk_options *o = ws->opt;
@@ -740,13 +778,20 @@ static void project_stage(tk_workspace *ws, int i)
     double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NR;  /* k x M (transposed) */
     const double adt = fabs(DT);
 
-    /* input rows: unit E rows (norm 1, never dropped) */
+    const double *hE = ws->hE + (size_t)i * NI * M, *hF = ws->hF + (size_t)i * NI * M;
+    /* input rows, never dropped (they act on u_i: no relative degree to test) */
     int ku = 0;
     double rn[NR];
     for (int c = NC; c < NR; ++c)
         if (act[c]) {
+            double n = 1.0;  /* a velocity row's E is a unit row */
+            if (c >= NX) {
+                double n2 = 0.0;
+                for (int a = 0; a < M; ++a) n2 += hE[(c - NX) * M + a] * hE[(c - NX) * M + a];
+                n = sqrt(n2);
+            }
             idx[ku] = c;
-            rn[ku++] = 1.0;
+            rn[ku++] = n;
         }
     /* candidate state rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (§3.2) */
     int kc = 0;
@@ -790,7 +835,9 @@ static void project_stage(tk_workspace *ws, int i)
     for (int j = 0; j < k; ++j) {
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
-        if (c >= NC) {
+        if (c >= NX) {
+            for (int a = 0; a < M; ++a) ws->E[j * M + a] = hE[(c - NX) * M + a] / scale[j];
+        } else if (c >= NC) {
             const int joint = (c - NC) / 2;
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;  /* d(vmax -+ u)/du = -+e_j */
             for (int a = 0; a < M; ++a) ws->E[j * M + a] = (a == joint ? sign : 0.0) / scale[j];
@@ -827,11 +874,18 @@ static void project_stage(tk_workspace *ws, int i)
         }
     ws->rank[i] = rank;
     /* Gamma = -pinv Fs, Fs = F / scale: F = C A = C for a state row, whose columns are structurally
-     * sparse (tk_drho_ptr/col: a joint row has one entry), 0 for an input row */
+     * sparse (tk_drho_ptr/col: a joint row has one entry), 0 for a velocity row, hF for a mixed row */
     double PF[MM];
     for (int a = 0; a < MM; ++a) PF[a] = 0.0;
     for (int j = 0; j < k; ++j) {
         const int c = idx[j];
+        if (c >= NX) {
+            for (int b = 0; b < M; ++b) {
+                const double f = hF[(c - NX) * M + b] / scale[j];
+                for (int a = 0; a < M; ++a) PF[a * M + b] += pinv[j * M + a] * f;
+            }
+            continue;
+        }
         if (c >= NC) continue;
         for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
             const int b = tk_drho_col[e];
@@ -845,7 +899,7 @@ static void project_stage(tk_workspace *ws, int i)
 
 /* Re-project the stages whose active rows changed since the last projection of this model; on a
  * new model, a stage with the same active rows, all of constant Jacobian (joint-window rows,
- * velocity rows), only gets new targets. */
+ * velocity rows; not the mixed rows), only gets new targets. */
 static void project(tk_workspace *ws)
 {
     ws->proj_hi = -1;
@@ -856,6 +910,7 @@ static void project(tk_workspace *ws)
             if (ws->proj_valid) continue;
             int constant = 1;
             for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
+            for (int c = NX; c < NR; ++c) constant &= !act[c];
             if (constant) {
                 stage_targets(ws, i);
                 continue;
@@ -1193,7 +1248,8 @@ static int backward(tk_workspace *ws, double mu, int hi)
 /* linear forward pass, multipliers (lq.forward_pass_linear, lq.row_multipliers)                */
 
 /* ProjectedILQR.row_change: drho dx for the clearances (drho rows are structurally sparse),
- * -du_j / +du_j for the velocity rows of stages 1..N (0 at stage 0), into chg ((N + 1) * NR) */
+ * -du_j / +du_j for the velocity rows and E du + F dx for the mixed rows of stage i - 1 at row stages
+ * i = 1..N (0 at stage 0), into chg ((N + 1) * NR) */
 static void row_change(const tk_workspace *ws, const double *dx, const double *du, double *chg_all)
 {
     for (int i = 0; i <= ws->N; ++i) {
@@ -1208,6 +1264,16 @@ static void row_change(const tk_workspace *ws, const double *dx, const double *d
             for (int j = 0; j < M; ++j) {
                 chg[NC + 2 * j] = -u[j];
                 chg[NC + 2 * j + 1] = u[j];
+            }
+            const double *x = dx + (size_t)(i - 1) * M;
+            for (int k = 0; k < NI; ++k) {
+                const double *E = ws->hE + ((size_t)(i - 1) * NI + k) * M, *F = ws->hF + ((size_t)(i - 1) * NI + k) * M;
+                double e = 0.0, f = 0.0;
+                for (int a = 0; a < M; ++a) {
+                    e += E[a] * u[a];
+                    f += F[a] * x[a];
+                }
+                chg[NX + k] = e + f;
             }
         }
     }
@@ -1456,7 +1522,18 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
  * w > 0 (at w = 0 a slack costs nothing: no row constrains the step, l1qp.solve) */
 #define QP_ROW(ws, i, c) ((ws)->qp_w > 0 && (i) > 0 && isfinite((ws)->rho[(size_t)(i) * NR + (c)]))
 
-/* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), P;
+/* the Newton system's cross term of stage i: the model's P, plus the mixed rows' W E F^T (qp_newton) */
+#if TK_NI > 0
+#define QP_P(ws, i) ((ws)->Pq + (size_t)(i) * MM)
+#define QP_HAS_P 1
+#elif !TK_P_ZERO
+#define QP_P(ws, i) ((ws)->P + (size_t)(i) * MM)
+#define QP_HAS_P 1
+#else
+#define QP_HAS_P 0
+#endif
+
+/* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), QP_P;
  * writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
 static int qp_riccati(tk_workspace *ws)
 {
@@ -1470,10 +1547,10 @@ static int qp_riccati(tk_workspace *ws)
             for (int b = 0; b < M; ++b) {
                 const double BtV = DT * V[a * M + b];
                 Quu[a * M + b] = Rt[a * M + b] + BtV * DT;
-#if TK_P_ZERO
-                rhs[a * (M + 1) + b] = BtV;
+#if QP_HAS_P
+                rhs[a * (M + 1) + b] = QP_P(ws, i)[a * M + b] + BtV;
 #else
-                rhs[a * (M + 1) + b] = ws->P[(size_t)i * MM + a * M + b] + BtV;
+                rhs[a * (M + 1) + b] = BtV;
 #endif
             }
             rhs[a * (M + 1) + M] = ru[a] + DT * v[a];
@@ -1489,10 +1566,10 @@ static int qp_riccati(tk_workspace *ws)
         double Qux[MM], Vn[MM];
         for (int a = 0; a < M; ++a)
             for (int b = 0; b < M; ++b) {
-#if TK_P_ZERO
-                Qux[a * M + b] = DT * V[a * M + b];
+#if QP_HAS_P
+                Qux[a * M + b] = QP_P(ws, i)[a * M + b] + DT * V[a * M + b];
 #else
-                Qux[a * M + b] = ws->P[(size_t)i * MM + a * M + b] + DT * V[a * M + b];
+                Qux[a * M + b] = DT * V[a * M + b];
 #endif
             }
         const double *Q = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
@@ -1570,6 +1647,11 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
             double *Rt = ws->Rt + (size_t)i * MM, *r = ws->rv + (size_t)i * M;
             for (int a = 0; a < M; ++a)
                 for (int b = 0; b < M; ++b) Rt[a * M + b] = R[a * M + b] + (a == b ? mu : 0.0);
+#if TK_NI > 0 && TK_P_ZERO
+            for (int a = 0; a < MM; ++a) QP_P(ws, i)[a] = 0.0;
+#elif TK_NI > 0
+            memcpy(QP_P(ws, i), ws->P + (size_t)i * MM, sizeof(double) * MM);
+#endif
             for (int a = 0; a < M; ++a) {
                 double t = 0.0, p = 0.0;
                 for (int b = 0; b < M; ++b) t += Rt[a * M + b] * u[b];
@@ -1597,11 +1679,27 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
                 for (int b2 = 0; b2 < M; ++b2) Qt[a2 * M + b2] += W * (g[a2] * g[b2]);
                 q[a2] -= coef * g[a2];
             }
-        } else {  /* velocity row of u_{i-1}: gradient -e_j (upper) or +e_j (lower) */
+        } else if (c < NX) {  /* velocity row of u_{i-1}: gradient -e_j (upper) or +e_j (lower) */
             const int j = (c - NC) / 2;
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;
             ws->Rt[(size_t)(i - 1) * MM + j * M + j] += W;
             ws->rv[(size_t)(i - 1) * M + j] -= coef * sign;
+        } else {  /* mixed row of stage i - 1, gradient (F, E) on (dx_{i-1}, du_{i-1}) */
+#if TK_NI > 0
+            const size_t s0 = (size_t)(i - 1), kk = (size_t)(c - NX);
+            const double *F = ws->hF + (s0 * NI + kk) * M, *E = ws->hE + (s0 * NI + kk) * M;
+            double *Qt = ws->Qt + s0 * MM, *q = ws->qv + s0 * M, *Rt = ws->Rt + s0 * MM, *r = ws->rv + s0 * M;
+            double *P = QP_P(ws, s0);
+            for (int a2 = 0; a2 < M; ++a2) {
+                for (int b2 = 0; b2 < M; ++b2) {
+                    Qt[a2 * M + b2] += W * (F[a2] * F[b2]);
+                    Rt[a2 * M + b2] += W * (E[a2] * E[b2]);
+                    P[a2 * M + b2] += W * (E[a2] * F[b2]);
+                }
+                q[a2] -= coef * F[a2];
+                r[a2] -= coef * E[a2];
+            }
+#endif
         }
     }
     if (qp_riccati(ws)) return 1;

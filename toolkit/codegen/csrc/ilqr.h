@@ -5,14 +5,16 @@
  * Riccati, model decrease, exact-penalty merit and its Armijo line search, mu schedule, stopping
  * rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
  *
- * Rows: per stage the TK_NC clearances of the problem, then two velocity rows per joint,
- * vmax_j - u_{i-1,j} >= 0 and vmax_j + u_{i-1,j} >= 0 (row stage i = 1..N, +inf at stage 0), pinned
- * in both modes (ProjectedILQR.rows). A joint without a limit (vmax = +inf) has rows that are +inf
- * at every stage: never active, never violated, no term in the merit, so the rows that matter are
- * those of the NumPy reference (the finite limits, in its order) and the limits are runtime data.
+ * Rows: per stage the TK_NC clearances of the problem, then the input rows of row stage i = 1..N
+ * (+inf at stage 0), which act on u_{i-1} and are pinned in both modes (ProjectedILQR.rows): two
+ * velocity rows per joint, vmax_j - u_{i-1,j} >= 0 and vmax_j + u_{i-1,j} >= 0, then the TK_NI rows
+ * of the mixed constraints, rho(x_{i-1}, u_{i-1}) >= 0 (generated kernels tk_input_rows*). A joint
+ * without a limit (vmax = +inf) has velocity rows that are +inf at every stage: never active, never
+ * violated, no term in the merit, so the rows that matter are those of the NumPy reference (the
+ * finite limits, in its order) and the limits are runtime data.
  *
  * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
- * (TK_NQ, TK_NC, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
+ * (TK_NQ, TK_NC, TK_NI, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
  *
  * Memory: tk_create(N) allocates the whole workspace in one block; tk_solve allocates nothing.
  * Matrices are row-major; trajectories stage-major (xs[i * TK_NQ + j]).
@@ -56,7 +58,8 @@ typedef struct {
     const double *u_ref;           /* N * nq */
     const double *sqrt_w;          /* N * TK_NW: sqrt(w profile(t_i)) of the profiled running terms */
     const double *velocity_limit;  /* nq, +inf allowed */
-    const double *row_tol;         /* nc: hard-violation tolerance per row (rad or m) */
+    const double *row_tol;         /* nc + ni: hard-violation tolerance per clearance row (rad or m),
+                                      then per input row of the mixed constraints */
     const double *rho_0;           /* nc: potential-field band */
     const double *rho_b;           /* nc: pin margin */
     const double *eps_rho;         /* nc: tangent extension of the field target */
@@ -99,6 +102,7 @@ void tk_evaluate(tk_workspace *ws, const tk_data *data, const double *xs, const 
 /* Compile-time facts, for the wrapper's consistency checks. */
 int tk_config_nq(void);
 int tk_config_nc(void);
+int tk_config_ni(void);
 int tk_config_nobs(void);
 double tk_config_dt(void);
 int tk_config_p_zero(void);

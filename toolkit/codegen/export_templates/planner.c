@@ -40,7 +40,7 @@ struct tk_planner {
     tk_data data;
     tk_output out;
     double q0[NQ], params[NPA], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], obstacles[NOBSA];
-    double row_tol[NCA], rho_0[NCA], rho_b[NCA], eps_rho[NCA];
+    double row_tol[NCA + TK_NI], rho_0[NCA], rho_b[NCA], eps_rho[NCA]; /* row_tol: the clearances, then the mixed rows */
     double *x_ref, *u_ref, *sqrt_w, *us_init; /* in the same block, after the struct */
     /* the coarse start: Nc = N / COARSE stages (0: none), its workspace, data and results */
     int Nc, coarse_done;
@@ -229,6 +229,7 @@ static void apply_options(tk_planner *p, const tk_planner_options *o)
         p->rho_b[c] = o->rho_b;
         p->eps_rho[c] = p->rho_0[c] / 10;
     }
+    for (int k = 0; k < TK_NI; ++k) p->row_tol[TK_NC + k] = o->tol_obstacle; /* ilqr.input_row_tolerances */
 }
 
 tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
