@@ -386,9 +386,36 @@ def test_fetch_table_package_plans_to_new_goals_without_python(tmp_path):
 
 
 @needs_cmake
-def test_a_pose_package_says_it_cannot_plan_on_its_own(tmp_path):
+def test_pose_package_plans_to_new_poses_without_python(tmp_path):
+    """The package of panda_pose (a position and an orientation goal) re-plans to three new poses in
+    C alone (tk_planner_plan_pose: the 6-row IK and the Adapt path in C), the third with its rotation
+    turned by 0.1 rad: each trajectory equals plan() of the problem with that pose to 1e-9, the
+    rotation reached to 1e-4 rad, no heap call."""
     pb = load_problem("panda_pose", dt=0.02)
     pkg = export_package(pb, tmp_path / "pkg", name="panda_pose")
+    out = run_example(build_package(pkg.directory, tmp_path / "build", count_allocs=True).executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    assert out["heap_allocations_during_replans"] == 0 and len(out["replans"]) == 3
+    turned = 0
+    for replan in out["replans"]:
+        R_goal = np.array(replan["R_goal"], dtype=float).reshape(3, 3)
+        turned += not np.allclose(R_goal, pb.params["R_goal"].reshape(3, 3))
+        problem = load_problem("panda_pose", dt=0.02, goal=replan["goal"], R_goal=R_goal)
+        ref = plan(problem, "optimal-adapt", backend="c")
+        assert replan["status"] == ref.status == "converged" and replan["iterations"] == ref.iterations
+        assert replan["joint_goal_reached"] and replan["joint_goal_clear"]
+        xs = np.array(replan["xs"], dtype=float)
+        assert np.max(np.abs(xs - ref.xs)) <= TOL
+        assert abs(replan["cost"] - ref.cost) <= TOL * abs(ref.cost)
+        R_end = np.array(problem.robot.fk()(xs[-1])[1])
+        assert np.arccos(np.clip((np.trace(R_goal.T @ R_end) - 1) / 2, -1, 1)) < 1e-4  # the rotation's angle
+    assert turned == 1
+
+
+@needs_cmake
+def test_an_lqr_package_says_it_cannot_plan_on_its_own(tmp_path):
+    pb = load_problem("panda_pose", dt=0.02)
+    pkg = export_package(pb, tmp_path / "pkg", name="panda_pose", method="optimal-lqr")
     out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
     assert out["_returncode"] == 0, out["_stderr"]
-    assert out["status"] == "converged" and out["replans"] is None  # TK_PLANNER_ENOTSUP: its IK is Ipopt's
+    assert out["status"] == "converged" and out["replans"] is None  # TK_PLANNER_ENOTSUP: the LQR path is not in C

@@ -233,37 +233,44 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
     return "\n".join(lines)
 
 
-def _goal_offset(problem) -> int:
-    """The offset of the end-effector position goal (the terminal frame goal's position parameter)
-    in Problem.param_data, -1 without one."""
-    goals = [c for c in problem._frame_goals() if c.spec.frame_goal[0] is None and c.spec.frame_goal[1]]
-    if not goals:
+def _goal_offset(problem, which: int = 1) -> int:
+    """The offset in Problem.param_data of the IK's goal position (which = 1) or rotation (2), -1
+    without one."""
+    goals = [c for c in problem._frame_goals() if c.spec.frame_goal[which]]
+    if problem._ik_task(problem._frame_goals()) is None or not goals:
         return -1
-    return problem.param_slices[goals[0].spec.frame_goal[1]][0]
+    return problem.param_slices[goals[0].spec.frame_goal[which]][0]
 
 
 def plans_on_its_own(problem, method: str) -> bool:
     """Whether the package can plan toward a new goal by itself (tk_planner_plan): the joint goal of
-    an optimal-adapt problem comes from a single end-effector position goal (the IK the package
-    holds); a pose goal's joint goal (Ipopt) and the LQR path are not in C."""
-    goals = problem._frame_goals()
-    return (method == "optimal-adapt" and len(goals) == 1 and goals[0].spec.frame_goal[0] is None
-            and goals[0].spec.frame_goal[2] is None)
+    an optimal-adapt problem comes from the IK of one frame's position (and rotation), which the
+    package holds; other frame goals' joint goal (Ipopt) and the LQR path are not in C."""
+    return method == "optimal-adapt" and bool(problem._frame_goals()) and \
+        problem._ik_task(problem._frame_goals()) is not None
 
 
 def _robot_kernels(problem, directory: Path) -> list[Path]:
-    """tk_robot.c/.h: the kernels tk_planner_plan needs, q -> (p, J) of the end effector
-    (ik.ik_function), q -> diag M(q) (the Adapt gains, AdaptGains.for_robot) and the clearance rows
-    (the IK's clearance test), in CasADi's calling convention."""
+    """tk_robot.c/.h: the kernels tk_planner_plan needs, q -> (p, J) of the goal's frame, or
+    (q, R_goal) -> (p, J, r, Jr) for a pose (ik.ik_function), q -> diag M(q) (the Adapt gains,
+    AdaptGains.for_robot) and the clearance rows (the IK's clearance test), in CasADi's calling
+    convention."""
     import casadi as ca
 
     from ..planner.ik import ik_function
 
     robot, nq = problem.robot, problem.nq
+    frame, _, R_goal, _ = problem._ik_task(problem._frame_goals())
     q = ca.SX.sym("q", nq)
-    pJ = ik_function(robot, None)
-    p, J = pJ(q)
-    funcs = [ca.Function("tk_robot_ik", [q], [ca.densify(p), ca.densify(J)], ["q"], ["p", "J"], {"cse": True}),
+    if R_goal is None:
+        p, J = ik_function(robot, frame)(q)
+        ik = ca.Function("tk_robot_ik", [q], [ca.densify(p), ca.densify(J)], ["q"], ["p", "J"], {"cse": True})
+    else:
+        R = ca.SX.sym("R_goal", 9)
+        p, J, r, Jr = ik_function(robot, frame, orientation=True)(q, R)
+        ik = ca.Function("tk_robot_ik", [q, R], [ca.densify(v) for v in (p, J, r, Jr)], ["q", "R_goal"],
+                         ["p", "J", "r", "Jr"], {"cse": True})
+    funcs = [ik,
              ca.Function("tk_robot_mass", [q], [ca.densify(ca.diag(robot.mass_matrix()(q)))], ["q"], ["m"],
                          {"cse": True})]
     lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
@@ -295,7 +302,11 @@ def _plan_config(problem, method: str) -> list[str]:
     if not plans_on_its_own(problem, method):
         return ["/* tk_planner_plan: not in this package (its joint goal is not an end-effector position IK,",
                 " * or its method is not optimal-adapt) */", "#define TK_PLANNER_PLANS 0", ""]
-    name, offset = problem._frame_goals()[0].spec.frame_goal[1], _goal_offset(problem)
+    _, _, R_goal, rotation_weight = problem._ik_task(problem._frame_goals())
+    offset, rotation = _goal_offset(problem, 1), _goal_offset(problem, 2)
+    names = {i: next(c.spec.frame_goal[i] for c in problem._frame_goals() if c.spec.frame_goal[i])
+             for i in (1, 2) if _goal_offset(problem, i) >= 0}
+    scale = float(np.sqrt(rotation_weight))
     uniforms = np.random.default_rng(0).random((JOINT_GOAL_RESTARTS, nq))  # solve_ik's seeded restarts: the same draws
     damping = np.nan_to_num(np.asarray(robot.damping, float), nan=0.0)
     effort, vel = np.asarray(robot.effort_limit, float), np.asarray(robot.velocity_limit, float)
@@ -305,7 +316,11 @@ def _plan_config(problem, method: str) -> list[str]:
         " * its defaults, respect_limits, 8 seeded restarts: the draws of numpy.random.default_rng(0)), the",
         " * Adapt path with AdaptGains.for_robot(robot, x0) */",
         "#define TK_PLANNER_PLANS 1",
-        f"#define TK_PLAN_GOAL_OFFSET {offset}  /* the parameter {c_string(name)} in params */",
+        f"#define TK_PLAN_GOAL_OFFSET {offset}  /* the parameter {c_string(names[1])} in params */",
+        f"#define TK_PLAN_ROTATION_OFFSET {rotation}" + (f"  /* the parameter {c_string(names[2])} */" if R_goal is not None
+                                                         else "  /* no rotation goal */"),
+        f"#define TK_IK_ROWS {3 if R_goal is None else 6}",
+        f"#define TK_IK_ROTATION_SCALE {c_double(scale)}  /* sqrt of the rotation's weight against the position's */",
         "#define TK_IK_PULL 1e-2", "#define TK_IK_DAMPING 1e-3", "#define TK_IK_TOL 1e-6",
         "#define TK_IK_MAX_ITER 200", "#define TK_IK_POLISH 1e-3", f"#define TK_IK_RESTARTS {JOINT_GOAL_RESTARTS}",
         _c_array(f"static const double tk_ik_uniform[{JOINT_GOAL_RESTARTS} * TK_NQ]", uniforms).rstrip(),
@@ -346,7 +361,8 @@ extern "C" {{
 #define TK_BUNDLED_NQ {nq}
 #define TK_BUNDLED_NC {problem.nc}
 #define TK_BUNDLED_NOBS {len(problem.obstacles)}
-#define TK_BUNDLED_GOAL_OFFSET {_goal_offset(problem)}  /* the end-effector goal in tk_bundled_params (-1: none) */
+#define TK_BUNDLED_GOAL_OFFSET {_goal_offset(problem)}  /* the IK's goal position in tk_bundled_params (-1: none) */
+#define TK_BUNDLED_ROTATION_OFFSET {_goal_offset(problem, 2)}  /* its rotation goal, row-major (-1: none) */
 
 extern const char tk_bundled_problem[];    /* problem name */
 extern const char tk_bundled_method[];     /* "optimal-adapt": reference = initial nominal = the Adapt path */

@@ -186,9 +186,10 @@ int main(int argc, char **argv)
     matrix("xs", tk_planner_xs(p), N + 1, nq);
     matrix("us", tk_planner_us(p), N, nq);
 
-    /* re-plan from the bundled start to three new goals, the bundled one moved by 5 cm, with no outside
-     * help: the joint goal (IK) and the Adapt path in C (tk_planner_plan); "replans" is null in a
-     * package that cannot (TK_PLANNER_ENOTSUP) */
+    /* re-plan from the bundled start to three new goals, the bundled one moved by 5 cm (a pose goal's
+     * rotation also turned by 0.1 rad about the world z axis at the third), with no outside help: the
+     * joint goal (IK) and the Adapt path in C (tk_planner_plan_pose); "replans" is null in a package
+     * that cannot (TK_PLANNER_ENOTSUP) */
     printf(",\n\"replans\": ");
     long replan_heap_calls = 0;
 #if TK_BUNDLED_GOAL_OFFSET < 0
@@ -198,9 +199,20 @@ int main(int argc, char **argv)
     for (int k = 0; k < 3; ++k) {
         double goal[3];
         for (int r = 0; r < 3; ++r) goal[r] = tk_bundled_params[TK_BUNDLED_GOAL_OFFSET + r] + moves[k][r];
+        const double *R_goal = NULL;
+#if TK_BUNDLED_ROTATION_OFFSET >= 0
+        double R[9];
+        const double *R0 = tk_bundled_params + TK_BUNDLED_ROTATION_OFFSET, turn = k == 2 ? 0.1 : 0.0;
+        for (int c = 0; c < 3; ++c) { /* R = Rz(turn) R0, row-major */
+            R[c] = cos(turn) * R0[c] - sin(turn) * R0[3 + c];
+            R[3 + c] = sin(turn) * R0[c] + cos(turn) * R0[3 + c];
+            R[6 + c] = R0[6 + c];
+        }
+        R_goal = R;
+#endif
         const long h0 = HEAP_CALLS();
         const double t0 = now();
-        status = tk_planner_plan(p, tk_bundled_q0, goal);
+        status = tk_planner_plan_pose(p, tk_bundled_q0, goal, R_goal);
         const double t_plan = now() - t0;
         replan_heap_calls += HEAP_CALLS() - h0;
         if (status == TK_PLANNER_ENOTSUP) {
@@ -219,7 +231,16 @@ int main(int argc, char **argv)
             if (r) printf(", ");
             num(goal[r]);
         }
-        printf("], \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
+        printf("]");
+        if (R_goal) {
+            printf(", \"R_goal\": [");
+            for (int r = 0; r < 9; ++r) {
+                if (r) printf(", ");
+                num(R_goal[r]);
+            }
+            printf("]");
+        }
+        printf(", \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
                tk_planner_iterations(p));
         num(tk_planner_cost(p));
         printf(", \"plan_time_s\": ");

@@ -528,82 +528,117 @@ static void robot_call(robot_kernel f, const double *const *in, int n_in, double
     f(arg, res, iw, w, 0);
 }
 
+#define NE TK_IK_ROWS /* the task error's rows: 3 (a position), 6 (a pose: position, then s log(R_goal^T R)) */
+
 typedef struct {
-    double q[NQ], p[3], e[3], J[3 * NQ]; /* J column-major (CasADi's): J[r + 3 c] */
-    double error;
+    double q[NQ], p[3], e[NE], J[NE * NQ]; /* J row-major: J[NQ r + c] */
+    double error, rotation_error, residual;  /* |p_goal - p| (m), |log(R_goal^T R)| (rad), |e| */
     int converged, accepted;
 } ik_run;
 
-static void ik_evaluate(ik_run *s, const double *p_goal)
+/* solve_ik's evaluate: e = (p_goal - p, -s r), J = (dp/dq, s dr/dq), r = log(R_goal^T R(q)) */
+static void ik_evaluate(ik_run *s, const double *p_goal, const double *R_goal)
 {
-    const double *in[1] = {s->q};
-    double *out[2] = {s->p, s->J};
+    double Jc[3 * NQ]; /* the kernels' Jacobians, column-major (CasADi's): Jc[r + 3 c] */
+    const double *in[2] = {s->q, R_goal};
+    double *out[4] = {s->p, Jc, NULL, NULL};
+#if NE == 6
+    double r[3], Jr[3 * NQ];
+    out[2] = r, out[3] = Jr;
+    robot_call(tk_robot_ik, in, 2, out, 4);
+    for (int k = 0; k < 3; ++k) {
+        s->e[3 + k] = -TK_IK_ROTATION_SCALE * r[k];
+        for (int j = 0; j < NQ; ++j) s->J[NQ * (3 + k) + j] = TK_IK_ROTATION_SCALE * Jr[k + 3 * j];
+    }
+    s->rotation_error = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
+#else
+    (void)R_goal;
     robot_call(tk_robot_ik, in, 1, out, 2);
-    for (int r = 0; r < 3; ++r) s->e[r] = p_goal[r] - s->p[r];
+    s->rotation_error = 0.0;
+#endif
+    for (int k = 0; k < 3; ++k) {
+        s->e[k] = p_goal[k] - s->p[k];
+        for (int j = 0; j < NQ; ++j) s->J[NQ * k + j] = Jc[k + 3 * j];
+    }
     s->error = sqrt(s->e[0] * s->e[0] + s->e[1] * s->e[1] + s->e[2] * s->e[2]);
+    double ss = 0.0;
+    for (int k = 0; k < NE; ++k) ss += s->e[k] * s->e[k];
+    s->residual = sqrt(ss);
 }
 
-/* A X = B for a 3 x 3 A (row-major) and B (3 x nq, row-major, overwritten by X): Gaussian elimination
- * with partial pivoting (numpy.linalg.solve, LAPACK gesv) */
-static void solve3(double A[9], double *B)
+static int ik_reached(const ik_run *s) { return s->error < TK_IK_TOL && s->rotation_error < TK_IK_TOL; }
+
+/* A X = B for an NE x NE A (row-major) and B (NE x nq, row-major, overwritten by X): Gaussian
+ * elimination with partial pivoting (numpy.linalg.solve, LAPACK gesv) */
+static void solve_task(double A[NE * NE], double *B)
 {
-    for (int j = 0; j < 3; ++j) {
+    for (int j = 0; j < NE; ++j) {
         int piv = j;
-        for (int i = j + 1; i < 3; ++i)
-            if (fabs(A[3 * i + j]) > fabs(A[3 * piv + j])) piv = i;
+        for (int i = j + 1; i < NE; ++i)
+            if (fabs(A[NE * i + j]) > fabs(A[NE * piv + j])) piv = i;
         if (piv != j) {
-            for (int k = 0; k < 3; ++k) { const double t = A[3 * j + k]; A[3 * j + k] = A[3 * piv + k]; A[3 * piv + k] = t; }
+            for (int k = 0; k < NE; ++k) { const double t = A[NE * j + k]; A[NE * j + k] = A[NE * piv + k]; A[NE * piv + k] = t; }
             for (int k = 0; k < NQ; ++k) { const double t = B[NQ * j + k]; B[NQ * j + k] = B[NQ * piv + k]; B[NQ * piv + k] = t; }
         }
-        for (int i = j + 1; i < 3; ++i) {
-            const double l = A[3 * i + j] / A[3 * j + j];
-            for (int k = j; k < 3; ++k) A[3 * i + k] -= l * A[3 * j + k];
+        for (int i = j + 1; i < NE; ++i) {
+            const double l = A[NE * i + j] / A[NE * j + j];
+            for (int k = j; k < NE; ++k) A[NE * i + k] -= l * A[NE * j + k];
             for (int k = 0; k < NQ; ++k) B[NQ * i + k] -= l * B[NQ * j + k];
         }
     }
-    for (int j = 2; j >= 0; --j)
+    for (int j = NE - 1; j >= 0; --j)
         for (int k = 0; k < NQ; ++k) {
             double v = B[NQ * j + k];
-            for (int i = j + 1; i < 3; ++i) v -= A[3 * j + i] * B[NQ * i + k];
-            B[NQ * j + k] = v / A[3 * j + j];
+            for (int i = j + 1; i < NE; ++i) v -= A[NE * j + i] * B[NQ * i + k];
+            B[NQ * j + k] = v / A[NE * j + j];
         }
 }
 
 /* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q */
-static void ik_iterate(ik_run *s, const double *p_goal, const double *q_start, const double *lower, const double *upper)
+static void ik_iterate(ik_run *s, const double *p_goal, const double *R_goal, const double *q_start,
+                       const double *lower, const double *upper)
 {
     ik_run trial;
-    ik_evaluate(s, p_goal);
+    ik_evaluate(s, p_goal, R_goal);
     double mu = 1.0;
     int iterations = 0, stalled = 0;
     for (;;) {
-        if (s->error < TK_IK_TOL || iterations >= TK_IK_MAX_ITER) break;
+        if (ik_reached(s) || iterations >= TK_IK_MAX_ITER) break;
         ++iterations;
-        const double lam2 = TK_IK_DAMPING * TK_IK_DAMPING + 0.5 * mu * s->error * s->error;
-        const double k_pull = s->error >= TK_IK_POLISH ? TK_IK_PULL : 0.0;
+        const double lam2 = TK_IK_DAMPING * TK_IK_DAMPING + 0.5 * mu * s->residual * s->residual;
+        const double k_pull = s->residual >= TK_IK_POLISH ? TK_IK_PULL : 0.0;
         unsigned char free_[NQ];
-        double dq[NQ], X[3 * NQ], Jf[3 * NQ]; /* X = A^-1 Jf, Jf row-major */
+        double dq[NQ], X[NE * NQ], Jf[NE * NQ]; /* X = A^-1 Jf, Jf row-major */
         for (int j = 0; j < NQ; ++j) free_[j] = 1;
         for (int pass = 0; pass < NQ + 1; ++pass) {
-            double A[9];
-            for (int r = 0; r < 3; ++r)
-                for (int j = 0; j < NQ; ++j) Jf[NQ * r + j] = free_[j] ? s->J[r + 3 * j] : 0.0;
-            for (int r = 0; r < 3; ++r)
-                for (int c = 0; c < 3; ++c) {
+            double A[NE * NE];
+            for (int r = 0; r < NE; ++r)
+                for (int j = 0; j < NQ; ++j) Jf[NQ * r + j] = free_[j] ? s->J[NQ * r + j] : 0.0;
+            for (int r = 0; r < NE; ++r)
+                for (int c = 0; c < NE; ++c) {
                     double v = 0.0;
                     for (int j = 0; j < NQ; ++j) v += Jf[NQ * r + j] * Jf[NQ * c + j];
-                    A[3 * r + c] = v + (r == c ? lam2 : 0.0);
+                    A[NE * r + c] = v + (r == c ? lam2 : 0.0);
                 }
             memcpy(X, Jf, sizeof X);
-            solve3(A, X);
-            for (int j = 0; j < NQ; ++j) dq[j] = X[j] * s->e[0] + X[NQ + j] * s->e[1] + X[2 * NQ + j] * s->e[2];
+            solve_task(A, X);
+            for (int j = 0; j < NQ; ++j) {
+                double v = 0.0;
+                for (int r = 0; r < NE; ++r) v += X[NQ * r + j] * s->e[r];
+                dq[j] = v;
+            }
             if (k_pull) { /* dq += k_pull (r - Jf^T (X r)), r the pull toward q_start over the free joints */
-                double rr[NQ], xr[3] = {0.0, 0.0, 0.0};
+                double rr[NQ], xr[NE];
                 for (int j = 0; j < NQ; ++j) rr[j] = free_[j] ? q_start[j] - s->q[j] : 0.0;
-                for (int r = 0; r < 3; ++r)
+                for (int r = 0; r < NE; ++r) {
+                    xr[r] = 0.0;
                     for (int j = 0; j < NQ; ++j) xr[r] += X[NQ * r + j] * rr[j];
-                for (int j = 0; j < NQ; ++j)
-                    dq[j] += k_pull * (rr[j] - (Jf[j] * xr[0] + Jf[NQ + j] * xr[1] + Jf[2 * NQ + j] * xr[2]));
+                }
+                for (int j = 0; j < NQ; ++j) {
+                    double v = 0.0;
+                    for (int r = 0; r < NE; ++r) v += Jf[NQ * r + j] * xr[r];
+                    dq[j] += k_pull * (rr[j] - v);
+                }
             }
             int pushed = 0;
             for (int j = 0; j < NQ; ++j)
@@ -617,14 +652,10 @@ static void ik_iterate(ik_run *s, const double *p_goal, const double *q_start, c
             const double v = s->q[j] + dq[j];
             trial.q[j] = v < lower[j] ? lower[j] : (v > upper[j] ? upper[j] : v);
         }
-        ik_evaluate(&trial, p_goal);
-        if (trial.error < s->error) {
-            stalled = s->error - trial.error <= 1e-10 + 1e-9 * s->error ? stalled + 1 : 0;
-            memcpy(s->q, trial.q, sizeof s->q);
-            memcpy(s->p, trial.p, sizeof s->p);
-            memcpy(s->e, trial.e, sizeof s->e);
-            memcpy(s->J, trial.J, sizeof s->J);
-            s->error = trial.error;
+        ik_evaluate(&trial, p_goal, R_goal);
+        if (trial.residual < s->residual) {
+            stalled = s->residual - trial.residual <= 1e-10 + 1e-9 * s->residual ? stalled + 1 : 0;
+            *s = trial;
             mu = mu / 3.0 > 1e-3 ? mu / 3.0 : 1e-3;
             if (stalled >= 3) break;
         } else {
@@ -632,7 +663,7 @@ static void ik_iterate(ik_run *s, const double *p_goal, const double *q_start, c
             if (mu > 1e8) break;
         }
     }
-    s->converged = s->error < TK_IK_TOL;
+    s->converged = ik_reached(s);
 }
 
 /* Problem._clear: every obstacle and constraint row >= 0 at q */
@@ -651,30 +682,61 @@ static int ik_clear(const tk_planner *p, const double *q)
     return 1;
 }
 
-static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, const double *q_start,
-                        const double *lower, const double *upper)
+static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal,
+                        const double *q_start, const double *lower, const double *upper)
 {
-    ik_iterate(s, p_goal, q_start, lower, upper);
+    ik_iterate(s, p_goal, R_goal, q_start, lower, upper);
     for (int j = 0; j < NQ; ++j) /* continuous joints without bounds: the equivalent angle nearest q_start */
         if (tk_robot_continuous[j] && !isfinite(lower[j]) && !isfinite(upper[j]))
             s->q[j] -= 2 * TK_PI * nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
     s->accepted = ik_clear(p, s->q);
 }
 
-static int ik_better(const ik_run *a, const ik_run *b) /* (not accepted, error) ranks lower */
+static int ik_better(const ik_run *a, const ik_run *b) /* (not accepted, |e|) ranks lower */
 {
-    return (!a->accepted) < (!b->accepted) || ((!a->accepted) == (!b->accepted) && a->error < b->error);
+    return (!a->accepted) < (!b->accepted) || ((!a->accepted) == (!b->accepted) && a->residual < b->residual);
+}
+
+/* checks.rotation: R^T R = I to 1e-9 (numpy.allclose, atol), det R > 0 */
+static int is_rotation(const double *R)
+{
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            double v = 0.0;
+            for (int k = 0; k < 3; ++k) v += R[3 * k + a] * R[3 * k + b];
+            if (!(fabs(v - (a == b)) <= 1e-9 + 1e-5 * (a == b))) return 0;
+        }
+    const double det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6])
+                       + R[2] * (R[3] * R[7] - R[4] * R[6]);
+    return det > 0;
 }
 
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
 {
+    return tk_planner_plan_pose(p, x0, goal, NULL);
+}
+
+int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, const double *R_goal)
+{
     if (!p) return TK_PLANNER_EINVAL;
     if (!(p->set & SET_WINDOWS)) return TK_PLANNER_EUNSET;
+    double g[3], R[9];
+    if (copy_finite(g, goal, 3)) return TK_PLANNER_EINVAL;
+#if TK_PLAN_ROTATION_OFFSET >= 0
+    if (R_goal && (copy_finite(R, R_goal, 9) || !is_rotation(R))) return TK_PLANNER_EINVAL;
+#else
+    if (R_goal) return TK_PLANNER_EINVAL; /* the package's goal is a position */
+    (void)R;
+#endif
     int e = tk_planner_set_x0(p, x0);
     if (e) return e;
-    double g[3];
-    if (copy_finite(g, goal, 3)) return TK_PLANNER_EINVAL;
     memcpy(p->params + TK_PLAN_GOAL_OFFSET, g, sizeof g);
+#if TK_PLAN_ROTATION_OFFSET >= 0
+    if (R_goal) memcpy(p->params + TK_PLAN_ROTATION_OFFSET, R, sizeof R);
+    const double *R_plan = p->params + TK_PLAN_ROTATION_OFFSET;
+#else
+    const double *R_plan = NULL;
+#endif
     /* Problem.joint_goal: bounds = the windows (widened to x0) within the travel of the horizon */
     const double T = p->N * TK_DT;
     double lower[NQ], upper[NQ], lo[NQ], up[NQ];
@@ -689,10 +751,10 @@ int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
     }
     ik_run best, trial;
     for (int j = 0; j < NQ; ++j) best.q[j] = p->q0[j] < lower[j] ? lower[j] : (p->q0[j] > upper[j] ? upper[j] : p->q0[j]);
-    ik_run_from(p, &best, g, p->q0, lower, upper);
+    ik_run_from(p, &best, g, R_plan, p->q0, lower, upper);
     for (int k = 0; k < TK_IK_RESTARTS && !(best.converged && best.accepted); ++k) {
         for (int j = 0; j < NQ; ++j) trial.q[j] = lo[j] + (up[j] - lo[j]) * tk_ik_uniform[NQ * k + j];
-        ik_run_from(p, &trial, g, p->q0, lower, upper);
+        ik_run_from(p, &trial, g, R_plan, p->q0, lower, upper);
         if (ik_better(&trial, &best)) best = trial;
     }
     p->goal_reached = best.converged;
@@ -737,6 +799,12 @@ int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, 
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
 {
     (void)p, (void)x0, (void)goal;
+    return TK_PLANNER_ENOTSUP;
+}
+
+int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, const double *R_goal)
+{
+    (void)p, (void)x0, (void)goal, (void)R_goal;
     return TK_PLANNER_ENOTSUP;
 }
 

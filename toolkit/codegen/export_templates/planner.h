@@ -223,15 +223,22 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
  * model's limits and the travel of the horizon, clear of the obstacles and the constraints, 8
  * seeded restarts), runs the Adapt path toward it (the reference and the initial controls), resolves
  * curvature "auto" for it, and solves. The windows (and the obstacles, the weights) must be set
- * (tk_bundled_load sets them). Returns the solve's status, or TK_PLANNER_ENOTSUP in a package whose
- * joint goal is not an end-effector position IK (a pose goal: Ipopt in the toolkit) or whose method
- * is optimal-lqr. Differs from the toolkit where no IK run keeps clear of the rows: the toolkit
- * then finds the closest clear configuration with Ipopt, the package keeps the best run
- * (tk_planner_joint_goal_report says clear = 0). Allocates nothing. */
+ * (tk_bundled_load sets them). In a package whose goal is a pose, the rotation goal is the current
+ * value of its parameter (tk_planner_plan_pose sets both). Returns the solve's status, or
+ * TK_PLANNER_ENOTSUP in a package whose joint goal is not the IK of one frame's position (and
+ * rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr. Differs
+ * from the toolkit where no IK run reaches the goal clear of the rows: the toolkit then also solves
+ * for the closest clear configuration with Ipopt (taken if it is closer), the package keeps the best
+ * run (tk_planner_joint_goal_report says reached = 0 or clear = 0). Allocates nothing. */
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal);
 
-/* The last tk_planner_plan's joint goal: reached (the IK converged to 1e-6 m), clear (of the rows),
- * and the end effector's distance to the goal there (m). */
+/* tk_planner_plan toward a pose: the goal position (3) and rotation R_goal (3 x 3, row-major, a
+ * rotation to 1e-9; NULL keeps the current one). TK_PLANNER_EINVAL for a rotation in a package whose
+ * goal is a position. */
+int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, const double *R_goal);
+
+/* The last tk_planner_plan's joint goal: reached (the IK converged to 1e-6 m, and 1e-6 rad for a
+ * pose), clear (of the rows), and the end effector's distance to the goal there (m). */
 int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m);
 
 /* Solve. Returns the solver status (>= 0) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
