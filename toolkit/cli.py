@@ -271,13 +271,32 @@ def _reproduce(args) -> int:
     from .reproduce import reproduce
 
     _check_out(args, lambda: check_output_dir(args.out))
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
     result = reproduce(goals=args.goals, seed=args.seed, out=args.out, workers=args.workers, dt=args.dt,
-                       backend=args.backend, progress=not args.json)
+                       backend=args.backend, progress=not args.json, scene=args.scene, scheduler=args.scheduler,
+                       **({"methods": methods} if methods else {}))
     if args.json:
         print(json.dumps({"meta": result["meta"], "summary": result["summary"], "figures": result["figures"]}))
     else:
         print((Path(args.out) / "results.md").read_text())
         print(f"wrote {Path(args.out) / 'results.json'}, {Path(args.out) / 'results.md'} and {len(result['figures'])} figures")
+    return 0
+
+
+def _animate(args) -> int:
+    from .animate import animate
+    from .output import check_output_file
+
+    _check_out(args, lambda: check_output_file(args.out))
+    if args.keyframes:
+        try:
+            check_output_file(args.keyframes)
+        except ValueError as err:
+            raise ValueError(f"--keyframes: {err}") from None
+    paths = animate(args.dir, args.out, keyframes=args.keyframes, experiment=args.experiment, method=args.method,
+                    goal=args.goal)
+    for p in paths:
+        print(f"wrote {p}")
     return 0
 
 
@@ -425,11 +444,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goals", type=int, default=30, help="number of end-effector goals (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the goals and of the sampling planners")
     p.add_argument("--out", default="reproduce_out", metavar="DIR", help="where results and figures go")
-    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default 2)")
     p.add_argument("--dt", type=float, default=0.01, help="planning step, s (execution is always at 1 ms)")
     p.add_argument("--backend", default=None, help="planner backend of the optimal methods")
+    p.add_argument("--scene", default="free", help="free (default: no obstacles) or shelf (a table and a shelf)")
+    p.add_argument("--methods", default=None, metavar="M1,M2",
+                   help="a subset of optimal-adapt,optimal-lqr,adapt,rrt,est (default: all five)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster of --workers processes)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
     p.set_defaults(run=_reproduce)
+
+    p = verbs.add_parser("animate", help="a self-contained 3D animation (HTML) of what solve --out or reproduce --out wrote")
+    p.add_argument("dir", help="a folder written by `toolkit solve --out` or `toolkit reproduce --out`")
+    p.add_argument("--out", required=True, metavar="FILE.html", help="the HTML file (opens offline in a browser)")
+    p.add_argument("--keyframes", default=None, metavar="FILE.png", help="also write a PNG strip of five moments")
+    p.add_argument("--experiment", default="unconstrained", help="reproduce folders: unconstrained (default) or constrained")
+    p.add_argument("--method", default="optimal-adapt", help="reproduce folders: the method (default optimal-adapt)")
+    p.add_argument("--goal", type=int, default=0, help="reproduce folders: the goal index (0-2 are kept; default 0)")
+    p.set_defaults(run=_animate)
 
     p = verbs.add_parser("bench", help="time the headline problem (N = 5000): C backend, NumPy backend, Ipopt")
     p.add_argument("--repeats", type=int, default=5, help="C solves per problem (median reported)")

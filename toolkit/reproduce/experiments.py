@@ -1,4 +1,5 @@
-"""The paper's two experiments (Sec. V): 30 end-effector goals, five methods, executed in simulation.
+"""The paper's two experiments (Sec. V): seeded end-effector goals, five methods, executed in simulation,
+in free space or in a scene (:mod:`toolkit.scene`: a table and a shelf in front of the robot).
 
 Every plan is executed on the arm's forward dynamics (:func:`toolkit.simulate.execute`, 1 ms, URDF
 damping plus Coulomb friction, effort limits) by the same tracking controller, then held at its last
@@ -9,37 +10,64 @@ point for ``HOLD`` s. Metrics, on the *executed* end-effector trajectory p(t), g
 - final error = ||p(t_end) - g||;
 - reached: final error <= ``GOAL_TOLERANCE``; constraints kept: every tightened window holds on the
   executed joints to ``WINDOW_TOLERANCE`` (tracking error allowance);
-- completion / success = reached and constraints kept;
+- collided (scene only): some link sphere of the *executed* trajectory enters some obstacle by more
+  than ``COLLISION_TOLERANCE`` (the same link-sphere rows the planners read, evaluated on every 1 ms
+  sample of the execution, not only on the plan);
+- completion / success = reached and constraints kept and not collided;
 - time-to-goal: the first time after which ||p - g|| stays <= GOAL_TOLERANCE (the execution length
   if never); total time = planning time + time-to-goal. For RRT/EST the planning time is OMPL's
-  wall time, and execution starts after it, as in the paper.
+  wall time (the time limit included when it is hit), and execution starts after it, as in the paper.
+
+Methods in a scene: Optimal-Adapt and Optimal-LQR plan with the obstacle rows; Adapt is the paper's
+(its law knows no constraint: its collisions are counted, not avoided); RRT and EST check every state
+against the same link spheres and obstacles (:mod:`toolkit.sampling.ompl_planner`).
 
 The optimal methods use the potential-field mode ("field", the paper's literal reading) by default:
-its fixed point keeps a margin rho_0 = 0.02 rad inside a window, which absorbs the tracking error of
-the executed motion; "pin" plans on the boundary itself.
+its fixed point keeps a band rho_0 inside a window (0.02 rad) or away from an obstacle, which absorbs
+the tracking error of the executed motion; "pin" plans on the boundary itself. Per-scene settings
+are in ``SETTINGS`` (see its comment).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from ..planner.ik import solve_ik
+from .. import scene as scenes
 from ..methods import plan
 from ..problem import Problem
 from ..robot import Robot
 
 METHODS = ("optimal-adapt", "optimal-lqr", "adapt", "rrt", "est")
-EXAMPLE_GOAL = (0.81, -0.05, 0.80)
-GOAL_TOLERANCE = 0.05     # m
-WINDOW_TOLERANCE = 0.01   # rad: allowance for tracking error on the executed trajectory
-WINDOW_HALF_WIDTH = 0.1   # rad: constrained experiment, window q0_j +- 0.1 (the paper's joint 1: +-0.1)
-HOLD = 1.0                # s of hold after the plan ends
-SAMPLING_BUDGET = 5.0     # s of OMPL planning time
-# goals "in front of the robot": a box in base_link coordinates (m)
-GOAL_BOX = np.array([[0.55, 0.95], [-0.45, 0.45], [0.55, 1.05]])
+EXPERIMENTS = ("unconstrained", "constrained")
+EXAMPLE_GOAL = scenes.EXAMPLE_GOAL
+GOAL_TOLERANCE = 0.05       # m
+WINDOW_TOLERANCE = 0.01     # rad: allowance for tracking error on the executed trajectory
+COLLISION_TOLERANCE = 1e-4  # m: the solver's own tolerance on obstacle rows (ILQROptions.tol_obstacle)
+WINDOW_HALF_WIDTH = 0.1     # rad: constrained experiment, window q0_j +- 0.1 (the paper's joint 1: +-0.1)
+HOLD = 1.0                  # s of hold after the plan ends
+KEEP_GOALS = 3              # the executed trajectories of goals 0..2 are kept (figures, animation)
+GOAL_BOX = scenes.FREE_GOAL_BOX
+
+# Per scene: the optimal methods' options, the sampling planners' time limit (s) and clearance
+# margin (a state is valid iff every row >= margin: m for obstacles, rad for windows).
+# free: as first reproduced (5 s limit, no margin: OMPL always solves there within 0.1 s).
+# shelf: the paper's sampling times reach 20 s, so 20 s is the limit. The band of the field mode is
+# 2 cm from obstacles (the default 5 cm cannot hold at goals 2-3 cm from a board: the fixed point is
+# pushed off the goal and the solve ends at max_iterations after 30-40 s, 1.6 cm short), and the
+# sampling planners get the same 2 cm / 0.02 rad margin on their states, so that neither plans on
+# the boundary that the executed motion's tracking error would cross. Their paths are timed with the
+# trapezoid profile (rest to rest at each waypoint, 5 rad/s^2): the linear profile's velocity jumps
+# give 0.08-0.27 rad of tracking error, which drove a link 2 cm into the table on the example goal
+# (the trapezoid: 0.03 rad, 0.9 cm clear).
+SETTINGS = {
+    "free": {"options": {}, "sampling_budget": 5.0, "sampling_margin": 0.0, "sampling_profile": "linear"},
+    "shelf": {"options": {"rho_0_obstacle": 0.02}, "sampling_budget": 20.0, "sampling_margin": 0.02,
+              "sampling_profile": "trapezoid"},
+}
+SAMPLING_BUDGET = SETTINGS["free"]["sampling_budget"]
 
 
 @dataclass
@@ -62,58 +90,68 @@ class Trial:
     constraints_kept: bool
     success: bool
     plan_iterations: int
+    scene: str = "free"
+    min_clearance: float | None = None       # m, executed trajectory, over all link spheres and obstacles
+    plan_min_clearance: float | None = None  # m, the plan's samples
+    collided: bool = False
+    sampling_states: int | None = None       # RRT/EST: vertices of the planner's tree
+    sampling_solved: bool | None = None      # RRT/EST: OMPL found an exact solution within its limit
+
+    @property
+    def key(self) -> tuple:
+        return (self.experiment, self.goal_index, self.method)
 
 
-def make_goals(n: int, seed: int, robot: Robot | None = None) -> np.ndarray:
-    """n reachable goals in front of the robot; the paper's example goal first.
-
-    Drawn as the FK of seeded random configurations inside the limits, kept when inside GOAL_BOX
-    and reachable by the IK from home (so every method is asked something possible).
-    """
-    robot = robot or Robot.load("fetch")
-    rng = np.random.default_rng(seed)
-    fk = robot.fk()
-    lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
-    up = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
-    goals = [np.array(EXAMPLE_GOAL)]
-    while len(goals) < n:
-        p = np.array(fk(rng.uniform(lo, up))[0]).ravel()
-        if np.all((GOAL_BOX[:, 0] <= p) & (p <= GOAL_BOX[:, 1])) and \
-                solve_ik(robot, p, robot.home, strict=False).converged:
-            goals.append(p)
-    return np.array(goals[:n])
+def trial_key(experiment: str, goal_index: int, method: str) -> tuple:
+    return (experiment, int(goal_index), method)
 
 
-def make_problem(goal, dt: float, restricted_joint: int | None = None, T: float = 5.0) -> Problem:
-    """The paper's problem. The joint goal is the IK of the goal without the restriction: in [BVJ]
-    the adaptive law knows no constraint, so the Adapt path (Optimal-Adapt's start and reference)
-    heads for it; a problem stated by a user gets the joint goal inside its windows instead."""
-    robot = Robot.load("fetch")
+def make_goals(n: int, seed: int, robot: Robot | None = None, scene: str = "free") -> np.ndarray:
+    """n seeded goals of ``scene``, the paper's example goal first (:func:`toolkit.scene.make_goals`)."""
+    return scenes.make_goals(n, seed, scene, robot)
+
+
+def restricted_joint(goal_index: int, nq: int = 7) -> int:
+    """The joint restricted for goal ``goal_index`` in the constrained experiment: rotating over the
+    joints, the example goal (0) gets the paper's joint 1 (shoulder pan)."""
+    return goal_index % nq
+
+
+def make_problem(goal, dt: float, restricted_joint: int | None = None, T: float = 5.0,
+                 scene: str = "free") -> Problem:
+    """The paper's problem in ``scene``. The joint goal is the IK of the goal without the restriction:
+    in [BVJ] the adaptive law knows no constraint, so the Adapt path (Optimal-Adapt's start and
+    reference) heads for it; a problem stated by a user gets the joint goal inside its windows instead."""
     if restricted_joint is None:
-        return Problem(robot, goal=goal, T=T, dt=dt)
+        return scenes.make_problem(goal, dt, scene, T=T)
+    robot = Robot.load("fetch")
     q0 = robot.home[restricted_joint]
     limits = {robot.joint_names[restricted_joint]: (q0 - WINDOW_HALF_WIDTH, q0 + WINDOW_HALF_WIDTH)}
-    q_goal = Problem(robot, goal=goal, T=T, dt=dt).q_goal
-    return Problem(robot, goal=goal, T=T, dt=dt, joint_limits=limits, q_goal=q_goal)
+    q_goal = scenes.make_problem(goal, dt, scene, T=T).q_goal
+    return scenes.make_problem(goal, dt, scene, T=T, joint_limits=limits, q_goal=q_goal)
 
 
 def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, backend: str | None,
               restricted_joint: int | None, seed: int, keep_trajectories: bool = False,
-              constraint_mode: str = "field"):
+              constraint_mode: str = "field", scene: str = "free"):
     """Plan one goal with one method, execute it, and measure. Returns (Trial, trajectories or None)."""
     from ..simulate import execute
 
-    problem = make_problem(goal, dt, restricted_joint)
+    settings = SETTINGS[scenes.check(scene)]
+    problem = make_problem(goal, dt, restricted_joint, scene=scene)
     t0 = time.perf_counter()
+    states = solved = None
     if method in ("rrt", "est"):
         from ..sampling import plan_sampling
 
-        sp = plan_sampling(problem, planner=method, time_budget=SAMPLING_BUDGET, seed=seed + goal_index)
+        sp = plan_sampling(problem, planner=method, time_budget=settings["sampling_budget"], seed=seed + goal_index,
+                           clearance_margin=settings["sampling_margin"], profile=settings["sampling_profile"])
         xs, us, status, iterations = sp.xs, sp.us, sp.status, 0
         planning_time = sp.planning_time + sp.simplification_time
+        states, solved = sp.n_states, bool(sp.solved)
     else:
         options = {} if backend is None else {"backend": backend}
-        res = plan(problem, method, constraint_mode=constraint_mode, **options)
+        res = plan(problem, method, constraint_mode=constraint_mode, **settings["options"], **options)
         xs, us, status, iterations = res.xs, res.us, res.status, res.iterations
         planning_time = time.perf_counter() - t0
     run = execute(problem.robot, xs, us, problem.dt, extra_time=HOLD)
@@ -127,23 +165,38 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
         window = [float(problem.lower[j]), float(problem.upper[j])]
         violation = run.window_violation(problem.lower, problem.upper)
     kept = violation <= WINDOW_TOLERANCE
+    clearance, plan_clearance = obstacle_clearance(problem, run.q), obstacle_clearance(problem, xs)
+    collided = clearance is not None and clearance < -COLLISION_TOLERANCE
     trial = Trial(experiment=experiment, goal_index=goal_index, goal=[float(v) for v in problem.goal], method=method,
                   restricted_joint=restricted_joint, window=window, status=str(status), planning_time=planning_time,
                   execution_time=float(run.t[-1]), time_to_goal=time_to_goal,
                   total_time=planning_time + time_to_goal, rmse=run.rmse_ee(problem.goal),
                   final_error=float(dist[-1]), window_violation=violation, reached=bool(reached),
-                  constraints_kept=bool(kept), success=bool(reached and kept), plan_iterations=int(iterations))
+                  constraints_kept=bool(kept), success=bool(reached and kept and not collided),
+                  plan_iterations=int(iterations), scene=scene, min_clearance=clearance,
+                  plan_min_clearance=plan_clearance, collided=bool(collided), sampling_states=states,
+                  sampling_solved=solved)
     traj = None
     if keep_trajectories:
         traj = {"t": run.t, "q": run.q, "ee": run.ee, "q_plan": run.q_plan, "planning_time": planning_time,
-                "q_goal": problem.q_goal, "window": window, "joint_names": problem.robot.joint_names}
+                "q_goal": problem.q_goal, "window": window, "joint_names": problem.robot.joint_names,
+                "goal": problem.goal, "dt": dt, "scene": scene, "restricted_joint": restricted_joint}
     return trial, traj
 
 
+def obstacle_clearance(problem: Problem, qs) -> float | None:
+    """The smallest obstacle row (m) over the configurations ``qs`` (K, nq); None without obstacles."""
+    rows = np.array(problem.constraint_kinds) == "obstacle"
+    if not rows.any():
+        return None
+    return float(np.min(problem.clearances(np.asarray(qs))[:, rows]))
+
+
 def summarise(trials: list[Trial]) -> dict:
-    """Per experiment and method: mean RMSE, completion %, mean total time and its STD, success RMSE."""
+    """Per experiment and method: mean RMSE, completion %, mean total time and its STD, planning-time
+    spread, collisions %, success RMSE."""
     out = {}
-    for experiment in ("unconstrained", "constrained"):
+    for experiment in EXPERIMENTS:
         rows = {}
         for method in METHODS:
             ts = [t for t in trials if t.experiment == experiment and t.method == method]
@@ -151,17 +204,29 @@ def summarise(trials: list[Trial]) -> dict:
                 continue
             ok = [t for t in ts if t.success]
             total = np.array([t.total_time for t in ts])
+            planning = np.array([t.planning_time for t in ts])
             rows[method] = {
                 "n": len(ts),
                 "rmse_m": float(np.mean([t.rmse for t in ts])),
                 "completion_pct": 100.0 * len(ok) / len(ts),
                 "mean_total_time_s": float(np.mean(total)),
                 "std_total_time_s": float(np.std(total)),
-                "mean_planning_time_s": float(np.mean([t.planning_time for t in ts])),
+                "mean_planning_time_s": float(np.mean(planning)),
+                "min_planning_time_s": float(np.min(planning)),
+                "max_planning_time_s": float(np.max(planning)),
                 "rmse_successful_m": float(np.mean([t.rmse for t in ok])) if ok else float("nan"),
                 "final_error_successful_m": float(np.mean([t.final_error for t in ok])) if ok else float("nan"),
                 "constraints_kept_pct": 100.0 * np.mean([t.constraints_kept for t in ts]),
+                "reached_pct": 100.0 * np.mean([t.reached for t in ts]),
+                "collision_pct": 100.0 * np.mean([t.collided for t in ts]),
             }
+            clear = [t.min_clearance for t in ts if t.min_clearance is not None]
+            if clear:
+                rows[method]["min_clearance_m"] = float(np.min(clear))
+            solved = [t.sampling_solved for t in ts if t.sampling_solved is not None]
+            if solved:
+                rows[method]["sampling_solved_pct"] = 100.0 * float(np.mean(solved))
+                rows[method]["mean_tree_states"] = float(np.mean([t.sampling_states or 0 for t in ts]))
         if rows:
             out[experiment] = rows
     return out
@@ -169,3 +234,8 @@ def summarise(trials: list[Trial]) -> dict:
 
 def trial_dict(trial: Trial) -> dict:
     return asdict(trial)
+
+
+def trial_from_dict(data: dict) -> Trial:
+    names = {f.name for f in fields(Trial)}
+    return Trial(**{k: v for k, v in data.items() if k in names})

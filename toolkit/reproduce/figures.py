@@ -52,7 +52,8 @@ def write_figures(examples: dict, trials: list, goal, out: Path) -> list[Path]:
         ax.set_title(f"({'ab'[axes.tolist().index(ax)]}) {NAMES[method]}", fontsize=10)
         ax.set_xlabel("execution time (s)")
     axes[0].set_ylabel("joint goal − executed joint angle (rad)")
-    axes[1].legend(fontsize=8, ncol=2)
+    if axes[1].get_legend_handles_labels()[0]:
+        axes[1].legend(fontsize=8, ncol=2)
     paths.append(_save(fig, out / "joint_errors.png", plt))
 
     # 3. the restricted joint 1 over time, band shaded
@@ -93,6 +94,23 @@ def write_figures(examples: dict, trials: list, goal, out: Path) -> list[Path]:
     ax_s.set_ylabel("success rate (%)")
     ax_r.set_ylabel("mean end-effector RMSE of successful plans (m)")
     paths.append(_save(fig, out / "performance.png", plt))
+
+    # 5. every trial's planning time per method (the paper: 0.005-20 s for the sampling planners)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    rng = np.random.default_rng(0)  # horizontal jitter only, so that equal times stay visible
+    for n, experiment in enumerate(("unconstrained", "constrained")):
+        for k, method in enumerate(METHODS):
+            times = [t.planning_time for t in trials if t.experiment == experiment and t.method == method]
+            if times:
+                ax.scatter(k + (n - 0.5) * 0.38 + rng.uniform(-0.1, 0.1, len(times)), times, s=12,
+                           color=COLOURS[method], marker="o" if n == 0 else "^", alpha=0.7,
+                           label=experiment if k == 0 else None)
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(METHODS)), [NAMES[m] for m in METHODS], fontsize=8)
+    ax.set_ylabel("planning time (s)")
+    ax.set_title("Planning time of every trial (circles: unconstrained, triangles: constrained)", fontsize=10)
+    ax.grid(axis="y", lw=0.3, alpha=0.5)
+    paths.append(_save(fig, out / "planning_times.png", plt))
     return paths
 
 

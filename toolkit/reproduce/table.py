@@ -23,22 +23,45 @@ def _f(value, fmt):
 
 def markdown_table(result: dict) -> str:
     meta, summary = result["meta"], result["summary"]
-    lines = [f"Run: `{meta['command']}` ({meta['wall_time_s']:.0f} s wall, backend {meta['backend']}).", "",
+    scene = meta.get("scene", "free")
+    in_scene = scene != "free"
+    lines = [f"Run: `{meta['command']}` ({meta['wall_time_s']:.0f} s wall, backend {meta['backend']}, scene {scene}; "
+             f"{meta.get('trials_run', '?')} trials run, {meta.get('trials_found_on_disk', 0)} found on disk).", "",
              "**Unconstrained** (ours | paper's Table I)", "",
-             "| method | RMSE (m) | completion (%) | mean total time (s) | STD (s) | mean planning time (s) |",
-             "|---|---|---|---|---|---|"]
+             "| method | RMSE (m) | completion (%) | mean total time (s) | STD (s) | mean planning time (s) "
+             "| planning time min–max (s) |" + (" collisions (%) | min clearance (m) |" if in_scene else ""),
+             "|---|---|---|---|---|---|---|" + ("---|---|" if in_scene else "")]
     for method, row in summary.get("unconstrained", {}).items():
         p = PAPER_TABLE.get(method)
-        lines.append(f"| {NAMES[method]} | {row['rmse_m']:.3f} \\| {p[0]:.3f} | {row['completion_pct']:.0f} \\| {p[1]} "
-                     f"| {row['mean_total_time_s']:.3f} \\| {p[2]:.3f} | {row['std_total_time_s']:.3f} \\| {p[3]:.3f} "
-                     f"| {row['mean_planning_time_s']:.3f} |")
+        line = (f"| {NAMES[method]} | {row['rmse_m']:.3f} \\| {p[0]:.3f} | {row['completion_pct']:.0f} \\| {p[1]} "
+                f"| {row['mean_total_time_s']:.3f} \\| {p[2]:.3f} | {row['std_total_time_s']:.3f} \\| {p[3]:.3f} "
+                f"| {row['mean_planning_time_s']:.3f} | {_range(row)} |")
+        lines.append(line + (_scene_cells(row) if in_scene else ""))
     lines += ["", "**Constrained** (one joint's window q0 ± 0.1 rad per goal, rotating over the joints)", "",
               "| method | success (%) | constraints kept (%) | mean RMSE of successful plans (m) | "
-              "mean final error of successful plans (m) | paper: mean end-effector error (m) |",
-              "|---|---|---|---|---|---|"]
+              "mean final error of successful plans (m) | paper: mean end-effector error (m) |"
+              + (" collisions (%) | min clearance (m) |" if in_scene else ""),
+              "|---|---|---|---|---|---|" + ("---|---|" if in_scene else "")]
     for method, row in summary.get("constrained", {}).items():
         paper = PAPER_CONSTRAINED_ERROR.get(method)
-        lines.append(f"| {NAMES[method]} | {row['completion_pct']:.0f} | {row['constraints_kept_pct']:.0f} | "
-                     f"{_f(row['rmse_successful_m'], '.3f')} | {_f(row['final_error_successful_m'], '.4f')} | "
-                     f"{_f(paper, '.3f')} |")
+        line = (f"| {NAMES[method]} | {row['completion_pct']:.0f} | {row['constraints_kept_pct']:.0f} | "
+                f"{_f(row['rmse_successful_m'], '.3f')} | {_f(row['final_error_successful_m'], '.4f')} | "
+                f"{_f(paper, '.3f')} |")
+        lines.append(line + (_scene_cells(row) if in_scene else ""))
+    sampling = [(e, m, row) for e, rows in summary.items() for m, row in rows.items() if "sampling_solved_pct" in row]
+    if sampling:
+        lines += ["", "**Sampling planners** (OMPL's own statistics)", "",
+                  "| experiment | method | exact solution within the limit (%) | mean tree size (states) "
+                  "| planning time min–max (s) |", "|---|---|---|---|---|"]
+        for experiment, method, row in sampling:
+            lines.append(f"| {experiment} | {NAMES[method]} | {row['sampling_solved_pct']:.0f} | "
+                         f"{row['mean_tree_states']:.0f} | {_range(row)} |")
     return "\n".join(lines) + "\n"
+
+
+def _range(row) -> str:
+    return f"{row['min_planning_time_s']:.3f}–{row['max_planning_time_s']:.3f}" if "min_planning_time_s" in row else "–"
+
+
+def _scene_cells(row) -> str:
+    return f" {row['collision_pct']:.0f} | {_f(row.get('min_clearance_m'), '.4f')} |"
