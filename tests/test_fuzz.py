@@ -135,8 +135,9 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
 # (xarm7), a plane with a reference term (ur5, with a box), capsules with a via-point (tiago), a
 # pose goal held above a height (talos), and case 81 (tiago, a via-point and a height): it had
 # "converged" 3.7e-5 above Ipopt where the step's whole first-order decrease was that of moving its
-# held rows to their boundary (the flat test now takes such a step)
-STATEMENT = (2, 13, 32, 45, 81)
+# held rows to their boundary (the flat test now takes such a step); case 40 (kinova, a via-point
+# and a floor) 3.3x above Ipopt until the initial path passed its via-point
+STATEMENT = (2, 13, 32, 40, 45, 81)
 
 
 @pytest.mark.parametrize("index", STATEMENT)

@@ -193,3 +193,32 @@ def test_joint_goal_within_the_travel_of_the_horizon():
     assert np.all(np.abs(pb.q_goal - pb.q0) <= travel + 1e-12)
     assert any(b.endswith("(travel in the horizon at the velocity limit)") for b in info["binding"])
     assert Problem(fetch, goal=goal, T=3.0, dt=0.01).joint_goal_info["reached"]
+
+
+def test_initial_path_passes_the_via_points():
+    """A via-point's configuration (IK of its position from the straight joint path at its time,
+    inside the windows and the travel) ends the first leg of the initial path; the second leg is the
+    method's path from there to the joint goal."""
+    from toolkit import Problem, Robot, terms
+    from toolkit.planner.adapt import adapt_path
+    from toolkit.planner.lqr import lqr_path
+    from toolkit.planner.methods import initial_path
+
+    fetch = Robot.load("fetch")
+    pb = Problem(fetch, goal=[0.81, -0.05, 0.80], T=1.0, dt=0.02)
+    via = [0.6, 0.3, 0.9]
+    pb.add_cost(terms.via_point(via, t=0.4), weight=1e2)
+    [(k, q_k)] = pb.waypoints()
+    assert k == 20
+    p_k = np.array(fetch.fk()(q_k)[0]).ravel()
+    assert np.linalg.norm(p_k - via) < 1e-6
+    assert np.all(np.abs(q_k - pb.q0) <= pb.velocity_limit * k * pb.dt + 1e-12)
+    xs, us = initial_path(pb, "optimal-adapt")
+    first = adapt_path(fetch, pb.q0, q_k, T=k * pb.dt, dt=pb.dt)
+    second = adapt_path(fetch, first.xs[-1], pb.q_goal, T=(pb.N - k) * pb.dt, dt=pb.dt)
+    assert np.array_equal(xs, np.vstack([first.xs, second.xs[1:]])) and np.array_equal(us, np.vstack([first.us, second.us]))
+    xs, us = initial_path(pb, "optimal-lqr")
+    a = lqr_path(pb.q0, q_k, k, pb.dt, u_max=pb.velocity_limit)
+    assert np.array_equal(xs[:k + 1], a[0]) and np.array_equal(us[:k], a[1])
+    assert np.allclose(xs[1:], xs[:-1] + pb.dt * us, atol=1e-12)  # x+ = x + dt u along both legs
+    assert pb.with_params(via=[0.6, 0.2, 0.9]).waypoints()[0][1] is not q_k  # solved again for a new via

@@ -245,8 +245,9 @@ def _goal_offset(problem, which: int = 1) -> int:
 def plans_on_its_own(problem, method: str) -> bool:
     """Whether the package can plan toward a new goal by itself (tk_planner_plan): the joint goal of
     an optimal-adapt problem comes from the IK of one frame's position (and rotation), which the
-    package holds; other frame goals' joint goal (Ipopt) and the LQR path are not in C."""
-    return method == "optimal-adapt" and bool(problem._frame_goals()) and \
+    package holds; other frame goals' joint goal (Ipopt), the via-points' legs of the initial path and
+    the LQR path are not in C."""
+    return method == "optimal-adapt" and bool(problem._frame_goals()) and not problem.waypoints() and \
         problem._ik_task(problem._frame_goals()) is not None
 
 

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from .adapt import adapt_path
 from .lqr import lqr_path
 
@@ -16,12 +18,24 @@ METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
 
 
 def initial_path(problem, method: str, loop=None):
-    """(xs, us) of the initial path of ``method`` toward the problem's joint goal.
+    """(xs, us) of the initial path of ``method`` toward the problem's joint goal, through its
+    waypoints (the via-points' configurations, Problem.waypoints): one leg per waypoint, each the
+    method's path from the end of the one before (at rest: the law and the LQR start there).
 
     loop: the Adapt simulation loop (default NumPy; the C backend passes its own)."""
-    if method in ("adapt", "optimal-adapt"):
-        path = adapt_path(problem.robot, problem.q0, problem.q_goal, T=problem.T, dt=problem.dt, loop=loop)
-        return path.xs, path.us
-    if method == "optimal-lqr":
-        return lqr_path(problem.q0, problem.q_goal, problem.N, problem.dt, u_max=problem.velocity_limit)
-    raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+    legs = [(0, problem.q0)] + problem.waypoints() + [(problem.N, problem.q_goal)]
+    xs, us = [problem.q0[None]], []
+    for (k0, _), (k1, target) in zip(legs, legs[1:]):
+        if k1 <= k0:  # a via-point at t = 0
+            continue
+        start = xs[-1][-1]
+        if method == "optimal-lqr":
+            leg = lqr_path(start, target, k1 - k0, problem.dt, u_max=problem.velocity_limit)
+        else:
+            path = adapt_path(problem.robot, start, target, T=(k1 - k0) * problem.dt, dt=problem.dt, loop=loop)
+            leg = path.xs, path.us
+        xs.append(leg[0][1:])
+        us.append(leg[1])
+    return np.vstack(xs), np.vstack(us)

@@ -156,6 +156,7 @@ class Problem:
         self.constraints: list[Constraint] = []
         self.params: dict[str, np.ndarray] = {}
         self._q_goal, self.joint_goal_info = None, None
+        self._waypoints = None
         if q_goal is not None:
             self._q_goal, self.joint_goal_info = array(q_goal, (self.nq,), "q_goal"), {"source": "given"}
         self._building = True
@@ -267,6 +268,7 @@ class Problem:
         error the problem is left as it was (the error is raised)."""
         saved = (list(self.costs), list(self.constraints), list(self.obstacles), dict(self.params),
                  list(self.link_spheres))
+        self._waypoints = None  # a via-point term added or removed
         try:
             add()
             if not self._building:
@@ -344,6 +346,7 @@ class Problem:
             other.params[k] = array(v, (size,), f"parameter {k}")
         if self.joint_goal_info is None or self.joint_goal_info.get("source") != "given":
             other._q_goal, other.joint_goal_info = None, None
+        other._waypoints = None
         return other
 
     def _copy(self) -> "Problem":
@@ -367,6 +370,32 @@ class Problem:
         if self._q_goal is None and not any(c.spec.reads_joint_goal for c in self.costs):
             return self.q0
         return self.q_goal
+
+    def waypoints(self) -> list:
+        """[(k, q_k)]: the configurations the initial paths pass through at stage k, one per via-point
+        term, in time order (:func:`toolkit.planner.methods.initial_path`). q_k is the IK of the via
+        position (solve_ik, seeded restarts, clear of the rows if it can be) from the straight joint path's
+        configuration at that time, q0 + (k / N) (q_goal - q0), whose nullspace pull keeps it near
+        that path, inside the joint windows, the model's limits and the travel |q - q0| <= vmax t_k;
+        a via position out of reach gives the closest configuration inside them."""
+        if self._waypoints is None:
+            from ..planner.ik import solve_ik
+
+            points = []
+            for c in self.costs:
+                if c.stage != "running" or c.spec.waypoint is None or not isinstance(c.profile, tuple):
+                    continue
+                k = int(round(c.profile[1] / self.dt))
+                frame, name = c.spec.waypoint
+                travel = self.velocity_limit * k * self.dt
+                lower = np.maximum(np.minimum(self.lower, self.q0), self.q0 - travel)
+                upper = np.minimum(np.maximum(self.upper, self.q0), self.q0 + travel)
+                start = np.clip(self.q0 + (k / self.N) * (self.q_goal - self.q0), lower, upper)
+                ik = solve_ik(self.robot, self.params[name], start, respect_limits=True, lower=lower, upper=upper,
+                              strict=False, restarts=JOINT_GOAL_RESTARTS, accept=self._clear, frame=frame)
+                points.append((k, ik.q))
+            self._waypoints = sorted(points, key=lambda point: point[0])
+        return self._waypoints
 
     def _frame_goals(self):
         return [c for c in self.costs if c.stage == "terminal" and c.spec.frame_goal is not None]

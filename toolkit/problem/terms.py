@@ -56,7 +56,8 @@ class TermSpec:
     """A residual ``residual(stage, **params)`` with the defaults of its named runtime parameters;
     ``running_only``: it reads the control; ``reads_joint_goal``: it reads the problem's joint goal;
     ``frame_goal``: (frame, position parameter, rotation parameter) of a frame goal that the joint
-    goal is found from (IK); ``profile``: a profile the term brings, ("at", t) for a via-point."""
+    goal is found from (IK); ``profile``: a profile the term brings, ("at", t) for a via-point;
+    ``waypoint``: (frame, position parameter) of a via-point that the initial paths pass through."""
 
     name: str
     residual: Callable
@@ -65,6 +66,7 @@ class TermSpec:
     reads_joint_goal: bool = False
     frame_goal: tuple | None = None
     profile: tuple | None = None
+    waypoint: tuple | None = None
 
 
 def _position(robot, frame, x):
@@ -173,6 +175,7 @@ def via_point(p, t: float, frame: str | None = None, param: str | None = None) -
     spec.name = "via_point"
     spec.frame_goal = None
     spec.profile = ("at", t)
+    spec.waypoint = (frame, param or "via")
     return spec
 
 
