@@ -140,3 +140,20 @@ def test_accept_keeps_searching_and_reports(fetch):
 def test_bad_bounds_are_refused(fetch):
     with pytest.raises(ValueError, match="lower <= upper"):
         solve_ik(fetch, GOAL, fetch.home, respect_limits=True, lower=np.ones(7), upper=np.zeros(7))
+
+
+def test_nearest_keeps_the_successful_restart_nearest_the_start():
+    """nearest=True: where the run from q_start fails, every restart runs and the success nearest
+    q_start is returned (the first success otherwise)."""
+    import warnings
+
+    warnings.simplefilter("ignore")
+    fetch = Robot.load("fetch")
+    goal = [-0.415, -0.289, 0.823]  # behind the robot: the run from home stops in a local minimum
+    args = dict(respect_limits=True, strict=False)
+    alone = solve_ik(fetch, goal, fetch.home, restarts=0, **args)
+    first = solve_ik(fetch, goal, fetch.home, restarts=8, **args)
+    near = solve_ik(fetch, goal, fetch.home, restarts=8, nearest=True, **args)
+    assert not alone.converged and first.converged and near.converged
+    assert np.linalg.norm(near.q - fetch.home) < np.linalg.norm(first.q - fetch.home) - 0.5  # 3.37 against 4.12 rad
+    assert near.iterations > first.iterations  # every restart ran

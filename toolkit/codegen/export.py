@@ -314,7 +314,7 @@ def _plan_config(problem, method: str) -> list[str]:
     usable = np.isfinite(effort) & np.isfinite(vel) & (effort > 0) & (vel > 0)
     return [
         "/* tk_planner_plan: the joint goal by the IK of Problem.joint_goal (toolkit.planner.ik.solve_ik with",
-        " * its defaults, respect_limits, 8 seeded restarts: the draws of numpy.random.default_rng(0)), the",
+        " * its defaults, respect_limits, nearest, 8 seeded restarts: the draws of numpy.random.default_rng(0)), the",
         " * Adapt path with AdaptGains.for_robot(robot, x0) */",
         "#define TK_PLANNER_PLANS 1",
         f"#define TK_PLAN_GOAL_OFFSET {offset}  /* the parameter {c_string(names[1])} in params */",

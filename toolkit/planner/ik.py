@@ -102,7 +102,7 @@ def ik_function(robot, frame: str | None = None, orientation: bool = False) -> c
 def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
              max_iter: int = 200, respect_limits: bool = False, strict: bool = True,
              frame: str | None = None, polish: float = 1e-3, restarts: int = 3, lower=None,
-             upper=None, accept=None, R_goal=None, rotation_weight: float = 1.0) -> IKResult:
+             upper=None, accept=None, R_goal=None, rotation_weight: float = 1.0, nearest: bool = False) -> IKResult:
     """Joint configuration whose end-effector (or ``frame``) position is ``p_goal`` (and rotation
     ``R_goal``).
 
@@ -126,6 +126,9 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     accept : optional predicate on q (e.g. clear of the obstacles). A run whose q fails it does not
         end the search: the restarts go on, and the best accepted run (smallest error) is returned,
         or, if none is accepted, the best run (``IKResult.accepted`` says which).
+    nearest : if the run from q_start fails, run every restart and return, of the accepted runs that
+        reach the goal, the one nearest q_start (|q - q_start|) instead of the first: a joint goal for a
+        path from q_start (the first success of a random start may be a far, folded configuration).
     R_goal : optional (3, 3) rotation of the frame (world); reached when |log(R_goal^T R)| < tol too.
     rotation_weight : the weight of the squared rotation error (rad^2) against the squared position
         error (m^2) in the task error |e|^2 (a problem passes its terms' weights' ratio).
@@ -199,8 +202,10 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         result.accepted = accept is None or bool(accept(result.q))
         return result
 
-    def rank(result):  # accepted first, then the smallest task error
-        return (not result.accepted, result.residual)
+    def rank(result):  # accepted first, then reached (nearest q_start first) or the smallest task error
+        if nearest and result.accepted and result.converged:
+            return (False, False, float(np.linalg.norm(result.q - q_start)))
+        return (not result.accepted, True, result.residual)
 
     best = run(q0)
     total = best.iterations
@@ -215,7 +220,7 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
             total += trial.iterations
             if rank(trial) < rank(best):
                 best = trial
-            if best.converged and best.accepted:
+            if best.converged and best.accepted and not nearest:
                 break
     best.iterations = total
     if strict and not best.converged:

@@ -492,7 +492,7 @@ class Problem:
         robot = self.robot
         ik = solve_ik(robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
                       restarts=JOINT_GOAL_RESTARTS, accept=self._clear, frame=frame, R_goal=R_goal,
-                      rotation_weight=rotation_weight)
+                      rotation_weight=rotation_weight, nearest=True)
         if ik.error >= 1e-6:  # solve_ik's tol
             # the position reachable at all inside the model's limits? If not, the goal is bad input:
             # this raises, naming the goal and the miss distance

@@ -692,8 +692,19 @@ static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, co
     s->accepted = ik_clear(p, s->q);
 }
 
-static int ik_better(const ik_run *a, const ik_run *b) /* (not accepted, |e|) ranks lower */
+/* solve_ik's rank with nearest=True: a run that reaches the goal clear of the rows by its distance
+ * |q - q_start|, ahead of the others by (not accepted, |e|) */
+static double ik_distance(const ik_run *s, const double *q_start)
 {
+    double ss = 0.0;
+    for (int j = 0; j < NQ; ++j) ss += (s->q[j] - q_start[j]) * (s->q[j] - q_start[j]);
+    return sqrt(ss);
+}
+
+static int ik_better(const ik_run *a, const ik_run *b, const double *q_start)
+{
+    const int a_done = a->accepted && a->converged, b_done = b->accepted && b->converged;
+    if (a_done || b_done) return a_done && (!b_done || ik_distance(a, q_start) < ik_distance(b, q_start));
     return (!a->accepted) < (!b->accepted) || ((!a->accepted) == (!b->accepted) && a->residual < b->residual);
 }
 
@@ -752,10 +763,11 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     ik_run best, trial;
     for (int j = 0; j < NQ; ++j) best.q[j] = p->q0[j] < lower[j] ? lower[j] : (p->q0[j] > upper[j] ? upper[j] : p->q0[j]);
     ik_run_from(p, &best, g, R_plan, p->q0, lower, upper);
-    for (int k = 0; k < TK_IK_RESTARTS && !(best.converged && best.accepted); ++k) {
+    const int first_done = best.converged && best.accepted; /* else every restart, the nearest success kept */
+    for (int k = 0; k < TK_IK_RESTARTS && !first_done; ++k) {
         for (int j = 0; j < NQ; ++j) trial.q[j] = lo[j] + (up[j] - lo[j]) * tk_ik_uniform[NQ * k + j];
         ik_run_from(p, &trial, g, R_plan, p->q0, lower, upper);
-        if (ik_better(&trial, &best)) best = trial;
+        if (ik_better(&trial, &best, p->q0)) best = trial;
     }
     p->goal_reached = best.converged;
     p->goal_clear = best.accepted;
