@@ -10,6 +10,12 @@ recursive algorithms on symbols:
 - CRBA (Featherstone Table 6.2),
 - ABA (Featherstone Table 7.1).
 
+The model's rotor inertias ``model.armature`` enter as Pinocchio's do (rnea adds armature * a,
+crba adds it to the diagonal, aba to the joint's articulated inertia D, so a = (M + diag(armature))^-1
+(tau - h)); they are read once, when the transcription is built. The URDF's joint damping and
+friction (``model.damping``, ``model.friction``) are not part of these algorithms, as in Pinocchio's
+rnea/crba/aba and Crocoddyl's free forward dynamics: a damping force is the caller's to add to tau.
+
 Conventions follow Pinocchio: spatial motion vectors are (linear, angular), expressed in
 the body frame; ``liMi`` maps child coordinates to parent coordinates; gravity enters as a
 fictitious upward acceleration of the base.
@@ -115,6 +121,8 @@ class Transcription:
         for j in range(1, model.njoints):
             Y = model.inertias[j]
             self.inertias.append((float(Y.mass), _clean(Y.lever), _clean(Y.inertia)))
+        # 1-dof joints: one armature entry each; zeros (every URDF model) add no term to the expressions
+        self.armature = [float(model.armature[model.joints[j].idx_v]) for j in range(1, model.njoints)]
 
     # -- kinematics ----------------------------------------------------------------------
     def _liMi(self, j: int, qj):
@@ -245,6 +253,8 @@ class Transcription:
         tau = [None] * self.nq
         for j in reversed(range(self.nq)):
             tau[j] = self._select(j, force[j])
+            if self.armature[j]:
+                tau[j] = tau[j] + self.armature[j] * a[j]
             parent = self.parents[j] - 1
             if parent >= 0:
                 R, p = local[j]
@@ -264,6 +274,8 @@ class Transcription:
         for j in range(self.nq):
             F = Ic[j] @ ca.DM(self._subspace(j))
             M[j, j] = self._select(j, F)
+            if self.armature[j]:
+                M[j, j] = M[j, j] + self.armature[j]
             i = j
             while self.parents[i] - 1 >= 0:
                 F = X[i].T @ F
@@ -290,6 +302,8 @@ class Transcription:
             S = ca.DM(self._subspace(j))
             U[j] = IA[j] @ S
             D[j] = self._select(j, U[j])
+            if self.armature[j]:  # Pinocchio: Dinv = 1 / (S^T IA S + armature); U = IA S unchanged
+                D[j] = D[j] + self.armature[j]
             u[j] = tau[j] - self._select(j, pA[j])
             parent = self.parents[j] - 1
             if parent >= 0:
