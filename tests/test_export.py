@@ -419,3 +419,30 @@ def test_an_lqr_package_says_it_cannot_plan_on_its_own(tmp_path):
     out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
     assert out["_returncode"] == 0, out["_stderr"]
     assert out["status"] == "converged" and out["replans"] is None  # TK_PLANNER_ENOTSUP: the LQR path is not in C
+
+
+@needs_cmake
+def test_a_package_with_a_mixed_constraint(tmp_path):
+    """A constraint on state and control (the end effector's speed, ||J(q) u||^2 <= v_max^2) is in the
+    package's kernels, with v_max a runtime parameter: the example reproduces plan() (no coarse start,
+    to keep the build short)."""
+    import casadi as ca
+
+    from toolkit import Problem, Robot
+
+    panda = Robot.load("panda")
+    J = panda.jacobian()
+    goal = np.array(panda.fk()(panda.home + np.array([0.6, 0.3, 0.2, -0.3, 0.2, 0.3, 0.1]))[0]).ravel()
+    pb = Problem(panda, goal=goal, T=1.0, dt=0.02)
+    pb.add_constraint(lambda x, u, v_max: ca.sumsqr(J(x) @ u) - v_max ** 2, upper=0.0, name="ee_speed",
+                      params={"v_max": 0.5})
+    pkg = export_package(pb, tmp_path / "pkg", name="panda_speed", coarse_dt=None)
+    config = (pkg.directory / "src" / "problem" / "problem_config.h").read_text()
+    assert "#define TK_NI 1 " in config
+    assert '"v_max"' in (pkg.directory / "src" / "planner_config.h").read_text()
+    out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
+    assert out["_returncode"] == 0, out["_stderr"]
+    ref = plan(pb, "optimal-adapt", backend="c", coarse_dt=None)
+    assert ref.status == "converged" and pb.input_row_values(ref.xs, ref.us).min() >= -1e-4
+    assert pb.input_row_values(ref.xs, ref.us).min() <= 1e-6  # the speed limit is active
+    assert_agrees(out, ref)

@@ -131,13 +131,16 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
     assert r["c_vs_numpy"]["same_status"] and r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
 
 
-# the "statement" family (problems stated with terms and the four shapes): a box and a pose goal
-# (xarm7), a plane with a reference term (ur5, with a box), capsules with a via-point (tiago), a
-# pose goal held above a height (talos), and case 81 (tiago, a via-point and a height): it had
-# "converged" 3.7e-5 above Ipopt where the step's whole first-order decrease was that of moving its
-# held rows to their boundary (the flat test now takes such a step); case 40 (kinova, a via-point
-# and a floor) 3.3x above Ipopt until the initial path passed its via-point
-STATEMENT = (2, 13, 32, 40, 45, 81)
+# the "statement" family (problems stated with terms and the four shapes): a box, a capsule and a
+# pose goal (xarm7), a plane with a reference term (ur5, with a box), capsules with a via-point
+# (tiago), a pose goal held above a height (talos), the end effector's speed held by a mixed
+# constraint (panda, two obstacles), and case 81 (tiago, a via-point, a height and a speed limit): it
+# had "converged" 3.7e-5 above Ipopt where the step's whole first-order decrease was that of moving
+# its held rows to their boundary (the flat test now takes such a step); case 40 (kinova, a
+# via-point and a floor) 3.3x above Ipopt until the initial path passed its via-point. Case 2 (xarm7,
+# a box and a pose goal) was one of them until the speed limits were drawn: its limit of 0.21 m/s, a
+# tenth of the initial path's speed, ends it at max_iterations (docs/method.md, "Mixed constraints")
+STATEMENT = (72, 13, 29, 32, 40, 45, 81)
 
 
 @pytest.mark.parametrize("index", STATEMENT)

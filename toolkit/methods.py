@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from .planner import coarse
-from .planner.ilqr import ILQROptions, ProjectedILQR, clearance_tolerances
+from .planner.ilqr import ILQROptions, ProjectedILQR, clearance_tolerances, input_row_tolerances
 from .planner.methods import METHODS, initial_path
 from .result import CONVERGED, INFEASIBLE_START, Result
 
@@ -94,10 +94,12 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
 
 
 def feasible(problem, result, settings) -> bool:
-    """Every row of stages 1..N holds within its tolerance (ILQROptions.tol_joint, tol_obstacle), as
-    the solver's own test of a converged iterate."""
+    """Every row of stages 1..N (the mixed rows of stages 0..N-1) holds within its tolerance
+    (ILQROptions.tol_joint, tol_obstacle), as the solver's own test of a converged iterate."""
     xs, us = result.xs, result.us
     if problem.nc and np.any(-problem.clearances(xs[1:]) > clearance_tolerances(problem, settings)):
+        return False
+    if problem.ni and np.any(-problem.input_row_values(xs, us) > input_row_tolerances(problem, settings)):
         return False
     return bool(np.all(np.abs(us) - problem.velocity_limit <= settings.tol_joint))
 

@@ -7,8 +7,10 @@
 Family "statement" (make_statement_case, generator [seed, index, 1]): problems stated with terms
 and shapes, Problem(robot, T, dt, q0) + control effort, a terminal position or pose goal (40 %),
 sometimes a via-point half-way and a ramped reference term, 0-2 obstacles drawn from sphere, box
-(oriented), capsule and plane (a table below the start and the goal), and sometimes the end
-effector held above a height by a custom constraint; written to fuzz_statement_<seed>.json.
+(oriented), capsule and plane (a table below the start and the goal), sometimes the end
+effector held above a height by a custom constraint, and sometimes (from its own generator
+[seed, index, 2], so the other fields are those drawn without it) its speed limited by a mixed
+constraint on state and control, ||J(q) u||^2 <= v_max^2; written to fuzz_statement_<seed>.json.
 
 Case ``index`` of seed ``seed`` is drawn from ``numpy.random.default_rng([seed, index])`` alone, so
 it replays without the others. Each case: a catalogue robot (in turn), N = 100..200 stages of
@@ -163,13 +165,14 @@ class StatementCase(_Drawn):
     obstacles: list = field(default_factory=list)   # shape dicts (toolkit.problem.shapes.shape)
     floor: float | None = None                # a custom constraint: the end effector above this height
     start: str = "home"
+    speed: float | None = None                # a mixed constraint: the end effector's speed at most this (m/s)
 
     def describe(self) -> dict:
         return {"family": "statement", "seed": self.seed, "index": self.index, "robot": self.robot, "N": self.N,
                 "dt": self.dt, "start": self.start, "q0": self.q0.tolist(), "goal": self.goal.tolist(),
                 "R_goal": None if self.R_goal is None else self.R_goal.tolist(),
                 "via": None if self.via is None else [list(self.via[0]), self.via[1]], "reference": self.reference,
-                "obstacles": self.obstacles, "floor": self.floor}
+                "obstacles": self.obstacles, "floor": self.floor, "speed": self.speed}
 
     def problem(self):
         from toolkit import Problem, terms
@@ -190,6 +193,12 @@ class StatementCase(_Drawn):
             fk = robot.fk()
             pb.add_constraint(lambda x, floor: fk(x)[0][2] - floor, lower=0.0, name="ee_above",
                               params={"floor": self.floor})
+        if self.speed is not None:
+            import casadi as ca
+
+            J = robot.jacobian()
+            pb.add_constraint(lambda x, u, v_max: ca.sumsqr(J(x) @ u) - v_max ** 2, upper=0.0, name="ee_speed",
+                              params={"v_max": self.speed})
         return pb
 
 
@@ -197,8 +206,10 @@ def make_statement_case(seed: int, index: int) -> StatementCase:
     """Case ``index`` of the "statement" family (its own generator: [seed, index, 1]): a position or
     pose goal of a random configuration, sometimes a via-point (the end effector half-way along a
     random configuration path), a ramped reference term, 0-2 obstacles of the four kinds near the
-    straight path (clear of the start's link spheres and of the goal by 2 cm), and sometimes the end
-    effector held above a height below both its start and its goal."""
+    straight path (clear of the start's link spheres and of the goal by 2 cm), sometimes the end
+    effector held above a height below both its start and its goal, and sometimes (30 %, drawn from
+    the generator [seed, index, 2]: the other fields stay those of the cases drawn without it) its speed
+    held below 1.5-3 times the straight distance over the horizon (a mixed constraint)."""
     from toolkit.problem.geometry import default_link_spheres
 
     rng = np.random.default_rng([seed, index, 1])
@@ -244,7 +255,12 @@ def make_statement_case(seed: int, index: int) -> StatementCase:
     floor = None
     if rng.random() < 0.3:
         floor = float(min(p0[2], p_goal[2]) - rng.uniform(0.0, 0.05))
-    return StatementCase(seed, index, name, N, dt, q0, p_goal, R_goal, via, reference, obstacles, floor, start)
+    extra = np.random.default_rng([seed, index, 2])
+    speed = None
+    if extra.random() < 0.3:
+        speed = float(extra.uniform(1.5, 3.0) * np.linalg.norm(p_goal - p0) / (N * dt))
+    return StatementCase(seed, index, name, N, dt, q0, p_goal, R_goal, via, reference, obstacles, floor, start,
+                         speed)
 
 
 def _rotation(axis, angle) -> np.ndarray:

@@ -18,7 +18,6 @@
 #define NC TK_NC
 #define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no clearance rows */
 #define NI TK_NI                    /* input rows of the mixed constraints per stage */
-#define NIA (TK_NI > 0 ? TK_NI : 1)
 #define NX (TK_NC + 2 * TK_NQ)      /* the first mixed row, after the clearances and the velocity rows */
 #define NR (NX + TK_NI)             /* rows per stage: the clearances, then the input rows (ilqr.h) */
 #define DT TK_DT
@@ -160,8 +159,8 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->drho = carve(&c, N1 * NCA * M * d);
     ws->rho_new = carve(&c, N1 * NR * d);
     ws->rho0 = carve(&c, NCA * d);
-    ws->hF = carve(&c, Nn * NIA * M * d);
-    ws->hE = carve(&c, Nn * NIA * M * d);
+    ws->hF = carve(&c, (NI ? Nn * NI * M : 1) * d);
+    ws->hE = carve(&c, (NI ? Nn * NI * M : 1) * d);
     ws->active = carve(&c, N1 * NR);
     ws->new_active = carve(&c, N1 * NR);
     ws->prev_active = carve(&c, N1 * NR);
