@@ -26,7 +26,7 @@ def test_interrupted_run_resumes_without_running_a_trial_twice(tmp_path, capsys)
         deadline = time.monotonic() + 300
         while len(_lines(out / "trials.jsonl")) < 10 and first.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
-        first.send_signal(signal.SIGINT)  # as Ctrl-C
+        first.send_signal(signal.SIGTERM)  # as `kill` (a background job ignores SIGINT, Ctrl-C)
         first.wait(timeout=120)
     finally:
         if first.poll() is None:
@@ -34,7 +34,7 @@ def test_interrupted_run_resumes_without_running_a_trial_twice(tmp_path, capsys)
             first.wait()
     interrupted = _lines(out / "trials.jsonl")
     assert 10 <= len(interrupted) < 32, first.stderr.read().decode()[-2000:]
-    assert first.returncode != 0  # it was stopped, not finished
+    assert first.returncode == 130  # it was stopped, not finished
     assert not (out / "results.json").exists()
 
     assert main(["reproduce", "--goals", "8", "--methods", "adapt,rrt", "--workers", "2", "--out", str(out),

@@ -257,7 +257,7 @@ def _page(commands: list[bytes], title: str, duration: float) -> str:
 <html>
 <head><meta charset="utf-8"><title>{safe_title}</title>
 <style>body {{ margin: 0; background: #ffffff; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-#caption {{ position: absolute; left: 8px; top: 6px; font: 13px sans-serif; color: #222;
+#caption {{ position: absolute; left: 8px; bottom: 6px; font: 13px sans-serif; color: #222;
             background: rgba(255,255,255,0.7); padding: 2px 6px; }}</style></head>
 <body>
 <div id="meshcat-pane"></div>
@@ -297,7 +297,7 @@ def write_keyframes(clip: Clip, path, frames: int = 5) -> Path:
     import matplotlib.pyplot as plt
 
     moments = np.linspace(0, len(clip.t) - 1, frames).round().astype(int)
-    fig = plt.figure(figsize=(3.2 * frames, 3.6))
+    fig = plt.figure(figsize=(3.6 * frames, 4.0))
     edges = _obstacle_edges(clip.obstacles)
     arms = [arm_points(clip, clip.q[i])[0] for i in moments]
     everything = np.vstack([clip.ee] + edges + arms + ([clip.goal[None]] if clip.goal is not None else []))
@@ -316,7 +316,7 @@ def write_keyframes(clip: Clip, path, frames: int = 5) -> Path:
             ax.scatter(*clip.goal, s=90, marker="*", color="gold", edgecolor="k")
         for k, axis in enumerate("xyz"):
             getattr(ax, f"set_{axis}lim")(centre[k] - half, centre[k] + half)
-        ax.set_box_aspect((1, 1, 1))
+        ax.set_box_aspect((1, 1, 1), zoom=1.25)
         ax.view_init(elev=30, azim=145)  # from behind the robot's left shoulder, as the HTML
         ax.set_title(f"t = {clip.t[i] - clip.t[0]:.2f} s", fontsize=9)
         ax.tick_params(labelsize=6)

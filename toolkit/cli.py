@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -272,9 +273,21 @@ def _reproduce(args) -> int:
 
     _check_out(args, lambda: check_output_dir(args.out))
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
-    result = reproduce(goals=args.goals, seed=args.seed, out=args.out, workers=args.workers, dt=args.dt,
-                       backend=args.backend, progress=not args.json, scene=args.scene, scheduler=args.scheduler,
-                       **({"methods": methods} if methods else {}))
+
+    def stop(signum, frame):  # `kill` stops the run as Ctrl-C does: the engine's workers are shut down
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        result = reproduce(goals=args.goals, seed=args.seed, out=args.out, workers=args.workers, dt=args.dt,
+                           backend=args.backend, progress=not args.json, scene=args.scene, scheduler=args.scheduler,
+                           **({"methods": methods} if methods else {}))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the finished trials are in {Path(args.out) / 'trials.jsonl'}; "
+              "run the same command again to go on", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if args.json:
         print(json.dumps({"meta": result["meta"], "summary": result["summary"], "figures": result["figures"]}))
     else:

@@ -18,7 +18,7 @@ Shelf scene (``SHELF``):
 Goals (:func:`make_goals`) are drawn in turn from three regions: inside the lower compartment,
 inside the upper one, and above the table's free left half; each is kept only if the problem's own
 joint goal (:meth:`toolkit.Problem.joint_goal`, the IK with restarts clear of the obstacles)
-reaches it and every link sphere clears every obstacle by ``GOAL_CLEARANCE`` there. The scene is
+reaches it and every link sphere clears every obstacle by ``GOAL_CLEARANCE`` (2 cm) there. The scene is
 runtime data for the compiled solvers (the obstacles' numbers are an input), so one compiled solver
 serves every goal.
 """
@@ -40,7 +40,10 @@ SHELF_FRONT, SHELF_BACK = 0.80, 1.10      # x of the open front and of the back 
 SHELF_RIGHT, SHELF_LEFT = -0.67, -0.17    # y of the side walls' centres
 SHELF_TOP, SHELF_MIDDLE = 1.10, 0.80      # z of the walls' top and of the middle board's centre
 
-GOAL_CLEARANCE = 0.01     # m: every link sphere at least this far from every obstacle at a goal
+# m: every link sphere at least this far from every obstacle at a goal's joint goal; as far as the
+# experiments' band and sampling margin (reproduce.experiments.SETTINGS), so that a goal is a valid
+# state for RRT and EST and outside the optimal methods' potential-field band
+GOAL_CLEARANCE = 0.02
 # regions goals are drawn from (base_link, m): [[x_lo, x_hi], [y_lo, y_hi], [z_lo, z_hi]]
 GOAL_REGIONS = {
     "lower compartment": np.array([[0.84, 0.98], [-0.55, -0.29], [0.58, 0.71]]),

@@ -39,7 +39,7 @@ def run_tasks(fn: Callable, tasks: Iterable[dict], on_result: Callable, workers:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # the workers inherit it: one thread per trial
         with dask.config.set({"distributed.worker.daemon": False}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         futures = {client.submit(_call, fn, task, pure=False): n for n, task in enumerate(tasks)}

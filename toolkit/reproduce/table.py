@@ -48,6 +48,8 @@ def markdown_table(result: dict) -> str:
                 f"{_f(row['rmse_successful_m'], '.3f')} | {_f(row['final_error_successful_m'], '.4f')} | "
                 f"{_f(paper, '.3f')} |")
         lines.append(line + (_scene_cells(row) if in_scene else ""))
+    if result.get("regions"):
+        lines += _region_table(result)
     sampling = [(e, m, row) for e, rows in summary.items() for m, row in rows.items() if "sampling_solved_pct" in row]
     if sampling:
         lines += ["", "**Sampling planners** (OMPL's own statistics)", "",
@@ -65,3 +67,24 @@ def _range(row) -> str:
 
 def _scene_cells(row) -> str:
     return f" {row['collision_pct']:.0f} | {_f(row.get('min_clearance_m'), '.4f')} |"
+
+
+def _region_table(result) -> list[str]:
+    """Success (%) of each method per goal region of the scene (the example goal is 'other')."""
+    regions = result["regions"]
+    names = list(dict.fromkeys(regions))
+    methods = [m for m in ("optimal-adapt", "optimal-lqr", "adapt", "rrt", "est") if any(t["method"] == m for t in result["trials"])]
+    lines = ["", "**Success by goal region** (unconstrained / constrained, %; goals per region in brackets)", "",
+             "| region | " + " | ".join(NAMES[m] for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    for region in names:
+        goals = {g for g, r in enumerate(regions) if r == region}
+        cells = []
+        for method in methods:
+            rates = []
+            for experiment in ("unconstrained", "constrained"):
+                ts = [t for t in result["trials"] if t["method"] == method and t["experiment"] == experiment
+                      and t["goal_index"] in goals]
+                rates.append(f"{100 * sum(t['success'] for t in ts) / len(ts):.0f}" if ts else "–")
+            cells.append(" / ".join(rates))
+        lines.append(f"| {region} ({len(goals)}) | " + " | ".join(cells) + " |")
+    return lines

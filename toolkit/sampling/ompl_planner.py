@@ -31,8 +31,9 @@ Planning problem (what OMPL sees)
 - **Joint goal**: ``problem.q_goal`` (IK of the end-effector goal) if it is a valid state. The IK of
   :class:`~toolkit.problem.Problem` ignores the tightened windows (``joint_limits``), so when
   ``q_goal`` is outside a window (e.g. ``fetch_joint_limited``) the goal is re-solved with
-  :func:`toolkit.planner.ik.solve_ik` restricted to the problem's windows, from ``q0``
-  (``SamplingPlan.goal_source`` says which). ``q_goal=`` overrides both. The goal region is the
+  :func:`toolkit.planner.ik.solve_ik` restricted to the problem's windows (shrunk by
+  ``clearance_margin`` when it is positive), from ``q0``, with seeded restarts until the
+  configuration is a valid state (``SamplingPlan.goal_source`` says which). ``q_goal=`` overrides both. The goal region is the
   joint-space ball of radius ``goal_tolerance`` (rad) around the joint goal; an exact solution that
   ends inside the ball is completed with the straight motion to the goal itself when that motion is
   valid, so the trajectory ends at the joint goal.
@@ -314,8 +315,10 @@ class _WindowedRobot:
         return getattr(self._robot, name)
 
 
-def _joint_goal(problem, q_goal, is_valid):
-    """(joint goal, source): see the module docstring."""
+def _joint_goal(problem, q_goal, is_valid, margin: float = 0.0):
+    """(joint goal, source): see the module docstring. With a clearance margin the windows of the
+    re-solved IK are shrunk by it (a goal on a window's edge would be an invalid state), and its
+    restarts go on until a valid configuration is found."""
     if q_goal is not None:
         q = np.asarray(q_goal, dtype=float)
         if q.shape != (problem.nq,) or not np.all(np.isfinite(q)):
@@ -326,9 +329,13 @@ def _joint_goal(problem, q_goal, is_valid):
         return q.copy(), "problem"
     from ..planner.ik import solve_ik
 
-    start = np.clip(problem.q0, problem.lower, problem.upper)
-    result = solve_ik(_WindowedRobot(problem.robot, problem.lower, problem.upper), problem.goal, start,
-                      respect_limits=True, strict=False)
+    from ..problem.problem import JOINT_GOAL_RESTARTS
+
+    m = max(margin, 0.0)
+    lower, upper = np.asarray(problem.lower, float) + m, np.asarray(problem.upper, float) - m
+    start = np.clip(problem.q0, lower, upper)
+    result = solve_ik(_WindowedRobot(problem.robot, lower, upper), problem.goal, start, respect_limits=True,
+                      strict=False, restarts=JOINT_GOAL_RESTARTS, accept=is_valid)
     if result.converged and is_valid(result.q):
         return result.q.copy(), "ik_in_windows"
     return q.copy(), "problem"  # invalid: OMPL cannot reach it and returns an approximate path at best
@@ -474,7 +481,7 @@ def _plan_sampling(problem, planner: str = "rrt", time_budget: float = 5.0, seed
     q0 = np.asarray(problem.q0, dtype=float)
     min_clearance = _min_clearance_evaluator(problem)
     is_valid = lambda q: min_clearance(q) >= clearance_margin  # noqa: E731
-    q_goal, goal_source = _joint_goal(problem, q_goal, is_valid)
+    q_goal, goal_source = _joint_goal(problem, q_goal, is_valid, clearance_margin)
     lower, upper = _bounds(problem, q_goal)
 
     with _log_level(ou, ou.LOG_INFO if verbose else ou.LOG_WARN):
