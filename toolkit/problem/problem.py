@@ -760,7 +760,8 @@ class Problem:
                 "dt": self.dt, "N": self.N, "nq": self.nq,
                 "joint_limits": {k: list(v) for k, v in self.joint_limits.items()},
                 "obstacles": [o.describe() for o in self.obstacles],
-                "n_constraints_per_stage": self.nc, "weights": dataclasses.asdict(self.weights),
+                "n_constraints_per_stage": self.nc, "n_input_rows_per_stage": self.ni,
+                "weights": dataclasses.asdict(self.weights),
                 "costs": [c.describe() for c in self.costs], "constraints": [c.describe() for c in self.constraints],
                 "params": {k: v.tolist() for k, v in self.params.items()}}
 
