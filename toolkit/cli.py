@@ -439,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a make_problem keyword; VALUE is JSON if it parses, e.g. --set dt=0.01")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, metavar="DIR", help="write trajectory.npz, result.json and trajectory.png")
+    p.add_argument("--out", default=None, metavar="DIR", help="write trajectory.npz, result.json, trajectory.png and scene.png")
     _add_planner_options(p)
     p.set_defaults(run=_solve)
 
