@@ -16,8 +16,8 @@ def _lines(path):
 
 def test_interrupted_run_resumes_without_running_a_trial_twice(tmp_path, capsys):
     out = tmp_path / "rep"
-    # 8 goals x 2 methods x 2 experiments = 32 trials of about 0.3 s each on the engine's local cluster
-    command = [sys.executable, "-m", "toolkit.cli", "reproduce", "--goals", "8", "--methods", "adapt,rrt",
+    # 12 goals x 2 methods x 2 experiments = 48 trials of about 0.3 s each on the engine's local cluster
+    command = [sys.executable, "-m", "toolkit.cli", "reproduce", "--goals", "12", "--methods", "adapt,rrt",
                "--workers", "2", "--out", str(out), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     first = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -33,30 +33,30 @@ def test_interrupted_run_resumes_without_running_a_trial_twice(tmp_path, capsys)
             os.killpg(first.pid, signal.SIGKILL)  # only the group of the process this test started
             first.wait()
     interrupted = _lines(out / "trials.jsonl")
-    assert 10 <= len(interrupted) < 32, first.stderr.read().decode()[-2000:]
+    assert 10 <= len(interrupted) < 48, first.stderr.read().decode()[-2000:]
     assert first.returncode == 130  # it was stopped, not finished
     assert not (out / "results.json").exists()
 
-    assert main(["reproduce", "--goals", "8", "--methods", "adapt,rrt", "--workers", "2", "--out", str(out),
+    assert main(["reproduce", "--goals", "12", "--methods", "adapt,rrt", "--workers", "2", "--out", str(out),
                  "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     records = _lines(out / "trials.jsonl")
     keys = [(r["trial"]["experiment"], r["trial"]["goal_index"], r["trial"]["method"]) for r in records]
-    assert len(keys) == len(set(keys)) == 32  # every trial once
+    assert len(keys) == len(set(keys)) == 48  # every trial once
     assert printed["meta"]["trials_found_on_disk"] == len(interrupted)
-    assert printed["meta"]["trials_run"] == 32 - len(interrupted)
+    assert printed["meta"]["trials_run"] == 48 - len(interrupted)
     assert [r["trial"] for r in records[:len(interrupted)]] == [r["trial"] for r in interrupted]  # kept as they were
     assert {r["invocation"] for r in records[len(interrupted):]} == {1}
     result = json.loads((out / "results.json").read_text())
-    assert len(result["trials"]) == 32
+    assert len(result["trials"]) == 48
     run = json.loads((out / "run.json").read_text())
     assert [(i["found_on_disk"], i["ran"], i["finished"]) for i in run["invocations"]] == \
-        [(0, len(interrupted), False), (len(interrupted), 32 - len(interrupted), True)]
+        [(0, len(interrupted), False), (len(interrupted), 48 - len(interrupted), True)]
 
     # a finished folder: nothing runs again, the table is rewritten from the disk
-    assert main(["reproduce", "--goals", "8", "--methods", "adapt,rrt", "--out", str(out), "--json"]) == 0
+    assert main(["reproduce", "--goals", "12", "--methods", "adapt,rrt", "--out", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["meta"]["trials_run"] == 0
-    assert len(_lines(out / "trials.jsonl")) == 32
+    assert len(_lines(out / "trials.jsonl")) == 48
 
 
 def test_a_folder_of_another_setting_is_refused(tmp_path, capsys):

@@ -67,7 +67,6 @@ SETTINGS = {
     "shelf": {"options": {"rho_0_obstacle": 0.02}, "sampling_budget": 20.0, "sampling_margin": 0.02,
               "sampling_profile": "trapezoid"},
 }
-SAMPLING_BUDGET = SETTINGS["free"]["sampling_budget"]
 
 
 @dataclass

@@ -31,7 +31,6 @@ from .experiments import (EXPERIMENTS, KEEP_GOALS, METHODS, Trial, make_goals, r
 from .figures import write_figures
 from .table import markdown_table
 
-PAPER_JOINT = 0  # the paper restricts its joint 1 (shoulder pan) to +-0.1 rad: goal 0's (restricted_joint)
 TRIALS, RUN, TRAJECTORIES = "trials.jsonl", "run.json", "trajectories"
 SETTINGS_KEYS = ("scene", "seed", "dt", "backend", "constraint_mode")
 
