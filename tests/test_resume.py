@@ -65,3 +65,22 @@ def test_a_folder_of_another_setting_is_refused(tmp_path, capsys):
     capsys.readouterr()
     assert main(["reproduce", "--goals", "1", "--methods", "adapt", "--seed", "1", "--out", str(out)]) == 2
     assert "holds trials of another setting: seed 0 (now 1)" in capsys.readouterr().err
+
+
+def test_a_running_cluster_by_its_scheduler_address(tmp_path, capsys):
+    """--scheduler ADDRESS: the trials run on that cluster's workers (here a one-worker cluster of
+    this test), which first build the compiled solvers."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.daemon": False}):  # its worker forks OMPL's children
+        cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0")
+    try:
+        out = tmp_path / "rep"
+        assert main(["reproduce", "--goals", "2", "--methods", "adapt,est", "--scheduler", cluster.scheduler_address,
+                     "--out", str(out), "--json"]) == 0
+        meta = json.loads(capsys.readouterr().out)["meta"]
+        assert meta["scheduler"] == cluster.scheduler_address and meta["trials_run"] == 8
+        assert len(_lines(out / "trials.jsonl")) == 8
+    finally:
+        cluster.close()
