@@ -1,7 +1,7 @@
 """Where the trials run: Dask distributed, a local cluster by default or a scheduler's address.
 
-Why Dask distributed (and not Ray): it is pure Python on PyPI (a few MB against Ray's wheel of
-~70 MB with its own object store and dashboard), its ``LocalCluster`` of worker processes *is* its
+Why Dask distributed (and not Ray): it is pure Python on PyPI (Ray brings a large compiled wheel,
+its own object store and daemons), its ``LocalCluster`` of worker processes *is* its
 local mode, so the same code runs on a laptop and on a cluster (``dask scheduler`` / ``dask worker
 tcp://HOST:8786`` on the machines, then ``--scheduler tcp://HOST:8786``), and ``as_completed`` hands
 each trial back the moment it ends, which is what streaming results to disk needs. A trial is a
