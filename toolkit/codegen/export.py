@@ -233,13 +233,21 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
     return "\n".join(lines)
 
 
+def _ik_goal_params(problem) -> tuple[str | None, str | None]:
+    """The parameters of the IK's goal position and rotation (Problem._ik_task's), None where there is
+    none (or no IK task)."""
+    goals = problem._frame_goals()
+    if problem._ik_task(goals) is None:
+        return None, None
+    position = next(c.spec.frame_goal[1] for c in goals if c.spec.frame_goal[1])
+    return position, next((c.spec.frame_goal[2] for c in goals if c.spec.frame_goal[2]), None)
+
+
 def _goal_offset(problem, which: int = 1) -> int:
     """The offset in Problem.param_data of the IK's goal position (which = 1) or rotation (2), -1
     without one."""
-    goals = [c for c in problem._frame_goals() if c.spec.frame_goal[which]]
-    if problem._ik_task(problem._frame_goals()) is None or not goals:
-        return -1
-    return problem.param_slices[goals[0].spec.frame_goal[which]][0]
+    name = _ik_goal_params(problem)[which - 1]
+    return -1 if name is None else problem.param_slices[name][0]
 
 
 def plans_on_its_own(problem, method: str) -> bool:
@@ -247,8 +255,8 @@ def plans_on_its_own(problem, method: str) -> bool:
     an optimal-adapt problem comes from the IK of one frame's position (and rotation), which the
     package holds; other frame goals' joint goal (Ipopt), the via-points' legs of the initial path and
     the LQR path are not in C."""
-    return method == "optimal-adapt" and bool(problem._frame_goals()) and not problem.waypoints() and \
-        problem._ik_task(problem._frame_goals()) is not None
+    via_points = any(c.spec.waypoint is not None for c in problem.costs)
+    return method == "optimal-adapt" and not via_points and _ik_goal_params(problem)[0] is not None
 
 
 def _robot_kernels(problem, directory: Path) -> list[Path]:
@@ -301,12 +309,11 @@ def _plan_config(problem, method: str) -> list[str]:
 
     robot, nq = problem.robot, problem.nq
     if not plans_on_its_own(problem, method):
-        return ["/* tk_planner_plan: not in this package (its joint goal is not an end-effector position IK,",
-                " * or its method is not optimal-adapt) */", "#define TK_PLANNER_PLANS 0", ""]
+        return ["/* tk_planner_plan: not in this package (its joint goal is not the IK of one frame's position",
+                " * and rotation, it has via-points, or its method is not optimal-adapt) */",
+                "#define TK_PLANNER_PLANS 0", ""]
     _, _, R_goal, rotation_weight = problem._ik_task(problem._frame_goals())
-    offset, rotation = _goal_offset(problem, 1), _goal_offset(problem, 2)
-    names = {i: next(c.spec.frame_goal[i] for c in problem._frame_goals() if c.spec.frame_goal[i])
-             for i in (1, 2) if _goal_offset(problem, i) >= 0}
+    position, rotation = _ik_goal_params(problem)
     scale = float(np.sqrt(rotation_weight))
     uniforms = np.random.default_rng(0).random((JOINT_GOAL_RESTARTS, nq))  # solve_ik's seeded restarts: the same draws
     damping = np.nan_to_num(np.asarray(robot.damping, float), nan=0.0)
@@ -317,9 +324,9 @@ def _plan_config(problem, method: str) -> list[str]:
         " * its defaults, respect_limits, nearest, 8 seeded restarts: the draws of numpy.random.default_rng(0)), the",
         " * Adapt path with AdaptGains.for_robot(robot, x0) */",
         "#define TK_PLANNER_PLANS 1",
-        f"#define TK_PLAN_GOAL_OFFSET {offset}  /* the parameter {c_string(names[1])} in params */",
-        f"#define TK_PLAN_ROTATION_OFFSET {rotation}" + (f"  /* the parameter {c_string(names[2])} */" if R_goal is not None
-                                                         else "  /* no rotation goal */"),
+        f"#define TK_PLAN_GOAL_OFFSET {problem.param_slices[position][0]}  /* the parameter {c_string(position)} in params */",
+        f"#define TK_PLAN_ROTATION_OFFSET {_goal_offset(problem, 2)}"
+        + (f"  /* the parameter {c_string(rotation)} */" if rotation else "  /* no rotation goal */"),
         f"#define TK_IK_ROWS {3 if R_goal is None else 6}",
         f"#define TK_IK_ROTATION_SCALE {c_double(scale)}  /* sqrt of the rotation's weight against the position's */",
         "#define TK_IK_PULL 1e-2", "#define TK_IK_DAMPING 1e-3", "#define TK_IK_TOL 1e-6",

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..checks import positive, vector
+from ..checks import positive, rotation, vector
 
 __all__ = ["IKResult", "solve_ik", "ik_function"]
 
@@ -179,8 +179,6 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
             p = np.asarray(p).ravel()
             return p, p_goal - p, np.asarray(J), 0.0
     else:
-        from ..checks import rotation
-
         R_row = rotation(R_goal, "R_goal").ravel()
         scale = np.sqrt(positive(rotation_weight, "rotation_weight"))
         fun = ik_function(robot, frame, orientation=True)
@@ -234,8 +232,8 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
             head = f"goal ({goal}) m was not reached by {name}{where}{limits} within max_iter = {max_iter}"
         else:
             head = f"goal ({goal}) m is out of reach of {name}{where}{limits}"
-        rotation = "" if R_goal is None else f", its rotation {best.rotation_error:.4g} rad away,"
-        exc = ValueError(f"{head}: the closest end-effector position found is {best.error:.4g} m away{rotation} "
+        turned = "" if R_goal is None else f", its rotation {best.rotation_error:.4g} rad away,"
+        exc = ValueError(f"{head}: the closest end-effector position found is {best.error:.4g} m away{turned} "
                          f"at ({reached}) m (tol {tol:g} m, {starts}, {total} iterations)")
         exc.result = best
         raise exc

@@ -52,7 +52,8 @@ from .shapes import shape
 STAGES = ("running", "terminal")
 
 JOINT_GOAL_RESTARTS = 8
-"""Seeded restarts of the IK of a position goal (solve_ik's restarts; the exported package holds their draws)."""
+"""Seeded restarts of the joint goal's and the via-points' IK (solve_ik's restarts; the exported package
+holds their draws)."""
 
 
 @dataclass(frozen=True)
@@ -387,9 +388,7 @@ class Problem:
                     continue
                 k = int(round(c.profile[1] / self.dt))
                 frame, name = c.spec.waypoint
-                travel = self.velocity_limit * k * self.dt
-                lower = np.maximum(np.minimum(self.lower, self.q0), self.q0 - travel)
-                upper = np.minimum(np.maximum(self.upper, self.q0), self.q0 + travel)
+                lower, upper = self._reach_box(k * self.dt)
                 start = np.clip(self.q0 + (k / self.N) * (self.q_goal - self.q0), lower, upper)
                 ik = solve_ik(self.robot, self.params[name], start, respect_limits=True, lower=lower, upper=upper,
                               strict=False, restarts=JOINT_GOAL_RESTARTS, accept=self._clear, frame=frame)
@@ -425,14 +424,11 @@ class Problem:
             raise ValueError("the problem has no joint goal: the initial paths of the paper's methods need one. "
                              "State a terminal frame goal (terms.ee_position, ee_pose, ee_orientation, with "
                              "stage='terminal') or pass q_goal=")
-        lower = np.minimum(self.lower, self.q0)  # q0 may sit outside with allow_infeasible_start
-        upper = np.maximum(self.upper, self.q0)
+        windows = np.minimum(self.lower, self.q0), np.maximum(self.upper, self.q0)
         # no path of the horizon turns joint j farther than vmax_j T from q0: the joint goal stays
         # within that travel too (a goal 5 s away at the velocity limits, for a 1.4 s horizon, set a
         # terminal term the path could not approach)
-        travel = self.velocity_limit * self.T
-        windows = lower, upper
-        lower, upper = np.maximum(lower, self.q0 - travel), np.minimum(upper, self.q0 + travel)
+        lower, upper = self._reach_box(self.T)
         task = self._ik_task(goals)
         if task is None:
             q, reached, error, clear = self._ik_frames(goals, lower, upper)
@@ -465,6 +461,13 @@ class Problem:
             warnings.warn("no configuration found that reaches the goal clear of the obstacles; the joint goal "
                           "touches an obstacle", stacklevel=4)
         return q, info
+
+    def _reach_box(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper): the joint windows, widened to q0 (which may sit outside them with
+        allow_infeasible_start), within the travel |q - q0| <= vmax t of a path of duration t."""
+        travel = self.velocity_limit * t
+        return (np.maximum(np.minimum(self.lower, self.q0), self.q0 - travel),
+                np.minimum(np.maximum(self.upper, self.q0), self.q0 + travel))
 
     def _clear(self, q, tol: float = 0.0) -> bool:
         rows = np.array(self.constraint_kinds) != "joint"
@@ -500,12 +503,16 @@ class Problem:
                      restarts=JOINT_GOAL_RESTARTS, frame=frame)
         return ik.q, ik.converged, ik.error, ik.accepted
 
+    def _goal_residuals(self, goals, q) -> list:
+        """The terminal frame goals' residuals at the configuration q (SX), their parameters at their values."""
+        stage = terms.Stage(q, None, ca.DM(self.q0), ca.DM.zeros(self.nq), ca.DM(self.q0), self.robot)
+        p = self._param_symbols(ca.DM(self.param_data))
+        return [c.spec.residual(stage, **{k: p[k] for k in c.spec.params}) for c in goals]
+
     def _goal_cost(self, goals, q) -> float:
         """sum w 1/2 ||r(q)||^2 over the terminal frame goals (the terminal cost they add)."""
         x = ca.SX.sym("q", self.nq)
-        stage = terms.Stage(x, None, ca.DM(self.q0), ca.DM.zeros(self.nq), ca.DM(self.q0), self.robot)
-        p = self._param_symbols(ca.DM(self.param_data))
-        J = sum(0.5 * c.weight * ca.sumsqr(c.spec.residual(stage, **{k: p[k] for k in c.spec.params})) for c in goals)
+        J = sum(0.5 * c.weight * ca.sumsqr(r) for c, r in zip(goals, self._goal_residuals(goals, x)))
         return float(ca.Function("goal_cost", [x], [J])(q))
 
     def _ik_frames(self, goals, lower, upper):
@@ -513,9 +520,7 @@ class Problem:
         redundancy), lower <= q <= upper, the obstacle and constraint rows >= 0; from q0. ``reached``:
         every frame goal's residual below 1e-4 (m, rad); ``error``: the largest position miss (m)."""
         q = ca.SX.sym("q", self.nq)
-        stage = terms.Stage(q, None, ca.DM(self.q0), ca.DM.zeros(self.nq), ca.DM(self.q0), self.robot)
-        p = self._param_symbols(ca.DM(self.param_data))
-        residuals = [c.spec.residual(stage, **{k: p[k] for k in c.spec.params}) for c in goals]
+        residuals = self._goal_residuals(goals, q)
         J = sum(0.5 * c.weight * ca.sumsqr(r) for c, r in zip(goals, residuals)) + 0.5e-6 * ca.sumsqr(q - self.q0)
         rows = np.array(self.constraint_kinds) != "joint"
         g = self.clearance(q, self.lower, self.upper, self.obstacle_data, self.param_data)[np.flatnonzero(rows).tolist()] \
