@@ -222,3 +222,21 @@ def test_initial_path_passes_the_via_points():
     assert np.array_equal(xs[:k + 1], a[0]) and np.array_equal(us[:k], a[1])
     assert np.allclose(xs[1:], xs[:-1] + pb.dt * us, atol=1e-12)  # x+ = x + dt u along both legs
     assert pb.with_params(via=[0.6, 0.2, 0.9]).waypoints()[0][1] is not q_k  # solved again for a new via
+
+
+def test_a_via_point_out_of_reach_is_refused_and_one_out_of_time_warned():
+    import warnings
+
+    from toolkit import Problem, Robot, terms
+
+    panda = Robot.load("panda")
+    p = np.array(panda.fk()(panda.home)[0]).ravel()
+    far = Problem(panda, goal=p + [0.05, 0, 0], T=1.0, dt=0.02).add_cost(terms.via_point([5.0, 0, 0], t=0.5), weight=1)
+    with pytest.raises(ValueError, match=r"via-point 'via_point' at t = 0.5 s: goal \(5, 0, 0\) m is out of reach"):
+        far.waypoints()
+    soon = Problem(panda, goal=p + [0.05, 0, 0], T=0.2, dt=0.02).add_cost(terms.via_point(p + [0, 0.4, 0], t=0.04),
+                                                                          weight=1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        [(k, q_k)] = soon.waypoints()
+    assert k == 2 and any("cannot be reached by t = 0.04 s" in str(w.message) for w in caught)

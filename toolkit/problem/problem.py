@@ -377,8 +377,10 @@ class Problem:
         term, in time order (:func:`toolkit.planner.methods.initial_path`). q_k is the IK of the via
         position (solve_ik, seeded restarts, clear of the rows if it can be) from the straight joint path's
         configuration at that time, q0 + (k / N) (q_goal - q0), whose nullspace pull keeps it near
-        that path, inside the joint windows, the model's limits and the travel |q - q0| <= vmax t_k;
-        a via position out of reach gives the closest configuration inside them."""
+        that path, inside the joint windows, the model's limits and the travel |q - q0| <= vmax t_k.
+        A via position that no configuration inside the model's limits reaches is refused (ValueError
+        naming the term); one that the windows or the travel keep out of reach gives the closest
+        configuration inside them, with a warning."""
         if self._waypoints is None:
             from ..planner.ik import solve_ik
 
@@ -392,6 +394,15 @@ class Problem:
                 start = np.clip(self.q0 + (k / self.N) * (self.q_goal - self.q0), lower, upper)
                 ik = solve_ik(self.robot, self.params[name], start, respect_limits=True, lower=lower, upper=upper,
                               strict=False, restarts=JOINT_GOAL_RESTARTS, accept=self._clear, frame=frame)
+                if not ik.converged:
+                    try:  # reachable at all inside the model's limits? If not, the via-point is bad input
+                        solve_ik(self.robot, self.params[name], np.clip(start, self.robot.lower, self.robot.upper),
+                                 respect_limits=True, restarts=JOINT_GOAL_RESTARTS, frame=frame)
+                    except ValueError as err:
+                        raise ValueError(f"via-point {c.name!r} at t = {c.profile[1]:g} s: {err}") from None
+                    warnings.warn(f"via-point {c.name!r} cannot be reached by t = {c.profile[1]:g} s within the joint "
+                                  f"windows and the travel at the velocity limits: the initial path passes "
+                                  f"{ik.error:.4g} m from it", stacklevel=2)
                 points.append((k, ik.q))
             self._waypoints = sorted(points, key=lambda point: point[0])
         return self._waypoints
