@@ -43,7 +43,8 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     settings = ILQROptions.from_options(options, f"method {method!r}")  # checked before any work
     problem.q_goal  # the joint goal, solved now if not given: the initial paths and the solver's options read it
     factor = coarse.factor(problem.N, problem.dt, coarse_dt)
-    factor = 1 if method == "adapt" else factor
+    # the coarse start prolongs a kinematic path (x+ = x + dt u); other dynamics start on the fine grid
+    factor = 1 if method == "adapt" or problem.dynamics_kind != "kinematic" else factor
     coarse_problem = problem.coarsened(factor) if factor > 1 else None
     solver = coarse_solver = None
     if backend == "c":
@@ -101,7 +102,7 @@ def feasible(problem, result, settings) -> bool:
         return False
     if problem.ni and np.any(-problem.input_row_values(xs, us) > input_row_tolerances(problem, settings)):
         return False
-    return bool(np.all(np.abs(us) - problem.velocity_limit <= settings.tol_joint))
+    return bool(np.all(np.abs(us) - problem.control_limit <= settings.tol_joint))
 
 
 def _restart(solver, problem, settings, method, first) -> Result:

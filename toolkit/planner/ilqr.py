@@ -186,9 +186,11 @@ class ProjectedILQR:
         # rho(x_{i-1}, u_{i-1}) >= 0 (gradients F on dx_{i-1}, E on du_{i-1} from the model)
         o, kinds = self.options, np.array(problem.constraint_kinds)
         self.nc, self.ni = problem.nc, problem.ni
-        self.velocity_joints = np.flatnonzero(np.isfinite(problem.velocity_limit))
+        # the velocity rows: the control's bound rows |u| <= control_limit (a kinematic problem's
+        # velocity limits, a torque-level one's efforts)
+        self.velocity_joints = np.flatnonzero(np.isfinite(problem.control_limit))
         nv = self.nv = 2 * self.velocity_joints.size
-        self.velocity_gradient = np.zeros((nv, problem.nq))  # d rho / d u of the velocity rows
+        self.velocity_gradient = np.zeros((nv, problem.nu))  # d rho / d u of the velocity rows
         self.velocity_gradient[0::2, self.velocity_joints] = -np.eye(self.velocity_joints.size)
         self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
         # a window row and a velocity row of one joint at one stage both act on the same input
@@ -210,28 +212,30 @@ class ProjectedILQR:
 
     # -- pieces ----------------------------------------------------------------------------------
     def rollout(self, xs, us, K=None, k=None, alpha: float = 0.0):
-        """Nonlinear rollout of u_i = ū_i + α k_i + K_i (x_i - x̄_i) from q0 (x+ = x + dt u).
+        """Nonlinear rollout of u_i = ū_i + α k_i + K_i (x_i - x̄_i) from x0 through the problem's
+        dynamics (x+ = x + dt u for a kinematic problem, its CasADi Function otherwise).
 
         Without a policy (the initial path) the velocities are clipped at their limits; a step's
         rollout is not: the velocity rows hold it (clipping would bend the step off the model)."""
         pb = self.problem
         clip = K is None and self.options.clip_velocity
-        vmax = pb.velocity_limit if clip else np.full(pb.nq, np.inf)
+        vmax = pb.control_limit if clip else np.full(pb.nu, np.inf)
         xs_new, us_new = np.empty_like(xs), np.empty_like(us)
-        x = pb.q0.copy()
+        x = pb.x0.copy()
         xs_new[0] = x
+        kinematic = pb.dynamics_kind == "kinematic"
         for i in range(pb.N):
             u = us[i] if K is None else us[i] + alpha * k[i] + K[i] @ (x - xs[i])
             u = np.clip(u, -vmax, vmax) if clip else u
             us_new[i] = u
-            x = x + pb.dt * u  # the problem's dynamics, f(x, u) = x + dt u
+            x = x + pb.dt * u if kinematic else np.array(pb.dynamics(x, u)).ravel()
             xs_new[i + 1] = x
         return xs_new, us_new
 
     def rows(self, rho_state, us, rho_input) -> np.ndarray:
         """Every row at stages 0..N: the clearances, then the input rows at row stage i of u_{i-1} (+inf
         at stage 0): the velocity rows, then the mixed rows (``rho_input``, (N, ni))."""
-        vmax = self.problem.velocity_limit[self.velocity_joints]
+        vmax = self.problem.control_limit[self.velocity_joints]
         u = us[:, self.velocity_joints]
         inputs = np.empty((us.shape[0] + 1, 2 * vmax.size + self.ni))
         inputs[0] = np.inf
@@ -328,7 +332,7 @@ class ProjectedILQR:
         # nu_input come back in that order, step())
         velocity, mixed = slice(nc, nc + self.nv), slice(nc + self.nv, None)
         Eu = [self.velocity_gradient[active[i + 1, velocity]] for i in range(N)]
-        D = [np.zeros((e.shape[0], pb.nq)) for e in Eu]
+        D = [np.zeros((e.shape[0], pb.nx)) for e in Eu]
         if self.ni:
             Eu = [np.vstack([Eu[i], model.input_E[i][active[i + 1, mixed]]]) for i in range(N)]
             D = [np.vstack([D[i], model.input_F[i][active[i + 1, mixed]]]) for i in range(N)]
@@ -345,7 +349,7 @@ class ProjectedILQR:
                 else:
                     QN += beta * np.outer(g, g)
                     qN += beta * rho * g
-        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=model.r,
+        return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nx)), q=q, Q=Q, r=model.r,
                          R=model.R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d, D=D, Eu=Eu, eu=eu)
 
     def _model(self, xs, us):
@@ -472,7 +476,7 @@ class ProjectedILQR:
         active = model.rows < self.bound + self.row_tol  # rows at or past their boundary (design §4)
         active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
         active = self._one_per_input(np.zeros_like(active), active)
-        mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nq, pb.nq)), [], MAX_ITERATIONS
+        mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nu, pb.nx)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
         changes = (None, None)  # the merit changes of the last two steps
         for it in range(o.max_iter):
@@ -587,7 +591,7 @@ class ProjectedILQR:
                 model = self._model(xs, us)
                 timer.add("linearize", t0)
 
-        if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol[:pb.nc]):
+        if pb.nc and np.any(pb.clearances(pb.x0) < -self.row_tol[:pb.nc]):
             status = INFEASIBLE_START  # rows at x_0 cannot be influenced (design §3.2)
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(active.sum()),
                 **{f"time_{k}_s": v for k, v in timer.totals.items()}}

@@ -92,9 +92,9 @@ class Linearizer:
     def __init__(self, problem, curvature: bool = False):
         self.problem = problem
         self.curvature = curvature  # add the terminal residual's convexified curvature to Q_N
-        nq, N = problem.nq, problem.N
-        x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
-        x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
+        nq, nx, nu, N = problem.nq, problem.nx, problem.nu, problem.N
+        x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+        x_ref, u_ref = ca.SX.sym("x_ref", nx), ca.SX.sym("u_ref", nu)
         sqrt_w, p = ca.SX.sym("sqrt_w", problem.n_profiled), ca.SX.sym("p", problem.n_params)
         stage = ca.Function("stage_model", [x, u, x_ref, u_ref, sqrt_w, p],
                             list(stage_model(problem, x, u, x_ref, u_ref, sqrt_w, p)))
@@ -112,7 +112,8 @@ class Linearizer:
         self.sqrt_w = problem.stage_weights().T
 
     def __call__(self, xs: np.ndarray, us: np.ndarray) -> LocalModel:
-        pb, nq, N = self.problem, self.problem.nq, self.problem.N
+        pb, N = self.problem, self.problem.N
+        nx, nu = pb.nx, pb.nu
         out = self.stage(xs[:-1].T, us.T, pb.x_ref[:-1].T, pb.u_ref.T, self.sqrt_w, pb.param_data)
         l, q, Q, r, R, P = (np.array(o) for o in out)
         phi, qN, QN, CN = (np.array(o) for o in self.terminal(xs[-1], pb.param_data, pb.q_goal_data()))
@@ -124,15 +125,15 @@ class Linearizer:
         ni = pb.ni
         if ni:
             rho_u, F, E = (np.array(o) for o in self.input_rows(xs[:-1].T, us.T, pb.param_data))
-            rho_u, F, E = rho_u.T.reshape(N, ni), _blocks(F, N, ni, nq), _blocks(E, N, ni, nq)
+            rho_u, F, E = rho_u.T.reshape(N, ni), _blocks(F, N, ni, nx), _blocks(E, N, ni, nu)
         else:
-            rho_u, F, E = np.zeros((N, 0)), np.zeros((N, 0, nq)), np.zeros((N, 0, nq))
+            rho_u, F, E = np.zeros((N, 0)), np.zeros((N, 0, nx)), np.zeros((N, 0, nu))
         return LocalModel(
             cost=float(np.sum(l) + phi.item()),
-            q=q.T, Q=_blocks(Q, N, nq, nq), r=r.T, R=_blocks(R, N, nq, nq), P=_blocks(P, N, nq, nq),
+            q=q.T, Q=_blocks(Q, N, nx, nx), r=r.T, R=_blocks(R, N, nu, nu), P=_blocks(P, N, nu, nx),
             q_terminal=qN.ravel(), Q_terminal=QN,
-            A=_blocks(A, N, nq, nq), B=_blocks(B, N, nq, nq),
-            rho=np.array(rho).T.reshape(N + 1, nc), drho=_blocks(np.array(drho), N + 1, nc, nq),
+            A=_blocks(A, N, nx, nx), B=_blocks(B, N, nx, nu),
+            rho=np.array(rho).T.reshape(N + 1, nc), drho=_blocks(np.array(drho), N + 1, nc, nx),
             input_rho=rho_u, input_F=F, input_E=E)
 
 

@@ -107,6 +107,22 @@ class Constraint:
                 "upper": self.upper.tolist(), "params": sorted(self.params)}
 
 
+def _dynamics_sizes(dynamics, nq):
+    """(kind, nx, nu) of Problem(dynamics=...)."""
+    if isinstance(dynamics, ca.Function):
+        if dynamics.n_in() != 2 or dynamics.n_out() != 1 or dynamics.size2_in(0) != 1 or dynamics.size2_in(1) != 1:
+            raise ValueError(f"dynamics must be a CasADi Function f(x, u) -> x_next of column vectors, got {dynamics}")
+        nx, nu = dynamics.size1_in(0), dynamics.size1_in(1)
+        if nx < nq or dynamics.size1_out(0) != nx:
+            raise ValueError(f"dynamics: x must start with the {nq} joint positions and x_next have its size, "
+                             f"got x of {nx}, x_next of {dynamics.size1_out(0)}")
+        return "function", nx, nu
+    kinds = {"kinematic": nq, "acceleration": 2 * nq, "torque": 2 * nq}
+    if dynamics not in kinds:
+        raise ValueError(f"dynamics must be one of {', '.join(kinds)} or a CasADi Function f(x, u), got {dynamics!r}")
+    return dynamics, kinds[dynamics], nq
+
+
 class Problem:
     """A problem for ``robot`` over horizon ``T`` (s) in steps ``dt`` (s), from ``q0`` (default home).
 
@@ -124,13 +140,24 @@ class Problem:
 
     def __init__(self, robot, goal=None, T=None, dt=None, q0=None, joint_limits=None, obstacles=(),
                  link_spheres=None, velocity_limits: bool = True, x_ref=None, u_ref=None, q_goal=None,
-                 allow_infeasible_start: bool = False, **weights):
+                 allow_infeasible_start: bool = False, dynamics="kinematic", v0=None,
+                 effort_limits: bool = True, **weights):
         self.robot = robot
         self.nq = robot.nq
         if T is None or dt is None:
             raise ValueError(f"Problem needs the horizon T and the step dt (seconds), got T={T!r}, dt={dt!r}")
         self.T, self.dt, self.N = checks.horizon(T, dt)
         self.q0 = robot.home.copy() if q0 is None else array(q0, (self.nq,), "q0")
+        self.dynamics_kind, self.nx, self.nu = _dynamics_sizes(dynamics, self.nq)
+        self._dynamics_function = dynamics if self.dynamics_kind == "function" else None
+        if self.nx == self.nq:
+            if v0 is not None:
+                raise ValueError("v0 is the start velocity of a second-order problem (dynamics='acceleration', "
+                                 "'torque', or a function of x = (q, v)); a kinematic problem starts at q0")
+            self.x0 = self.q0
+        else:
+            self.v0 = np.zeros(self.nx - self.nq) if v0 is None else array(v0, (self.nx - self.nq,), "v0")
+            self.x0 = np.r_[self.q0, self.v0]
         unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
         if unknown:
             raise TypeError(f"unknown keyword(s) {', '.join(sorted(unknown))}; cost weights are "
@@ -150,9 +177,17 @@ class Problem:
         for s in self.link_spheres:
             robot.frame_id(s.frame)  # unknown frame -> clear error
         self.velocity_limit = robot.velocity_limit.copy() if velocity_limits else np.full(self.nq, np.inf)
+        # |u_i| <= control_limit: rows on the control with constant gradients (the solvers' bound rows):
+        # the joint velocities of a kinematic problem, the URDF's efforts at the torque level
+        if self.dynamics_kind == "kinematic":
+            self.control_limit = self.velocity_limit
+        elif self.dynamics_kind == "torque" and effort_limits:
+            self.control_limit = np.where(robot.effort_limit > 0, robot.effort_limit, np.inf)
+        else:
+            self.control_limit = np.full(self.nu, np.inf)
         self.allow_infeasible_start = allow_infeasible_start
-        self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
-        self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
+        self.x_ref = np.tile(self.x0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nx), "x_ref")
+        self.u_ref = np.zeros((self.N, self.nu)) if u_ref is None else array(u_ref, (self.N, self.nu), "u_ref")
         self.costs: list[CostTerm] = []
         self.constraints: list[Constraint] = []
         self.params: dict[str, np.ndarray] = {}
@@ -163,6 +198,10 @@ class Problem:
         self._building = True
         if goal is not None:
             self._add_paper_terms(array(goal, (3,), "goal"))
+        if self.nx > self.nq and velocity_limits and np.isfinite(self.velocity_limit).any():
+            # a second-order state holds the velocity: its limits are state rows
+            vmax = self.velocity_limit
+            self.add_constraint(lambda x: x[self.nq:2 * self.nq], lower=-vmax, upper=vmax, name="joint_velocity")
         self._building = False
         self._build_functions()
         self._check_start()
@@ -293,7 +332,7 @@ class Problem:
             self.params.setdefault(k, v.copy())
 
     def _constraint_expression(self, fn, params, name, mixed=False):
-        x, u = ca.SX.sym("x", self.nq), ca.SX.sym("u", self.nq)
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         try:
             h = fn(*((x, u) if mixed else (x,)), **{k: ca.SX.sym(k, v.size) for k, v in params.items()})
         except Exception as err:  # noqa: BLE001 - a user's expression: say whose
@@ -481,8 +520,9 @@ class Problem:
                 np.minimum(np.maximum(self.upper, self.q0), self.q0 + travel))
 
     def _clear(self, q, tol: float = 0.0) -> bool:
+        """Every obstacle and constraint row >= -tol at configuration q (at rest, for a second-order state)."""
         rows = np.array(self.constraint_kinds) != "joint"
-        return not rows.any() or bool(np.all(self.clearances(q)[rows] >= -tol))
+        return not rows.any() or bool(np.all(self.clearances(np.r_[q, np.zeros(self.nx - self.nq)])[rows] >= -tol))
 
     def _ik_task(self, goals):
         """(frame, p_goal, R_goal or None, rotation weight) of frame goals that solve_ik takes: one
@@ -534,7 +574,7 @@ class Problem:
         residuals = self._goal_residuals(goals, q)
         J = sum(0.5 * c.weight * ca.sumsqr(r) for c, r in zip(goals, residuals)) + 0.5e-6 * ca.sumsqr(q - self.q0)
         rows = np.array(self.constraint_kinds) != "joint"
-        g = self.clearance(q, self.lower, self.upper, self.obstacle_data, self.param_data)[np.flatnonzero(rows).tolist()] \
+        g = self.clearance(ca.vertcat(q, ca.DM.zeros(self.nx - self.nq)), self.lower, self.upper, self.obstacle_data, self.param_data)[np.flatnonzero(rows).tolist()] \
             if rows.any() else ca.SX(0, 1)
         solver = ca.nlpsol("joint_goal", "ipopt", {"x": q, "f": J, "g": g},
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
@@ -554,7 +594,7 @@ class Problem:
             raise ValueError(f"q0 is outside the joint limits: {n} = {v:g} not in [{lo:g}, {hi:g}]")
         if self.allow_infeasible_start or not self.nc:
             return
-        rho = self.clearances(q0)
+        rho = self.clearances(self.x0)
         bad = np.flatnonzero(rho < 0)
         if bad.size:
             k = bad[np.argmin(rho[bad])]
@@ -579,12 +619,13 @@ class Problem:
 
     def _build_functions(self):
         nq, robot = self.nq, self.robot
-        x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
-        x_ref, u_ref, q_goal = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq), ca.SX.sym("q_goal", nq)
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        x_ref, u_ref, q_goal = ca.SX.sym("x_ref", self.nx), ca.SX.sym("u_ref", self.nu), ca.SX.sym("q_goal", nq)
         p_all = ca.SX.sym("p", self.param_data.size)
         p = self._param_symbols(p_all)
+        q = x[:nq]
 
-        self.dynamics = ca.Function("dynamics", [x, u], [x + self.dt * u], ["x", "u"], ["x_next"])
+        self.dynamics = ca.Function("dynamics", [x, u], [self._step(x, u)], ["x", "u"], ["x_next"])
 
         # a profiled term's weight enters as data, sqrt_w[k] = sqrt(w profile(t_i)) per stage
         # (stage_weights()): no sqrt in the graph, whose derivative at a zero profile would be infinite
@@ -613,12 +654,12 @@ class Problem:
         rows, names, kinds, joints = [], [], [], []  # joints: the joint of a window row, -1 otherwise
         for k, name in enumerate(robot.joint_names):
             if np.isfinite(self.lower[k]):
-                rows.append(x[k] - lower[k]); names.append(f"{name}>=lower"); kinds.append("joint"); joints.append(k)
+                rows.append(q[k] - lower[k]); names.append(f"{name}>=lower"); kinds.append("joint"); joints.append(k)
             if np.isfinite(self.upper[k]):
-                rows.append(upper[k] - x[k]); names.append(f"{name}<=upper"); kinds.append("joint"); joints.append(k)
+                rows.append(upper[k] - q[k]); names.append(f"{name}<=upper"); kinds.append("joint"); joints.append(k)
         offsets = np.cumsum([0] + [o.size for o in self.obstacles])
         for a, sphere in enumerate(self.link_spheres):
-            pf, R = robot.fk(sphere.frame)(x)
+            pf, R = robot.fk(sphere.frame)(q)
             centre = pf + R @ ca.DM(sphere.offset)
             for b, obstacle in enumerate(self.obstacles):
                 rows.append(obstacle.clearance(centre, obstacles[offsets[b]:offsets[b + 1]], sphere.radius))
@@ -647,6 +688,21 @@ class Problem:
         self.input_rows = ca.Function("input_rows", ins, [rho], in_names, ["rho"])
         self.input_rows_jacobian = ca.Function("input_rows_jacobian", ins, [ca.jacobian(rho, x), ca.jacobian(rho, u)],
                                                in_names, ["drho_dx", "drho_du"])
+
+    def _step(self, x, u):
+        """x_{i+1} = f(x_i, u_i): kinematic x + dt u; second order semi-implicit Euler (Crocoddyl's
+        IntegratedActionModelEuler), v+ = v + dt a, q+ = q + dt v+, with a = u (acceleration) or
+        a = ABA(q, v, tau = u) (torque: the toolkit's transcription of Pinocchio's ABA, the model's
+        armature included, no joint friction or damping)."""
+        if self.dynamics_kind == "kinematic":
+            return x + self.dt * u
+        if self.dynamics_kind == "function":
+            return self._dynamics_function(x, u)
+        nq = self.nq
+        q, v = x[:nq], x[nq:]
+        a = u if self.dynamics_kind == "acceleration" else self.robot.aba()(q, v, u)
+        v_next = v + self.dt * a
+        return ca.vertcat(q + self.dt * v_next, v_next)
 
     # -- runtime data and numeric helpers --------------------------------------------------------------
     @property
@@ -697,7 +753,7 @@ class Problem:
         """rho at one state (nq,) -> (nc,), or at many (K, nq) -> (K, nc)."""
         xs = np.asarray(xs, dtype=float)
         single = xs.ndim == 1
-        X = xs.reshape(-1, self.nq)
+        X = xs.reshape(-1, self.nx)
         rho = np.array(self.clearance.map(X.shape[0])(X.T, self.lower, self.upper, self.obstacle_data,
                                                       self.param_data)).T
         return rho[0] if single else rho
@@ -722,13 +778,17 @@ class Problem:
             worst = max(worst, float(np.max(-self.clearances(xs[1:]), initial=0.0)))
         if self.ni:
             worst = max(worst, float(np.max(-self.input_row_values(xs, us), initial=0.0)))
-        worst = max(worst, float(np.max(np.abs(us) - self.velocity_limit, initial=0.0)))
-        worst = max(worst, float(np.max(np.abs(xs[1:] - xs[:-1] - self.dt * us), initial=0.0)))
-        worst = max(worst, float(np.max(np.abs(xs[0] - self.q0))))
+        worst = max(worst, float(np.max(np.abs(us) - self.control_limit, initial=0.0)))
+        if self.dynamics_kind == "kinematic":
+            defects = xs[1:] - xs[:-1] - self.dt * us
+        else:
+            defects = np.array(self.dynamics.map(self.N)(xs[:-1].T, us.T)).T - xs[1:]
+        worst = max(worst, float(np.max(np.abs(defects), initial=0.0)))
+        worst = max(worst, float(np.max(np.abs(xs[0] - self.x0))))
         return worst
 
     def ee_positions(self, xs) -> np.ndarray:
-        xs = np.asarray(xs)
+        xs = np.asarray(xs)[:, :self.nq]
         return np.array(self.robot.fk().map(xs.shape[0])(xs.T)[0]).T
 
     def ee_error(self, xs) -> float:
@@ -740,8 +800,8 @@ class Problem:
     def with_reference(self, x_ref, u_ref) -> "Problem":
         """A copy tracking another reference path (e.g. the planner's initial path)."""
         other = self._copy()
-        other.x_ref = array(x_ref, (self.N + 1, self.nq), "x_ref")
-        other.u_ref = array(u_ref, (self.N, self.nq), "u_ref")
+        other.x_ref = array(x_ref, (self.N + 1, self.nx), "x_ref")
+        other.u_ref = array(u_ref, (self.N, self.nu), "u_ref")
         return other
 
     def coarsened(self, factor: int) -> "Problem":

@@ -48,7 +48,8 @@ class Stage:
 
     @property
     def q(self):
-        return self.x
+        """The joint positions: the state's first nq entries (all of it for a kinematic problem)."""
+        return self.x[:self.robot.nq]
 
 
 @dataclass
@@ -100,7 +101,7 @@ def ee_position(p_goal, frame: str | None = None, param: str | None = None) -> T
     p_goal = array(p_goal, (3,), f"{name} (ee_position goal)")
 
     def residual(stage, **p):
-        return _position(stage.robot, frame, stage.x) - p[name]
+        return _position(stage.robot, frame, stage.q) - p[name]
 
     return TermSpec("ee_position" if frame is None else f"position[{frame}]", residual, {name: p_goal},
                     frame_goal=(frame, name, None))
@@ -113,7 +114,7 @@ def ee_orientation(R_goal, frame: str | None = None, param: str | None = None) -
     data = checks.rotation(R_goal, f"{name} (ee_orientation goal)").ravel()  # row-major
 
     def residual(stage, **p):
-        return log3(_matrix(p[name]).T @ _rotation(stage.robot, frame, stage.x))
+        return log3(_matrix(p[name]).T @ _rotation(stage.robot, frame, stage.q))
 
     return TermSpec("ee_orientation" if frame is None else f"orientation[{frame}]", residual, {name: data},
                     frame_goal=(frame, None, name))
@@ -141,11 +142,11 @@ def posture(q=None, param: str | None = None) -> TermSpec:
     """r = q - q_target (rad). Without ``q``: the problem's joint goal (the paper's terminal joint
     term, which resolves the redundancy), else ``q``, a runtime parameter ("posture" by default)."""
     if q is None:
-        return TermSpec("posture", lambda stage: stage.x - stage.q_goal, reads_joint_goal=True)
+        return TermSpec("posture", lambda stage: stage.q - stage.q_goal, reads_joint_goal=True)
     name = param or "posture"
 
     def residual(stage, **p):
-        return stage.x - p[name]
+        return stage.q - p[name]
 
     return TermSpec("posture", residual, {name: np.asarray(q, float).ravel().copy()})
 
@@ -177,6 +178,20 @@ def via_point(p, t: float, frame: str | None = None, param: str | None = None) -
     spec.profile = ("at", t)
     spec.waypoint = (frame, param or "via")
     return spec
+
+
+def state(x_target, param: str = "x_target") -> TermSpec:
+    """r = x - x_target: the whole state (for a second-order problem positions and velocities, as
+    Crocoddyl's ResidualModelState), a runtime parameter named ``param``."""
+    data = np.asarray(x_target, float).ravel()
+    if not np.all(np.isfinite(data)):
+        raise ValueError(f"state: x_target must be finite numbers, got {x_target!r}")
+    return TermSpec("state", lambda stage, **p: stage.x - p[param], params={param: data})
+
+
+def gravity_compensation() -> TermSpec:
+    """r = u - g(q): the torque beyond gravity's (a torque-level problem's control regulariser)."""
+    return TermSpec("gravity_compensation", lambda stage: stage.u - stage.robot.gravity()(stage.q), running_only=True)
 
 
 def custom(fn: Callable, name: str = "custom", params: dict | None = None) -> TermSpec:

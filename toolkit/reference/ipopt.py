@@ -35,15 +35,15 @@ def transcribe(problem, symbolic="SX"):
     Joint windows are linear in x, so they are variable bounds on x_1..x_N; the other clearance
     rows (obstacles) and the mixed rows on (x_i, u_i) are general constraints.
     """
-    nq, N = problem.nq, problem.N
+    nx, nu, N = problem.nx, problem.nu, problem.N
     sym = getattr(ca, symbolic)
-    X, U = sym.sym("X", nq, N + 1), sym.sym("U", nq, N)
+    X, U = sym.sym("X", nx, N + 1), sym.sym("U", nu, N)
     stage = problem.stage_cost.map(N)(X[:, :-1], U, problem.x_ref[:-1].T, problem.u_ref.T,
                                       problem.stage_weights().T, problem.param_data)
     J = ca.sum2(stage) + problem.terminal_cost(X[:, -1], problem.param_data, problem.q_goal_data())
     defects = problem.dynamics.map(N)(X[:, :-1], U) - X[:, 1:]
     g = [ca.vec(defects)]
-    lbg, ubg = [np.zeros(nq * N)], [np.zeros(nq * N)]
+    lbg, ubg = [np.zeros(nx * N)], [np.zeros(nx * N)]
     rows = [k for k, kind in enumerate(problem.constraint_kinds) if kind != "joint"]
     if rows:
         rho = problem.clearance.map(N)(X[:, 1:], problem.lower, problem.upper, problem.obstacle_data,
@@ -55,10 +55,11 @@ def transcribe(problem, symbolic="SX"):
         g.append(ca.vec(problem.input_rows.map(N)(X[:, :-1], U, problem.param_data)))
         lbg.append(np.zeros(problem.ni * N))
         ubg.append(np.full(problem.ni * N, np.inf))
-    lbx_X = np.tile(problem.lower[:, None], (1, N + 1))
-    ubx_X = np.tile(problem.upper[:, None], (1, N + 1))
-    lbx_X[:, 0] = ubx_X[:, 0] = problem.q0
-    vmax = np.tile(problem.velocity_limit[:, None], (1, N))
+    free = np.full(nx - problem.nq, np.inf)  # a second-order state's velocities: rows, not bounds
+    lbx_X = np.tile(np.r_[problem.lower, -free][:, None], (1, N + 1))
+    ubx_X = np.tile(np.r_[problem.upper, free][:, None], (1, N + 1))
+    lbx_X[:, 0] = ubx_X[:, 0] = problem.x0
+    vmax = np.tile(problem.control_limit[:, None], (1, N))
     nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "f": J, "g": ca.vertcat(*g)}
     bounds = {"lbx": np.concatenate([lbx_X.ravel("F"), -vmax.ravel("F")]),
               "ubx": np.concatenate([ubx_X.ravel("F"), vmax.ravel("F")]),
@@ -73,7 +74,7 @@ def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Re
     optimality (a local minimum of the problem is one of this one, inside the box)."""
     if trust_radius is not None:
         trust_radius = positive(trust_radius, "trust_radius", allow_zero=True)
-    nq, N = problem.nq, problem.N
+    nx, nu, N = problem.nx, problem.nu, problem.N
     t_build = time.perf_counter()
     nlp, bounds = transcribe(problem)
     opts = {**DEFAULT_OPTIONS, **(options or {})}
@@ -82,7 +83,7 @@ def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Re
 
     xs0, us0 = (problem.x_ref, problem.u_ref) if warm_start is None else warm_start
     xs0, us0 = np.array(xs0, dtype=float), np.array(us0, dtype=float)
-    xs0[0] = problem.q0
+    xs0[0] = problem.x0
     guess = np.concatenate([xs0.ravel(), us0.ravel()])
     if trust_radius is not None:
         n = xs0.size  # the states lead the variables
@@ -97,8 +98,8 @@ def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Re
         z, error = guess, str(err)
     solve_time = time.perf_counter() - t0
     stats = solver.stats()
-    xs = z[:nq * (N + 1)].reshape(N + 1, nq)
-    us = z[nq * (N + 1):].reshape(N, nq)
+    xs = z[:nx * (N + 1)].reshape(N + 1, nx)
+    us = z[nx * (N + 1):].reshape(N, nu)
     ipopt_status = stats.get("return_status", "unknown")
     status = FAILED if error else _STATUS.get(ipopt_status, FAILED)
     info = {"ipopt_status": ipopt_status, "build_time_s": build_time,
