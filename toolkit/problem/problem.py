@@ -141,7 +141,7 @@ class Problem:
     def __init__(self, robot, goal=None, T=None, dt=None, q0=None, joint_limits=None, obstacles=(),
                  link_spheres=None, velocity_limits: bool = True, x_ref=None, u_ref=None, q_goal=None,
                  allow_infeasible_start: bool = False, dynamics="kinematic", v0=None,
-                 effort_limits: bool = True, **weights):
+                 effort_limits: bool = True, model_limits: bool = True, **weights):
         self.robot = robot
         self.nq = robot.nq
         if T is None or dt is None:
@@ -168,6 +168,9 @@ class Problem:
         self.weights = Weights(**{k: checks.positive(v, f"weight {k}", allow_zero=True) for k, v in weights.items()})
         self.joint_limits = dict(joint_limits or {})
         self.lower, self.upper = checks.joint_windows(robot, self.joint_limits)
+        if not model_limits:  # the windows of joint_limits alone (a statement such as Crocoddyl's, which has none)
+            free = [robot.joint_names.index(n) for n in robot.joint_names if n not in self.joint_limits]
+            self.lower[free], self.upper[free] = -np.inf, np.inf
         self.obstacles = [shape(o) for o in obstacles]
         self._default_link_spheres = link_spheres is None
         self.link_spheres = [] if link_spheres is None else [s if isinstance(s, LinkSphere) else LinkSphere(**s)
