@@ -101,7 +101,7 @@ def _fingerprint(problem, root: Path, cc: str, flags) -> str:
     h = hashlib.sha256()
     for name in PROBLEM_FUNCTIONS:
         h.update(getattr(problem, name).serialize().encode() + b"\0")
-    h.update(repr((problem.nq, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
+    h.update(repr((problem.nq, problem.nx, problem.nu, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
                    str(root), problem.constraint_joints)).encode())
     for name in CORE_SOURCES + CORE_HEADERS:
         h.update((gen.CSRC / name).read_bytes())
@@ -254,8 +254,8 @@ class _Options(ctypes.Structure):
 
 
 class _Data(ctypes.Structure):
-    _fields_ = [(n, _dp) for n in ("q0", "params", "q_goal", "lower", "upper", "obstacles", "x_ref", "u_ref",
-                                   "sqrt_w", "velocity_limit", "row_tol", "rho_0", "rho_b", "eps_rho")]
+    _fields_ = [(n, _dp) for n in ("x0", "params", "q_goal", "lower", "upper", "obstacles", "x_ref", "u_ref",
+                                   "sqrt_w", "control_limit", "row_tol", "rho_0", "rho_b", "eps_rho")]
 
 
 class _Output(ctypes.Structure):
@@ -286,7 +286,8 @@ def load(path) -> ctypes.CDLL:
                              ctypes.POINTER(_Output)]
     lib.tk_evaluate.restype = None
     lib.tk_evaluate.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Data), _dp, _dp, _dp, _dp]
-    for name in ("tk_config_nq", "tk_config_nc", "tk_config_ni", "tk_config_nobs", "tk_config_p_zero"):
+    for name in ("tk_config_nq", "tk_config_nx", "tk_config_nu", "tk_config_kinematic", "tk_config_nc", "tk_config_ni",
+                 "tk_config_nobs", "tk_config_p_zero"):
         getattr(lib, name).restype = ctypes.c_int
     lib.tk_config_dt.restype = ctypes.c_double
     lib.tk_adapt_path.restype = None
@@ -322,8 +323,8 @@ class CSolver:
         self.library = build_library(problem, cache_dir=cache_dir, defines=defines)
         self._lib = load(self.library.path)
         lib = self._lib
-        if ((lib.tk_config_nq(), lib.tk_config_nc(), lib.tk_config_ni()) != (problem.nq, problem.nc, problem.ni)
-                or lib.tk_config_dt() != problem.dt):
+        if ((lib.tk_config_nq(), lib.tk_config_nx(), lib.tk_config_nu(), lib.tk_config_nc(), lib.tk_config_ni())
+                != (problem.nq, problem.nx, problem.nu, problem.nc, problem.ni) or lib.tk_config_dt() != problem.dt):
             raise RuntimeError("the loaded library does not match the problem (stale cache?)")
         self._pool_key = (str(self.library.path), problem.N)
         pool = _WORKSPACES.get(self._pool_key)
@@ -388,12 +389,12 @@ class CSolver:
         pb, c = self.problem, np.ascontiguousarray
         row_tol, rho_0, rho_b, eps_rho = self._row_data()
         keep = {
-            "q0": c(pb.q0, float), "params": c(pb.param_data if pb.n_params else np.zeros(1), float),
+            "x0": c(pb.x0, float), "params": c(pb.param_data if pb.n_params else np.zeros(1), float),
             "q_goal": c(pb.q_goal_data(), float),
             "lower": c(pb.lower, float), "upper": c(pb.upper, float),
             "obstacles": c(pb.obstacle_data if pb.obstacle_data.size else np.zeros(1), float),
             "x_ref": c(pb.x_ref, float), "u_ref": c(pb.u_ref, float), "sqrt_w": c(pb.stage_weights() if pb.n_profiled else np.zeros(1), float),
-            "velocity_limit": c(pb.velocity_limit, float), "row_tol": c(row_tol if row_tol.size else np.zeros(1)),
+            "control_limit": c(pb.control_limit, float), "row_tol": c(row_tol if row_tol.size else np.zeros(1)),
             "rho_0": c(rho_0 if pb.nc else np.zeros(1)), "rho_b": c(rho_b if pb.nc else np.zeros(1)),
             "eps_rho": c(eps_rho if pb.nc else np.zeros(1)),
         }
@@ -403,8 +404,8 @@ class CSolver:
         """(Problem.cost, Problem.max_violation) of (xs, us), by the C core's kernels."""
         pb = self.problem
         xs, us = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(us, dtype=float)
-        if xs.shape != (pb.N + 1, pb.nq) or us.shape != (pb.N, pb.nq):
-            raise ValueError(f"xs, us must have shapes {(pb.N + 1, pb.nq)}, {(pb.N, pb.nq)}; got {xs.shape}, {us.shape}")
+        if xs.shape != (pb.N + 1, pb.nx) or us.shape != (pb.N, pb.nu):
+            raise ValueError(f"xs, us must have shapes {(pb.N + 1, pb.nx)}, {(pb.N, pb.nu)}; got {xs.shape}, {us.shape}")
         data, _arrays = self._data()
         cost, violation = ctypes.c_double(), ctypes.c_double()
         self._lib.tk_evaluate(self._ws, ctypes.byref(data), _ptr(xs), _ptr(us), ctypes.byref(cost),
@@ -416,16 +417,16 @@ class CSolver:
         from ..result import Result
 
         pb, o = self.problem, self.options
-        N, nq = pb.N, pb.nq
+        N, nx, nu = pb.N, pb.nx, pb.nu
         xs_init = np.asarray(xs_init, float)
-        if xs_init.shape != (N + 1, nq):
-            raise ValueError(f"xs_init must have shape {(N + 1, nq)}, got {xs_init.shape}")
+        if xs_init.shape != (N + 1, nx):
+            raise ValueError(f"xs_init must have shape {(N + 1, nx)}, got {xs_init.shape}")
         us_init = np.ascontiguousarray(us_init, dtype=float)
-        if us_init.shape != (N, nq):
-            raise ValueError(f"us_init must have shape {(N, nq)}, got {us_init.shape}")
+        if us_init.shape != (N, nu):
+            raise ValueError(f"us_init must have shape {(N, nu)}, got {us_init.shape}")
         data, _arrays = self._data()  # _arrays keeps the memory alive during the call
         nh = max(o.max_iter, 1)
-        xs, us, K = np.zeros((N + 1, nq)), np.zeros((N, nq)), np.zeros((N, nq, nq))
+        xs, us, K = np.zeros((N + 1, nx)), np.zeros((N, nu)), np.zeros((N, nu, nx))
         hist = {k: np.zeros(nh) for k in ("h_cost", "h_merit", "h_violation", "h_step", "h_regularization",
                                           "h_predicted", "h_slope", "h_penalty")}
         hist_i = {k: np.zeros(nh, dtype=np.intc) for k in ("h_active_rows", "h_inner_solves")}

@@ -532,7 +532,9 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
         problem = load_problem(str(problem))
     else:
         label = name or f"{problem.robot.name}_problem"
-    gen.check_dynamics(problem)
+    if not gen.is_kinematic(problem):
+        raise NotImplementedError(f"export of a problem with {problem.dynamics_kind} dynamics is not written yet "
+                                  "(the package's initial path and IK are kinematic); plan it with backend='c'")
 
     loop, reference_backend = _adapt_loop(problem, method, settings, reference_backend)
     xs_ref, us_ref = initial_path(problem, method, loop=loop)

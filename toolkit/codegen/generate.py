@@ -12,26 +12,30 @@ written **row-major** (CasADi is column-major, so the generator emits the transp
 ================== ====================================== ==========================================
 kernel             inputs                                 outputs
 ================== ====================================== ==========================================
-tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, p          l, q (nq), Q (nq, nq), r (nq), R (nq, nq),
-                                                          P (nq, nq): the Gauss-Newton blocks of
+tk_stage_gn        x, u, x_ref, u_ref, sqrt_w, p          l, q (nx), Q (nx, nx), r (nu), R (nu, nu),
+                                                          P (nu, nx): the Gauss-Newton blocks of
                                                           l = 1/2 ||r_i||^2 (linearize.stage_model)
-tk_terminal_gn     x, p, q_goal                           phi, q_N, Q_N (Gauss-Newton), C_N (nq, nq):
+tk_terminal_gn     x, p, q_goal                           phi, q_N, Q_N (Gauss-Newton), C_N (nx, nx):
                                                           the residual's curvature
                                                           (linearize.terminal_model)
-tk_clearance_jac   x, lower, upper, obstacles, p          rho (nc), drho/dx (nc, nq)
+tk_clearance_jac   x, lower, upper, obstacles, p          rho (nc), drho/dx (nc, nx)
 tk_clearance       x, lower, upper, obstacles, p          rho (nc)
-tk_input_rows_jac  x, u, p                               rho (ni), F = drho/dx (ni, nq), E = drho/du
-                                                          (ni, nq): the mixed constraints' input rows
+tk_input_rows_jac  x, u, p                               rho (ni), F = drho/dx (ni, nx), E = drho/du
+                                                          (ni, nu): the mixed constraints' input rows
 tk_input_rows      x, u, p                                rho (ni)
 tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, p          l (line search)
 tk_terminal_cost   x, p, q_goal                           phi (line search)
+tk_dynamics        x, u                                   x+ = f(x, u) (not TK_KINEMATIC)
+tk_dynamics_jac    x, u                                   A = df/dx (nx, nx), B = df/du (nx, nu)
+                                                          (not TK_KINEMATIC)
 ================== ====================================== ==========================================
 
-The dynamics are not generated: the C core uses the structure x+ = x + dt u (A = I, B = dt I,
-no defect), which :func:`check_dynamics` verifies on the problem's ``dynamics`` Function.
+The dynamics are generated only where they are not x+ = x + dt u: :func:`is_kinematic` checks the
+problem's ``dynamics`` Function for that structure (A = I, B = dt I, no defect), and the core then
+takes its specialised path (TK_KINEMATIC 1) without the two dynamics kernels.
 p is the problem's runtime parameters (Problem.param_data: goals, rotations, the user's
 parameters), sqrt_w the profiled running terms' weights at the stage (Problem.stage_weights()).
-``problem_config.h`` carries the dimensions (TK_NQ, TK_NC, TK_NOBS obstacles, TK_NOBS_DATA
+``problem_config.h`` carries the dimensions (TK_NQ, TK_NX, TK_NU, TK_NC, TK_NOBS obstacles, TK_NOBS_DATA
 numbers of them, TK_NP parameters, TK_NW profiled terms, TK_NI input rows of the mixed constraints),
 dt, the kernels' work sizes, and the
 structure read off the CasADi sparsity patterns:
@@ -41,7 +45,7 @@ structure read off the CasADi sparsity patterns:
   stored per stage; TK_R_DIAG: R is structurally diagonal;
 - tk_drho_const: the clearance rows whose Jacobian is constant (joint windows, +-e_j);
 - tk_row_window_joint: the joint of each window row (-1 for the others), whose velocity rows are
-  parallel to it (ProjectedILQR._one_per_input);
+  parallel to it (ProjectedILQR._one_per_input; kinematic problems only);
 - tk_drho_ptr / tk_drho_col / tk_drho_times: the structurally non-zero columns of each clearance
   row (a joint-window row has one), used for the predicted clearances and the projection.
 
@@ -62,6 +66,8 @@ from ..planner.linearize import stage_model, terminal_model
 KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_input_rows_jac",
            "tk_input_rows", "tk_stage_cost", "tk_terminal_cost")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
+DYNAMICS_KERNELS = ("tk_dynamics", "tk_dynamics_jac")
+"""The dynamics kernels, generated for a problem whose dynamics are not x + dt u."""
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 """The hand-written solver core."""
@@ -81,33 +87,38 @@ class GeneratedSources:
     dt: float
 
 
-def check_dynamics(problem) -> None:
-    """Raise if the problem's dynamics are not x + dt u (the structure the C core is written for)."""
-    nq = problem.nq
-    x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
+def is_kinematic(problem) -> bool:
+    """Whether the problem's dynamics are x+ = x + dt u (A = I, B = dt I, constant): the structure of
+    the core's specialised path. Checked on the CasADi expression (constant Jacobians) and at three
+    seeded random points (to 1e-12)."""
+    nx, nu = problem.nx, problem.nu
+    if nx != nu:
+        return False
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     f = problem.dynamics(x, u)
     A, B = ca.jacobian(f, x), ca.jacobian(f, u)
+    if not (A.is_constant() and B.is_constant()):
+        return False
     residual = ca.Function("residual", [x, u], [f - x - problem.dt * u, A, B])
     rng = np.random.default_rng(0)
     for _ in range(3):
-        xv, uv = rng.normal(size=nq), rng.normal(size=nq)
+        xv, uv = rng.normal(size=nx), rng.normal(size=nu)
         r, Av, Bv = (np.array(o) for o in residual(xv, uv))
-        if not (np.allclose(r, 0, atol=1e-12) and np.allclose(Av, np.eye(nq), atol=1e-14)
-                and np.allclose(Bv, problem.dt * np.eye(nq), atol=1e-14)):
-            raise NotImplementedError("the C backend is written for the dynamics x+ = x + dt u "
-                                      "(A = I, B = dt I); this problem's dynamics differ")
-    if not (A.is_constant() and B.is_constant()):
-        raise NotImplementedError("the C backend needs constant A = I, B = dt I")
+        if not (np.allclose(r, 0, atol=1e-12) and np.allclose(Av, np.eye(nx), atol=1e-14)
+                and np.allclose(Bv, problem.dt * np.eye(nx), atol=1e-14)):
+            return False
+    return True
 
 
 def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     """The CasADi Functions of the kernels (see the module table), keyed by their names in KERNELS and
     named with ``prefix`` in place of ``tk_``, and the structure the core uses:
     ``p_zero`` (P structurally zero), ``r_const`` (R as a constant array, or None), ``r_diag`` (R
-    structurally diagonal) and ``drho_cols`` (structurally non-zero columns of each clearance row)."""
-    nq = problem.nq
-    x, u = ca.SX.sym("x", nq), ca.SX.sym("u", nq)
-    x_ref, u_ref = ca.SX.sym("x_ref", nq), ca.SX.sym("u_ref", nq)
+    structurally diagonal), ``drho_cols`` (structurally non-zero columns of each clearance row) and
+    ``kinematic`` (:func:`is_kinematic`; otherwise the dynamics kernels are in the dict too)."""
+    nq, nx, nu = problem.nq, problem.nx, problem.nu
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    x_ref, u_ref = ca.SX.sym("x_ref", nx), ca.SX.sym("u_ref", nu)
     sqrt_w, p, q_goal = ca.SX.sym("sqrt_w", problem.n_profiled), ca.SX.sym("p", problem.n_params), ca.SX.sym("q_goal", nq)
     lower, upper = ca.SX.sym("lower", nq), ca.SX.sym("upper", nq)
     obstacles = ca.SX.sym("obstacles", problem.obstacle_data.size)
@@ -152,11 +163,20 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, p, q_goal],
                                             [ca.densify(problem.terminal_cost(x, p, q_goal))],
                                             ["x", "p", "q_goal"], ["phi"], opts)
+    kinematic = is_kinematic(problem)
+    if not kinematic:
+        f = problem.dynamics(x, u)
+        funcs["tk_dynamics"] = ca.Function(prefix + "dynamics", [x, u], [ca.densify(f)], ["x", "u"], ["x_next"], opts)
+        funcs["tk_dynamics_jac"] = ca.Function(prefix + "dynamics_jac", [x, u],
+                                               [dense_rowmajor(ca.jacobian(f, x)), dense_rowmajor(ca.jacobian(f, u))],
+                                               ["x", "u"], ["A", "B"], opts)
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
+    # a window row is parallel to its joint's velocity row only where B = dt I (ProjectedILQR.parallel)
+    window_joint = list(problem.constraint_joints) if kinematic else [-1] * problem.nc
     structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
-                 "drho_const": drho_const, "window_joint": list(problem.constraint_joints)}
+                 "drho_const": drho_const, "window_joint": window_joint, "kinematic": kinematic}
     return funcs, structure
 
 
@@ -167,7 +187,6 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
     ``problem_config.h`` also renames the core's public names (tk_create ... tk_solve, the workspace
     type) to that prefix, so that the core compiled against this set links beside the core compiled
     against the problem's own set (the exported package's coarse start, :mod:`.export`)."""
-    check_dynamics(problem)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     funcs, structure = kernel_functions(problem, prefix)
@@ -175,7 +194,7 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
     if prefix != "tk_":  # CasADi's helpers are named after the file (tk_kernels_...) unless prefixed
         cg_opts["prefix"] = prefix + "kernels"
     cg = ca.CodeGenerator("tk_kernels.c", cg_opts)
-    for name in KERNELS:
+    for name in KERNELS + (() if structure["kinematic"] else DYNAMICS_KERNELS):
         cg.add(funcs[name])
     cg.generate(str(directory) + "/")
     n_obs = len(problem.obstacles)
@@ -187,8 +206,8 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
 
 
 CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
-              "tk_evaluate", "tk_config_nq", "tk_config_nc", "tk_config_ni", "tk_config_nobs", "tk_config_dt",
-              "tk_config_p_zero")
+              "tk_evaluate", "tk_config_nq", "tk_config_nx", "tk_config_nu", "tk_config_kinematic", "tk_config_nc",
+              "tk_config_ni", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
 """The public names of the solver core (ilqr.h), renamed for a kernel set with another prefix."""
 
 
@@ -203,15 +222,19 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         "#ifndef TK_PROBLEM_CONFIG_H",
         "#define TK_PROBLEM_CONFIG_H",
         *([f"/* the core compiled against this set takes the prefix {prefix} (kernels and public names) */",
-           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)] if prefix != "tk_" else []),
-        f"#define TK_NQ {problem.nq}          /* state = input dimension (joint positions / velocities) */",
+           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + DYNAMICS_KERNELS + CORE_NAMES)]
+          if prefix != "tk_" else []),
+        f"#define TK_NQ {problem.nq}          /* joints */",
+        f"#define TK_NX {problem.nx}          /* state dimension */",
+        f"#define TK_NU {problem.nu}          /* control dimension */",
+        f"#define TK_KINEMATIC {int(structure['kinematic'])}   /* x+ = x + dt u: A = I, B = dt I (else tk_dynamics) */",
         f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
         f"#define TK_NI {problem.ni}          /* input rows of the mixed constraints per stage */",
         f"#define TK_NOBS {n_obs}        /* obstacles */",
         f"#define TK_NOBS_DATA {problem.obstacle_data.size}   /* their numbers (Problem.obstacle_data) */",
         f"#define TK_NP {problem.n_params}          /* runtime parameters (Problem.param_data) */",
         f"#define TK_NW {problem.n_profiled}          /* profiled running terms (columns of sqrt_w) */",
-        f"#define TK_DT {problem.dt!r}    /* x+ = x + dt u: A = I, B = dt I */",
+        f"#define TK_DT {problem.dt!r}    /* the time step */",
         "#ifndef TK_P_ZERO",
         f"#define TK_P_ZERO {int(p_zero)}      /* cross Hessian P structurally zero */",
         "#endif",
@@ -219,7 +242,7 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         f"#define TK_R_CONST {int(r_const is not None)}     /* R = d2l/du2 is a constant matrix (tk_R_const) */",
         "#endif",
         *(["#if TK_R_CONST",
-           "static const double tk_R_const[TK_NQ * TK_NQ] = {  /* row-major */",
+           "static const double tk_R_const[TK_NU * TK_NU] = {  /* row-major */",
            *("    " + ", ".join(repr(float(v)) for v in row) + "," for row in r_const),
            "};",
            "#endif"] if r_const is not None else []),
@@ -236,10 +259,10 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         " * one stage act on the same input: never both active (ProjectedILQR._one_per_input) */",
         f"static const int tk_row_window_joint[{max(problem.nc, 1)}] = "
         f"{{{', '.join(str(v) for v in structure['window_joint'] or [-1])}}};",
-        "/* out[c] = drho[c, :] x over the structural non-zeros (drho row-major nc x nq) */",
+        "/* out[c] = drho[c, :] x over the structural non-zeros (drho row-major nc x nx) */",
         "static inline void tk_drho_times(const double *drho, const double *x, double *out)",
         "{",
-        *(f"    out[{c}] = {' + '.join(f'drho[{c * problem.nq + j}] * x[{j}]' for j in cols) or '0.0'};"
+        *(f"    out[{c}] = {' + '.join(f'drho[{c * problem.nx + j}] * x[{j}]' for j in cols) or '0.0'};"
           for c, cols in enumerate(structure["drho_cols"])),
         "    (void)drho; (void)x; (void)out;",
         "}",

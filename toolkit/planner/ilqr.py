@@ -194,8 +194,11 @@ class ProjectedILQR:
         self.velocity_gradient[0::2, self.velocity_joints] = -np.eye(self.velocity_joints.size)
         self.velocity_gradient[1::2, self.velocity_joints] = np.eye(self.velocity_joints.size)
         # a window row and a velocity row of one joint at one stage both act on the same input
-        # u_{i-1,j}: parallel rows, never both active (_one_per_input)
+        # u_{i-1,j}: parallel rows, never both active (_one_per_input). Only where B = dt I: at the
+        # torque level the window row of q_j reaches u_{i-1} through dt^2 M^-1, not along e_j
         joints = np.asarray(problem.constraint_joints, dtype=int)
+        if problem.dynamics_kind != "kinematic":
+            joints = np.full(joints.shape, -1)
         self.parallel = [(self.nc + 2 * k + side, np.flatnonzero(joints == j).tolist())
                          for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
         self.parallel = [(v, w) for v, w in self.parallel if w]

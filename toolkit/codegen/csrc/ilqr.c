@@ -1,6 +1,8 @@
 /* Projected constrained iLQR, C backend (see ilqr.h). Mirrors toolkit/planner/ilqr.py,
  * active_set.py, lq.py and projection.py; the comments name the Python function each block
- * follows. Specialised to x+ = x + dt u: A = I, B = dt I, b = 0 (design §1, §7). */
+ * follows. Two variants, chosen at compile time by problem_config.h: TK_KINEMATIC, specialised to
+ * x+ = x + dt u (A = I, B = dt I, b = 0, design §1, §7), and the general one with the dense A_i, B_i
+ * of the generated dynamics kernels (torque and acceleration level, issue 13). */
 #define _POSIX_C_SOURCE 200112L
 #include "ilqr.h"
 
@@ -13,13 +15,20 @@
 #include "linalg.h"
 #include "tk_kernels.h"
 
-#define M TK_NQ
+#define NX TK_NX                    /* state dimension */
+#define NU TK_NU                    /* control dimension */
+#define XX (TK_NX * TK_NX)
+#define UU (TK_NU * TK_NU)
+#define UX (TK_NU * TK_NX)          /* a gain K, a cross term P: NU x NX */
+#if TK_KINEMATIC
+#define M TK_NQ                     /* the kinematic code: NX = NU = nq */
 #define MM (TK_NQ * TK_NQ)
+#endif
 #define NC TK_NC
 #define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no clearance rows */
 #define NI TK_NI                    /* input rows of the mixed constraints per stage */
-#define NX (TK_NC + 2 * TK_NQ)      /* the first mixed row, after the clearances and the velocity rows */
-#define NR (NX + TK_NI)             /* rows per stage: the clearances, then the input rows (ilqr.h) */
+#define NMIX (TK_NC + 2 * TK_NU)    /* the first mixed row, after the clearances and the control-bound rows */
+#define NR (NMIX + TK_NI)           /* rows per stage: the clearances, then the input rows (ilqr.h) */
 #define DT TK_DT
 #ifndef TK_R_CONST
 #define TK_R_CONST 0
@@ -30,12 +39,12 @@
 #if TK_R_CONST
 #define STAGE_R(ws, i) (tk_R_const)  /* R does not depend on the stage (problem_config.h) */
 #else
-#define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * MM)
+#define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * UU)
 #endif
 /* the state cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows'
  * penalty model added (elastic_lq) */
-#define LQ_Q(ws, i) ((ws)->ex[i] ? (ws)->Ql + (size_t)(i) * MM : (ws)->Q + (size_t)(i) * MM)
-#define LQ_q(ws, i) ((ws)->ex[i] ? (ws)->ql + (size_t)(i) * M : (ws)->q + (size_t)(i) * M)
+#define LQ_Q(ws, i) ((ws)->ex[i] ? (ws)->Ql + (size_t)(i) * XX : (ws)->Q + (size_t)(i) * XX)
+#define LQ_q(ws, i) ((ws)->ex[i] ? (ws)->ql + (size_t)(i) * NX : (ws)->q + (size_t)(i) * NX)
 
 /* one junction's secant sample (active_set.update_active): the junction of row c (inward = +1 at an
  * arc start, -1 at an arc end) now at position was at a, with multiplier g */
@@ -68,7 +77,8 @@ struct tk_workspace {
     double *xs, *us, *xs_new, *us_new;
     /* local model (linearize.py); rho, rho_new: every row (NR per stage, ProjectedILQR.rows) */
     double cost;
-    double *q, *Q, *r, *R, *P, qN[M], QN[MM], CN[MM];  /* CN: the terminal residual's curvature */
+    double *q, *Q, *r, *R, *P, qN[NX], QN[XX], CN[XX];  /* CN: the terminal residual's curvature */
+    double *A, *B;  /* the dynamics' Jacobians A_i (NX x NX), B_i (NX x NU); not stored when TK_KINEMATIC */
     double *rho, *drho, *rho_new, *rho0;
     /* the mixed rows' gradients at stage i = 0..N-1 (rows of row stage i + 1): F = drho/dx_i, E = drho/du_i */
     double *hF, *hE;
@@ -79,7 +89,7 @@ struct tk_workspace {
      * LQ's cost blocks where ex[i], exN (velocity rows are never elastic) */
     int n_elastic;     /* 0 unless some violated row lies deeper than TK_ELASTIC_FLOOR (then all are elastic) */
     double elastic_w;  /* the w the copies were made with (NaN: none yet for this model) */
-    double *Ql, *ql, QNl[MM], qNl[M];
+    double *Ql, *ql, QNl[XX], qNl[NX];
     unsigned char *ex, exN;
     /* active set (active_set.py) */
     unsigned char *active, *new_active, *prev_active, *violated;
@@ -107,7 +117,8 @@ struct tk_workspace {
     double *res[TK_SZ_RES + 1];
     long long iw[TK_SZ_IW + 1];
     /* scratch of one projection */
-    double E[NR * M], V[MM], sv[M], nrm[NCA * M + MM + M];
+    double E[NR * NU], V[UU], sv[NU];
+    double En[NCA * NX + NX * NU], nrm[NCA * NX + NX * NU + XX + UU + NX + NU];  /* the norms' inputs, work */
     /* timings */
     double t_lin, t_proj, t_bw, t_fw;
     int n_backward, n_rollouts, n_backward_stages, n_projected;
@@ -143,24 +154,26 @@ static size_t layout(tk_workspace *ws, char *base, int N)
 {
     carver c = {base, 0};
     size_t N1 = (size_t)N + 1, Nn = (size_t)N, d = sizeof(double);
-    ws->xs = carve(&c, N1 * M * d);
-    ws->us = carve(&c, Nn * M * d);
-    ws->xs_new = carve(&c, N1 * M * d);
-    ws->us_new = carve(&c, Nn * M * d);
-    ws->q = carve(&c, Nn * M * d);
-    ws->Q = carve(&c, Nn * MM * d);
-    ws->ql = carve(&c, Nn * M * d);
-    ws->Ql = carve(&c, Nn * MM * d);
+    ws->xs = carve(&c, N1 * NX * d);
+    ws->us = carve(&c, Nn * NU * d);
+    ws->xs_new = carve(&c, N1 * NX * d);
+    ws->us_new = carve(&c, Nn * NU * d);
+    ws->q = carve(&c, Nn * NX * d);
+    ws->Q = carve(&c, Nn * XX * d);
+    ws->ql = carve(&c, Nn * NX * d);
+    ws->Ql = carve(&c, Nn * XX * d);
     ws->ex = carve(&c, Nn);
-    ws->r = carve(&c, Nn * M * d);
-    ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * MM) * d);
-    ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * MM) * d);
+    ws->r = carve(&c, Nn * NU * d);
+    ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * UU) * d);
+    ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * UX) * d);
+    ws->A = carve(&c, (TK_KINEMATIC ? 1 : Nn * XX) * d);
+    ws->B = carve(&c, (TK_KINEMATIC ? 1 : Nn * NX * NU) * d);
     ws->rho = carve(&c, N1 * NR * d);
-    ws->drho = carve(&c, N1 * NCA * M * d);
+    ws->drho = carve(&c, N1 * NCA * NX * d);
     ws->rho_new = carve(&c, N1 * NR * d);
     ws->rho0 = carve(&c, NCA * d);
-    ws->hF = carve(&c, (NI ? Nn * NI * M : 1) * d);
-    ws->hE = carve(&c, (NI ? Nn * NI * M : 1) * d);
+    ws->hF = carve(&c, (NI ? Nn * NI * NX : 1) * d);
+    ws->hE = carve(&c, (NI ? Nn * NI * NU : 1) * d);
     ws->active = carve(&c, N1 * NR);
     ws->new_active = carve(&c, N1 * NR);
     ws->prev_active = carve(&c, N1 * NR);
@@ -172,38 +185,38 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->rowidx = carve(&c, Nn * NR * sizeof(int));
     ws->rank = carve(&c, Nn * sizeof(int));
     ws->scale = carve(&c, Nn * NR * d);
-    ws->Theta = carve(&c, Nn * M * d);
-    ws->Gamma = carve(&c, Nn * MM * d);
-    ws->Z = carve(&c, Nn * MM * d);
-    ws->pinv = carve(&c, Nn * M * NR * d);
-    ws->freeidx = carve(&c, Nn * M * sizeof(int));
-    ws->supp = carve(&c, Nn * M * sizeof(int));
+    ws->Theta = carve(&c, Nn * NU * d);
+    ws->Gamma = carve(&c, Nn * UX * d);
+    ws->Z = carve(&c, Nn * UU * d);
+    ws->pinv = carve(&c, Nn * NU * NR * d);
+    ws->freeidx = carve(&c, Nn * NU * sizeof(int));
+    ws->supp = carve(&c, Nn * NU * sizeof(int));
     ws->nsupp = carve(&c, Nn * sizeof(int));
     ws->sel = carve(&c, Nn);
     ws->proj_active = carve(&c, Nn * NR);
-    ws->S = carve(&c, N1 * MM * d);
-    ws->s = carve(&c, N1 * M * d);
-    ws->K = carve(&c, Nn * MM * d);
-    ws->k = carve(&c, Nn * M * d);
-    ws->dx = carve(&c, N1 * M * d);
-    ws->du = carve(&c, Nn * M * d);
+    ws->S = carve(&c, N1 * XX * d);
+    ws->s = carve(&c, N1 * NX * d);
+    ws->K = carve(&c, Nn * UX * d);
+    ws->k = carve(&c, Nn * NU * d);
+    ws->dx = carve(&c, N1 * NX * d);
+    ws->du = carve(&c, Nn * NU * d);
     double **grid[] = {&ws->ps, &ws->pt, &ws->pl, &ws->pn, &ws->pds, &ws->pdt, &ws->pdl, &ws->pdn, &ws->pS,
                        &ws->pT, &ws->pa, &ws->pb, &ws->prp, &ws->pg, &ws->ts, &ws->tt, &ws->tl, &ws->tn};
     for (size_t g = 0; g < sizeof grid / sizeof grid[0]; ++g) *grid[g] = carve(&c, N1 * NR * d);
-    ws->Qt = carve(&c, N1 * MM * d);
-    ws->qv = carve(&c, N1 * M * d);
-    ws->Rt = carve(&c, Nn * MM * d);
-    ws->rv = carve(&c, Nn * M * d);
-    ws->Kn = carve(&c, Nn * MM * d);
-    ws->kn = carve(&c, Nn * M * d);
-    ws->ddx = carve(&c, N1 * M * d);
-    ws->ddu = carve(&c, Nn * M * d);
-    ws->ipdx = carve(&c, N1 * M * d);
-    ws->ipdu = carve(&c, Nn * M * d);
-    ws->ipK = carve(&c, Nn * MM * d);
-    ws->tdx = carve(&c, N1 * M * d);
-    ws->tdu = carve(&c, Nn * M * d);
-    ws->Pq = carve(&c, (NI ? Nn * MM : 1) * d);
+    ws->Qt = carve(&c, N1 * XX * d);
+    ws->qv = carve(&c, N1 * NX * d);
+    ws->Rt = carve(&c, Nn * UU * d);
+    ws->rv = carve(&c, Nn * NU * d);
+    ws->Kn = carve(&c, Nn * UX * d);
+    ws->kn = carve(&c, Nn * NU * d);
+    ws->ddx = carve(&c, N1 * NX * d);
+    ws->ddu = carve(&c, Nn * NU * d);
+    ws->ipdx = carve(&c, N1 * NX * d);
+    ws->ipdu = carve(&c, Nn * NU * d);
+    ws->ipK = carve(&c, Nn * UX * d);
+    ws->tdx = carve(&c, N1 * NX * d);
+    ws->tdu = carve(&c, Nn * NU * d);
+    ws->Pq = carve(&c, (NI ? Nn * UX : 1) * d);
     return c.off + 64;
 }
 
@@ -238,6 +251,9 @@ tk_workspace *tk_create(int N)
 void tk_destroy(tk_workspace *ws) { free(ws); }
 int tk_horizon(const tk_workspace *ws) { return ws->N; }
 int tk_config_nq(void) { return TK_NQ; }
+int tk_config_nx(void) { return TK_NX; }
+int tk_config_nu(void) { return TK_NU; }
+int tk_config_kinematic(void) { return TK_KINEMATIC; }
 int tk_config_nc(void) { return TK_NC; }
 int tk_config_ni(void) { return TK_NI; }
 int tk_config_nobs(void) { return TK_NOBS; }
@@ -258,10 +274,10 @@ static double now(void)
 static void stage_inputs(tk_workspace *ws, const double *xs, const double *us, int i)
 {
     const tk_data *D = ws->data;
-    ws->arg[0] = xs + i * M;
-    ws->arg[1] = us + i * M;
-    ws->arg[2] = D->x_ref + i * M;
-    ws->arg[3] = D->u_ref + i * M;
+    ws->arg[0] = xs + (size_t)i * NX;
+    ws->arg[1] = us + (size_t)i * NU;
+    ws->arg[2] = D->x_ref + (size_t)i * NX;
+    ws->arg[3] = D->u_ref + (size_t)i * NU;
     ws->arg[4] = D->sqrt_w + TK_NW * i;
     ws->arg[5] = D->params;
 }
@@ -282,16 +298,17 @@ static void clearance_inputs(tk_workspace *ws, const double *x)
     ws->arg[4] = ws->data->params;
 }
 
-/* ProjectedILQR.rows, the velocity part: rows NC + 2j (vmax_j - u_{i-1,j}) and NC + 2j + 1
+/* ProjectedILQR.rows, the control-bound part (the velocity limits of a kinematic problem, the
+ * efforts at the torque level): rows NC + 2j (vmax_j - u_{i-1,j}) and NC + 2j + 1
  * (vmax_j + u_{i-1,j}) at stages 1..N, +inf at stage 0 (and at every stage for vmax_j = +inf) */
 static void velocity_rows(const tk_workspace *ws, double *rho, const double *us)
 {
-    const double *vmax = ws->data->velocity_limit;
+    const double *vmax = ws->data->control_limit;
     for (int c = NC; c < NR; ++c) rho[c] = INFINITY;
     for (int i = 1; i <= ws->N; ++i) {
-        const double *u = us + (size_t)(i - 1) * M;
+        const double *u = us + (size_t)(i - 1) * NU;
         double *row = rho + (size_t)i * NR + NC;
-        for (int j = 0; j < M; ++j) {
+        for (int j = 0; j < NU; ++j) {
             row[2 * j] = vmax[j] - u[j];
             row[2 * j + 1] = vmax[j] + u[j];
         }
@@ -303,13 +320,13 @@ static void velocity_rows(const tk_workspace *ws, double *rho, const double *us)
 static void input_rows(tk_workspace *ws, double *rho, const double *xs, const double *us, int jac)
 {
     for (int i = 0; i < ws->N; ++i) {
-        ws->arg[0] = xs + (size_t)i * M;
-        ws->arg[1] = us + (size_t)i * M;
+        ws->arg[0] = xs + (size_t)i * NX;
+        ws->arg[1] = us + (size_t)i * NU;
         ws->arg[2] = ws->data->params;
-        ws->res[0] = rho + (size_t)(i + 1) * NR + NX;
+        ws->res[0] = rho + (size_t)(i + 1) * NR + NMIX;
         if (jac) {
-            ws->res[1] = ws->hF + (size_t)i * NI * M;
-            ws->res[2] = ws->hE + (size_t)i * NI * M;
+            ws->res[1] = ws->hF + (size_t)i * NI * NX;
+            ws->res[2] = ws->hE + (size_t)i * NI * NU;
             tk_input_rows_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
         } else {
             tk_input_rows(ws->arg, ws->res, ws->iw, ws->w, 0);
@@ -322,16 +339,16 @@ static void input_rows(tk_workspace *ws, double *rho, const double *xs, const do
  * eigenvalues' positive parts on the same eigenvectors, unique also for repeated eigenvalues. */
 static void convexify(tk_workspace *ws)
 {
-    double A[MM], B[MM], V[MM], sv[M];
-    for (int a = 0; a < M; ++a)
-        for (int b = 0; b < M; ++b) A[a * M + b] = 0.5 * (ws->CN[a * M + b] + ws->CN[b * M + a]);
+    double A[XX], B[XX], V[XX], sv[NX];
+    for (int a = 0; a < NX; ++a)
+        for (int b = 0; b < NX; ++b) A[a * NX + b] = 0.5 * (ws->CN[a * NX + b] + ws->CN[b * NX + a]);
     memcpy(B, A, sizeof A);
-    tk_jacobi_svd(M, M, B, M, V, sv, 60);
-    for (int a = 0; a < M; ++a)
-        for (int b = 0; b < M; ++b) {
+    tk_jacobi_svd(NX, NX, B, NX, V, sv, 60);
+    for (int a = 0; a < NX; ++a)
+        for (int b = 0; b < NX; ++b) {
             double t = 0.0;
-            for (int k = 0; k < M; ++k) t += V[a * M + k] * sv[k] * V[b * M + k];
-            ws->QN[a * M + b] += 0.5 * (A[a * M + b] + t);
+            for (int k = 0; k < NX; ++k) t += V[a * NX + k] * sv[k] * V[b * NX + k];
+            ws->QN[a * NX + b] += 0.5 * (A[a * NX + b] + t);
         }
 }
 
@@ -342,15 +359,22 @@ static void linearize(tk_workspace *ws)
     for (int i = 0; i < N; ++i) {
         stage_inputs(ws, ws->xs, ws->us, i);
         ws->res[0] = &l;
-        ws->res[1] = ws->q + i * M;
-        ws->res[2] = ws->Q + i * MM;
-        ws->res[3] = ws->r + i * M;
-        ws->res[4] = TK_R_CONST ? NULL : ws->R + i * MM;
-        ws->res[5] = TK_P_ZERO ? NULL : ws->P + i * MM;
+        ws->res[1] = ws->q + (size_t)i * NX;
+        ws->res[2] = ws->Q + (size_t)i * XX;
+        ws->res[3] = ws->r + (size_t)i * NU;
+        ws->res[4] = TK_R_CONST ? NULL : ws->R + (size_t)i * UU;
+        ws->res[5] = TK_P_ZERO ? NULL : ws->P + (size_t)i * UX;
         tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
+#if !TK_KINEMATIC
+        ws->arg[0] = ws->xs + (size_t)i * NX;
+        ws->arg[1] = ws->us + (size_t)i * NU;
+        ws->res[0] = ws->A + (size_t)i * XX;
+        ws->res[1] = ws->B + (size_t)i * NX * NU;
+        tk_dynamics_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
+#endif
     }
-    terminal_inputs(ws, ws->xs + N * M);
+    terminal_inputs(ws, ws->xs + (size_t)N * NX);
     ws->res[0] = &l;
     ws->res[1] = ws->qN;
     ws->res[2] = ws->QN;
@@ -360,9 +384,9 @@ static void linearize(tk_workspace *ws)
     ws->cost = cost + l;
     if (NC) {
         for (int i = 0; i <= N; ++i) {
-            clearance_inputs(ws, ws->xs + i * M);
+            clearance_inputs(ws, ws->xs + (size_t)i * NX);
             ws->res[0] = ws->rho + (size_t)i * NR;
-            ws->res[1] = ws->drho + (size_t)i * NC * M;
+            ws->res[1] = ws->drho + (size_t)i * NC * NX;
             tk_clearance_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
     }
@@ -397,14 +421,14 @@ static double evaluate_trial(tk_workspace *ws, const double *xs, const double *u
         tk_stage_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
     }
-    terminal_inputs(ws, xs + N * M);
+    terminal_inputs(ws, xs + (size_t)N * NX);
     ws->res[0] = &l;
     tk_terminal_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
     cost += l;
     if (NC) {
         for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
         for (int i = 1; i <= N; ++i) {
-            clearance_inputs(ws, xs + i * M);
+            clearance_inputs(ws, xs + (size_t)i * NX);
             ws->res[0] = ws->rho_new + (size_t)i * NR;
             tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
@@ -414,43 +438,54 @@ static double evaluate_trial(tk_workspace *ws, const double *xs, const double *u
     return cost;
 }
 
-/* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i); x+ = x + dt u. With K == NULL (the
- * initial path): u_i = ū_i, clipped at the velocity limits if clip_velocity; a step's rollout is not
- * clipped (its velocity rows hold it). Writes xs_new, us_new; returns 1 if all states are finite. */
+/* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i); x+ = x + dt u (TK_KINEMATIC) or
+ * x+ = f(x, u) (the generated tk_dynamics). With K == NULL (the initial path): u_i = ū_i, clipped at
+ * the control's bounds if clip_velocity; a step's rollout is not clipped (its rows hold it). Writes
+ * xs_new, us_new; returns 1 if all states are finite. */
 static int rollout(tk_workspace *ws, const double *us_nom, const double *K, const double *k, double alpha)
 {
     const tk_data *D = ws->data;
     const int N = ws->N;
     const int clip = K == NULL && ws->opt->clip_velocity;
-    double vmax[M], x[M], dxv[M], u[M];
-    for (int j = 0; j < M; ++j) {
-        vmax[j] = clip ? D->velocity_limit[j] : INFINITY;
-        x[j] = D->q0[j];
+    double vmax[NU], x[NX], dxv[NX], u[NU];
+    for (int a = 0; a < NU; ++a) vmax[a] = clip ? D->control_limit[a] : INFINITY;
+    for (int j = 0; j < NX; ++j) {
+        x[j] = D->x0[j];
         ws->xs_new[j] = x[j];
     }
     int finite = 1;
     for (int i = 0; i < N; ++i) {
-        const double *ui = us_nom + i * M;
+        const double *ui = us_nom + (size_t)i * NU;
         if (K) {
-            const double *xi = ws->xs + i * M, *Ki = K + i * MM, *ki = k + i * M;
-            for (int j = 0; j < M; ++j) dxv[j] = x[j] - xi[j];
-            for (int a = 0; a < M; ++a) {
+            const double *xi = ws->xs + (size_t)i * NX, *Ki = K + (size_t)i * UX, *ki = k + (size_t)i * NU;
+            for (int j = 0; j < NX; ++j) dxv[j] = x[j] - xi[j];
+            for (int a = 0; a < NU; ++a) {
                 double fb = 0.0;
-                for (int j = 0; j < M; ++j) fb += Ki[a * M + j] * dxv[j];
+                for (int j = 0; j < NX; ++j) fb += Ki[a * NX + j] * dxv[j];
                 u[a] = (ui[a] + alpha * ki[a]) + fb;
             }
         } else {
-            for (int a = 0; a < M; ++a) u[a] = ui[a];
+            for (int a = 0; a < NU; ++a) u[a] = ui[a];
         }
-        for (int a = 0; a < M; ++a) {
+        double *un = ws->us_new + (size_t)i * NU, *xn = ws->xs_new + (size_t)(i + 1) * NX;
+        for (int a = 0; a < NU; ++a) {
             double v = u[a];
             if (clip) {
                 if (v < -vmax[a]) v = -vmax[a];
                 if (v > vmax[a]) v = vmax[a];
             }
-            ws->us_new[i * M + a] = v;
-            x[a] = x[a] + DT * v;
-            ws->xs_new[(i + 1) * M + a] = x[a];
+            un[a] = v;
+        }
+#if TK_KINEMATIC
+        for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * un[a];
+#else
+        ws->arg[0] = x;
+        ws->arg[1] = un;
+        ws->res[0] = xn;
+        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
+#endif
+        for (int a = 0; a < NX; ++a) {
+            x[a] = xn[a];
             if (!isfinite(x[a])) finite = 0;
         }
     }
@@ -472,7 +507,7 @@ static void row_constants(tk_workspace *ws)
             ws->rtol[c] = D->row_tol[c];
         } else {
             ws->bnd[c] = 0.0;
-            ws->rtol[c] = c < NX ? ws->opt->tol_joint : D->row_tol[NC + c - NX];
+            ws->rtol[c] = c < NMIX ? ws->opt->tol_joint : D->row_tol[NC + c - NMIX];
         }
     }
 }
@@ -573,25 +608,41 @@ static int feasible(const tk_workspace *ws, const double *rho)
 
 /* Problem.max_violation at (xs, us) with rows rho: clearances over stages 1..N, the mixed rows (of
  * stages 0..N-1, at row stages 1..N), velocity limits, dynamics, x_0 */
-static double max_violation(const tk_workspace *ws, const double *xs, const double *us, const double *rho)
+static double max_violation(tk_workspace *ws, const double *xs, const double *us, const double *rho)
 {
     const int N = ws->N;
-    const double *vmax = ws->data->velocity_limit;
+    const double *vmax = ws->data->control_limit;
     double v = violation_of(ws, rho, NC);
     for (int i = 1; i <= N; ++i)
-        for (int c = NX; c < NR; ++c) {
+        for (int c = NMIX; c < NR; ++c) {
             const double x = -rho[(size_t)i * NR + c];
             v = (x > v || isnan(x)) ? x : v;
         }
-    for (int i = 0; i < N; ++i)
-        for (int j = 0; j < M; ++j) {
-            const double speed = fabs(us[i * M + j]) - vmax[j];
-            const double defect = fabs(xs[(i + 1) * M + j] - xs[i * M + j] - DT * us[i * M + j]);
+    for (int i = 0; i < N; ++i) {
+        const double *x = xs + (size_t)i * NX, *u = us + (size_t)i * NU, *xn = x + NX;
+        for (int j = 0; j < NU; ++j) {
+            const double speed = fabs(u[j]) - vmax[j];
             v = speed > v || isnan(speed) ? speed : v;
+        }
+#if TK_KINEMATIC
+        for (int j = 0; j < NX; ++j) {
+            const double defect = fabs(xn[j] - x[j] - DT * u[j]);
             v = defect > v || isnan(defect) ? defect : v;
         }
-    for (int j = 0; j < M; ++j) {
-        const double start = fabs(xs[j] - ws->data->q0[j]);
+#else
+        double f[NX];
+        ws->arg[0] = x;
+        ws->arg[1] = u;
+        ws->res[0] = f;
+        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
+        for (int j = 0; j < NX; ++j) {
+            const double defect = fabs(f[j] - xn[j]);
+            v = defect > v || isnan(defect) ? defect : v;
+        }
+#endif
+    }
+    for (int j = 0; j < NX; ++j) {
+        const double start = fabs(xs[j] - ws->data->x0[j]);
         v = start > v || isnan(start) ? start : v;
     }
     return v;
@@ -617,27 +668,27 @@ static void elastic_lq(tk_workspace *ws, double w)
         for (int c = 0; c < NC; ++c) {
             if (!ELASTIC(ws, i, c)) continue;
             const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fmax(fabs(rho), TK_ELASTIC_FLOOR), br = beta * rho;
-            const double *g = ws->drho + ((size_t)i * NC + c) * M;
+            const double *g = ws->drho + ((size_t)i * NC + c) * NX;
             double *Qb, *qb;
             if (i < N) {
-                Qb = ws->Ql + (size_t)i * MM;
-                qb = ws->ql + (size_t)i * M;
+                Qb = ws->Ql + (size_t)i * XX;
+                qb = ws->ql + (size_t)i * NX;
                 if (!ws->ex[i]) {
-                    memcpy(Qb, ws->Q + (size_t)i * MM, sizeof(double) * MM);
-                    memcpy(qb, ws->q + (size_t)i * M, sizeof(double) * M);
+                    memcpy(Qb, ws->Q + (size_t)i * XX, sizeof(double) * XX);
+                    memcpy(qb, ws->q + (size_t)i * NX, sizeof(double) * NX);
                     ws->ex[i] = 1;
                 }
             } else {
                 Qb = ws->QNl;
                 qb = ws->qNl;
                 if (!ws->exN) {
-                    memcpy(Qb, ws->QN, sizeof(double) * MM);
-                    memcpy(qb, ws->qN, sizeof(double) * M);
+                    memcpy(Qb, ws->QN, sizeof(double) * XX);
+                    memcpy(qb, ws->qN, sizeof(double) * NX);
                     ws->exN = 1;
                 }
             }
-            for (int a = 0; a < M; ++a) {
-                for (int b = 0; b < M; ++b) Qb[a * M + b] += beta * (g[a] * g[b]);
+            for (int a = 0; a < NX; ++a) {
+                for (int b = 0; b < NX; ++b) Qb[a * NX + b] += beta * (g[a] * g[b]);
                 qb[a] += br * g[a];
             }
         }
@@ -724,9 +775,11 @@ static void update_active(tk_workspace *ws)
 }
 
 /* ------------------------------------------------------------------------------------------ */
-/* projection (lq.stack_stage_constraints + projection.project_constraints), A = I, B = dt I   */
+/* projection (lq.stack_stage_constraints + projection.project_constraints)                  */
 
-/* support of Gamma and Theta at stage i: the indices whose row or column is not zero */
+#if TK_KINEMATIC
+/* support of Gamma and Theta at stage i: the indices whose row or column is not zero (the
+ * kinematic backward stage works on it) */
 static void support(tk_workspace *ws, int i)
 {
     const double *Theta = ws->Theta + (size_t)i * M, *Gamma = ws->Gamma + (size_t)i * MM;
@@ -738,6 +791,7 @@ static void support(tk_workspace *ws, int i)
     }
     ws->nsupp[i] = nt;
 }
+#endif
 
 /* Theta = pinv es, es = e / scale, from the stored pinv and row scales and the current targets
  * (e = delta for both kinds of rows: b = 0); then the support. The end of a projection, and all of
@@ -748,45 +802,73 @@ static void stage_targets(tk_workspace *ws, int i)
     const int k = ws->nrow[i];
     if (k == 0) return;
     const double *d = ws->delta + (size_t)(i + 1) * NR, *scale = ws->scale + (size_t)i * NR;
-    const double *pinv = ws->pinv + (size_t)i * M * NR;
+    const double *pinv = ws->pinv + (size_t)i * NU * NR;
     const int *idx = ws->rowidx + (size_t)i * NR;
-    double es[NR], *Theta = ws->Theta + (size_t)i * M;
+    double es[NR], *Theta = ws->Theta + (size_t)i * NU;
     for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
-    for (int a = 0; a < M; ++a) {
+    for (int a = 0; a < NU; ++a) {
         double t = 0.0;
-        for (int j = 0; j < k; ++j) t += pinv[j * M + a] * es[j];
+        for (int j = 0; j < k; ++j) t += pinv[j * NU + a] * es[j];
         Theta[a] = t;
     }
+#if TK_KINEMATIC
     support(ws, i);
+#endif
+}
+
+/* out = c B_i, the row c of C_{i+1} moved onto u_i (lq.stack_stage_constraints' C B): dt c when
+ * TK_KINEMATIC */
+static inline void row_times_B(const tk_workspace *ws, int i, const double *c, double *out)
+{
+#if TK_KINEMATIC
+    (void)ws;
+    (void)i;
+    for (int a = 0; a < NU; ++a) out[a] = c[a] * DT;
+#else
+    const double *B = ws->B + (size_t)i * NX * NU;
+    for (int a = 0; a < NU; ++a) out[a] = 0.0;
+    for (int j = 0; j < NX; ++j) {
+        const double cj = c[j];
+        if (cj == 0.0) continue;  /* a window row has one entry */
+        for (int a = 0; a < NU; ++a) out[a] += cj * B[j * NU + a];
+    }
+#endif
 }
 
 /* The rows of stage i: E du + F dx = e, first the input rows (the active input rows of row stage
- * i + 1, in column order: a velocity row's E = -e_j for vmax - u_j, +e_j for vmax + u_j, F = 0; a
- * mixed row's E = drho/du_i, F = drho/dx_i from the model, hE and hF), then the state rows of stage
- * i + 1 that pass the relative-degree test (E = C B = dt C, F = C A = C), as
+ * i + 1, in column order: a control-bound row's E = -e_j for vmax - u_j, +e_j for vmax + u_j, F = 0;
+ * a mixed row's E = drho/du_i, F = drho/dx_i from the model, hE and hF), then the state rows of stage
+ * i + 1 that pass the relative-degree test (E = C B, F = C A; dt C and C when TK_KINEMATIC), as
  * lq.stack_stage_constraints stacks Eu_i above C_{i+1} B_i. rowidx holds each row's column (>= NC:
- * an input row, >= NX: a mixed row). */
+ * an input row, >= NMIX: a mixed row). */
 static void project_stage(tk_workspace *ws, int i)
 {
     const tk_options *o = ws->opt;
     const unsigned char *act = ws->active + (size_t)(i + 1) * NR;
-    const double *C = ws->drho + (size_t)(i + 1) * NC * M;
+    const double *C = ws->drho + (size_t)(i + 1) * NC * NX;
     int *idx = ws->rowidx + (size_t)i * NR;
     double *scale = ws->scale + (size_t)i * NR;
-    double *Gamma = ws->Gamma + (size_t)i * MM;
-    double *Z = ws->Z + (size_t)i * MM, *pinv = ws->pinv + (size_t)i * M * NR;  /* k x M (transposed) */
-    const double adt = fabs(DT);
+    double *Gamma = ws->Gamma + (size_t)i * UX;
+    double *Z = ws->Z + (size_t)i * UU, *pinv = ws->pinv + (size_t)i * NU * NR;  /* k x NU (transposed) */
+#if TK_KINEMATIC
+    const double bnorm = fabs(DT), bfro = fabs(DT);  /* ||B||_2, and the bound of the test's shortcut */
+#else
+    const double *B = ws->B + (size_t)i * NX * NU;
+    double bfro = 0.0;  /* ||B||_F >= ||B||_2; ||B||_2 itself only when the shortcut does not decide */
+    for (int a = 0; a < NX * NU; ++a) bfro += B[a] * B[a];
+    bfro = sqrt(bfro);
+#endif
 
-    const double *hE = ws->hE + (size_t)i * NI * M, *hF = ws->hF + (size_t)i * NI * M;
+    const double *hE = ws->hE + (size_t)i * NI * NU, *hF = ws->hF + (size_t)i * NI * NX;
     /* input rows, never dropped (they act on u_i: no relative degree to test) */
     int ku = 0;
-    double rn[NR];
+    double rn[NR], cb[NU];
     for (int c = NC; c < NR; ++c)
         if (act[c]) {
-            double n = 1.0;  /* a velocity row's E is a unit row */
-            if (c >= NX) {
+            double n = 1.0;  /* a control-bound row's E is a unit row */
+            if (c >= NMIX) {
                 double n2 = 0.0;
-                for (int a = 0; a < M; ++a) n2 += hE[(c - NX) * M + a] * hE[(c - NX) * M + a];
+                for (int a = 0; a < NU; ++a) n2 += hE[(c - NMIX) * NU + a] * hE[(c - NMIX) * NU + a];
                 n = sqrt(n2);
             }
             idx[ku] = c;
@@ -800,23 +882,25 @@ static void project_stage(tk_workspace *ws, int i)
     for (int c = 0; c < NC; ++c)
         if (act[c]) {
             double n2 = 0.0;
-            for (int j = 0; j < M; ++j) {
-                const double e = C[c * M + j] * DT;
-                n2 += e * e;
-                fro2 += C[c * M + j] * C[c * M + j];
-            }
+            row_times_B(ws, i, C + c * NX, cb);
+            for (int a = 0; a < NU; ++a) n2 += cb[a] * cb[a];
+            for (int j = 0; j < NX; ++j) fro2 += C[c * NX + j] * C[c * NX + j];
             cidx[kc] = c;
             crn[kc++] = sqrt(n2);
         }
     int k = ku;
     if (kc > 0) {
-        double ref = o->tau_rd * sqrt(fro2) * adt;  /* ||C||_F >= ||C||_2: passing this keeps the row */
+        double ref = o->tau_rd * sqrt(fro2) * bfro;  /* ||C||_F >= ||C||_2: passing this keeps the row */
         int all = 1;
         for (int j = 0; j < kc; ++j) all &= crn[j] > ref;
         if (!all) {
             for (int j = 0; j < kc; ++j)
-                for (int a = 0; a < M; ++a) ws->E[j * M + a] = C[cidx[j] * M + a];
-            ref = o->tau_rd * tk_norm2(kc, M, ws->E, M, ws->nrm) * adt;
+                for (int a = 0; a < NX; ++a) ws->En[j * NX + a] = C[cidx[j] * NX + a];
+#if TK_KINEMATIC
+            ref = o->tau_rd * tk_norm2(kc, NX, ws->En, NX, ws->nrm) * bnorm;
+#else
+            ref = o->tau_rd * tk_norm2(kc, NX, ws->En, NX, ws->nrm) * tk_norm2(NX, NU, B, NU, ws->nrm);
+#endif
         }
         for (int j = 0; j < kc; ++j)
             if (all || crn[j] > ref) {
@@ -834,65 +918,82 @@ static void project_stage(tk_workspace *ws, int i)
     for (int j = 0; j < k; ++j) {
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
-        if (c >= NX) {
-            for (int a = 0; a < M; ++a) ws->E[j * M + a] = hE[(c - NX) * M + a] / scale[j];
+        if (c >= NMIX) {
+            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = hE[(c - NMIX) * NU + a] / scale[j];
         } else if (c >= NC) {
             const int joint = (c - NC) / 2;
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;  /* d(vmax -+ u)/du = -+e_j */
-            for (int a = 0; a < M; ++a) ws->E[j * M + a] = (a == joint ? sign : 0.0) / scale[j];
+            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = (a == joint ? sign : 0.0) / scale[j];
         } else {
-            for (int a = 0; a < M; ++a) ws->E[j * M + a] = (C[c * M + a] * DT) / scale[j];
+            row_times_B(ws, i, C + c * NX, cb);
+            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = cb[a] / scale[j];
         }
     }
     /* thin SVD by one-sided Jacobi: E <- Es V (orthogonal columns), V full */
-    const int sweeps = tk_jacobi_svd(k, M, ws->E, M, ws->V, ws->sv, 60);
+    const int sweeps = tk_jacobi_svd(k, NU, ws->E, NU, ws->V, ws->sv, 60);
     ws->sel[i] = sweeps == 0;  /* no rotation: V = I, Z is a selection of columns of I */
     double smax = 0.0;
-    for (int j = 0; j < M; ++j) smax = ws->sv[j] > smax ? ws->sv[j] : smax;
+    for (int j = 0; j < NU; ++j) smax = ws->sv[j] > smax ? ws->sv[j] : smax;
     const double thr = o->tau_rank * (smax > o->sigma_floor ? smax : o->sigma_floor);
     /* pinv = V_r Sigma_r^-1 U_r^T = sum_{sigma_j > thr} v_j (Es v_j)^T / sigma_j^2; Z = the other v_j */
     int rank = 0, p = 0;
     for (int j = 0; j < k; ++j)
-        for (int a = 0; a < M; ++a) pinv[j * M + a] = 0.0;
-    for (int col = 0; col < M; ++col) {
+        for (int a = 0; a < NU; ++a) pinv[j * NU + a] = 0.0;
+    for (int col = 0; col < NU; ++col) {
         if (ws->sv[col] > thr) {
             const double inv2 = 1.0 / (ws->sv[col] * ws->sv[col]);
-            for (int a = 0; a < M; ++a) {
-                const double va = ws->V[a * M + col] * inv2;
-                for (int j = 0; j < k; ++j) pinv[j * M + a] += va * ws->E[j * M + col];
+            for (int a = 0; a < NU; ++a) {
+                const double va = ws->V[a * NU + col] * inv2;
+                for (int j = 0; j < k; ++j) pinv[j * NU + a] += va * ws->E[j * NU + col];
             }
             ++rank;
         }
     }
-    int *F = ws->freeidx + (size_t)i * M;
-    for (int col = 0; col < M; ++col)
+    int *F = ws->freeidx + (size_t)i * NU;
+    for (int col = 0; col < NU; ++col)
         if (!(ws->sv[col] > thr)) {
-            for (int a = 0; a < M; ++a) Z[a * M + p] = ws->V[a * M + col];
+            for (int a = 0; a < NU; ++a) Z[a * NU + p] = ws->V[a * NU + col];
             F[p] = col;
             ++p;
         }
     ws->rank[i] = rank;
-    /* Gamma = -pinv Fs, Fs = F / scale: F = C A = C for a state row, whose columns are structurally
-     * sparse (tk_drho_ptr/col: a joint row has one entry), 0 for a velocity row, hF for a mixed row */
-    double PF[MM];
-    for (int a = 0; a < MM; ++a) PF[a] = 0.0;
+    /* Gamma = -pinv Fs, Fs = F / scale: F = C A for a state row (TK_KINEMATIC: C, whose columns are
+     * structurally sparse, tk_drho_ptr/col: a joint row has one entry), 0 for a control-bound row, hF
+     * for a mixed row */
+    double PF[UX];
+    for (int a = 0; a < UX; ++a) PF[a] = 0.0;
     for (int j = 0; j < k; ++j) {
         const int c = idx[j];
-        if (c >= NX) {
-            for (int b = 0; b < M; ++b) {
-                const double f = hF[(c - NX) * M + b] / scale[j];
-                for (int a = 0; a < M; ++a) PF[a * M + b] += pinv[j * M + a] * f;
+        if (c >= NMIX) {
+            for (int b = 0; b < NX; ++b) {
+                const double f = hF[(c - NMIX) * NX + b] / scale[j];
+                for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
             }
             continue;
         }
         if (c >= NC) continue;
+#if TK_KINEMATIC
         for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
             const int b = tk_drho_col[e];
-            const double f = C[c * M + b] / scale[j];
-            for (int a = 0; a < M; ++a) PF[a * M + b] += pinv[j * M + a] * f;
+            const double f = C[c * NX + b] / scale[j];
+            for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
         }
+#else
+        const double *A = ws->A + (size_t)i * XX;
+        double ca[NX];
+        for (int b = 0; b < NX; ++b) ca[b] = 0.0;
+        for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
+            const int jj = tk_drho_col[e];
+            const double cj = C[c * NX + jj];
+            for (int b = 0; b < NX; ++b) ca[b] += cj * A[jj * NX + b];
+        }
+        for (int b = 0; b < NX; ++b) {
+            const double f = ca[b] / scale[j];
+            for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
+        }
+#endif
     }
-    for (int a = 0; a < MM; ++a) Gamma[a] = -PF[a];
+    for (int a = 0; a < UX; ++a) Gamma[a] = -PF[a];
     stage_targets(ws, i);
 }
 
@@ -909,7 +1010,7 @@ static void project(tk_workspace *ws)
             if (ws->proj_valid) continue;
             int constant = 1;
             for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
-            for (int c = NX; c < NR; ++c) constant &= !act[c];
+            for (int c = NMIX; c < NR; ++c) constant &= !act[c];
             if (constant) {
                 stage_targets(ws, i);
                 continue;
@@ -937,84 +1038,86 @@ static void project(tk_workspace *ws)
  * highest re-projected one are reused (see solve_lq).
  */
 
-/* Riccati core on the reduced stage, embedded in fixed-size M x M arrays: coordinates j with
+/* Riccati core on the reduced stage, embedded in fixed-size NU x NU arrays: coordinates j with
  * act[j] = 0 are padding (identity rows in H, zero rows in G and g), so every loop has the
- * compile-time extent M and the padded rows of L, l come out exactly zero.
+ * compile-time extent NU and the padded rows of L, l come out exactly zero.
  * With the Cholesky factor C of H + mu I: L = -(C C^T)^-1 G, l = -(C C^T)^-1 g, and since
  * H L = -G - mu L, the regularised value function of §3.6,
  *     S = Shat + L^T H L + L^T G + G^T L,   s = shat + L^T H l + L^T g + G^T l,
  * reduces to
  *     S = Shat + (G - mu L)^T L,   s = shat + (G - mu L)^T l,
  * where Shat = Q_t + A_t^T S' A_t and shat = q_t + A_t^T s_plus. S is symmetrised as in NumPy.
+ * C: NU x NU, G, L: NU x NX, g, l: NU; Shat, S: NX x NX, shat, s: NX.
  * Returns 1 if H + mu I is not positive definite on the active coordinates. */
 static inline int riccati_core(double *C, const double *G, const double *g, const unsigned char *act,
                                double mu, const double *Shat, const double *shat, double *S, double *s,
                                double *L, double *l)
 {
-    double inv[M], Y[MM], y[M];
-    for (int j = 0; j < M; ++j)
-        if (act[j]) C[j * M + j] += mu;
+    double inv[NU], Y[UX], y[NU];
+    for (int j = 0; j < NU; ++j)
+        if (act[j]) C[j * NU + j] += mu;
     /* Cholesky, lower triangle */
-    for (int j = 0; j < M; ++j) {
-        double d = C[j * M + j];
-        for (int k = 0; k < j; ++k) d -= C[j * M + k] * C[j * M + k];
+    for (int j = 0; j < NU; ++j) {
+        double d = C[j * NU + j];
+        for (int k = 0; k < j; ++k) d -= C[j * NU + k] * C[j * NU + k];
         if (!(d > 0.0)) return 1;  /* padding pivots are exactly 1 */
         d = sqrt(d);
-        C[j * M + j] = d;
+        C[j * NU + j] = d;
         inv[j] = 1.0 / d;
-        for (int i = j + 1; i < M; ++i) {
-            double v = C[i * M + j];
-            for (int k = 0; k < j; ++k) v -= C[i * M + k] * C[j * M + k];
-            C[i * M + j] = v * inv[j];
+        for (int i = j + 1; i < NU; ++i) {
+            double v = C[i * NU + j];
+            for (int k = 0; k < j; ++k) v -= C[i * NU + k] * C[j * NU + k];
+            C[i * NU + j] = v * inv[j];
         }
     }
-    /* Y = C^-1 G, y = C^-1 g (rows as vectors: M independent chains) */
-    for (int a = 0; a < M; ++a) {
-        double t = g[a], row[M];
-        for (int b = 0; b < M; ++b) row[b] = G[a * M + b];
+    /* Y = C^-1 G, y = C^-1 g (rows as vectors: NX independent chains) */
+    for (int a = 0; a < NU; ++a) {
+        double t = g[a], row[NX];
+        for (int b = 0; b < NX; ++b) row[b] = G[a * NX + b];
         for (int c = 0; c < a; ++c) {
-            const double cac = C[a * M + c];
+            const double cac = C[a * NU + c];
             t -= cac * y[c];
-            for (int b = 0; b < M; ++b) row[b] -= cac * Y[c * M + b];
+            for (int b = 0; b < NX; ++b) row[b] -= cac * Y[c * NX + b];
         }
         y[a] = t * inv[a];
-        for (int b = 0; b < M; ++b) Y[a * M + b] = row[b] * inv[a];
+        for (int b = 0; b < NX; ++b) Y[a * NX + b] = row[b] * inv[a];
     }
     /* L = -C^-T Y, l = -C^-T y */
-    for (int a = M - 1; a >= 0; --a) {
-        double t = -y[a], row[M];
-        for (int b = 0; b < M; ++b) row[b] = -Y[a * M + b];
-        for (int c = a + 1; c < M; ++c) {
-            const double cca = C[c * M + a];
+    for (int a = NU - 1; a >= 0; --a) {
+        double t = -y[a], row[NX];
+        for (int b = 0; b < NX; ++b) row[b] = -Y[a * NX + b];
+        for (int c = a + 1; c < NU; ++c) {
+            const double cca = C[c * NU + a];
             t -= cca * l[c];
-            for (int b = 0; b < M; ++b) row[b] -= cca * L[c * M + b];
+            for (int b = 0; b < NX; ++b) row[b] -= cca * L[c * NX + b];
         }
         l[a] = t * inv[a];
-        for (int b = 0; b < M; ++b) L[a * M + b] = row[b] * inv[a];
+        for (int b = 0; b < NX; ++b) L[a * NX + b] = row[b] * inv[a];
     }
     /* X = (G - mu L)^T L (symmetric: G^T L = -G^T (H + mu I)^-1 G; only b <= a is formed),
      * x = (G - mu L)^T l */
-    double X[MM], x[M];
-    for (int a = 0; a < M; ++a) {
+    double X[XX], x[NX];
+    for (int a = 0; a < NX; ++a) {
         x[a] = 0.0;
-        for (int b = 0; b <= a; ++b) X[a * M + b] = 0.0;
+        for (int b = 0; b <= a; ++b) X[a * NX + b] = 0.0;
     }
-    for (int c = 0; c < M; ++c) {
-        for (int a = 0; a < M; ++a) {
-            const double gm = G[c * M + a] - mu * L[c * M + a];
+    for (int c = 0; c < NU; ++c) {
+        for (int a = 0; a < NX; ++a) {
+            const double gm = G[c * NX + a] - mu * L[c * NX + a];
             x[a] += gm * l[c];
-            for (int b = 0; b <= a; ++b) X[a * M + b] += gm * L[c * M + b];
+            for (int b = 0; b <= a; ++b) X[a * NX + b] += gm * L[c * NX + b];
         }
     }
     /* S = sym(Shat) + X, mirrored from the lower triangle */
-    for (int a = 0; a < M; ++a) {
+    for (int a = 0; a < NX; ++a) {
         for (int b = 0; b <= a; ++b)
-            S[a * M + b] = S[b * M + a] = 0.5 * (Shat[a * M + b] + Shat[b * M + a]) + X[a * M + b];
+            S[a * NX + b] = S[b * NX + a] = 0.5 * (Shat[a * NX + b] + Shat[b * NX + a]) + X[a * NX + b];
         s[a] = shat[a] + x[a];
     }
     return 0;
 }
 
+#if TK_KINEMATIC
 /* One backward stage; returns 1 if the reduced Hessian + mu I is not positive definite. */
 static int stage(tk_workspace *ws, int i, double mu)
 {
@@ -1217,16 +1320,202 @@ static int stage(tk_workspace *ws, int i, double mu)
     return 0;
 }
 
+#else
+/* One backward stage with the dense A_i, B_i of the model (lq.backward_pass, §3.5-3.6); returns 1 if
+ * the reduced Hessian + mu I is not positive definite. With the full input space's
+ *     Hu = R + B^T S' B,  Gu = P + B^T S' A,  gu = r + B^T s',
+ * the substitution du = Theta + Gamma dx + Z v (A_t = A + B Gamma, b_t = B Theta) gives
+ *     H = Z^T Hu Z,  G = Z^T (Gu + Hu Gamma),  g = Z^T (gu + Hu Theta),
+ *     Shat = Q + Gamma^T R Gamma + Gamma^T P + P^T Gamma + A_t^T S' A_t,
+ *     shat = q + Gamma^T (r + R Theta) + P^T Theta + A_t^T (s' + S' b_t)
+ * (the matrices of lq.backward_pass, in fewer operations). */
+static int stage(tk_workspace *ws, int i, double mu)
+{
+    const double *Sn = ws->S + (size_t)(i + 1) * XX, *sn = ws->s + (size_t)(i + 1) * NX;
+    const double *A = ws->A + (size_t)i * XX, *B = ws->B + (size_t)i * NX * NU;
+    const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
+    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * NU;
+    double *K = ws->K + (size_t)i * UX, *k = ws->k + (size_t)i * NU;
+    double *S = ws->S + (size_t)i * XX, *s = ws->s + (size_t)i * NX;
+    double SA[XX], SB[NX * NU], Hu[UU], Gu[UX], gu[NU], Shat[XX], shat[NX];
+    unsigned char act[NU];
+    /* SA = S' A, SB = S' B */
+    for (int a = 0; a < NX; ++a) {
+        for (int b = 0; b < NX; ++b) SA[a * NX + b] = 0.0;
+        for (int b = 0; b < NU; ++b) SB[a * NU + b] = 0.0;
+        for (int c = 0; c < NX; ++c) {
+            const double sac = Sn[a * NX + c];
+            for (int b = 0; b < NX; ++b) SA[a * NX + b] += sac * A[c * NX + b];
+            for (int b = 0; b < NU; ++b) SB[a * NU + b] += sac * B[c * NU + b];
+        }
+    }
+    /* Hu = R + B^T SB (symmetrised), Gu = P + B^T SA, gu = r + B^T s' */
+    for (int a = 0; a < NU; ++a) {
+        double t = r[a];
+        for (int c = 0; c < NX; ++c) t += B[c * NU + a] * sn[c];
+        gu[a] = t;
+        for (int b = 0; b < NX; ++b) {
+#if TK_P_ZERO
+            double v = 0.0;
+#else
+            double v = ws->P[(size_t)i * UX + a * NX + b];
+#endif
+            for (int c = 0; c < NX; ++c) v += B[c * NU + a] * SA[c * NX + b];
+            Gu[a * NX + b] = v;
+        }
+        for (int b = 0; b <= a; ++b) {
+            double v = 0.0, w = 0.0;
+            for (int c = 0; c < NX; ++c) {
+                v += B[c * NU + a] * SB[c * NU + b];
+                w += B[c * NU + b] * SB[c * NU + a];
+            }
+            Hu[a * NU + b] = Hu[b * NU + a] = 0.5 * ((R[a * NU + b] + v) + (R[b * NU + a] + w));
+        }
+    }
+    if (ws->nrow[i] == 0) {
+        /* Z = I, Theta = Gamma = 0: Shat = Q + A^T SA, shat = q + A^T s' */
+        for (int a = 0; a < NX; ++a) {
+            double t = q[a];
+            for (int c = 0; c < NX; ++c) t += A[c * NX + a] * sn[c];
+            shat[a] = t;
+            for (int b = 0; b < NX; ++b) {
+                double v = Q[a * NX + b];
+                for (int c = 0; c < NX; ++c) v += A[c * NX + a] * SA[c * NX + b];
+                Shat[a * NX + b] = v;
+            }
+        }
+        for (int a = 0; a < NU; ++a) act[a] = 1;
+        return riccati_core(Hu, Gu, gu, act, mu, Shat, shat, S, s, K, k);
+    }
+    const int p = NU - ws->rank[i];
+    const double *Th = ws->Theta + (size_t)i * NU, *Ga = ws->Gamma + (size_t)i * UX, *Z = ws->Z + (size_t)i * UU;
+    /* A_t = A + B Gamma, S'A_t = SA + SB Gamma, b_t = B Theta, s_plus = s' + S' b_t */
+    double At[XX], SAt[XX], bt[NX], sp[NX];
+    for (int a = 0; a < NX; ++a) {
+        double t = 0.0;
+        for (int c = 0; c < NU; ++c) t += B[a * NU + c] * Th[c];
+        bt[a] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = A[a * NX + b], w = SA[a * NX + b];
+            for (int c = 0; c < NU; ++c) {
+                v += B[a * NU + c] * Ga[c * NX + b];
+                w += SB[a * NU + c] * Ga[c * NX + b];
+            }
+            At[a * NX + b] = v;
+            SAt[a * NX + b] = w;
+        }
+    }
+    for (int a = 0; a < NX; ++a) {
+        double t = sn[a];
+        for (int c = 0; c < NX; ++c) t += Sn[a * NX + c] * bt[c];
+        sp[a] = t;
+    }
+    /* RG = R Gamma (+ P), rth = r + R Theta */
+    double RG[UX], rth[NU];
+    for (int a = 0; a < NU; ++a) {
+        double t = r[a];
+        for (int c = 0; c < NU; ++c) t += R[a * NU + c] * Th[c];
+        rth[a] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = 0.0;
+            for (int c = 0; c < NU; ++c) v += R[a * NU + c] * Ga[c * NX + b];
+            RG[a * NX + b] = v;
+        }
+    }
+    /* Shat = Q + Gamma^T (R Gamma) + Gamma^T P + P^T Gamma + A_t^T S'A_t; shat = q + Gamma^T rth + P^T Theta
+     * + A_t^T sp */
+    for (int a = 0; a < NX; ++a) {
+        double t = q[a];
+        for (int c = 0; c < NU; ++c) t += Ga[c * NX + a] * rth[c];
+#if !TK_P_ZERO
+        const double *P = ws->P + (size_t)i * UX;
+        for (int c = 0; c < NU; ++c) t += P[c * NX + a] * Th[c];
+#endif
+        for (int c = 0; c < NX; ++c) t += At[c * NX + a] * sp[c];
+        shat[a] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = Q[a * NX + b];
+            for (int c = 0; c < NU; ++c) {
+                v += Ga[c * NX + a] * RG[c * NX + b];
+#if !TK_P_ZERO
+                v += Ga[c * NX + a] * P[c * NX + b] + P[c * NX + a] * Ga[c * NX + b];
+#endif
+            }
+            for (int c = 0; c < NX; ++c) v += At[c * NX + a] * SAt[c * NX + b];
+            Shat[a * NX + b] = v;
+        }
+    }
+    /* gg = gu + Hu Theta, GG = Gu + Hu Gamma; then H = Z^T Hu Z, G = Z^T GG, g = Z^T gg in the first p
+     * coordinates (the others padding) */
+    double gg[NU], GG[UX], HZ[UU], C2[UU], G2[UX], g2[NU], L[UX], l[NU];
+    for (int a = 0; a < NU; ++a) {
+        double t = gu[a];
+        for (int c = 0; c < NU; ++c) t += Hu[a * NU + c] * Th[c];
+        gg[a] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = Gu[a * NX + b];
+            for (int c = 0; c < NU; ++c) v += Hu[a * NU + c] * Ga[c * NX + b];
+            GG[a * NX + b] = v;
+        }
+    }
+    for (int a = 0; a < NU; ++a) act[a] = a < p;
+    for (int a = 0; a < NU; ++a)
+        for (int j = 0; j < NU; ++j) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < NU; ++c) v += Hu[a * NU + c] * Z[c * NU + j];
+            HZ[a * NU + j] = v;
+        }
+    for (int j = 0; j < NU; ++j) {
+        double t = 0.0;
+        if (j < p)
+            for (int c = 0; c < NU; ++c) t += Z[c * NU + j] * gg[c];
+        g2[j] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < NU; ++c) v += Z[c * NU + j] * GG[c * NX + b];
+            G2[j * NX + b] = v;
+        }
+    }
+    for (int j = 0; j < NU; ++j)
+        for (int jj = 0; jj <= j; ++jj) {
+            double v = (double)(j == jj);
+            if (j < p && jj < p) {
+                double x = 0.0, w = 0.0;
+                for (int c = 0; c < NU; ++c) {
+                    x += Z[c * NU + j] * HZ[c * NU + jj];
+                    w += Z[c * NU + jj] * HZ[c * NU + j];
+                }
+                v = 0.5 * (x + w);
+            }
+            C2[j * NU + jj] = C2[jj * NU + j] = v;
+        }
+    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l)) return 1;
+    for (int a = 0; a < NU; ++a) {
+        double t = 0.0, row[NX];
+        for (int b = 0; b < NX; ++b) row[b] = 0.0;
+        for (int j = 0; j < p; ++j) {
+            t += Z[a * NU + j] * l[j];
+            for (int b = 0; b < NX; ++b) row[b] += Z[a * NU + j] * L[j * NX + b];
+        }
+        k[a] = Th[a] + t;
+        for (int b = 0; b < NX; ++b) K[a * NX + b] = Ga[a * NX + b] + row[b];
+    }
+    return 0;
+}
+#endif
+
 /* Backward pass for stages hi..0 (stages above hi are still valid). Returns 1 on failure. */
 static int backward(tk_workspace *ws, double mu, int hi)
 {
     const int N = ws->N;
     if (hi >= N - 1) {
         hi = N - 1;
-        double *S = ws->S + (size_t)N * MM, *s = ws->s + (size_t)N * M;
-        for (int a = 0; a < M; ++a) {
+        double *S = ws->S + (size_t)N * XX, *s = ws->s + (size_t)N * NX;
+        for (int a = 0; a < NX; ++a) {
             const double *QN = ws->exN ? ws->QNl : ws->QN, *qN = ws->exN ? ws->qNl : ws->qN;
-            for (int b = 0; b < M; ++b) S[a * M + b] = 0.5 * (QN[a * M + b] + QN[b * M + a]);
+            for (int b = 0; b < NX; ++b) S[a * NX + b] = 0.5 * (QN[a * NX + b] + QN[b * NX + a]);
             s[a] = qN[a];
         }
     }
@@ -1234,8 +1523,8 @@ static int backward(tk_workspace *ws, double mu, int hi)
         ++ws->n_backward_stages;
 #if defined(__GNUC__)
         if (i >= 2) {  /* the sweep runs down in memory, which hardware prefetchers follow poorly */
-            const char *pq = (const char *)(ws->Q + (size_t)(i - 2) * MM);
-            for (size_t off = 0; off < sizeof(double) * MM; off += 64) __builtin_prefetch(pq + off);
+            const char *pq = (const char *)(ws->Q + (size_t)(i - 2) * XX);
+            for (size_t off = 0; off < sizeof(double) * XX; off += 64) __builtin_prefetch(pq + off);
         }
 #endif
         if (stage(ws, i, mu)) return 1;
@@ -1254,44 +1543,60 @@ static void row_change(const tk_workspace *ws, const double *dx, const double *d
     for (int i = 0; i <= ws->N; ++i) {
         double t[NCA];
         double *chg = chg_all + (size_t)i * NR;
-        tk_drho_times(ws->drho + (size_t)i * NC * M, dx + (size_t)i * M, t);
+        tk_drho_times(ws->drho + (size_t)i * NC * NX, dx + (size_t)i * NX, t);
         for (int c = 0; c < NC; ++c) chg[c] = t[c];
         if (i == 0) {
             for (int c = NC; c < NR; ++c) chg[c] = 0.0;
         } else {
-            const double *u = du + (size_t)(i - 1) * M;
-            for (int j = 0; j < M; ++j) {
+            const double *u = du + (size_t)(i - 1) * NU;
+            for (int j = 0; j < NU; ++j) {
                 chg[NC + 2 * j] = -u[j];
                 chg[NC + 2 * j + 1] = u[j];
             }
-            const double *x = dx + (size_t)(i - 1) * M;
+            const double *x = dx + (size_t)(i - 1) * NX;
             for (int k = 0; k < NI; ++k) {
-                const double *E = ws->hE + ((size_t)(i - 1) * NI + k) * M, *F = ws->hF + ((size_t)(i - 1) * NI + k) * M;
+                const double *E = ws->hE + ((size_t)(i - 1) * NI + k) * NU, *F = ws->hF + ((size_t)(i - 1) * NI + k) * NX;
                 double e = 0.0, f = 0.0;
-                for (int a = 0; a < M; ++a) {
-                    e += E[a] * u[a];
-                    f += F[a] * x[a];
-                }
-                chg[NX + k] = e + f;
+                for (int a = 0; a < NU; ++a) e += E[a] * u[a];
+                for (int a = 0; a < NX; ++a) f += F[a] * x[a];
+                chg[NMIX + k] = e + f;
             }
         }
     }
+}
+
+/* dx_{i+1} = A_i dx_i + B_i du_i (dx + dt du when TK_KINEMATIC) */
+static inline void propagate(const tk_workspace *ws, int i, const double *x, const double *u, double *xn)
+{
+#if TK_KINEMATIC
+    (void)ws;
+    (void)i;
+    for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * u[a];
+#else
+    const double *A = ws->A + (size_t)i * XX, *B = ws->B + (size_t)i * NX * NU;
+    for (int a = 0; a < NX; ++a) {
+        double t = 0.0, v = 0.0;
+        for (int b = 0; b < NX; ++b) t += A[a * NX + b] * x[b];
+        for (int b = 0; b < NU; ++b) v += B[a * NU + b] * u[b];
+        xn[a] = t + v;
+    }
+#endif
 }
 
 static void forward_and_multipliers(tk_workspace *ws)
 {
     const int N = ws->N;
     double *dx = ws->dx, *du = ws->du;
-    for (int a = 0; a < M; ++a) dx[a] = 0.0;
+    for (int a = 0; a < NX; ++a) dx[a] = 0.0;
     for (int i = 0; i < N; ++i) {
-        const double *Ki = ws->K + (size_t)i * MM, *ki = ws->k + (size_t)i * M, *x = dx + (size_t)i * M;
-        double *u = du + (size_t)i * M, *xn = dx + (size_t)(i + 1) * M;
-        for (int a = 0; a < M; ++a) {
+        const double *Ki = ws->K + (size_t)i * UX, *ki = ws->k + (size_t)i * NU, *x = dx + (size_t)i * NX;
+        double *u = du + (size_t)i * NU, *xn = dx + (size_t)(i + 1) * NX;
+        for (int a = 0; a < NU; ++a) {
             double fb = 0.0;
-            for (int b = 0; b < M; ++b) fb += Ki[a * M + b] * x[b];
+            for (int b = 0; b < NX; ++b) fb += Ki[a * NX + b] * x[b];
             u[a] = ki[a] + fb;
         }
-        for (int a = 0; a < M; ++a) xn[a] = x[a] + DT * u[a];
+        propagate(ws, i, x, u, xn);
     }
     /* lam = -nu for the active rows (0 elsewhere, and for rows not enforced); lam_max = the largest
      * over the active rows, initial 0 (np.max(lam[active], initial=0.0): NaN propagates) */
@@ -1301,31 +1606,42 @@ static void forward_and_multipliers(tk_workspace *ws)
     for (int i = 0; i < N; ++i) {
         const int k = ws->nrow[i];
         if (!k) continue;
-        const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
-        const double *xn = dx + (size_t)(i + 1) * M, *u = du + (size_t)i * M;
-        const double *r = ws->r + (size_t)i * M, *R = STAGE_R(ws, i);
-        double grad[M];
-        for (int a = 0; a < M; ++a) {
-            double cs = sn[a];
-            for (int b = 0; b < M; ++b) cs += Sn[a * M + b] * xn[b];
+        /* the gradient on du_i: r + R du + P dx + B^T (s' + S' dx') (lq.row_multipliers) */
+        const double *Sn = ws->S + (size_t)(i + 1) * XX, *sn = ws->s + (size_t)(i + 1) * NX;
+        const double *xn = dx + (size_t)(i + 1) * NX, *u = du + (size_t)i * NU;
+        const double *r = ws->r + (size_t)i * NU, *R = STAGE_R(ws, i);
+        double grad[NU], cs[NX];
+        for (int a = 0; a < NX; ++a) {
+            double t = sn[a];
+            for (int b = 0; b < NX; ++b) t += Sn[a * NX + b] * xn[b];
+            cs[a] = t;
+        }
+        for (int a = 0; a < NU; ++a) {
 #if TK_R_DIAG
-            double t = r[a] + R[a * M + a] * u[a];
+            double t = r[a] + R[a * NU + a] * u[a];
 #else
             double t = r[a];
-            for (int b = 0; b < M; ++b) t += R[a * M + b] * u[b];
+            for (int b = 0; b < NU; ++b) t += R[a * NU + b] * u[b];
 #endif
 #if !TK_P_ZERO
-            const double *P = ws->P + (size_t)i * MM, *x = dx + (size_t)i * M;
-            for (int b = 0; b < M; ++b) t += P[a * M + b] * x[b];
+            const double *P = ws->P + (size_t)i * UX, *x = dx + (size_t)i * NX;
+            for (int b = 0; b < NX; ++b) t += P[a * NX + b] * x[b];
 #endif
-            grad[a] = t + DT * cs;
+#if TK_KINEMATIC
+            grad[a] = t + DT * cs[a];
+#else
+            const double *B = ws->B + (size_t)i * NX * NU;
+            double bc = 0.0;
+            for (int b = 0; b < NX; ++b) bc += B[b * NU + a] * cs[b];
+            grad[a] = t + bc;
+#endif
         }
-        const double *pinv = ws->pinv + (size_t)i * M * NR;
+        const double *pinv = ws->pinv + (size_t)i * NU * NR;
         const double *scale = ws->scale + (size_t)i * NR;
         const int *idx = ws->rowidx + (size_t)i * NR;
         for (int j = 0; j < k; ++j) {
             double t = 0.0;
-            for (int a = 0; a < M; ++a) t += pinv[j * M + a] * grad[a];
+            for (int a = 0; a < NU; ++a) t += pinv[j * NU + a] * grad[a];
             const double nu = -t / scale[j];  /* state row: nu_state[i + 1]; input row: nu_input[i] */
             const double lam = -nu;
             ws->lam[(size_t)(i + 1) * NR + idx[j]] = lam;
@@ -1359,9 +1675,10 @@ static void cost_change(const tk_workspace *ws, double *linear_out, double *quad
     const double *dx = ws->dx, *du = ws->du;
     double lq = 0.0, lr = 0.0, qQ = 0.0, qR = 0.0, qP = 0.0;
     for (int i = 0; i < N; ++i) {
-        const double *x = dx + (size_t)i * M, *u = du + (size_t)i * M;
-        const double *q = ws->q + (size_t)i * M, *r = ws->r + (size_t)i * M;
-        const double *Q = ws->Q + (size_t)i * MM, *R = STAGE_R(ws, i);
+        const double *x = dx + (size_t)i * NX, *u = du + (size_t)i * NU;
+        const double *q = ws->q + (size_t)i * NX, *r = ws->r + (size_t)i * NU;
+        const double *Q = ws->Q + (size_t)i * XX, *R = STAGE_R(ws, i);
+#if TK_KINEMATIC  /* NX = NU: one loop, in the order the tests' bitwise-identical benchmarks were set with */
         for (int a = 0; a < M; ++a) {
             lq += q[a] * x[a];
             lr += r[a] * u[a];
@@ -1382,13 +1699,33 @@ static void cost_change(const tk_workspace *ws, double *linear_out, double *quad
             qP += u[a] * Px;
 #endif
         }
+#else
+        for (int a = 0; a < NX; ++a) {
+            lq += q[a] * x[a];
+            double Qx = 0.0;
+            for (int b = 0; b < NX; ++b) Qx += Q[a * NX + b] * x[b];
+            qQ += x[a] * Qx;
+        }
+        for (int a = 0; a < NU; ++a) {
+            lr += r[a] * u[a];
+            double Ru = 0.0;
+            for (int b = 0; b < NU; ++b) Ru += R[a * NU + b] * u[b];
+            qR += u[a] * Ru;
+#if !TK_P_ZERO
+            const double *P = ws->P + (size_t)i * UX;
+            double Px = 0.0;
+            for (int b = 0; b < NX; ++b) Px += P[a * NX + b] * x[b];
+            qP += u[a] * Px;
+#endif
+        }
+#endif
     }
-    const double *xN = dx + (size_t)N * M;
+    const double *xN = dx + (size_t)N * NX;
     double lN = 0.0, qN = 0.0;
-    for (int a = 0; a < M; ++a) {
+    for (int a = 0; a < NX; ++a) {
         lN += ws->qN[a] * xN[a];
         double Qx = 0.0;
-        for (int b = 0; b < M; ++b) Qx += ws->QN[a * M + b] * xN[b];
+        for (int b = 0; b < NX; ++b) Qx += ws->QN[a * NX + b] * xN[b];
         qN += xN[a] * Qx;
     }
     *linear_out = (lq + lr) + lN;
@@ -1485,7 +1822,7 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
     for (int i = 0; i <= ws->N; ++i) {
         unsigned char *p = prop + (size_t)i * NR;
         const unsigned char *a = old ? old + (size_t)i * NR : NULL;
-        for (int j = 0; j < M; ++j)
+        for (int j = 0; j < NU; ++j)
             for (int side = 0; side < 2; ++side) {
                 const int v = NC + 2 * j + side;
                 if (!p[v]) continue;
@@ -1523,15 +1860,16 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
 
 /* the Newton system's cross term of stage i: the model's P, plus the mixed rows' W E F^T (qp_newton) */
 #if TK_NI > 0
-#define QP_P(ws, i) ((ws)->Pq + (size_t)(i) * MM)
+#define QP_P(ws, i) ((ws)->Pq + (size_t)(i) * UX)
 #define QP_HAS_P 1
 #elif !TK_P_ZERO
-#define QP_P(ws, i) ((ws)->P + (size_t)(i) * MM)
+#define QP_P(ws, i) ((ws)->P + (size_t)(i) * UX)
 #define QP_HAS_P 1
 #else
 #define QP_HAS_P 0
 #endif
 
+#if TK_KINEMATIC
 /* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), QP_P;
  * writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
 static int qp_riccati(tk_workspace *ws)
@@ -1600,6 +1938,92 @@ static int qp_riccati(tk_workspace *ws)
     return 0;
 }
 
+#else
+/* l1qp.riccati with the model's dense A_i, B_i: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1),
+ * QP_P; writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
+static int qp_riccati(tk_workspace *ws)
+{
+    const int N = ws->N;
+    double V[XX], v[NX], Quu[UU], rhs[NU * (NX + 1)], BtV[UX], Qux[UX], Vn[XX], VA[XX];
+    memcpy(V, ws->Qt + (size_t)N * XX, sizeof V);
+    memcpy(v, ws->qv + (size_t)N * NX, sizeof v);
+    for (int i = N - 1; i >= 0; --i) {
+        const double *A = ws->A + (size_t)i * XX, *B = ws->B + (size_t)i * NX * NU;
+        const double *Rt = ws->Rt + (size_t)i * UU, *ru = ws->rv + (size_t)i * NU;
+        for (int a = 0; a < NU; ++a)
+            for (int b = 0; b < NX; ++b) {
+                double t = 0.0;
+                for (int c = 0; c < NX; ++c) t += B[c * NU + a] * V[c * NX + b];
+                BtV[a * NX + b] = t;
+            }
+        for (int a = 0; a < NU; ++a) {
+            for (int b = 0; b < NU; ++b) {
+                double t = Rt[a * NU + b];
+                for (int c = 0; c < NX; ++c) t += BtV[a * NX + c] * B[c * NU + b];
+                Quu[a * NU + b] = t;
+            }
+            for (int b = 0; b < NX; ++b) {
+#if QP_HAS_P
+                double t = QP_P(ws, i)[a * NX + b];
+#else
+                double t = 0.0;
+#endif
+                for (int c = 0; c < NX; ++c) t += BtV[a * NX + c] * A[c * NX + b];
+                Qux[a * NX + b] = t;
+                rhs[a * (NX + 1) + b] = t;
+            }
+            double t = ru[a];
+            for (int c = 0; c < NX; ++c) t += B[c * NU + a] * v[c];
+            rhs[a * (NX + 1) + NX] = t;
+        }
+        if (tk_chol(NU, Quu, NU)) return 1;
+        tk_chol_solve(NU, Quu, NU, rhs, NX + 1, NX + 1);
+        double *K = ws->Kn + (size_t)i * UX, *k = ws->kn + (size_t)i * NU;
+        for (int a = 0; a < NU; ++a) {
+            for (int b = 0; b < NX; ++b) K[a * NX + b] = -rhs[a * (NX + 1) + b];
+            k[a] = -rhs[a * (NX + 1) + NX];
+        }
+        /* V = Q + A^T V A + Qux^T K, symmetrised; v = q + A^T v + Qux^T k */
+        const double *Q = ws->Qt + (size_t)i * XX, *q = ws->qv + (size_t)i * NX;
+        for (int a = 0; a < NX; ++a)
+            for (int b = 0; b < NX; ++b) {
+                double t = 0.0;
+                for (int c = 0; c < NX; ++c) t += V[a * NX + c] * A[c * NX + b];
+                VA[a * NX + b] = t;
+            }
+        for (int a = 0; a < NX; ++a)
+            for (int b = 0; b < NX; ++b) {
+                double t = 0.0, u = 0.0;
+                for (int c = 0; c < NX; ++c) t += A[c * NX + a] * VA[c * NX + b];
+                for (int c = 0; c < NU; ++c) u += Qux[c * NX + a] * K[c * NX + b];
+                Vn[a * NX + b] = (Q[a * NX + b] + t) + u;
+            }
+        double vn[NX];
+        for (int a = 0; a < NX; ++a) {
+            double t = 0.0, u = 0.0;
+            for (int c = 0; c < NX; ++c) t += A[c * NX + a] * v[c];
+            for (int c = 0; c < NU; ++c) u += Qux[c * NX + a] * k[c];
+            vn[a] = (q[a] + t) + u;
+        }
+        memcpy(v, vn, sizeof v);
+        for (int a = 0; a < NX; ++a)
+            for (int b = 0; b < NX; ++b) V[a * NX + b] = 0.5 * (Vn[a * NX + b] + Vn[b * NX + a]);
+    }
+    for (int a = 0; a < NX; ++a) ws->ddx[a] = 0.0;
+    for (int i = 0; i < N; ++i) {
+        const double *K = ws->Kn + (size_t)i * UX, *k = ws->kn + (size_t)i * NU, *x = ws->ddx + (size_t)i * NX;
+        double *u = ws->ddu + (size_t)i * NU, *xn = ws->ddx + (size_t)(i + 1) * NX;
+        for (int a = 0; a < NU; ++a) {
+            double fb = 0.0;
+            for (int b = 0; b < NX; ++b) fb += K[a * NX + b] * x[b];
+            u[a] = fb + k[a];
+        }
+        propagate(ws, i, x, u, xn);
+    }
+    return 0;
+}
+#endif
+
 /* ProjectedILQR.elastic_step's h0: the row minus its boundary, 0 for a row short of its boundary but
  * within its tolerance (the merit does not count it: the QP keeps it from going deeper, and does
  * not pay cost to restore it) */
@@ -1632,25 +2056,26 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
     }
     /* the blocks: the model's, the gradient at the iterate, and each row's W g g^T and -coef g */
     for (int i = 0; i <= N; ++i) {
-        double *Qt = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
-        const double *Q = i < N ? ws->Q + (size_t)i * MM : ws->QN, *q0 = i < N ? ws->q + (size_t)i * M : ws->qN;
-        const double *x = ws->ipdx + (size_t)i * M;
-        memcpy(Qt, Q, sizeof(double) * MM);
-        for (int a = 0; a < M; ++a) {
+        double *Qt = ws->Qt + (size_t)i * XX, *q = ws->qv + (size_t)i * NX;
+        const double *Q = i < N ? ws->Q + (size_t)i * XX : ws->QN, *q0 = i < N ? ws->q + (size_t)i * NX : ws->qN;
+        const double *x = ws->ipdx + (size_t)i * NX;
+        memcpy(Qt, Q, sizeof(double) * XX);
+        for (int a = 0; a < NX; ++a) {
             double t = 0.0;
-            for (int b = 0; b < M; ++b) t += Q[a * M + b] * x[b];
+            for (int b = 0; b < NX; ++b) t += Q[a * NX + b] * x[b];
             q[a] = q0[a] + t;
         }
         if (i < N) {
-            const double *R = STAGE_R(ws, i), *u = ws->ipdu + (size_t)i * M, *r0 = ws->r + (size_t)i * M;
-            double *Rt = ws->Rt + (size_t)i * MM, *r = ws->rv + (size_t)i * M;
-            for (int a = 0; a < M; ++a)
-                for (int b = 0; b < M; ++b) Rt[a * M + b] = R[a * M + b] + (a == b ? mu : 0.0);
+            const double *R = STAGE_R(ws, i), *u = ws->ipdu + (size_t)i * NU, *r0 = ws->r + (size_t)i * NU;
+            double *Rt = ws->Rt + (size_t)i * UU, *r = ws->rv + (size_t)i * NU;
+            for (int a = 0; a < NU; ++a)
+                for (int b = 0; b < NU; ++b) Rt[a * NU + b] = R[a * NU + b] + (a == b ? mu : 0.0);
 #if TK_NI > 0 && TK_P_ZERO
-            for (int a = 0; a < MM; ++a) QP_P(ws, i)[a] = 0.0;
+            for (int a = 0; a < UX; ++a) QP_P(ws, i)[a] = 0.0;
 #elif TK_NI > 0
-            memcpy(QP_P(ws, i), ws->P + (size_t)i * MM, sizeof(double) * MM);
+            memcpy(QP_P(ws, i), ws->P + (size_t)i * UX, sizeof(double) * UX);
 #endif
+#if TK_KINEMATIC  /* NX = NU: one loop */
             for (int a = 0; a < M; ++a) {
                 double t = 0.0, p = 0.0;
                 for (int b = 0; b < M; ++b) t += Rt[a * M + b] * u[b];
@@ -1663,6 +2088,24 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
 #endif
                 r[a] = (r0[a] + t) + p;
             }
+#else
+#if !TK_P_ZERO
+            const double *P = ws->P + (size_t)i * UX;
+            for (int a = 0; a < NX; ++a) {
+                double pu = 0.0;
+                for (int b = 0; b < NU; ++b) pu += P[b * NX + a] * u[b];
+                q[a] += pu;
+            }
+#endif
+            for (int a = 0; a < NU; ++a) {
+                double t = 0.0, p = 0.0;
+                for (int b = 0; b < NU; ++b) t += Rt[a * NU + b] * u[b];
+#if !TK_P_ZERO
+                for (int b = 0; b < NX; ++b) p += P[a * NX + b] * x[b];
+#endif
+                r[a] = (r0[a] + t) + p;
+            }
+#endif
         }
     }
     for (size_t ic = 0; ic < n1; ++ic) {
@@ -1672,30 +2115,30 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
         const double W = S * T / (S + T);
         const double coef = ws->pl[ic] + a - S * (a + b + T * ws->prp[ic]) / (S + T);
         if (c < NC) {
-            const double *g = ws->drho + ((size_t)i * NC + c) * M;
-            double *Qt = ws->Qt + (size_t)i * MM, *q = ws->qv + (size_t)i * M;
-            for (int a2 = 0; a2 < M; ++a2) {
-                for (int b2 = 0; b2 < M; ++b2) Qt[a2 * M + b2] += W * (g[a2] * g[b2]);
+            const double *g = ws->drho + ((size_t)i * NC + c) * NX;
+            double *Qt = ws->Qt + (size_t)i * XX, *q = ws->qv + (size_t)i * NX;
+            for (int a2 = 0; a2 < NX; ++a2) {
+                for (int b2 = 0; b2 < NX; ++b2) Qt[a2 * NX + b2] += W * (g[a2] * g[b2]);
                 q[a2] -= coef * g[a2];
             }
-        } else if (c < NX) {  /* velocity row of u_{i-1}: gradient -e_j (upper) or +e_j (lower) */
+        } else if (c < NMIX) {  /* velocity row of u_{i-1}: gradient -e_j (upper) or +e_j (lower) */
             const int j = (c - NC) / 2;
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;
-            ws->Rt[(size_t)(i - 1) * MM + j * M + j] += W;
-            ws->rv[(size_t)(i - 1) * M + j] -= coef * sign;
+            ws->Rt[(size_t)(i - 1) * UU + j * NU + j] += W;
+            ws->rv[(size_t)(i - 1) * NU + j] -= coef * sign;
         } else {  /* mixed row of stage i - 1, gradient (F, E) on (dx_{i-1}, du_{i-1}) */
 #if TK_NI > 0
-            const size_t s0 = (size_t)(i - 1), kk = (size_t)(c - NX);
-            const double *F = ws->hF + (s0 * NI + kk) * M, *E = ws->hE + (s0 * NI + kk) * M;
-            double *Qt = ws->Qt + s0 * MM, *q = ws->qv + s0 * M, *Rt = ws->Rt + s0 * MM, *r = ws->rv + s0 * M;
+            const size_t s0 = (size_t)(i - 1), kk = (size_t)(c - NMIX);
+            const double *F = ws->hF + (s0 * NI + kk) * NX, *E = ws->hE + (s0 * NI + kk) * NU;
+            double *Qt = ws->Qt + s0 * XX, *q = ws->qv + s0 * NX, *Rt = ws->Rt + s0 * UU, *r = ws->rv + s0 * NU;
             double *P = QP_P(ws, s0);
-            for (int a2 = 0; a2 < M; ++a2) {
-                for (int b2 = 0; b2 < M; ++b2) {
-                    Qt[a2 * M + b2] += W * (F[a2] * F[b2]);
-                    Rt[a2 * M + b2] += W * (E[a2] * E[b2]);
-                    P[a2 * M + b2] += W * (E[a2] * F[b2]);
-                }
+            for (int a2 = 0; a2 < NX; ++a2) {
+                for (int b2 = 0; b2 < NX; ++b2) Qt[a2 * NX + b2] += W * (F[a2] * F[b2]);
                 q[a2] -= coef * F[a2];
+            }
+            for (int a2 = 0; a2 < NU; ++a2) {
+                for (int b2 = 0; b2 < NU; ++b2) Rt[a2 * NU + b2] += W * (E[a2] * E[b2]);
+                for (int b2 = 0; b2 < NX; ++b2) P[a2 * NX + b2] += W * (E[a2] * F[b2]);
                 r[a2] -= coef * E[a2];
             }
 #endif
@@ -1769,14 +2212,14 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
         ws->pl[ic] = l;
         ws->pn[ic] = w - l;
     }
-    memset(ws->ipdx, 0, sizeof(double) * (size_t)(N + 1) * M);
-    memset(ws->ipdu, 0, sizeof(double) * (size_t)N * M);
-    memset(ws->ipK, 0, sizeof(double) * (size_t)N * MM);
+    memset(ws->ipdx, 0, sizeof(double) * (size_t)(N + 1) * NX);
+    memset(ws->ipdu, 0, sizeof(double) * (size_t)N * NU);
+    memset(ws->ipK, 0, sizeof(double) * (size_t)N * UX);
     double gap = qp_gap(ws, ws->ps, ws->pt, ws->pl, ws->pn, rows);
     if (!rows && !qp_newton(ws, mu, 0.0, 0)) {
-        memcpy(ws->ipdx, ws->ddx, sizeof(double) * (size_t)(N + 1) * M);
-        memcpy(ws->ipdu, ws->ddu, sizeof(double) * (size_t)N * M);
-        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * MM);
+        memcpy(ws->ipdx, ws->ddx, sizeof(double) * (size_t)(N + 1) * NX);
+        memcpy(ws->ipdu, ws->ddu, sizeof(double) * (size_t)N * NU);
+        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * UX);
     }
     for (int it = 0; rows && gap > TK_QP_GAP && it < TK_QP_MAX_ITER; ++it) {
         ++ws->n_backward;
@@ -1801,8 +2244,8 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
         d2 = qp_fraction(ws, ws->pn, ws->pdn);
         ap = a2 < ap ? a2 : ap;
         ad = d2 < ad ? d2 : ad;
-        for (size_t j = 0; j < (size_t)(N + 1) * M; ++j) ws->tdx[j] = ws->ipdx[j] + ap * ws->ddx[j];
-        for (size_t j = 0; j < (size_t)N * M; ++j) ws->tdu[j] = ws->ipdu[j] + ap * ws->ddu[j];
+        for (size_t j = 0; j < (size_t)(N + 1) * NX; ++j) ws->tdx[j] = ws->ipdx[j] + ap * ws->ddx[j];
+        for (size_t j = 0; j < (size_t)N * NU; ++j) ws->tdu[j] = ws->ipdu[j] + ap * ws->ddu[j];
         for (size_t ic = 0; ic < n1; ++ic) {
             ws->ts[ic] = ws->ps[ic] + ap * ws->pds[ic];
             ws->tt[ic] = ws->pt[ic] + ap * ws->pdt[ic];
@@ -1819,9 +2262,9 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
             residual = e > residual || isnan(e) ? e : residual;
         }
         if (!(residual <= TK_QP_RESIDUAL)) break;
-        memcpy(ws->ipdx, ws->tdx, sizeof(double) * (size_t)(N + 1) * M);
-        memcpy(ws->ipdu, ws->tdu, sizeof(double) * (size_t)N * M);
-        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * MM);
+        memcpy(ws->ipdx, ws->tdx, sizeof(double) * (size_t)(N + 1) * NX);
+        memcpy(ws->ipdu, ws->tdu, sizeof(double) * (size_t)N * NU);
+        memcpy(ws->ipK, ws->Kn, sizeof(double) * (size_t)N * UX);
         memcpy(ws->ps, ws->ts, sizeof(double) * n1);
         memcpy(ws->pt, ws->tt, sizeof(double) * n1);
         memcpy(ws->pl, ws->tl, sizeof(double) * n1);
@@ -1830,15 +2273,15 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
     }
     /* the step and its policy, k = du - K dx */
     int finite = 1;
-    memcpy(ws->dx, ws->ipdx, sizeof(double) * (size_t)(N + 1) * M);
-    memcpy(ws->du, ws->ipdu, sizeof(double) * (size_t)N * M);
-    memcpy(ws->K, ws->ipK, sizeof(double) * (size_t)N * MM);
+    memcpy(ws->dx, ws->ipdx, sizeof(double) * (size_t)(N + 1) * NX);
+    memcpy(ws->du, ws->ipdu, sizeof(double) * (size_t)N * NU);
+    memcpy(ws->K, ws->ipK, sizeof(double) * (size_t)N * UX);
     for (int i = 0; i < N; ++i)
-        for (int a = 0; a < M; ++a) {
+        for (int a = 0; a < NU; ++a) {
             double fb = 0.0;
-            for (int b = 0; b < M; ++b) fb += ws->K[(size_t)i * MM + a * M + b] * ws->dx[(size_t)i * M + b];
-            ws->k[(size_t)i * M + a] = ws->du[(size_t)i * M + a] - fb;
-            finite &= isfinite(ws->du[(size_t)i * M + a]);
+            for (int b = 0; b < NX; ++b) fb += ws->K[(size_t)i * UX + a * NX + b] * ws->dx[(size_t)i * NX + b];
+            ws->k[(size_t)i * NU + a] = ws->du[(size_t)i * NU + a] - fb;
+            finite &= isfinite(ws->du[(size_t)i * NU + a]);
         }
     ws->bw_valid = 0;
     row_change(ws, ws->dx, ws->du, ws->chg);
@@ -1856,7 +2299,7 @@ static int elastic_qp(tk_workspace *ws, double w, double mu, double *lam_max)
     /* the certificate of a stationary nominal (l1qp.solve's bound) */
     double linear, quadratic, uu = 0.0, pen0 = 0.0, pen = 0.0;
     cost_change(ws, &linear, &quadratic);
-    for (size_t j = 0; j < (size_t)N * M; ++j) uu += ws->du[j] * ws->du[j];
+    for (size_t j = 0; j < (size_t)N * NU; ++j) uu += ws->du[j] * ws->du[j];
     for (size_t ic = 0; ic < n1; ++ic) {
         const int i = (int)(ic / NR), c = (int)(ic % NR);
         if (!QP_ROW(ws, i, c)) continue;
@@ -1983,12 +2426,12 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
     ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
     ws->proj_any = 0;
-    memset(out->K, 0, sizeof(double) * (size_t)N * MM);
+    memset(out->K, 0, sizeof(double) * (size_t)N * UX);
     row_constants(ws);
 
     rollout(ws, us_init, NULL, NULL, 0.0);
-    memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
-    memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
+    memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * NX);
+    memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * NU);
     double t0 = now();
     linearize(ws);
     ws->t_lin += now() - t0;
@@ -2110,7 +2553,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             ++it;
             break;
         }
-        memcpy(out->K, ws->K, sizeof(double) * (size_t)N * MM);
+        memcpy(out->K, ws->K, sizeof(double) * (size_t)N * UX);
         /* Levenberg-Marquardt schedule: a full step that realised at least TK_RATIO of the model's
          * decrease relaxes the regularisation; one that realised less, or a step cut to a quarter
          * or less, raises it for the next model */
@@ -2123,8 +2566,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             const double m2 = f * mu;
             mu = m2 < o->mu_max ? m2 : o->mu_max;
         }
-        memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * M);
-        memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * M);
+        memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * NX);
+        memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * NU);
         ws->cost = cost_new;  /* the trial's evaluation, until (unless) the next model replaces it */
         memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
         const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
@@ -2149,8 +2592,8 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         if (ws->rho0[c] < -D->row_tol[c]) status = TK_INFEASIBLE_START;
     int nact = 0;
     for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
-    memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * M);
-    memcpy(out->us, ws->us, sizeof(double) * (size_t)N * M);
+    memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * NX);
+    memcpy(out->us, ws->us, sizeof(double) * (size_t)N * NU);
     out->cost = ws->cost;
     out->max_violation = max_violation(ws, ws->xs, ws->us, ws->rho);  /* rho: last model or accepted trial */
     out->iterations = it;

@@ -3,21 +3,26 @@
  * The algorithm is the NumPy reference's, step for step (same activation, targets, primal-dual
  * active set with the secant junction search and the repeated-set stop, projection, regularised
  * Riccati, model decrease, exact-penalty merit and its Armijo line search, mu schedule, stopping
- * rule), written for the kinematic model x+ = x + dt u (A = I, B = dt I, no defect).
+ * rule), in two variants chosen by problem_config.h: TK_KINEMATIC 1, the kinematic model
+ * x+ = x + dt u (A = I, B = dt I, no defect: the specialised path of the paper's problems), and
+ * TK_KINEMATIC 0, any dynamics x+ = f(x, u) with the dense Jacobians A_i, B_i of the generated
+ * kernels tk_dynamics / tk_dynamics_jac (torque and acceleration level: x = (q, v), TK_NX = 2 nq).
  *
  * Rows: per stage the TK_NC clearances of the problem, then the input rows of row stage i = 1..N
  * (+inf at stage 0), which act on u_{i-1} and are pinned in both modes (ProjectedILQR.rows): two
- * velocity rows per joint, vmax_j - u_{i-1,j} >= 0 and vmax_j + u_{i-1,j} >= 0, then the TK_NI rows
+ * control-bound rows per control (the velocity limits of a kinematic problem, the efforts of a
+ * torque-level one), vmax_j - u_{i-1,j} >= 0 and vmax_j + u_{i-1,j} >= 0, then the TK_NI rows
  * of the mixed constraints, rho(x_{i-1}, u_{i-1}) >= 0 (generated kernels tk_input_rows*). A joint
  * without a limit (vmax = +inf) has velocity rows that are +inf at every stage: never active, never
  * violated, no term in the merit, so the rows that matter are those of the NumPy reference (the
  * finite limits, in its order) and the limits are runtime data.
  *
  * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
- * (TK_NQ, TK_NC, TK_NI, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N is a runtime value.
+ * (TK_NQ, TK_NX, TK_NU, TK_KINEMATIC, TK_NC, TK_NI, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N
+ * is a runtime value.
  *
  * Memory: tk_create(N) allocates the whole workspace in one block; tk_solve allocates nothing.
- * Matrices are row-major; trajectories stage-major (xs[i * TK_NQ + j]).
+ * Matrices are row-major; trajectories stage-major (xs[i * TK_NX + j], us[i * TK_NU + j]).
  */
 #ifndef TK_ILQR_H
 #define TK_ILQR_H
@@ -49,15 +54,15 @@ typedef struct {
 
 /* Runtime data of the problem (borrowed pointers, read only). */
 typedef struct {
-    const double *q0;              /* nq */
+    const double *x0;              /* nx: the start state (q0 for a kinematic problem, (q0, v0) otherwise) */
     const double *params;          /* TK_NP: the runtime parameters (Problem.param_data) */
     const double *q_goal;          /* nq */
     const double *lower, *upper;   /* nq: joint windows */
     const double *obstacles;       /* TK_NOBS_DATA: each obstacle's numbers (Problem.obstacle_data) */
-    const double *x_ref;           /* (N + 1) * nq */
-    const double *u_ref;           /* N * nq */
+    const double *x_ref;           /* (N + 1) * nx */
+    const double *u_ref;           /* N * nu */
     const double *sqrt_w;          /* N * TK_NW: sqrt(w profile(t_i)) of the profiled running terms */
-    const double *velocity_limit;  /* nq, +inf allowed */
+    const double *control_limit;   /* nu, +inf allowed: |u| <= it (velocity limits, or efforts) */
     const double *row_tol;         /* nc + ni: hard-violation tolerance per clearance row (rad or m),
                                       then per input row of the mixed constraints */
     const double *rho_0;           /* nc: potential-field band */
@@ -69,11 +74,11 @@ typedef struct {
  * model decrease of the step and the merit's directional derivative along it (NaN without a step),
  * h_penalty the exact-penalty weight w of the merit). */
 typedef struct {
-    double *xs, *us, *K;                     /* (N+1)*nq, N*nq, N*nq*nq (gains of the last accepted step) */
+    double *xs, *us, *K;                     /* (N+1)*nx, N*nu, N*nu*nx (gains of the last accepted step) */
     double *h_cost, *h_merit, *h_violation, *h_step, *h_regularization, *h_predicted, *h_slope, *h_penalty;
     int *h_active_rows, *h_inner_solves;
     double cost;                             /* J at the returned xs, us */
-    double max_violation;                    /* rows over stages 1..N, velocity limits, dynamics, x_0 */
+    double max_violation;                    /* rows over stages 1..N, control bounds, dynamics, x_0 */
     double time_linearize, time_project, time_backward, time_forward, time_total;  /* s, clock_gettime */
     int iterations, status, active_rows;
     int n_backward, n_rollouts;              /* backward passes (incl. mu retries), line-search rollouts */
@@ -88,19 +93,22 @@ void tk_destroy(tk_workspace *ws);
 size_t tk_workspace_bytes(int N);
 int tk_horizon(const tk_workspace *ws);
 
-/* Solve from the rollout of us_init (N * nq) from q0 (the NumPy backend ignores xs_init likewise).
+/* Solve from the rollout of us_init (N * nu) from x0 (the NumPy backend ignores xs_init likewise).
  * Returns the status (also in out->status). */
 int tk_solve(tk_workspace *ws, const tk_options *opt, const tk_data *data, const double *us_init,
              tk_output *out);
 
 /* J and the largest violation (Problem.cost, Problem.max_violation) of the trajectory xs
- * ((N + 1) * nq), us (N * nq) under data, with the problem's kernels; no solve. Uses the
+ * ((N + 1) * nx), us (N * nu) under data, with the problem's kernels; no solve. Uses the
  * workspace's scratch (a later tk_solve starts afresh). */
 void tk_evaluate(tk_workspace *ws, const tk_data *data, const double *xs, const double *us, double *cost,
                  double *max_violation);
 
 /* Compile-time facts, for the wrapper's consistency checks. */
 int tk_config_nq(void);
+int tk_config_nx(void);
+int tk_config_nu(void);
+int tk_config_kinematic(void);
 int tk_config_nc(void);
 int tk_config_ni(void);
 int tk_config_nobs(void);

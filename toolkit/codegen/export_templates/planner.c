@@ -277,7 +277,7 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
 #endif
     for (int j = 0; j < NQ; ++j) p->vmax[j] = tk_model_velocity_limit[j];
     for (int k = 0; k < TK_NP; ++k) p->params[k] = tk_param_defaults[k];
-    p->data.q0 = p->q0;
+    p->data.x0 = p->q0;
     p->data.params = p->params;
     p->data.q_goal = p->q_goal;
     p->data.lower = p->lower;
@@ -286,7 +286,7 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->data.x_ref = p->x_ref;
     p->data.u_ref = p->u_ref;
     p->data.sqrt_w = p->sqrt_w;
-    p->data.velocity_limit = p->vmax;
+    p->data.control_limit = p->vmax;
     p->data.row_tol = p->row_tol;
     p->data.rho_0 = p->rho_0;
     p->data.rho_b = p->rho_b;
