@@ -27,7 +27,34 @@ from . import active_set, l1qp
 from .. import checks
 from .linearize import Linearizer, cost_change
 from .lq import LQProblem, solve_lq_regularised
-from ..result import CONVERGED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
+from ..result import CONVERGED, FAILED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
+
+NUMERIC_ERRORS = (np.linalg.LinAlgError, ValueError, FloatingPointError)
+"""What a factorisation of non-finite or degenerate blocks raises (scipy's cho_factor: ValueError
+"array must not contain infs or NaNs"; an SVD that does not converge: LinAlgError): caught around
+the step, which then fails (_FailedStep) and the solve ends with a status and its best iterate."""
+
+
+def _finite_step(sol) -> bool:
+    """The step's dx, du and policy K, k are finite numbers."""
+    return all(np.all(np.isfinite(getattr(sol, f))) for f in ("dx", "du", "K", "k"))
+
+
+def _finite_model(model) -> bool:
+    """Every block of the local model is finite (the derivatives of a torque rollout that ran to
+    huge velocities can overflow)."""
+    return np.isfinite(model.cost) and all(
+        np.all(np.isfinite(getattr(model, f))) for f in ("q", "Q", "r", "R", "P", "q_terminal", "Q_terminal",
+                                                          "A", "B", "rho", "drho", "input_rho", "input_F", "input_E"))
+
+
+@dataclass
+class _FailedStep:
+    """A step that could not be computed (a factorisation raised, or its blocks are not finite)."""
+
+    mu: float
+    error: str
+    success: bool = False
 
 
 ELASTIC = 1.0
@@ -230,6 +257,9 @@ class ProjectedILQR:
             us_new[i] = u
             x = x + pb.dt * u if kinematic else np.array(pb.dynamics(x, u)).ravel()
             xs_new[i + 1] = x
+            if not np.all(np.isfinite(x)):  # diverged (a torque rollout can): the rest is NaN too
+                xs_new[i + 2:], us_new[i + 1:] = np.nan, np.nan
+                break
         return xs_new, us_new
 
     def rows(self, rho_state, us, rho_input) -> np.ndarray:
@@ -370,8 +400,13 @@ class ProjectedILQR:
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
         o = self.options
-        sol = solve_lq_regularised(lq, mu, mu_min=o.mu_min, mu_max=o.mu_max, tau_rank=o.tau_rank,
-                                   timings=timer.totals)
+        try:
+            sol = solve_lq_regularised(lq, mu, mu_min=o.mu_min, mu_max=o.mu_max, tau_rank=o.tau_rank,
+                                       timings=timer.totals)
+        except NUMERIC_ERRORS as err:  # non-finite blocks: no step (the solve ends with a status)
+            sol = _FailedStep(mu=mu, error=f"LQ: {err}")
+        if sol.success and not _finite_step(sol):
+            sol = _FailedStep(mu=sol.mu, error="LQ: non-finite step")
         return sol, sol.mu
 
     # -- the loop ----------------------------------------------------------------------------------
@@ -426,7 +461,12 @@ class ProjectedILQR:
         # it (where it did, its step raised the merit and no bound certified the point: a kinova
         # case stopped 7e-6 m inside a sphere, 1e-4 m allowed, at Ipopt's cost)
         h0 = np.where((h < 0) & (model.rows + self.row_tol >= 0), 0.0, h)
-        sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu, model.input_F, model.input_E)
+        try:
+            sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu, model.input_F, model.input_E)
+        except NUMERIC_ERRORS as err:
+            return _FailedStep(mu=mu, error=f"elastic QP: {err}"), np.zeros_like(h, dtype=bool), 0.0
+        if not _finite_step(sol):
+            return _FailedStep(mu=mu, error="elastic QP: non-finite step"), np.zeros_like(h, dtype=bool), 0.0
         predicted = h + self.row_change(model, sol.dx, sol.du)
         proposed = predicted <= self.cross_tol
         proposed[0] = False
@@ -469,7 +509,18 @@ class ProjectedILQR:
         pb, o = self.problem, self.options
         t_start = time.perf_counter()
         timer = _Timer()
-        xs, us = self.rollout(np.asarray(xs_init, float), np.asarray(us_init, float))
+        xs_init, us_init = np.asarray(xs_init, float), np.asarray(us_init, float)
+        xs, us = self.rollout(xs_init, us_init)
+        start_info = {}
+        if not np.all(np.isfinite(xs)) and self.options.clip_velocity:
+            # the clipped controls diverge (fetch_torque_limited's Adapt path by computed torque,
+            # 2.1x the pan's effort at the start, went to NaN): the controls as given, their bound
+            # rows violated at the first nominal (pinned and restored by the LQ's step)
+            bad = int(np.argmax(~np.all(np.isfinite(xs), axis=1)))
+            start_info["initial_rollout"] = f"the clipped rollout is not finite from stage {bad}: the controls unclipped"
+            xs, us = self.rollout(xs_init, us_init, np.zeros((pb.N, pb.nu, pb.nx)), np.zeros((pb.N, pb.nu)))
+        if not np.all(np.isfinite(xs)):
+            return self._failed_start(xs, t_start, start_info)
         t0 = time.perf_counter()
         model = self._model(xs, us)
         timer.add("linearize", t0)
@@ -479,7 +530,11 @@ class ProjectedILQR:
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nu, pb.nx)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
         changes = (None, None)  # the merit changes of the last two steps
+        error = None
         for it in range(o.max_iter):
+            if not _finite_model(model):  # no step from non-finite derivatives: the best iterate is this one
+                status, error = LINE_SEARCH_FAILED, "the local model is not finite"
+                break
             rho = model.rows
             delta = self.targets(rho)
             previous_active = active
@@ -562,6 +617,8 @@ class ProjectedILQR:
                 # no descent left: a stationary, feasible nominal with settled rows is converged
                 stationary = sol.success and flat
                 status = CONVERGED if feasible and stationary and rows_settled else LINE_SEARCH_FAILED
+                if not sol.success and isinstance(sol, _FailedStep):
+                    error = sol.error
                 break
             alpha, xs, us, _, rho_new, phi_new = found
             K = sol.K
@@ -594,10 +651,26 @@ class ProjectedILQR:
         if pb.nc and np.any(pb.clearances(pb.x0) < -self.row_tol[:pb.nc]):
             status = INFEASIBLE_START  # rows at x_0 cannot be influenced (design §3.2)
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(active.sum()),
-                **{f"time_{k}_s": v for k, v in timer.totals.items()}}
+                **{f"time_{k}_s": v for k, v in timer.totals.items()}, **start_info}
+        if error:
+            info["error"] = error
         result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=status, iterations=len(history),
                         solve_time=time.perf_counter() - t_start, max_violation=pb.max_violation(xs, us),
                         ee_error=pb.ee_error(xs), method="ilqr", backend="python", history=history, info=info)
         result.gains = K
+        return result
+
+    def _failed_start(self, xs, t_start, info) -> Result:
+        """Status ``failed``: the initial rollout diverges (clipped and unclipped), so no iterate is
+        finite. The result stays at x0 with zero controls (finite numbers; at the torque level not a
+        trajectory: max_violation reports the defect) and says where the rollout diverged."""
+        pb = self.problem
+        bad = int(np.argmax(~np.all(np.isfinite(xs), axis=1)))
+        xs, us = np.tile(pb.x0, (pb.N + 1, 1)), np.zeros((pb.N, pb.nu))
+        info = {**info, "error": f"the initial rollout is not finite from stage {bad}"}
+        result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=FAILED, iterations=0,
+                        solve_time=time.perf_counter() - t_start, max_violation=pb.max_violation(xs, us),
+                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", info=info)
+        result.gains = np.zeros((pb.N, pb.nu, pb.nx))
         return result
 

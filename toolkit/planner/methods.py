@@ -43,29 +43,103 @@ def initial_path(problem, method: str, loop=None):
     return np.vstack(xs), np.vstack(us)
 
 
+TRACKING_FREQUENCY = 10.0
+"""omega (rad/s) of the PD that rolls a second-order initial path out in closed loop: a_cmd = a_ref +
+omega^2 (q_ref - q) + 2 omega (v_ref - v), critically damped (_closed_loop)."""
+
+LQR_TIME_CONSTANT = 0.5
+"""T (s) of Optimal-LQR's double-integrator LQR at the acceleration and torque levels (a double
+pole at -1 / T, double_integrator_lqr_gain): the error falls as (1 + t / T) e^(-t / T), 5e-4 of
+the start's at 5 s (the kinematic velocity LQR's time constant of 1 s: e^-5 = 7e-3)."""
+
+
 def _second_order_leg(problem, method, x_start, q_target, n, loop=None):
-    """A leg of the initial path of a second-order problem, x = (q, v): the kinematic Adapt path's
-    positions q_i and velocities v_{i+1} = (q_{i+1} - q_i) / dt, with the accelerations
-    a_i = (v_{i+1} - v_i) / dt as the controls (acceleration level) or the torques that realise them,
-    tau_i = RNEA(q_i, v_i, a_i) (torque level: the semi-implicit step v+ = v + dt ABA(q, v, tau)
-    then returns v_{i+1} exactly).
+    """A leg of the initial path of a second-order problem, x = (q, v), rolled out through the
+    problem's own dynamics in closed loop (_closed_loop), so that the path is a trajectory of the
+    problem that keeps the efforts and the velocity limits.
+
+    - Optimal-Adapt: the kinematic Adapt path (positions q_i, velocities v_{i+1} = (q_{i+1} - q_i) / dt,
+      accelerations a_i = (v_{i+1} - v_i) / dt) tracked by computed torque plus a PD on it,
+      a_cmd = a_i + omega^2 (q_i - q) + 2 omega (v_i - v), scaled into the efforts. Where no effort binds the rollout is the path itself (tau = RNEA(q_i, v_i, a_i), which
+      the semi-implicit step v+ = v + dt ABA(q, v, tau) returns exactly). Fetch, dt = 20 ms: the path
+      asks 2.1x the shoulder pan's effort over its first stages (the Adapt path reaches the velocity
+      limits in about 40 ms); executed open loop with the torques clipped it diverges to NaN.
+    - Optimal-LQR: the LQR of the double integrator of each joint (v+ = v + dt a, q+ = q + dt v+)
+      toward (q_goal, 0) with the time constant LQR_TIME_CONSTANT, executed the same way
+      (a_cmd = -K (x - x_goal)).
+
+    At the acceleration level the control is a_cmd itself.
 
     The Adapt law run as a torque law on the problem's own dynamics (tau = gamma Lambda(e) + g(q))
     overshoots there: its gains are set for the estimated model's damping, which ABA has not (panda,
-    1 s: joint velocities 59 rad/s past their limits); its path executed by computed torque keeps the
-    kinematic path's speeds."""
+    1 s: joint velocities 59 rad/s past their limits)."""
     nq, dt = problem.nq, problem.dt
-    if method == "optimal-lqr":
-        raise NotImplementedError("optimal-lqr's initial path is a velocity LQR: not yet at the acceleration "
-                                  "or torque level; use optimal-adapt")
     if problem.dynamics_kind not in ("acceleration", "torque"):
         raise NotImplementedError("the initial path of a problem with its own dynamics Function: pass one "
                                   "(Problem.with_reference) and solve with the planner directly")
-    path = adapt_path(problem.robot, x_start[:nq], q_target, T=n * dt, dt=dt, loop=loop)
-    v = np.vstack([x_start[nq:], path.us])
-    a = np.diff(v, axis=0) / dt
-    xs = np.hstack([path.xs, v])
-    if problem.dynamics_kind == "acceleration":
-        return xs, a
-    rnea = problem.robot.rnea().map(n)
-    return xs, np.array(rnea(path.xs[:-1].T, v[:-1].T, a.T)).T
+    if method == "optimal-lqr":
+        gain = double_integrator_lqr_gain(dt, LQR_TIME_CONSTANT)
+        goal = np.r_[q_target, np.zeros(nq)]
+
+        def law(i, x):
+            return -(gain[0] * (x[:nq] - goal[:nq]) + gain[1] * (x[nq:] - goal[nq:]))
+    else:
+        path = adapt_path(problem.robot, x_start[:nq], q_target, T=n * dt, dt=dt, loop=loop)
+        v = np.vstack([x_start[nq:], path.us])
+        a = np.diff(v, axis=0) / dt
+        q_ref = path.xs
+        kp, kd = TRACKING_FREQUENCY ** 2, 2 * TRACKING_FREQUENCY
+
+        def law(i, x):
+            return a[i] + kp * (q_ref[i] - x[:nq]) + kd * (v[i] - x[nq:])
+    return _closed_loop(problem, x_start, law, n)
+
+
+def _closed_loop(problem, x_start, law, n):
+    """Roll ``law(i, x) -> a_cmd`` out through the problem's dynamics for n stages from x_start.
+
+    The commanded acceleration is clipped so that |v + dt a_cmd| <= v_max. At the acceleration level
+    it is the control. At the torque level u = RNEA(q, v, s a_cmd) = h + s M a_cmd with the largest
+    s in [0, 1] that keeps |u| <= the efforts (h = RNEA(q, v, 0)): the acceleration is scaled, not
+    the torque clipped, so the joints keep the commanded direction (a clipped shoulder-pan torque
+    alone moved the other joints through M^-1: 1.6x the upper arm roll's velocity limit on
+    fetch_torque_limited) and the velocity limits hold (s a_cmd lies between 0 and a_cmd). Where h
+    alone exceeds an effort the torque is clipped."""
+    nq, dt = problem.nq, problem.dt
+    vmax, umax = problem.velocity_limit, problem.control_limit
+    torque = problem.dynamics_kind == "torque"
+    rnea = problem.robot.rnea()
+    zero = np.zeros(nq)
+    xs, us = np.empty((n + 1, problem.nx)), np.empty((n, problem.nu))
+    xs[0] = x = np.asarray(x_start, float)
+    for i in range(n):
+        q, v = x[:nq], x[nq:]
+        a = np.clip(law(i, x), (-vmax - v) / dt, (vmax - v) / dt)
+        if torque:
+            u = np.array(rnea(q, v, a)).ravel()
+            if np.any(np.abs(u) > umax):
+                h = np.array(rnea(q, v, zero)).ravel()
+                Ma = u - h
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    room = np.where(Ma > 0, (umax - h) / Ma, np.where(Ma < 0, (-umax - h) / Ma, np.inf))
+                scale = float(np.clip(np.min(room), 0.0, 1.0))
+                u = h + scale * Ma
+        else:
+            u = a
+        us[i] = u = np.clip(u, -umax, umax)
+        xs[i + 1] = x = np.array(problem.dynamics(x, u)).ravel()
+    return xs, us
+
+
+def double_integrator_lqr_gain(dt: float, time_constant: float = LQR_TIME_CONSTANT) -> np.ndarray:
+    """(k_q, k_v) of a = -(k_q (q - q_goal) + k_v v), the discrete LQR of one joint's double
+    integrator in the semi-implicit step (v+ = v + dt a, q+ = q + dt v+) with Q = diag(1, 2 T^2) and
+    R = T^4, T = time_constant (continuous limit: a = -(q - q_goal) / T^2 - 2 v / T, a double pole at
+    -1 / T, critically damped: no overshoot past the joint goal, which may lie on a window's edge)."""
+    import scipy.linalg
+
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[dt * dt], [dt]])
+    Q, R = np.diag([1.0, 2.0 * time_constant ** 2]), np.array([[time_constant ** 4]])
+    S = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A).ravel()

@@ -16,7 +16,7 @@ built from the same terms:
 
     running  reference()        weight 1, profile w_x(t) = w_x0 (1 - t/T) + w_xmin
              ee_position(goal)  weight 1, profile w_p(t) = w_p0 (t/T)^4
-             control_tracking() w_du,     control() w_u
+             control_tracking() w_du,     control() w_u (gravity_compensation(), tau - g(q), at the torque level)
     terminal ee_position(goal)  w_T,      posture() (toward the joint goal q_goal) w_q
 
 The parts are CasADi Functions of the runtime data (the parameters p of the terms: goals,
@@ -217,7 +217,10 @@ class Problem:
         self.add_cost(terms.reference(), weight=1.0, profile=lambda s: w.w_x0 * (1 - s) + w.w_xmin, name="reference")
         self.add_cost(terms.ee_position(goal), weight=1.0, profile=lambda s: w.w_p0 * s ** 4, name="goal_pull")
         self.add_cost(terms.control_tracking(), weight=w.w_du, name="control_tracking")
-        self.add_cost(terms.control(), weight=w.w_u, name="control")
+        # at the torque level the paper's control term is the torque beyond gravity's, tau - g(q): |tau|^2
+        # would charge holding the arm up (Fetch at home: g = 32 N m on the shoulder lift)
+        control = terms.gravity_compensation() if self.dynamics_kind == "torque" else terms.control()
+        self.add_cost(control, weight=w.w_u, name="control")
         self.add_cost(terms.ee_position(goal), weight=w.w_T, stage="terminal", name="goal")
         self.add_cost(terms.posture(), weight=w.w_q, stage="terminal", name="joint_goal")
 
