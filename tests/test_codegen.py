@@ -66,8 +66,9 @@ def rel(a, b):
     return abs(a - b) / max(abs(b), 1e-300)
 
 
-def assert_same_run(c, p, rtol=1e-9):
-    """C result c against NumPy result p, iteration by iteration."""
+def assert_same_run(c, p, rtol=1e-9, atol_violation=1e-12):
+    """C result c against NumPy result p, iteration by iteration (rows' violations to atol_violation +
+    rtol of their size: they are the difference of nearly equal row values)."""
     assert c.backend == "c" and p.backend == "python"
     assert c.status == p.status
     assert c.iterations == p.iterations == len(c.history) == len(p.history)
@@ -96,13 +97,13 @@ def assert_same_run(c, p, rtol=1e-9):
         # by w |drho d| (seen: 1.7e6 of 2e6 on panda_obstacle); the decisions it drives are the steps
         if not np.isnan(hp["slope"]):
             assert (hc["slope"] < 0) == (hp["slope"] < 0), f"iteration {it}: slope {hc['slope']!r} vs {hp['slope']!r}"
-        assert abs(hc["violation"] - hp["violation"]) <= 1e-12 + rtol * abs(hp["violation"]), f"iteration {it}"
+        assert abs(hc["violation"] - hp["violation"]) <= atol_violation + rtol * abs(hp["violation"]), f"iteration {it}"
     assert np.max(np.abs(c.xs - p.xs)) <= rtol * max(1.0, np.max(np.abs(p.xs)))
     assert np.max(np.abs(c.us - p.us)) <= rtol * max(1.0, np.max(np.abs(p.us)))
     assert c.gains.shape == p.gains.shape
     assert np.max(np.abs(c.gains - p.gains)) <= rtol * max(1.0, np.max(np.abs(p.gains)))
     assert rel(c.cost, p.cost) <= rtol
-    assert abs(c.max_violation - p.max_violation) <= 1e-12 + rtol * p.max_violation
+    assert abs(c.max_violation - p.max_violation) <= atol_violation + rtol * p.max_violation
     assert abs(c.ee_error - p.ee_error) <= 1e-9
 
 

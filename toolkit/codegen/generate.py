@@ -25,14 +25,15 @@ tk_input_rows_jac  x, u, p                               rho (ni), F = drho/dx (
 tk_input_rows      x, u, p                                rho (ni)
 tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, p          l (line search)
 tk_terminal_cost   x, p, q_goal                           phi (line search)
-tk_dynamics        x, u                                   x+ = f(x, u) (not TK_KINEMATIC)
+tk_dynamics        x, u                                   x+ = f(x, u) (used unless TK_KINEMATIC)
 tk_dynamics_jac    x, u                                   A = df/dx (nx, nx), B = df/du (nx, nu)
-                                                          (not TK_KINEMATIC)
+                                                          (used unless TK_KINEMATIC)
 ================== ====================================== ==========================================
 
-The dynamics are generated only where they are not x+ = x + dt u: :func:`is_kinematic` checks the
-problem's ``dynamics`` Function for that structure (A = I, B = dt I, no defect), and the core then
-takes its specialised path (TK_KINEMATIC 1) without the two dynamics kernels.
+Where the dynamics are x+ = x + dt u (:func:`is_kinematic` checks the problem's ``dynamics``
+Function for that structure: A = I, B = dt I, no defect), the core takes its specialised path
+(TK_KINEMATIC 1) and does not call the two dynamics kernels; ``-DTK_KINEMATIC=0`` runs the general
+path on such a problem (the tests compare the two).
 p is the problem's runtime parameters (Problem.param_data: goals, rotations, the user's
 parameters), sqrt_w the profiled running terms' weights at the stage (Problem.stage_weights()).
 ``problem_config.h`` carries the dimensions (TK_NQ, TK_NX, TK_NU, TK_NC, TK_NOBS obstacles, TK_NOBS_DATA
@@ -64,10 +65,8 @@ import numpy as np
 from ..planner.linearize import stage_model, terminal_model
 
 KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_input_rows_jac",
-           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost")
+           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost", "tk_dynamics", "tk_dynamics_jac")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
-DYNAMICS_KERNELS = ("tk_dynamics", "tk_dynamics_jac")
-"""The dynamics kernels, generated for a problem whose dynamics are not x + dt u."""
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 """The hand-written solver core."""
@@ -115,7 +114,7 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     named with ``prefix`` in place of ``tk_``, and the structure the core uses:
     ``p_zero`` (P structurally zero), ``r_const`` (R as a constant array, or None), ``r_diag`` (R
     structurally diagonal), ``drho_cols`` (structurally non-zero columns of each clearance row) and
-    ``kinematic`` (:func:`is_kinematic`; otherwise the dynamics kernels are in the dict too)."""
+    ``kinematic`` (:func:`is_kinematic`)."""
     nq, nx, nu = problem.nq, problem.nx, problem.nu
     x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     x_ref, u_ref = ca.SX.sym("x_ref", nx), ca.SX.sym("u_ref", nu)
@@ -164,12 +163,13 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
                                             [ca.densify(problem.terminal_cost(x, p, q_goal))],
                                             ["x", "p", "q_goal"], ["phi"], opts)
     kinematic = is_kinematic(problem)
-    if not kinematic:
-        f = problem.dynamics(x, u)
-        funcs["tk_dynamics"] = ca.Function(prefix + "dynamics", [x, u], [ca.densify(f)], ["x", "u"], ["x_next"], opts)
-        funcs["tk_dynamics_jac"] = ca.Function(prefix + "dynamics_jac", [x, u],
-                                               [dense_rowmajor(ca.jacobian(f, x)), dense_rowmajor(ca.jacobian(f, u))],
-                                               ["x", "u"], ["A", "B"], opts)
+    # generated for every problem (a kinematic one's are a few lines): -DTK_KINEMATIC=0 then runs the
+    # general path on it, which the tests compare with the specialised one
+    f = problem.dynamics(x, u)
+    funcs["tk_dynamics"] = ca.Function(prefix + "dynamics", [x, u], [ca.densify(f)], ["x", "u"], ["x_next"], opts)
+    funcs["tk_dynamics_jac"] = ca.Function(prefix + "dynamics_jac", [x, u],
+                                           [dense_rowmajor(ca.jacobian(f, x)), dense_rowmajor(ca.jacobian(f, u))],
+                                           ["x", "u"], ["A", "B"], opts)
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
@@ -194,7 +194,7 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
     if prefix != "tk_":  # CasADi's helpers are named after the file (tk_kernels_...) unless prefixed
         cg_opts["prefix"] = prefix + "kernels"
     cg = ca.CodeGenerator("tk_kernels.c", cg_opts)
-    for name in KERNELS + (() if structure["kinematic"] else DYNAMICS_KERNELS):
+    for name in KERNELS:
         cg.add(funcs[name])
     cg.generate(str(directory) + "/")
     n_obs = len(problem.obstacles)
@@ -222,12 +222,14 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         "#ifndef TK_PROBLEM_CONFIG_H",
         "#define TK_PROBLEM_CONFIG_H",
         *([f"/* the core compiled against this set takes the prefix {prefix} (kernels and public names) */",
-           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + DYNAMICS_KERNELS + CORE_NAMES)]
+           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)]
           if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* joints */",
         f"#define TK_NX {problem.nx}          /* state dimension */",
         f"#define TK_NU {problem.nu}          /* control dimension */",
+        "#ifndef TK_KINEMATIC",
         f"#define TK_KINEMATIC {int(structure['kinematic'])}   /* x+ = x + dt u: A = I, B = dt I (else tk_dynamics) */",
+        "#endif",
         f"#define TK_NC {problem.nc}          /* clearance rows per stage */",
         f"#define TK_NI {problem.ni}          /* input rows of the mixed constraints per stage */",
         f"#define TK_NOBS {n_obs}        /* obstacles */",

@@ -998,8 +998,8 @@ static void project_stage(tk_workspace *ws, int i)
 }
 
 /* Re-project the stages whose active rows changed since the last projection of this model; on a
- * new model, a stage with the same active rows, all of constant Jacobian (joint-window rows,
- * velocity rows; not the mixed rows), only gets new targets. */
+ * new model, a stage with the same active rows, all of constant Jacobian (joint-window rows of a
+ * kinematic problem, control-bound rows; not the mixed rows), only gets new targets. */
 static void project(tk_workspace *ws)
 {
     ws->proj_hi = -1;
@@ -1008,8 +1008,8 @@ static void project(tk_workspace *ws)
         unsigned char *used = ws->proj_active + (size_t)i * NR;
         if (ws->proj_any && memcmp(act, used, NR) == 0) {
             if (ws->proj_valid) continue;
-            int constant = 1;
-            for (int c = 0; c < NC; ++c) constant &= !act[c] || tk_drho_const[c];
+            int constant = 1;  /* a state row's E = C B_i, F = C A_i: constant only where B, A are */
+            for (int c = 0; c < NC; ++c) constant &= !act[c] || (TK_KINEMATIC && tk_drho_const[c]);
             for (int c = NMIX; c < NR; ++c) constant &= !act[c];
             if (constant) {
                 stage_targets(ws, i);
