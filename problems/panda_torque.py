@@ -5,7 +5,8 @@ discretisation of Crocoddyl's IntegratedActionModelEuler), from rest at home. Th
 pulled to a point 0.1 m off its home position along each axis: running ee_position weight 1, state
 (x - x0) weight 0.1 and control weight 0.1, terminal ee_position weight 1e3. As Crocoddyl states
 it: no joint windows, no velocity or effort rows (``limits=True`` adds the model's windows, velocity
-limits and efforts). ``toolkit.bench_crocoddyl`` states the same problem with Crocoddyl's own models.
+limits and efforts; ``efforts=True`` the efforts alone, Crocoddyl's BoxFDDP problem).
+``toolkit.bench_crocoddyl`` states the same problem with Crocoddyl's own models.
 """
 
 import numpy as np
@@ -15,13 +16,13 @@ from toolkit import Problem, Robot, terms
 OFFSET = np.array([0.1, 0.1, -0.1])
 
 
-def make_problem(T=1.0, dt=0.01, q0=None, goal=None, limits=False, w_position=1.0, w_state=0.1, w_control=0.1,
-                 w_terminal=1e3):
+def make_problem(T=1.0, dt=0.01, q0=None, goal=None, limits=False, efforts=None, w_position=1.0, w_state=0.1,
+                 w_control=0.1, w_terminal=1e3):
     robot = Robot.load("panda")
     q0 = robot.home if q0 is None else np.asarray(q0, float)
     goal = np.array(robot.fk()(q0)[0]).ravel() + OFFSET if goal is None else np.asarray(goal, float)
-    pb = Problem(robot, T=T, dt=dt, q0=q0, dynamics="torque", velocity_limits=limits, effort_limits=limits,
-                 model_limits=limits)
+    pb = Problem(robot, T=T, dt=dt, q0=q0, dynamics="torque", velocity_limits=limits,
+                 effort_limits=limits if efforts is None else efforts, model_limits=limits)
     pb.add_cost(terms.ee_position(goal), weight=w_position)
     pb.add_cost(terms.state(pb.x0), weight=w_state)
     pb.add_cost(terms.control(), weight=w_control)

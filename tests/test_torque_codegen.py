@@ -130,3 +130,16 @@ def test_general_path_on_kinematic_problems(name):
     c = CSolver(problem, defines={"TK_KINEMATIC": 0}).solve(xs, us)
     assert "#define TK_KINEMATIC" in (CSolver(problem).library.path.parent / "problem_config.h").read_text()
     assert_same_run(c, numpy_result(name, **KINEMATIC[name]))
+
+
+@pytest.mark.parametrize("dynamics", ["torque", "acceleration"])
+@pytest.mark.parametrize("method", ["optimal-adapt", "optimal-lqr"])
+def test_closed_loop_initial_path_in_c(dynamics, method):
+    """The second-order initial paths rolled out by tk_closed_loop equal the NumPy rollout exactly
+    (fetch_torque_limited's Adapt path asks 2.1x the pan's effort: the scaling into the efforts runs)."""
+    problem = load_problem("fetch_torque_limited", dynamics=dynamics)
+    solver = CSolver(problem)
+    xs, us = initial_path(problem, method)
+    xc, uc = initial_path(problem, method, loop=solver.adapt_loop, closed_loop=solver.closed_loop)
+    assert np.array_equal(xs, xc) and np.array_equal(us, uc)
+    assert np.all(np.abs(us) <= problem.control_limit)

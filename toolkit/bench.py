@@ -6,9 +6,10 @@ includes the initial path and the coarse start; the C builds are cached and excl
 cost, and the ratios against the C backend measured in the same run; the C backend also without the
 coarse start (the solver alone on the fine grid); the scaling of the C backend in N (500 to 20000
 for the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p), with and without the coarse
-start; the per-iteration time breakdown. Optionally Crocoddyl's
-FDDP on the unconstrained problem's LQ subproblem (needs the `bench` extra). Run single-threaded:
-OMP_NUM_THREADS=1.
+start; the per-iteration time breakdown. With the `bench` extra (crocoddyl): Crocoddyl's FDDP on the
+unconstrained problem's LQ subproblem, and at the torque level Crocoddyl's FDDP / BoxFDDP against the
+C backend on panda_torque (N = 100 at dt = 10 ms, N = 1000 at dt = 1 ms; ``--torque`` runs only
+this). Run single-threaded: OMP_NUM_THREADS=1.
 """
 
 from __future__ import annotations
@@ -138,9 +139,25 @@ def crocoddyl_anchor(repeats: int = 5, dt: float = 0.001, log=print) -> dict | N
             if hasattr(crocoddyl, "__version__") else "unknown"}
 
 
-def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool = True, log=print) -> dict:
+def torque(repeats: int = 5, Ns=(100, 1000), log=print) -> list[dict] | None:
+    """panda_torque: Crocoddyl's FDDP / BoxFDDP against our C backend on the same problem
+    (toolkit.bench_crocoddyl.compare); None where crocoddyl is not installed (the bench extra)."""
+    try:
+        from . import bench_crocoddyl
+    except ImportError:
+        log("  crocoddyl not installed (pip install -e '.[bench]'): torque-level comparison skipped")
+        return None
+    return bench_crocoddyl.compare(Ns=Ns, repeats=repeats, log=log)
+
+
+def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool = True, log=print,
+        torque_only: bool = False) -> dict:
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
+    if torque_only:
+        log(f"torque level: panda_torque, Crocoddyl against the C backend, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
+        return {"machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
+                "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "torque": torque(repeats, log=log)}
     log(f"headline problem, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, median of {repeats} C solves")
     out = {"machine": platform.processor() or platform.machine(), "date": time.strftime("%Y-%m-%d"),
            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "headline": headline(repeats, python, ipopt, log=log)}
@@ -153,6 +170,8 @@ def run(repeats: int = 5, python: bool = True, ipopt: bool = True, scale: bool =
         reach = out["headline"][0]["c_direct"]
         out["crocoddyl"]["c_time_per_iteration_s"] = reach["time_s"] / max(1, reach["iterations"])
         out["crocoddyl"]["c_time_s"] = out["headline"][0]["c"]["time_s"]
+    log("torque level: panda_torque, Crocoddyl against the C backend")
+    out["torque"] = torque(repeats, log=log)
     return out
 
 

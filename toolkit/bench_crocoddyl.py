@@ -19,7 +19,10 @@ Importable only where crocoddyl is installed: the ``bench`` extra, which pins pi
 (crocoddyl 3.2.1 crashes with pin 4.1.0), so it lives in its own venv (``.venv-bench``).
 
 ``python -m toolkit.bench_crocoddyl`` measures FDDP at N = 100, dt = 10 ms and N = 1000,
-dt = 1 ms and writes validation/results/crocoddyl_panda_torque.json.
+dt = 1 ms and writes validation/results/crocoddyl_panda_torque.json. :func:`compare` (``toolkit bench
+--torque``) times FDDP (BoxFDDP with the efforts) against the toolkit's generated C backend on the
+same problem in one run, and checks that it is the same problem: each solver's cost evaluated on the
+other's trajectory, Crocoddyl's rollout of our torques against our states.
 """
 
 from __future__ import annotations
@@ -212,6 +215,64 @@ def _measure(cases, repeats: int, max_iter: int) -> dict:
                       python=platform.python_version(), numpy=np.__version__),
         runs=runs,
     )
+
+
+def _ours(N: int, dt: float, p_goal, efforts: bool, repeats: int, tol: float | None):
+    """The toolkit's plan() of panda_torque (C backend, Optimal-Adapt: its initial path included),
+    median wall time of ``repeats`` after a first call that builds (or loads) the library."""
+    from .methods import plan
+    from .problem.registry import load_problem
+
+    pb = load_problem("panda_torque", T=N * dt, dt=dt, goal=p_goal, efforts=efforts)
+    options = {} if tol is None else {"tol": tol}
+    plan(pb, "optimal-adapt", backend="c", **options)  # build outside the timing
+    times, result = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = plan(pb, "optimal-adapt", backend="c", **options)
+        times.append(time.perf_counter() - t0)
+    return pb, result, statistics.median(times), times
+
+
+def compare(Ns=(100, 1000), T: float = 1.0, repeats: int = 5, efforts=(False, True), tols=(None, 1e-11),
+            log=print) -> list[dict]:
+    """panda_torque at N in Ns (dt = T / N): Crocoddyl FDDP (BoxFDDP with the efforts) from its default
+    start against our C backend (plan(): initial path + solve), median wall times of ``repeats`` in this
+    one run, iterations, costs, and the checks that the two solve the same problem.
+
+    ``tols``: our stopping tolerances (None: the default, 1e-6 on the relative merit change). At 1e-6
+    we stop 3e-7 above the optimum; at 1e-11 below Crocoddyl's cost (its th_stop = 1e-9 on the
+    expected improvement): the row to compare times at a cost no higher than Crocoddyl's."""
+    robot = Robot.load("panda")
+    p_goal = default_goal(robot)
+    rows = []
+    for N in Ns:
+        dt = T / N
+        for box in efforts:
+            p = make_problem(N, dt, robot.home, p_goal, robot)
+            s = solve(p, repeats=repeats, box=box)
+            row = dict(N=N, dt=dt, efforts=box, crocoddyl=dict(solver=s.solver, time_s=s.wall_time,
+                       iterations=s.iterations, converged=s.converged, cost=s.cost), ours=[])
+            for tol in tols:
+                pb, r, t, _ = _ours(N, dt, p_goal, box, repeats, tol)
+                croc_on_ours = cost_of(p, r.xs, r.us)
+                ours_on_croc = pb.cost(s.xs, s.us)
+                row["ours"].append(dict(
+                    tol=tol if tol is not None else 1e-6, time_s=t, iterations=r.iterations,
+                    status=r.status, cost=r.cost, ratio=s.wall_time / t,
+                    cost_above_crocoddyl=(r.cost - s.cost) / abs(s.cost),
+                    crocoddyl_cost_of_ours_rel=abs(croc_on_ours - r.cost) / abs(r.cost),
+                    our_cost_of_crocoddyls_rel=abs(ours_on_croc - s.cost) / abs(s.cost),
+                    crocoddyl_rollout_of_our_torques=float(np.max(np.abs(rollout(p, r.us) - r.xs))),
+                    max_abs_tau_over_effort=float(np.max(np.abs(r.us) / robot.effort_limit))))
+                o = row["ours"][-1]
+                log(f"N={N:5d} dt={dt * 1e3:g} ms efforts={box!s:5} {s.solver:7s} {s.wall_time * 1e3:8.1f} ms "
+                    f"{s.iterations:3d} it cost {s.cost:.12g} | ours tol={tol or 1e-6:g} {t * 1e3:8.1f} ms "
+                    f"{r.iterations:3d} it cost {r.cost:.12g} ({o['cost_above_crocoddyl']:+.1e}) x{o['ratio']:.2f} | "
+                    f"same problem: {o['crocoddyl_cost_of_ours_rel']:.0e} {o['our_cost_of_crocoddyls_rel']:.0e} "
+                    f"rollout {o['crocoddyl_rollout_of_our_torques']:.0e}", flush=True)
+            rows.append(row)
+    return rows
 
 
 def main(argv=None) -> int:

@@ -321,7 +321,7 @@ def _bench(args) -> int:
         _check_out(args, lambda: check_output_file(args.out))
     log = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if args.json else print
     result = run(repeats=args.repeats, python=not args.no_python, ipopt=not args.no_ipopt,
-                 scale=not args.no_scaling, log=log)
+                 scale=not args.no_scaling, log=log, torque_only=args.torque)
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=2))
         log(f"wrote {args.out}")
@@ -482,6 +482,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-python", action="store_true", help="skip the NumPy backend (minutes at N = 5000)")
     p.add_argument("--no-ipopt", action="store_true", help="skip Ipopt")
     p.add_argument("--no-scaling", action="store_true", help="skip the scaling study in N")
+    p.add_argument("--torque", action="store_true",
+                   help="only the torque-level comparison: panda_torque, Crocoddyl FDDP / BoxFDDP against the C "
+                        "backend (needs the bench extra)")
     p.add_argument("--json", action="store_true", help="print one JSON object (the log goes to stderr)")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE")
     p.set_defaults(run=_bench)

@@ -55,7 +55,8 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
         solver = CSolver(problem, settings)
         coarse_solver = CSolver(coarse_problem, settings) if coarse_problem else None
     t0 = time.perf_counter()
-    xs_ref, us_ref = initial_path(problem, method, loop=solver.adapt_loop if solver else None)
+    xs_ref, us_ref = initial_path(problem, method, loop=solver.adapt_loop if solver else None,
+                                  closed_loop=solver.closed_loop if solver else None)
     solved = problem.with_reference(xs_ref, us_ref)
     path_time = time.perf_counter() - t0
     if method == "adapt":
@@ -115,7 +116,8 @@ def _restart(solver, problem, settings, method, first) -> Result:
     feasible; ``result.info["restart"]`` says what the first ended with (or, kept, what the second did)."""
     other = "optimal-lqr" if method == "optimal-adapt" else "optimal-adapt"
     t0 = time.perf_counter()
-    xs_init, us_init = initial_path(problem, other, loop=solver.adapt_loop if solver else None)
+    xs_init, us_init = initial_path(problem, other, loop=solver.adapt_loop if solver else None,
+                                    closed_loop=solver.closed_loop if solver else None)
     path_time = time.perf_counter() - t0
     second = _solve(solver, problem, settings, xs_init, us_init)
     second.solve_time += path_time

@@ -290,6 +290,9 @@ def load(path) -> ctypes.CDLL:
                  "tk_config_nobs", "tk_config_p_zero"):
         getattr(lib, name).restype = ctypes.c_int
     lib.tk_config_dt.restype = ctypes.c_double
+    lib.tk_closed_loop.restype = None
+    lib.tk_closed_loop.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_int] + [_dp] * 4 + \
+        [ctypes.c_double] * 2 + [_dp] * 4
     lib.tk_adapt_path.restype = None
     lib.tk_adapt_path.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double] + [_dp] * 11
     return lib
@@ -347,6 +350,22 @@ class CSolver:
         self._lib.tk_adapt_path(N, nq, dt, *[_ptr(a) for a in args], None if v is None else _ptr(v),
                                 _ptr(xs), _ptr(us), _ptr(taus), _ptr(scratch))
         return xs, us, taus
+
+    def closed_loop(self, x_start, q_ref, v_ref, a_ref, kp: float, kd: float):
+        """The closed-loop rollout of a second-order initial path in C (the arguments of
+        :func:`toolkit.planner.methods.closed_loop_rollout` after the problem): (xs, us)."""
+        pb = self.problem
+        c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        q_ref, v_ref, a_ref = c(q_ref), c(v_ref), c(a_ref)
+        n = q_ref.shape[0]
+        if q_ref.shape != (n, pb.nq) or v_ref.shape != (n, pb.nq) or a_ref.shape != (n, pb.nq):
+            raise ValueError(f"q_ref, v_ref, a_ref must have shape (n, {pb.nq})")
+        args = [c(x_start), q_ref, v_ref, a_ref]
+        vmax, umax = c(pb.velocity_limit), c(pb.control_limit)
+        xs, us = np.empty((n + 1, pb.nx)), np.empty((n, pb.nu))
+        self._lib.tk_closed_loop(self._ws, n, pb.dt, int(pb.dynamics_kind == "torque"), *[_ptr(a) for a in args],
+                                 float(kp), float(kd), _ptr(vmax), _ptr(umax), _ptr(xs), _ptr(us))
+        return xs, us
 
     def __del__(self):
         # the workspace goes back to the pool of its library and horizon (one per live solver, never

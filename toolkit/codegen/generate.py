@@ -28,6 +28,9 @@ tk_terminal_cost   x, p, q_goal                           phi (line search)
 tk_dynamics        x, u                                   x+ = f(x, u) (used unless TK_KINEMATIC)
 tk_dynamics_jac    x, u                                   A = df/dx (nx, nx), B = df/du (nx, nu)
                                                           (used unless TK_KINEMATIC)
+tk_rnea            q, v, a                                tau = RNEA(q, v, a) (nq): the computed
+                                                          torque of a second-order initial path
+                                                          (tk_closed_loop)
 ================== ====================================== ==========================================
 
 Where the dynamics are x+ = x + dt u (:func:`is_kinematic` checks the problem's ``dynamics``
@@ -65,7 +68,7 @@ import numpy as np
 from ..planner.linearize import stage_model, terminal_model
 
 KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_input_rows_jac",
-           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost", "tk_dynamics", "tk_dynamics_jac")
+           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost", "tk_dynamics", "tk_dynamics_jac", "tk_rnea")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -170,6 +173,9 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     funcs["tk_dynamics_jac"] = ca.Function(prefix + "dynamics_jac", [x, u],
                                            [dense_rowmajor(ca.jacobian(f, x)), dense_rowmajor(ca.jacobian(f, u))],
                                            ["x", "u"], ["A", "B"], opts)
+    qs, vs, acc = ca.SX.sym("q", nq), ca.SX.sym("v", nq), ca.SX.sym("a", nq)
+    funcs["tk_rnea"] = ca.Function(prefix + "rnea", [qs, vs, acc], [ca.densify(problem.robot.rnea()(qs, vs, acc))],
+                                   ["q", "v", "a"], ["tau"], opts)
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
@@ -207,7 +213,7 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
 
 CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
               "tk_evaluate", "tk_config_nq", "tk_config_nx", "tk_config_nu", "tk_config_kinematic", "tk_config_nc",
-              "tk_config_ni", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero")
+              "tk_config_ni", "tk_config_nobs", "tk_config_dt", "tk_config_p_zero", "tk_closed_loop")
 """The public names of the solver core (ilqr.h), renamed for a kernel set with another prefix."""
 
 

@@ -17,12 +17,13 @@ from .lqr import lqr_path
 METHODS = ("optimal-adapt", "optimal-lqr", "adapt")
 
 
-def initial_path(problem, method: str, loop=None):
+def initial_path(problem, method: str, loop=None, closed_loop=None):
     """(xs, us) of the initial path of ``method`` toward the problem's joint goal, through its
     waypoints (the via-points' configurations, Problem.waypoints): one leg per waypoint, each the
     method's path from the end of the one before (at rest: the law and the LQR start there).
 
-    loop: the Adapt simulation loop (default NumPy; the C backend passes its own)."""
+    loop: the Adapt simulation loop; closed_loop: the rollout of a second-order leg (the arguments of
+    closed_loop_rollout after the problem). Default NumPy; the C backend passes its own."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
     legs = [(0, problem.q0)] + problem.waypoints() + [(problem.N, problem.q_goal)]
@@ -32,7 +33,7 @@ def initial_path(problem, method: str, loop=None):
             continue
         start = xs[-1][-1]
         if problem.nx != problem.nq:
-            leg = _second_order_leg(problem, method, start, target, k1 - k0, loop)
+            leg = _second_order_leg(problem, method, start, target, k1 - k0, loop, closed_loop)
         elif method == "optimal-lqr":
             leg = lqr_path(start, target, k1 - k0, problem.dt, u_max=problem.velocity_limit)
         else:
@@ -45,7 +46,7 @@ def initial_path(problem, method: str, loop=None):
 
 TRACKING_FREQUENCY = 10.0
 """omega (rad/s) of the PD that rolls a second-order initial path out in closed loop: a_cmd = a_ref +
-omega^2 (q_ref - q) + 2 omega (v_ref - v), critically damped (_closed_loop)."""
+omega^2 (q_ref - q) + 2 omega (v_ref - v), critically damped (closed_loop_rollout)."""
 
 LQR_TIME_CONSTANT = 0.5
 """T (s) of Optimal-LQR's double-integrator LQR at the acceleration and torque levels (a double
@@ -53,9 +54,9 @@ pole at -1 / T, double_integrator_lqr_gain): the error falls as (1 + t / T) e^(-
 the start's at 5 s (the kinematic velocity LQR's time constant of 1 s: e^-5 = 7e-3)."""
 
 
-def _second_order_leg(problem, method, x_start, q_target, n, loop=None):
+def _second_order_leg(problem, method, x_start, q_target, n, loop=None, closed_loop=None):
     """A leg of the initial path of a second-order problem, x = (q, v), rolled out through the
-    problem's own dynamics in closed loop (_closed_loop), so that the path is a trajectory of the
+    problem's own dynamics in closed loop (closed_loop_rollout), so that the path is a trajectory of the
     problem that keeps the efforts and the velocity limits.
 
     - Optimal-Adapt: the kinematic Adapt path (positions q_i, velocities v_{i+1} = (q_{i+1} - q_i) / dt,
@@ -77,26 +78,22 @@ def _second_order_leg(problem, method, x_start, q_target, n, loop=None):
     if problem.dynamics_kind not in ("acceleration", "torque"):
         raise NotImplementedError("the initial path of a problem with its own dynamics Function: pass one "
                                   "(Problem.with_reference) and solve with the planner directly")
-    if method == "optimal-lqr":
-        gain = double_integrator_lqr_gain(dt, LQR_TIME_CONSTANT)
-        goal = np.r_[q_target, np.zeros(nq)]
-
-        def law(i, x):
-            return -(gain[0] * (x[:nq] - goal[:nq]) + gain[1] * (x[nq:] - goal[nq:]))
+    if method == "optimal-lqr":  # the LQR toward (q_goal, 0): a PD on a reference at rest there
+        kp, kd = double_integrator_lqr_gain(dt, LQR_TIME_CONSTANT)
+        q_ref, v_ref, a_ref = np.tile(q_target, (n, 1)), np.zeros((n, nq)), np.zeros((n, nq))
     else:
         path = adapt_path(problem.robot, x_start[:nq], q_target, T=n * dt, dt=dt, loop=loop)
         v = np.vstack([x_start[nq:], path.us])
-        a = np.diff(v, axis=0) / dt
-        q_ref = path.xs
+        q_ref, v_ref, a_ref = path.xs[:-1], v[:-1], np.diff(v, axis=0) / dt
         kp, kd = TRACKING_FREQUENCY ** 2, 2 * TRACKING_FREQUENCY
+    if closed_loop is None:
+        return closed_loop_rollout(problem, x_start, q_ref, v_ref, a_ref, float(kp), float(kd))
+    return closed_loop(x_start, q_ref, v_ref, a_ref, float(kp), float(kd))
 
-        def law(i, x):
-            return a[i] + kp * (q_ref[i] - x[:nq]) + kd * (v[i] - x[nq:])
-    return _closed_loop(problem, x_start, law, n)
 
-
-def _closed_loop(problem, x_start, law, n):
-    """Roll ``law(i, x) -> a_cmd`` out through the problem's dynamics for n stages from x_start.
+def closed_loop_rollout(problem, x_start, q_ref, v_ref, a_ref, kp: float, kd: float):
+    """Roll the tracking law a_cmd = a_ref_i + kp (q_ref_i - q) + kd (v_ref_i - v) out through the
+    problem's dynamics for n = len(q_ref) stages from x_start (in C: CSolver.closed_loop).
 
     The commanded acceleration is clipped so that |v + dt a_cmd| <= v_max. At the acceleration level
     it is the control. At the torque level u = RNEA(q, v, s a_cmd) = h + s M a_cmd with the largest
@@ -105,7 +102,7 @@ def _closed_loop(problem, x_start, law, n):
     alone moved the other joints through M^-1: 1.6x the upper arm roll's velocity limit on
     fetch_torque_limited) and the velocity limits hold (s a_cmd lies between 0 and a_cmd). Where h
     alone exceeds an effort the torque is clipped."""
-    nq, dt = problem.nq, problem.dt
+    nq, dt, n = problem.nq, problem.dt, len(q_ref)
     vmax, umax = problem.velocity_limit, problem.control_limit
     torque = problem.dynamics_kind == "torque"
     rnea = problem.robot.rnea()
@@ -114,7 +111,8 @@ def _closed_loop(problem, x_start, law, n):
     xs[0] = x = np.asarray(x_start, float)
     for i in range(n):
         q, v = x[:nq], x[nq:]
-        a = np.clip(law(i, x), (-vmax - v) / dt, (vmax - v) / dt)
+        a_cmd = (a_ref[i] + kp * (q_ref[i] - q)) + kd * (v_ref[i] - v)
+        a = np.clip(a_cmd, (-vmax - v) / dt, (vmax - v) / dt)
         if torque:
             u = np.array(rnea(q, v, a)).ravel()
             if np.any(np.abs(u) > umax):

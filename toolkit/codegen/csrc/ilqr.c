@@ -2610,3 +2610,58 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     out->time_total = now() - t_start;
     return status;
 }
+
+/* ------------------------------------------------------------------------------------------ */
+/* the closed-loop rollout of a second-order initial path (planner.methods.closed_loop_rollout)  */
+
+void tk_closed_loop(tk_workspace *ws, int n, double dt, int torque, const double *x_start, const double *q_ref,
+                    const double *v_ref, const double *a_ref, double kp, double kd, const double *vmax,
+                    const double *umax, double *xs, double *us)
+{
+    const int nq = TK_NQ;
+    double x[NX], a[TK_NQ], u[TK_NU], h[TK_NQ], zero[TK_NQ];
+    for (int j = 0; j < nq; ++j) zero[j] = 0.0;
+    for (int j = 0; j < NX; ++j) xs[j] = x[j] = x_start[j];
+    for (int i = 0; i < n; ++i) {
+        const double *q = x, *v = x + nq;
+        for (int j = 0; j < nq; ++j) {
+            const double cmd = (a_ref[i * nq + j] + kp * (q_ref[i * nq + j] - q[j])) + kd * (v_ref[i * nq + j] - v[j]);
+            const double lo = (-vmax[j] - v[j]) / dt, hi = (vmax[j] - v[j]) / dt;
+            const double t = cmd < lo ? lo : cmd;  /* np.clip: the max, then the min (hi where lo > hi) */
+            a[j] = t > hi ? hi : t;
+        }
+        if (torque) {
+            ws->arg[0] = q;
+            ws->arg[1] = v;
+            ws->arg[2] = a;
+            ws->res[0] = u;
+            tk_rnea(ws->arg, ws->res, ws->iw, ws->w, 0);
+            int over = 0;
+            for (int j = 0; j < nq; ++j) over |= fabs(u[j]) > umax[j];
+            if (over) {  /* scale the commanded acceleration into the efforts: u = h + s (u - h) */
+                ws->arg[2] = zero;
+                ws->res[0] = h;
+                tk_rnea(ws->arg, ws->res, ws->iw, ws->w, 0);
+                double scale = INFINITY;
+                for (int j = 0; j < nq; ++j) {
+                    const double Ma = u[j] - h[j];
+                    const double room = Ma > 0 ? (umax[j] - h[j]) / Ma : (Ma < 0 ? (-umax[j] - h[j]) / Ma : INFINITY);
+                    scale = room < scale || isnan(room) ? room : scale;
+                }
+                scale = scale < 0.0 ? 0.0 : (scale > 1.0 ? 1.0 : scale);
+                for (int j = 0; j < nq; ++j) u[j] = h[j] + scale * (u[j] - h[j]);
+            }
+        } else {
+            for (int j = 0; j < nq; ++j) u[j] = a[j];
+        }
+        for (int j = 0; j < TK_NU; ++j) {
+            const double c = u[j] < -umax[j] ? -umax[j] : (u[j] > umax[j] ? umax[j] : u[j]);
+            us[(size_t)i * TK_NU + j] = u[j] = c;
+        }
+        ws->arg[0] = x;
+        ws->arg[1] = u;
+        ws->res[0] = xs + (size_t)(i + 1) * NX;
+        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
+        for (int j = 0; j < NX; ++j) x[j] = xs[(size_t)(i + 1) * NX + j];
+    }
+}

@@ -104,6 +104,16 @@ int tk_solve(tk_workspace *ws, const tk_options *opt, const tk_data *data, const
 void tk_evaluate(tk_workspace *ws, const tk_data *data, const double *xs, const double *us, double *cost,
                  double *max_violation);
 
+/* The closed-loop rollout of a second-order initial path (toolkit.planner.methods.closed_loop_rollout,
+ * the same arithmetic): n stages from x_start (nx) of a_cmd = a_ref_i + kp (q_ref_i - q) + kd (v_ref_i - v)
+ * (q_ref, v_ref, a_ref: n x nq), clipped so that |v + dt a_cmd| <= vmax; at the torque level
+ * (torque = 1) u = RNEA(q, v, s a_cmd), the largest s in [0, 1] keeping |u| <= umax, else u = a_cmd;
+ * then |u| <= umax and x+ = f(x, u). Writes xs ((n + 1) x nx), us (n x nu); uses the workspace's
+ * kernel scratch only (any horizon n). */
+void tk_closed_loop(tk_workspace *ws, int n, double dt, int torque, const double *x_start, const double *q_ref,
+                    const double *v_ref, const double *a_ref, double kp, double kd, const double *vmax,
+                    const double *umax, double *xs, double *us);
+
 /* Compile-time facts, for the wrapper's consistency checks. */
 int tk_config_nq(void);
 int tk_config_nx(void);
