@@ -212,9 +212,8 @@ def test_both_methods_at_both_levels_match_ipopt(dynamics, method):
     assert np.all(np.abs(r.us) <= pb.control_limit) and r.max_violation < 1e-4
 
 
-@pytest.mark.slow
 def test_panda_torque_at_1ms_matches_ipopt():
-    """N = 1000: NumPy 17 iterations (12.5 s) at tol = 1e-7; at the default 1e-6 it stops after 14
+    """N = 1000 (19 s with Ipopt): NumPy 17 iterations (12.5 s) at tol = 1e-7; at the default 1e-6 it stops after 14
     iterations 1.1e-6 above Ipopt (steps alternating alpha = 1 and 1/2, the last full step realising
     13 % of its model's decrease)."""
     pb = load_problem("panda_torque", dt=0.001)

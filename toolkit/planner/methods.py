@@ -4,7 +4,8 @@
 - ``adapt``: the adaptive initial path alone (design §2).
 - ``optimal-adapt``: the projected constrained iLQR with the Adapt path as initial nominal and as
   the tracked reference (the paper's method).
-- ``optimal-lqr``: the same solver and cost with the velocity-LQR path (design §6).
+- ``optimal-lqr``: the same solver and cost with the velocity-LQR path (design §6; at the acceleration
+  and torque levels a double-integrator LQR per joint, executed in closed loop: _second_order_leg).
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ def _second_order_leg(problem, method, x_start, q_target, n, loop=None):
 
     - Optimal-Adapt: the kinematic Adapt path (positions q_i, velocities v_{i+1} = (q_{i+1} - q_i) / dt,
       accelerations a_i = (v_{i+1} - v_i) / dt) tracked by computed torque plus a PD on it,
-      a_cmd = a_i + omega^2 (q_i - q) + 2 omega (v_i - v), scaled into the efforts. Where no effort binds the rollout is the path itself (tau = RNEA(q_i, v_i, a_i), which
+      a_cmd = a_i + omega^2 (q_i - q) + 2 omega (v_i - v), scaled into the efforts. Where no effort
+      binds the rollout is the path itself (tau = RNEA(q_i, v_i, a_i), which
       the semi-implicit step v+ = v + dt ABA(q, v, tau) returns exactly). Fetch, dt = 20 ms: the path
       asks 2.1x the shoulder pan's effort over its first stages (the Adapt path reaches the velocity
       limits in about 40 ms); executed open loop with the torques clipped it diverges to NaN.
