@@ -143,3 +143,28 @@ def test_closed_loop_initial_path_in_c(dynamics, method):
     xc, uc = initial_path(problem, method, loop=solver.adapt_loop, closed_loop=solver.closed_loop)
     assert np.array_equal(xs, xc) and np.array_equal(us, uc)
     assert np.all(np.abs(us) <= problem.control_limit)
+
+
+def test_initial_rollout_fallback_and_failed_start():
+    """The C core's counterpart of ProjectedILQR.solve's start: a clipped initial rollout that diverges
+    is rolled out unclipped (the same run as NumPy after it), one that diverges both ways ends at once
+    with status failed at x0 (finite numbers, as NumPy's)."""
+    from test_torque import open_loop_path
+    from toolkit.planner.ilqr import ILQROptions
+
+    problem = load_problem("fetch_torque_limited", T=1.0)
+    xs, us = open_loop_path(problem)
+    problem = problem.with_reference(xs, us)
+    p = ProjectedILQR(problem).solve(xs, us)
+    assert "initial_rollout" in p.info
+    # its first two steps are elastic QP steps from a start 2.1x past the pan's effort (merit 5e4):
+    # every decision the same, the merits of iterations 2-4 within 4e-8, the final cost within 1e-14
+    c = CSolver(problem).solve(xs, us)
+    assert_same_run(c, p, rtol=1e-7, atol_violation=1e-9)
+    assert rel(c.cost, p.cost) <= 1e-12
+    o = ILQROptions(clip_velocity=False)
+    p = ProjectedILQR(problem, o).solve(xs, 1e6 * us)
+    c = CSolver(problem, o).solve(xs, 1e6 * us)
+    assert p.status == c.status == "failed" and c.iterations == 0
+    assert np.array_equal(c.xs, p.xs) and np.array_equal(c.us, p.us) and np.all(np.isfinite(c.gains))
+    assert rel(c.cost, p.cost) <= 1e-12 and abs(c.max_violation - p.max_violation) <= 1e-9 * p.max_violation

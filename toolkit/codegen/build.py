@@ -52,7 +52,7 @@ MANIFEST = "manifest.json"
 CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
 CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
 
-STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start"}
+STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start", 4: "failed"}
 
 
 def cache_root() -> Path:

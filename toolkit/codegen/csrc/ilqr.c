@@ -440,13 +440,13 @@ static double evaluate_trial(tk_workspace *ws, const double *xs, const double *u
 
 /* ProjectedILQR.rollout: u_i = ū_i + α k_i + K_i (x_i - x̄_i); x+ = x + dt u (TK_KINEMATIC) or
  * x+ = f(x, u) (the generated tk_dynamics). With K == NULL (the initial path): u_i = ū_i, clipped at
- * the control's bounds if clip_velocity; a step's rollout is not clipped (its rows hold it). Writes
- * xs_new, us_new; returns 1 if all states are finite. */
-static int rollout(tk_workspace *ws, const double *us_nom, const double *K, const double *k, double alpha)
+ * the control's bounds if clip; a step's rollout is not clipped (its rows hold it). Writes xs_new,
+ * us_new; returns 1 if all states are finite. */
+static int rollout(tk_workspace *ws, const double *us_nom, const double *K, const double *k, double alpha, int clip)
 {
     const tk_data *D = ws->data;
     const int N = ws->N;
-    const int clip = K == NULL && ws->opt->clip_velocity;
+    clip = clip && K == NULL;
     double vmax[NU], x[NX], dxv[NX], u[NU];
     for (int a = 0; a < NU; ++a) vmax[a] = clip ? D->control_limit[a] : INFINITY;
     for (int j = 0; j < NX; ++j) {
@@ -2382,7 +2382,7 @@ static int line_search(tk_workspace *ws, double phi, double slope, double w, dou
     double alpha = 1.0;
     while (alpha >= o->alpha_min) {
         ++ws->n_rollouts;
-        if (rollout(ws, ws->us, ws->K, ws->k, alpha)) {
+        if (rollout(ws, ws->us, ws->K, ws->k, alpha, 0)) {
             const double cost = evaluate_trial(ws, ws->xs_new, ws->us_new);
             const double phi_new = merit(ws, cost, ws->rho_new, w);
             if (isfinite(phi_new) && phi_new <= phi + o->c1 * alpha * slope) {
@@ -2416,6 +2416,30 @@ void tk_evaluate(tk_workspace *ws, const tk_data *D, const double *xs, const dou
 /* ------------------------------------------------------------------------------------------ */
 /* ProjectedILQR.solve                                                                          */
 
+/* ProjectedILQR._failed_start: no finite initial rollout; the result stays at x0 with zero controls
+ * (at the torque level not a trajectory: max_violation reports the defect), iterations 0 */
+static int failed_start(tk_workspace *ws, tk_output *out, double t_start)
+{
+    const int N = ws->N;
+    for (int i = 0; i <= N; ++i) memcpy(ws->xs + (size_t)i * NX, ws->data->x0, sizeof(double) * NX);
+    memset(ws->us, 0, sizeof(double) * (size_t)N * NU);
+    memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * NX);
+    memcpy(out->us, ws->us, sizeof(double) * (size_t)N * NU);
+    if (NC) {
+        clearance_inputs(ws, ws->xs);
+        ws->res[0] = ws->rho0;
+        tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
+    }
+    out->cost = evaluate_trial(ws, ws->xs, ws->us);
+    out->max_violation = max_violation(ws, ws->xs, ws->us, ws->rho_new);
+    out->iterations = out->active_rows = 0;
+    out->status = TK_FAILED;
+    out->time_linearize = out->time_project = out->time_backward = out->time_forward = 0.0;
+    out->n_backward = out->n_rollouts = out->n_backward_stages = out->n_projected = 0;
+    out->time_total = now() - t_start;
+    return TK_FAILED;
+}
+
 int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const double *us_init, tk_output *out)
 {
     const double t_start = now();
@@ -2429,9 +2453,14 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     memset(out->K, 0, sizeof(double) * (size_t)N * UX);
     row_constants(ws);
 
-    rollout(ws, us_init, NULL, NULL, 0.0);
+    /* the initial path clipped at the control's bounds; where that diverges (fetch_torque_limited's
+     * Adapt path by computed torque went to NaN clipped), the controls as given (ProjectedILQR.solve);
+     * where that diverges too, status TK_FAILED at x0 with zero controls */
+    int finite = rollout(ws, us_init, NULL, NULL, 0.0, o->clip_velocity);
+    if (!finite && o->clip_velocity) finite = rollout(ws, us_init, NULL, NULL, 0.0, 0);
     memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * NX);
     memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * NU);
+    if (!finite) return failed_start(ws, out, t_start);
     double t0 = now();
     linearize(ws);
     ws->t_lin += now() - t0;

@@ -35,7 +35,8 @@
 extern "C" {
 #endif
 
-enum { TK_CONVERGED = 0, TK_MAX_ITERATIONS = 1, TK_LINE_SEARCH_FAILED = 2, TK_INFEASIBLE_START = 3 };
+/* TK_FAILED: no finite initial rollout (clipped nor unclipped); the result is x0 with zero controls */
+enum { TK_CONVERGED = 0, TK_MAX_ITERATIONS = 1, TK_LINE_SEARCH_FAILED = 2, TK_INFEASIBLE_START = 3, TK_FAILED = 4 };
 enum { TK_MODE_PIN = 0, TK_MODE_FIELD = 1 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions (same meaning and defaults).

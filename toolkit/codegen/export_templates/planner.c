@@ -848,6 +848,7 @@ const char *tk_planner_status_name(int status)
     case TK_MAX_ITERATIONS: return "max_iterations";
     case TK_LINE_SEARCH_FAILED: return "line_search_failed";
     case TK_INFEASIBLE_START: return "infeasible_start";
+    case TK_FAILED: return "failed";
     case TK_PLANNER_EINVAL: return "invalid_argument";
     case TK_PLANNER_ENOMEM: return "out_of_memory";
     case TK_PLANNER_EUNSET: return "data_not_set";
