@@ -44,7 +44,7 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
     problem.q_goal  # the joint goal, solved now if not given: the initial paths and the solver's options read it
     factor = coarse.factor(problem.N, problem.dt, coarse_dt)
     # the coarse start prolongs a kinematic path (x+ = x + dt u); other dynamics start on the fine grid
-    factor = 1 if method == "adapt" or problem.dynamics_kind != "kinematic" else factor
+    factor = 1 if method == "adapt" or not problem.kinematic else factor
     coarse_problem = problem.coarsened(factor) if factor > 1 else None
     solver = coarse_solver = None
     if backend == "c":

@@ -224,7 +224,7 @@ class ProjectedILQR:
         # u_{i-1,j}: parallel rows, never both active (_one_per_input). Only where B = dt I: at the
         # torque level the window row of q_j reaches u_{i-1} through dt^2 M^-1, not along e_j
         joints = np.asarray(problem.constraint_joints, dtype=int)
-        if problem.dynamics_kind != "kinematic":
+        if not problem.kinematic:
             joints = np.full(joints.shape, -1)
         self.parallel = [(self.nc + 2 * k + side, np.flatnonzero(joints == j).tolist())
                          for k, j in enumerate(self.velocity_joints) for side in (0, 1)]
@@ -253,7 +253,7 @@ class ProjectedILQR:
         xs_new, us_new = np.empty_like(xs), np.empty_like(us)
         x = pb.x0.copy()
         xs_new[0] = x
-        kinematic = pb.dynamics_kind == "kinematic"
+        kinematic = pb.kinematic
         for i in range(pb.N):
             u = us[i] if K is None else us[i] + alpha * k[i] + K[i] @ (x - xs[i])
             u = np.clip(u, -vmax, vmax) if clip else u

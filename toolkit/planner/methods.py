@@ -27,13 +27,16 @@ def initial_path(problem, method: str, loop=None, closed_loop=None):
     closed_loop_rollout after the problem). Default NumPy; the C backend passes its own."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
+    if problem.n_memory and problem.nx_dynamics != problem.nq:
+        raise NotImplementedError("the initial path of a second-order problem with a control-change term is not "
+                                  "written yet: pass one (Problem.with_reference) and solve with the planner")
     legs = [(0, problem.q0)] + problem.waypoints() + [(problem.N, problem.q_goal)]
-    xs, us = [problem.x0[None]], []
+    xs, us = [problem.x0[None, :problem.nx_dynamics]], []
     for (k0, _), (k1, target) in zip(legs, legs[1:]):
         if k1 <= k0:  # a via-point at t = 0
             continue
         start = xs[-1][-1]
-        if problem.nx != problem.nq:
+        if problem.nx_dynamics != problem.nq:
             leg = _second_order_leg(problem, method, start, target, k1 - k0, loop, closed_loop)
         elif method == "optimal-lqr":
             leg = lqr_path(start, target, k1 - k0, problem.dt, u_max=problem.velocity_limit)
@@ -42,7 +45,10 @@ def initial_path(problem, method: str, loop=None, closed_loop=None):
             leg = path.xs, path.us
         xs.append(leg[0][1:])
         us.append(leg[1])
-    return np.vstack(xs), np.vstack(us)
+    xs, us = np.vstack(xs), np.vstack(us)
+    if problem.n_memory:  # the state remembers the previous control (terms.control_change): u_{-1} = 0
+        xs = np.hstack([xs, np.vstack([problem.x0[problem.nx_dynamics:], us])])
+    return xs, us
 
 
 TRACKING_FREQUENCY = 10.0

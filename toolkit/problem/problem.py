@@ -149,6 +149,8 @@ class Problem:
         self.T, self.dt, self.N = checks.horizon(T, dt)
         self.q0 = robot.home.copy() if q0 is None else array(q0, (self.nq,), "q0")
         self.dynamics_kind, self.nx, self.nu = _dynamics_sizes(dynamics, self.nq)
+        # the dynamics' own state; a control-change term appends the previous control (n_memory)
+        self.nx_dynamics, self.n_memory = self.nx, 0
         self._dynamics_function = dynamics if self.dynamics_kind == "function" else None
         if self.nx == self.nq:
             if v0 is not None:
@@ -338,7 +340,7 @@ class Problem:
             self.params.setdefault(k, v.copy())
 
     def _constraint_expression(self, fn, params, name, mixed=False):
-        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        x, u = ca.SX.sym("x", self.nx_dynamics), ca.SX.sym("u", self.nu)
         try:
             h = fn(*((x, u) if mixed else (x,)), **{k: ca.SX.sym(k, v.size) for k, v in params.items()})
         except Exception as err:  # noqa: BLE001 - a user's expression: say whose
@@ -623,21 +625,38 @@ class Problem:
                              f"{type(err).__name__}: {err}") from None
         return _sx(r, f"cost term {cost.name!r}")
 
+    def _remember_controls(self):
+        """x = (x_dynamics, u_prev) where a term reads the previous control (terms.control_change),
+        u_prev+ = u, u_prev = 0 at the start; the plain state otherwise. Resizes x0 and x_ref."""
+        n_memory = self.nu if any(c.spec.previous_control for c in self.costs) else 0
+        if n_memory == self.n_memory:
+            return
+        nd = self.nx_dynamics
+        self.n_memory, self.nx = n_memory, nd + n_memory
+        self.x0 = np.r_[self.x0[:nd], np.zeros(n_memory)]
+        self.x_ref = np.hstack([self.x_ref[:, :nd], np.zeros((self.N + 1, n_memory))])
+
     def _build_functions(self):
         nq, robot = self.nq, self.robot
+        self._remember_controls()
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         x_ref, u_ref, q_goal = ca.SX.sym("x_ref", self.nx), ca.SX.sym("u_ref", self.nu), ca.SX.sym("q_goal", nq)
         p_all = ca.SX.sym("p", self.param_data.size)
         p = self._param_symbols(p_all)
         q = x[:nq]
+        # terms and constraints see the dynamics' state; the remembered control is Stage.u_prev
+        nd = self.nx_dynamics
+        xd, u_prev = (x[:nd], x[nd:]) if self.n_memory else (x, None)
 
-        self.dynamics = ca.Function("dynamics", [x, u], [self._step(x, u)], ["x", "u"], ["x_next"])
+        step = self._step(xd, u)
+        self.dynamics = ca.Function("dynamics", [x, u], [ca.vertcat(step, u) if self.n_memory else step],
+                                    ["x", "u"], ["x_next"])
 
         # a profiled term's weight enters as data, sqrt_w[k] = sqrt(w profile(t_i)) per stage
         # (stage_weights()): no sqrt in the graph, whose derivative at a zero profile would be infinite
         running = [c for c in self.costs if c.stage == "running"]
         sqrt_w = ca.SX.sym("sqrt_w", sum(c.profiled for c in running))
-        stage, parts, k = terms.Stage(x, u, x_ref, u_ref, q_goal, robot), [], 0
+        stage, parts, k = terms.Stage(xd, u, x_ref[:nd], u_ref, q_goal, robot, u_prev), [], 0
         for c in running:
             r = self._residual(c, stage, p)
             parts.append((sqrt_w[k] if c.profiled else math.sqrt(c.weight)) * r)
@@ -646,7 +665,7 @@ class Problem:
         ins, names = [x, u, x_ref, u_ref, sqrt_w, p_all], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
         self.stage_residual = ca.Function("stage_residual", ins, [r], names, ["r"])
         self.stage_cost = ca.Function("stage_cost", ins, [0.5 * ca.sumsqr(r)], names, ["l"])
-        terminal = terms.Stage(x, None, x_ref, u_ref, q_goal, robot)
+        terminal = terms.Stage(xd, None, x_ref[:nd], u_ref, q_goal, robot)
         parts = [math.sqrt(c.weight) * self._residual(c, terminal, p) for c in self.costs if c.stage == "terminal"]
         rN = ca.vertcat(*parts) if parts else ca.SX(0, 1)
         self.terminal_residual = ca.Function("terminal_residual", [x, p_all, q_goal], [rN], ["x", "p", "q_goal"], ["r"])
@@ -673,7 +692,7 @@ class Problem:
         for con in self.constraints:
             if not con.mixed:
                 n = len(names)
-                names += _bound_rows(con, con.fn(x, **{k: p[k] for k in con.params}), rows)
+                names += _bound_rows(con, con.fn(xd, **{k: p[k] for k in con.params}), rows)
                 kinds += ["custom"] * (len(names) - n); joints += [-1] * (len(names) - n)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.constraint_names, self.constraint_kinds, self.constraint_joints = names, kinds, joints
@@ -687,7 +706,7 @@ class Problem:
         rows, names = [], []
         for con in self.constraints:
             if con.mixed:
-                names += _bound_rows(con, con.fn(x, u, **{k: p[k] for k in con.params}), rows)
+                names += _bound_rows(con, con.fn(xd, u, **{k: p[k] for k in con.params}), rows)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.input_row_names, self.ni = names, len(names)
         ins, in_names = [x, u, p_all], ["x", "u", "p"]
@@ -711,6 +730,11 @@ class Problem:
         return ca.vertcat(q + self.dt * v_next, v_next)
 
     # -- runtime data and numeric helpers --------------------------------------------------------------
+    @property
+    def kinematic(self) -> bool:
+        """x+ = x + dt u with x = q: the structure of the solvers' specialised paths."""
+        return self.dynamics_kind == "kinematic" and not self.n_memory
+
     @property
     def obstacle_data(self) -> np.ndarray:
         """The obstacles' numbers as the flat vector the clearance functions take (each shape's data())."""
@@ -785,7 +809,7 @@ class Problem:
         if self.ni:
             worst = max(worst, float(np.max(-self.input_row_values(xs, us), initial=0.0)))
         worst = max(worst, float(np.max(np.abs(us) - self.control_limit, initial=0.0)))
-        if self.dynamics_kind == "kinematic":
+        if self.kinematic:
             defects = xs[1:] - xs[:-1] - self.dt * us
         else:
             defects = np.array(self.dynamics.map(self.N)(xs[:-1].T, us.T)).T - xs[1:]

@@ -37,7 +37,9 @@ from ..checks import array
 class Stage:
     """The CasADi symbols a term's residual is stated in: state x (for a kinematic problem the joint
     positions q), control u (None at the terminal stage), the reference path's x_ref and u_ref at
-    the stage, the problem's joint goal q_goal, and the robot (for its kinematics)."""
+    the stage, the problem's joint goal q_goal, the robot (for its kinematics), and u_prev, the
+    previous stage's control (a problem with a control-change term remembers it in its state:
+    Problem.n_memory; None otherwise)."""
 
     x: ca.SX
     u: ca.SX | None
@@ -45,6 +47,7 @@ class Stage:
     u_ref: ca.SX
     q_goal: ca.SX
     robot: object
+    u_prev: ca.SX | None = None
 
     @property
     def q(self):
@@ -58,7 +61,8 @@ class TermSpec:
     ``running_only``: it reads the control; ``reads_joint_goal``: it reads the problem's joint goal;
     ``frame_goal``: (frame, position parameter, rotation parameter) of a frame goal that the joint
     goal is found from (IK); ``profile``: a profile the term brings, ("at", t) for a via-point;
-    ``waypoint``: (frame, position parameter) of a via-point that the initial paths pass through."""
+    ``waypoint``: (frame, position parameter) of a via-point that the initial paths pass through;
+    ``previous_control``: it reads the previous stage's control (Stage.u_prev)."""
 
     name: str
     residual: Callable
@@ -68,6 +72,7 @@ class TermSpec:
     frame_goal: tuple | None = None
     profile: tuple | None = None
     waypoint: tuple | None = None
+    previous_control: bool = False
 
 
 def _position(robot, frame, x):
@@ -159,6 +164,17 @@ def reference() -> TermSpec:
 def control() -> TermSpec:
     """r = u: control effort (for a kinematic problem, joint velocity)."""
     return TermSpec("control", lambda stage: stage.u, running_only=True)
+
+
+def control_change() -> TermSpec:
+    """r = u_i - u_{i-1}: the change of the control from one stage to the next (for a kinematic problem
+    the joint velocity's, dt times the acceleration), u_{-1} = 0 (the arm at rest before the start).
+
+    A running term of two stages' controls: the problem remembers the previous control in its state,
+    x = (x_dynamics, u_prev) with u_prev+ = u (Problem.n_memory), so that every solver reads it as a
+    stage cost of (x_i, u_i); the state's dynamics part is what terms, constraints and results show
+    of x (Problem.nx_dynamics columns of xs first)."""
+    return TermSpec("control_change", lambda stage: stage.u - stage.u_prev, running_only=True, previous_control=True)
 
 
 def control_tracking() -> TermSpec:

@@ -1,0 +1,81 @@
+"""terms.control_change(): r = u_i - u_{i-1}, through the previous control remembered in the state.
+
+The problem's state becomes x = (q, u_prev) with u_prev+ = u (Problem.n_memory); terms and
+constraints still see x = q. Checked: the memory columns hold the previous control, the term smooths
+the controls, NumPy planner vs Ipopt on the same statement (1e-6), the C backend (general path,
+A = [[I, 0], [0, 0]], B = [[dt I], [I]]) vs NumPy iteration by iteration (1e-9).
+"""
+
+import numpy as np
+import pytest
+
+from test_codegen import assert_same_run
+from toolkit import Problem, Robot, terms
+from toolkit.codegen import CSolver
+from toolkit.methods import plan
+from toolkit.planner.ilqr import ProjectedILQR
+from toolkit.planner.methods import initial_path
+from toolkit.reference import solve_ipopt
+
+
+def panda_problem(change_weight=None, z_min=None):
+    """A reach with the base joint held to +-0.1 rad (its window rows active on an arc)."""
+    robot = Robot.load("panda")
+    goal = np.array(robot.fk()(robot.home)[0]).ravel() + [0.1, 0.2, -0.1]
+    pb = Problem(robot, T=1.0, dt=0.02, q0=robot.home, joint_limits={"panda_joint1": (-0.1, 0.1)})
+    pb.add_cost(terms.ee_position(goal), weight=1e3, stage="terminal")
+    pb.add_cost(terms.control(), weight=1e-2)
+    if change_weight is not None:
+        pb.add_cost(terms.control_change(), weight=change_weight)
+    if z_min is not None:  # a constraint of x: it still receives the joint positions alone
+        pb.add_constraint(lambda x: robot.fk()(x)[0][2], lower=z_min, name="ee_above")
+    return pb
+
+
+@pytest.fixture(scope="module")
+def solved():
+    pb = panda_problem(change_weight=10.0, z_min=0.2)
+    return pb, plan(pb, "optimal-adapt", backend="python")
+
+
+def test_state_remembers_the_previous_control(solved):
+    pb, r = solved
+    assert (pb.nx, pb.nu, pb.n_memory, pb.nx_dynamics) == (14, 7, 7, 7) and not pb.kinematic
+    assert r.status == "converged"
+    assert np.array_equal(r.xs[0], np.r_[pb.q0, np.zeros(7)])
+    assert np.array_equal(r.xs[1:, 7:], r.us)  # u_prev+ = u exactly
+    assert np.max(np.abs(r.xs[1:, :7] - r.xs[:-1, :7] - pb.dt * r.us)) < 1e-15  # q+ = q + dt u
+    assert pb.max_violation(r.xs, r.us) < 1e-6
+
+
+def test_the_term_smooths_the_controls(solved):
+    _, r = solved
+    plain = plan(panda_problem(z_min=0.2), "optimal-adapt", backend="c")
+    change = lambda us: np.abs(np.diff(np.vstack([np.zeros(7), us]), axis=0)).max()  # noqa: E731
+    assert change(r.us) < 0.2 * change(plain.us)
+
+
+def test_matches_ipopt(solved):
+    _, r = solved
+    ip = solve_ipopt(r.problem, warm_start=r.reference)
+    assert ip.status == "converged" and abs(r.cost - ip.cost) <= 1e-6 * ip.cost
+
+
+def test_c_matches_numpy_iteration_by_iteration():
+    pb = panda_problem(change_weight=10.0, z_min=0.2)
+    xs, us = initial_path(pb, "optimal-adapt")
+    assert np.array_equal(xs[1:, 7:], us)
+    solved = pb.with_reference(xs, us)
+    p = ProjectedILQR(solved).solve(xs, us)
+    assert max(h["active_rows"] for h in p.history) > 0  # the window rows are held
+    assert_same_run(CSolver(solved).solve(xs, us), p)
+
+
+def test_paper_problem_with_a_control_change_term():
+    robot = Robot.load("fetch")
+    pb = Problem(robot, goal=[0.81, -0.05, 0.80], T=2.0, dt=0.02)
+    cost_before = len(pb.costs)
+    pb.add_cost(terms.control_change(), weight=1.0)
+    assert len(pb.costs) == cost_before + 1 and pb.nx == 2 * pb.nq
+    r = plan(pb, "optimal-adapt")
+    assert r.status == "converged" and r.ee_error < 1e-2
