@@ -4,8 +4,8 @@
  *
  * REPEATS (default 1) solves the same problem that many times with the same planner (to time it and
  * to check the solves are repeatable). Printed: status, iterations, cost, timings, the per-iteration
- * history, the coarse start's solve (or null), and the trajectory xs ((N + 1) x nq) and us (N x nq)
- * with %.17g (round-trip exact).
+ * history, the coarse start's solve (or null), and the trajectory xs ((N + 1) x nx) and us (N x nu)
+ * with %.17g (round-trip exact); then the plans toward new goals made in C alone ("replans").
  * With TK_COUNT_ALLOCS (CMake option, GNU ld), "heap_allocations_during_solve" counts the calls of
  * malloc / calloc / realloc / free made by the solver code during the solves, and
  * "heap_calls_before_solve" those of the set-up (which shows the counter works); else both are null.
@@ -103,9 +103,9 @@ int main(int argc, char **argv)
         fprintf(stderr, "tk_bundled_create failed\n");
         return 2;
     }
-    const int N = tk_planner_horizon(p), nq = tk_planner_nq();
+    const int N = tk_planner_horizon(p), nq = tk_planner_nq(), nx = tk_planner_nx(), nu = tk_planner_nu();
     double *times = malloc(sizeof(double) * (size_t)repeats);
-    double *xs_first = malloc(sizeof(double) * (size_t)(N + 1) * nq);
+    double *xs_first = malloc(sizeof(double) * (size_t)(N + 1) * nx);
     if (!times || !xs_first) {
         fprintf(stderr, "out of memory\n");
         return 2;
@@ -124,16 +124,17 @@ int main(int argc, char **argv)
             return 2;
         }
         if (r == 0)
-            memcpy(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nq);
-        else if (memcmp(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nq) != 0)
+            memcpy(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nx);
+        else if (memcmp(xs_first, tk_planner_xs(p), sizeof(double) * (size_t)(N + 1) * nx) != 0)
             identical = 0;
     }
     const double first_time = times[0];
     qsort(times, (size_t)repeats, sizeof(double), cmp_double);
     const tk_output *out = tk_planner_output(p);
 
-    printf("{\"problem\": \"%s\", \"method\": \"%s\", \"N\": %d, \"nq\": %d, \"nc\": %d, \"dt\": ", tk_bundled_problem,
-           tk_bundled_method, N, nq, tk_planner_nc());
+    printf("{\"problem\": \"%s\", \"method\": \"%s\", \"dynamics\": \"%s\", \"N\": %d, \"nq\": %d, \"nx\": %d, "
+           "\"nu\": %d, \"nc\": %d, \"dt\": ", tk_bundled_problem, tk_bundled_method, tk_planner_dynamics(), N, nq, nx,
+           nu, tk_planner_nc());
     num(tk_planner_dt());
     printf(",\n\"status\": \"%s\", \"status_code\": %d, \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
            status, tk_planner_iterations(p));
@@ -183,19 +184,25 @@ int main(int argc, char **argv)
     }
     printf("\"history\": ");
     history(out);
-    matrix("xs", tk_planner_xs(p), N + 1, nq);
-    matrix("us", tk_planner_us(p), N, nq);
+    matrix("xs", tk_planner_xs(p), N + 1, nx);
+    matrix("us", tk_planner_us(p), N, nu);
 
-    /* re-plan from the bundled start to three new goals, the bundled one moved by 5 cm (a pose goal's
-     * rotation also turned by 0.1 rad about the world z axis at the third), with no outside help: the
-     * joint goal (IK) and the Adapt path in C (tk_planner_plan_pose); "replans" is null in a package
-     * that cannot (TK_PLANNER_ENOTSUP) */
+    /* re-plan from the bundled start to three goals with no outside help: the joint goal (IK), the
+     * Adapt path and, at the second order, its closed-loop rollout through the dynamics in C
+     * (tk_planner_plan_pose). Kinematic packages: three new goals, the bundled one moved by 5 cm (a
+     * pose goal's rotation also turned by 0.1 rad about the world z axis at the third); second-order
+     * packages: the bundled goal itself (planned from scratch, not from the bundled reference), then
+     * two moved by 5 cm. "replans" is null in a package that cannot (TK_PLANNER_ENOTSUP). */
     printf(",\n\"replans\": ");
     long replan_heap_calls = 0;
 #if TK_BUNDLED_GOAL_OFFSET < 0
     printf("null");
 #else
+#if TK_NX == TK_NQ
     static const double moves[3][3] = {{0.05, 0.0, 0.0}, {0.0, -0.05, 0.0}, {-0.05, 0.0, 0.05}};
+#else
+    static const double moves[3][3] = {{0.0, 0.0, 0.0}, {0.05, 0.0, 0.0}, {-0.05, 0.0, 0.05}};
+#endif
     for (int k = 0; k < 3; ++k) {
         double goal[3];
         for (int r = 0; r < 3; ++r) goal[r] = tk_bundled_params[TK_BUNDLED_GOAL_OFFSET + r] + moves[k][r];
@@ -212,7 +219,7 @@ int main(int argc, char **argv)
 #endif
         const long h0 = HEAP_CALLS();
         const double t0 = now();
-        status = tk_planner_plan_pose(p, tk_bundled_q0, goal, R_goal);
+        status = tk_planner_plan_pose(p, tk_bundled_x0, goal, R_goal);
         const double t_plan = now() - t0;
         replan_heap_calls += HEAP_CALLS() - h0;
         if (status == TK_PLANNER_ENOTSUP) {
@@ -247,7 +254,8 @@ int main(int argc, char **argv)
         num(t_plan);
         printf(", \"joint_goal_reached\": %s, \"joint_goal_clear\": %s", reached ? "true" : "false",
                clear ? "true" : "false");
-        matrix("xs", tk_planner_xs(p), N + 1, nq);
+        matrix("xs", tk_planner_xs(p), N + 1, nx);
+        matrix("us", tk_planner_us(p), N, nu);
         printf("}");
         if (k == 2) printf("]");
     }

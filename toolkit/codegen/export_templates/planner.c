@@ -9,6 +9,9 @@
 #include "planner_config.h" /* row structure, model limits, default options, names */
 
 #define NQ TK_NQ
+#define NX TK_NX /* the state: q (kinematic), (q, v) at the second order */
+#define NU TK_NU /* the control: q' (kinematic), q'' or tau at the second order */
+#define SECOND_ORDER TK_PLANNER_SECOND_ORDER
 #define NCA (TK_NC > 0 ? TK_NC : 1)
 #define NOBSA (TK_NOBS_DATA > 0 ? TK_NOBS_DATA : 1)
 #define NPA (TK_NP > 0 ? TK_NP : 1)
@@ -23,6 +26,9 @@ tkc_workspace_t *tkc_create(int N);
 void tkc_destroy(tkc_workspace_t *ws);
 size_t tkc_workspace_bytes(int N);
 int tkc_solve(tkc_workspace_t *ws, const tk_options *opt, const tk_data *data, const double *us_init, tk_output *out);
+#endif
+#if COARSE > 1 && SECOND_ORDER
+#error "the coarse start prolongs kinematic paths: a second-order package has none"
 #endif
 
 enum { SET_X0 = 1, SET_PARAMS = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
@@ -39,7 +45,10 @@ struct tk_planner {
     tk_options opt;
     tk_data data;
     tk_output out;
-    double q0[NQ], params[NPA], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], obstacles[NOBSA];
+    /* vmax: the velocity limits (a kinematic problem's control limit; at the second order the IK's travel
+     * and the initial path's clip, the rows |v| <= vmax being compiled into the kernels); umax: the
+     * control limit of a second-order problem (the efforts at the torque level) */
+    double x0[NX], params[NPA], q_goal[NQ], lower[NQ], upper[NQ], vmax[NQ], umax[NU], obstacles[NOBSA];
     double row_tol[NCA + TK_NI], rho_0[NCA], rho_b[NCA], eps_rho[NCA]; /* row_tol: the clearances, then the mixed rows */
     double *x_ref, *u_ref, *sqrt_w, *us_init; /* in the same block, after the struct */
     /* the coarse start: Nc = N / COARSE stages (0: none), its workspace, data and results */
@@ -50,6 +59,8 @@ struct tk_planner {
     double *cx_ref, *cu_ref, *csqrt_w, *cus_init, *us_start; /* us_start: the prolonged solution (N x nq) */
     int curvature_auto;                 /* "auto" resolved: for the bundled problem, or by tk_planner_plan */
     double *taus;                       /* tk_planner_plan: the Adapt path's torques (N x nq) */
+    double *path_q, *path_v, *v_ref, *a_ref; /* second order: the Adapt path ((N + 1) x nq, N x nq) and the
+                                                closed loop's reference velocities, accelerations (N x nq) */
     int goal_reached, goal_clear;       /* tk_planner_plan: the joint goal's report */
     double goal_error;
 };
@@ -60,6 +71,9 @@ void tk_planner_default_options(tk_planner_options *opt)
 }
 
 int tk_planner_nq(void) { return TK_NQ; }
+int tk_planner_nx(void) { return TK_NX; }
+int tk_planner_nu(void) { return TK_NU; }
+const char *tk_planner_dynamics(void) { return TK_PLANNER_DYNAMICS_NAME; }
 int tk_planner_nc(void) { return TK_NC; }
 int tk_planner_nobs(void) { return TK_NOBS; }
 int tk_planner_nparams(void) { return TK_NP; }
@@ -96,20 +110,20 @@ typedef struct {
 
 typedef struct {
     solve_offsets_t fine, coarse;
-    size_t us_start, taus, total;
+    size_t us_start, taus, path_q, path_v, v_ref, a_ref, total;
 } offsets_t;
 
 static solve_offsets_t solve_offsets(layout_t *l, int N, int capacity)
 {
     const size_t N1 = (size_t)N + 1, Nn = (size_t)N, d = sizeof(double), H = (size_t)capacity;
     solve_offsets_t o;
-    o.x_ref = take(l, N1 * NQ * d);
-    o.u_ref = take(l, Nn * NQ * d);
+    o.x_ref = take(l, N1 * NX * d);
+    o.u_ref = take(l, Nn * NU * d);
     o.sqrt_w = take(l, Nn * (NW > 0 ? NW : 1) * d);
-    o.us_init = take(l, Nn * NQ * d);
-    o.xs = take(l, N1 * NQ * d);
-    o.us = take(l, Nn * NQ * d);
-    o.K = take(l, Nn * NQ * NQ * d);
+    o.us_init = take(l, Nn * NU * d);
+    o.xs = take(l, N1 * NX * d);
+    o.us = take(l, Nn * NU * d);
+    o.K = take(l, Nn * NU * NX * d);
     for (int k = 0; k < 8; ++k) o.h[k] = take(l, H * d);
     for (int k = 0; k < 2; ++k) o.hi[k] = take(l, H * sizeof(int));
     return o;
@@ -129,6 +143,12 @@ static offsets_t offsets(int N, int capacity)
         o.us_start = take(&l, (size_t)N * NQ * sizeof(double));
     }
     o.taus = take(&l, (size_t)N * NQ * sizeof(double));
+    if (SECOND_ORDER) {
+        o.path_q = take(&l, ((size_t)N + 1) * NQ * sizeof(double));
+        o.path_v = take(&l, (size_t)N * NQ * sizeof(double));
+        o.v_ref = take(&l, (size_t)N * NQ * sizeof(double));
+        o.a_ref = take(&l, (size_t)N * NQ * sizeof(double));
+    }
     o.total = l.off;
     return o;
 }
@@ -256,6 +276,12 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->sqrt_w = (double *)(base + o.fine.sqrt_w);
     p->us_init = (double *)(base + o.fine.us_init);
     p->taus = (double *)(base + o.taus);
+    if (SECOND_ORDER) {
+        p->path_q = (double *)(base + o.path_q);
+        p->path_v = (double *)(base + o.path_v);
+        p->v_ref = (double *)(base + o.v_ref);
+        p->a_ref = (double *)(base + o.a_ref);
+    }
     p->curvature_auto = TK_PLANNER_CURVATURE_AUTO;
     bind_output(&p->out, base, &o.fine);
     p->Nc = coarse_horizon(N);
@@ -275,9 +301,14 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
         bind_output(&p->cout, base, &o.coarse);
     }
 #endif
+#if SECOND_ORDER
+    for (int j = 0; j < NQ; ++j) p->vmax[j] = tk_problem_velocity_limit[j];
+    for (int j = 0; j < NU; ++j) p->umax[j] = tk_problem_control_limit[j];
+#else
     for (int j = 0; j < NQ; ++j) p->vmax[j] = tk_model_velocity_limit[j];
+#endif
     for (int k = 0; k < TK_NP; ++k) p->params[k] = tk_param_defaults[k];
-    p->data.x0 = p->q0;
+    p->data.x0 = p->x0;
     p->data.params = p->params;
     p->data.q_goal = p->q_goal;
     p->data.lower = p->lower;
@@ -286,7 +317,7 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->data.x_ref = p->x_ref;
     p->data.u_ref = p->u_ref;
     p->data.sqrt_w = p->sqrt_w;
-    p->data.control_limit = p->vmax;
+    p->data.control_limit = SECOND_ORDER ? p->umax : p->vmax;
     p->data.row_tol = p->row_tol;
     p->data.rho_0 = p->rho_0;
     p->data.rho_b = p->rho_b;
@@ -342,12 +373,12 @@ static int copy_finite(double *dst, const double *src, size_t n)
     return TK_PLANNER_OK;
 }
 
-int tk_planner_set_x0(tk_planner *p, const double *q0)
+int tk_planner_set_x0(tk_planner *p, const double *x0)
 {
-    if (!p || !q0 || !all_finite(q0, NQ)) return TK_PLANNER_EINVAL;
-    for (int j = 0; j < NQ; ++j)
-        if (!(q0[j] >= tk_model_lower[j] && q0[j] <= tk_model_upper[j])) return TK_PLANNER_EINVAL;
-    memcpy(p->q0, q0, sizeof p->q0);
+    if (!p || !x0 || !all_finite(x0, NX)) return TK_PLANNER_EINVAL;
+    for (int j = 0; j < NQ; ++j) /* the configuration q0 = x0[0 .. nq) */
+        if (!(x0[j] >= tk_model_lower[j] && x0[j] <= tk_model_upper[j])) return TK_PLANNER_EINVAL;
+    memcpy(p->x0, x0, sizeof p->x0);
     p->set |= SET_X0;
     return TK_PLANNER_OK;
 }
@@ -393,8 +424,8 @@ int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const doubl
     double lo[NQ], hi[NQ];
     for (int j = 0; j < NQ; ++j) {
         if (isnan(lower[j]) || isnan(upper[j])) return TK_PLANNER_EINVAL;
-        lo[j] = lower[j] > tk_model_lower[j] ? lower[j] : tk_model_lower[j]; /* Problem._windows */
-        hi[j] = upper[j] < tk_model_upper[j] ? upper[j] : tk_model_upper[j];
+        lo[j] = lower[j] > tk_window_lower[j] ? lower[j] : tk_window_lower[j]; /* Problem._windows */
+        hi[j] = upper[j] < tk_window_upper[j] ? upper[j] : tk_window_upper[j];
         if (!(lo[j] < hi[j])) return TK_PLANNER_EINVAL;
     }
     for (int c = 0; c < TK_NC; ++c) {
@@ -410,9 +441,20 @@ int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const doubl
 int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax)
 {
     if (!p || !vmax) return TK_PLANNER_EINVAL;
+    if (SECOND_ORDER) return TK_PLANNER_ENOTSUP; /* state rows, compiled into the kernels */
     for (int j = 0; j < NQ; ++j)
         if (!(vmax[j] > 0.0)) return TK_PLANNER_EINVAL; /* also NaN; +inf is allowed */
     memcpy(p->vmax, vmax, sizeof p->vmax);
+    return TK_PLANNER_OK;
+}
+
+int tk_planner_set_control_limit(tk_planner *p, const double *umax)
+{
+    if (!SECOND_ORDER) return tk_planner_set_velocity_limit(p, umax); /* the control is the velocity */
+    if (!p || !umax) return TK_PLANNER_EINVAL;
+    for (int j = 0; j < NU; ++j)
+        if (!(umax[j] > 0.0)) return TK_PLANNER_EINVAL; /* also NaN; +inf is allowed */
+    memcpy(p->umax, umax, sizeof p->umax);
     return TK_PLANNER_OK;
 }
 
@@ -442,7 +484,7 @@ int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w)
 int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u_ref)
 {
     if (!p || !x_ref || !u_ref) return TK_PLANNER_EINVAL;
-    const size_t nx = ((size_t)p->N + 1) * NQ, nu = (size_t)p->N * NQ;
+    const size_t nx = ((size_t)p->N + 1) * NX, nu = (size_t)p->N * NU;
     if (!all_finite(x_ref, nx) || !all_finite(u_ref, nu)) return TK_PLANNER_EINVAL;
     memcpy(p->x_ref, x_ref, nx * sizeof(double));
     memcpy(p->u_ref, u_ref, nu * sizeof(double));
@@ -452,7 +494,7 @@ int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u
 
 int tk_planner_set_initial_controls(tk_planner *p, const double *us_init)
 {
-    if (!p || copy_finite(p->us_init, us_init, (size_t)p->N * NQ)) return TK_PLANNER_EINVAL;
+    if (!p || copy_finite(p->us_init, us_init, (size_t)p->N * NU)) return TK_PLANNER_EINVAL;
     p->set |= SET_INITIAL;
     return TK_PLANNER_OK;
 }
@@ -741,6 +783,7 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
 #endif
     int e = tk_planner_set_x0(p, x0);
     if (e) return e;
+    const double *q0 = p->x0; /* the start configuration: x0's first nq entries */
     memcpy(p->params + TK_PLAN_GOAL_OFFSET, g, sizeof g);
 #if TK_PLAN_ROTATION_OFFSET >= 0
     if (R_goal) memcpy(p->params + TK_PLAN_ROTATION_OFFSET, R, sizeof R);
@@ -753,21 +796,21 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     double lower[NQ], upper[NQ], lo[NQ], up[NQ];
     for (int j = 0; j < NQ; ++j) {
         const double travel = p->vmax[j] * T;
-        lower[j] = p->lower[j] < p->q0[j] ? p->lower[j] : p->q0[j];
-        upper[j] = p->upper[j] > p->q0[j] ? p->upper[j] : p->q0[j];
-        if (p->q0[j] - travel > lower[j]) lower[j] = p->q0[j] - travel;
-        if (p->q0[j] + travel < upper[j]) upper[j] = p->q0[j] + travel;
-        lo[j] = isfinite(lower[j]) ? lower[j] : p->q0[j] - TK_PI; /* the restarts' draws */
-        up[j] = isfinite(upper[j]) ? upper[j] : p->q0[j] + TK_PI;
+        lower[j] = p->lower[j] < q0[j] ? p->lower[j] : q0[j];
+        upper[j] = p->upper[j] > q0[j] ? p->upper[j] : q0[j];
+        if (q0[j] - travel > lower[j]) lower[j] = q0[j] - travel;
+        if (q0[j] + travel < upper[j]) upper[j] = q0[j] + travel;
+        lo[j] = isfinite(lower[j]) ? lower[j] : q0[j] - TK_PI; /* the restarts' draws */
+        up[j] = isfinite(upper[j]) ? upper[j] : q0[j] + TK_PI;
     }
     ik_run best, trial;
-    for (int j = 0; j < NQ; ++j) best.q[j] = p->q0[j] < lower[j] ? lower[j] : (p->q0[j] > upper[j] ? upper[j] : p->q0[j]);
-    ik_run_from(p, &best, g, R_plan, p->q0, lower, upper);
+    for (int j = 0; j < NQ; ++j) best.q[j] = q0[j] < lower[j] ? lower[j] : (q0[j] > upper[j] ? upper[j] : q0[j]);
+    ik_run_from(p, &best, g, R_plan, q0, lower, upper);
     const int first_done = best.converged && best.accepted; /* else every restart, the nearest success kept */
     for (int k = 0; k < TK_IK_RESTARTS && !first_done; ++k) {
         for (int j = 0; j < NQ; ++j) trial.q[j] = lo[j] + (up[j] - lo[j]) * tk_ik_uniform[NQ * k + j];
-        ik_run_from(p, &trial, g, R_plan, p->q0, lower, upper);
-        if (ik_better(&trial, &best, p->q0)) best = trial;
+        ik_run_from(p, &trial, g, R_plan, q0, lower, upper);
+        if (ik_better(&trial, &best, q0)) best = trial;
     }
     p->goal_reached = best.converged;
     p->goal_clear = best.accepted;
@@ -777,9 +820,17 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     /* ilqr.terminal_curvature, "auto": on where the joint goal is not reached, or only outside the rows */
     p->curvature_auto = !(best.converged && best.accepted);
     apply_options(p, &p->popt);
+#if TK_PLAN_LQR
+    /* Optimal-LQR at the second order: the double integrator's LQR toward (q_goal, 0), a PD on a
+     * reference at rest there (methods._second_order_leg), rolled out in closed loop */
+    for (int i = 0; i < p->N; ++i) {
+        memcpy(p->path_q + (size_t)i * NQ, p->q_goal, sizeof p->q_goal);
+        for (int j = 0; j < NQ; ++j) p->v_ref[(size_t)i * NQ + j] = p->a_ref[(size_t)i * NQ + j] = 0.0;
+    }
+#else
     /* the Adapt path (adapt.adapt_path with AdaptGains.for_robot(robot, x0)): the reference and the start */
     double m[NQ], gamma[NQ], decay[NQ], gain_in[NQ], scratch[3 * NQ];
-    const double *in[1] = {p->q0};
+    const double *in[1] = {q0};
     double *out[1] = {m};
     robot_call(tk_robot_mass, in, 1, out, 1);
     for (int j = 0; j < NQ; ++j) {
@@ -792,9 +843,29 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
         gain_in[j] = TK_DT / m_hat;
         if (!(decay[j] > -1.0)) return TK_PLANNER_EINVAL; /* the estimated model unstable at this dt */
     }
-    tk_adapt_path(p->N, NQ, TK_DT, p->q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->x_ref,
+#if SECOND_ORDER
+    tk_adapt_path(p->N, NQ, TK_DT, q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->path_q,
+                  p->path_v, p->taus, scratch);
+    /* methods._second_order_leg: tracked by computed torque + PD, q_ref = the path's positions q_i,
+     * v_ref = its velocities (v0, then v_1 ...), a_ref = their differences / dt (numpy.diff / dt) */
+    for (int i = 0; i < p->N; ++i)
+        for (int j = 0; j < NQ; ++j) {
+            const double v = i ? p->path_v[(size_t)(i - 1) * NQ + j] : p->x0[NQ + j];
+            p->v_ref[(size_t)i * NQ + j] = v;
+            p->a_ref[(size_t)i * NQ + j] = (p->path_v[(size_t)i * NQ + j] - v) / TK_DT;
+        }
+#else
+    tk_adapt_path(p->N, NQ, TK_DT, q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->x_ref,
                   p->u_ref, p->taus, scratch);
-    memcpy(p->us_init, p->u_ref, (size_t)p->N * NQ * sizeof(double));
+#endif
+#endif
+#if SECOND_ORDER
+    /* the initial path: a trajectory of the problem's dynamics (methods.closed_loop_rollout, in the core:
+     * tk_closed_loop), the accelerations clipped to the velocity limits and scaled into the control limit */
+    tk_closed_loop(p->ws, p->N, TK_DT, TK_PLANNER_TORQUE, p->x0, p->path_q, p->v_ref, p->a_ref, TK_PLAN_KP,
+                   TK_PLAN_KD, p->vmax, p->umax, p->x_ref, p->u_ref);
+#endif
+    memcpy(p->us_init, p->u_ref, (size_t)p->N * NU * sizeof(double));
     p->set |= SET_REFERENCE | SET_INITIAL;
     return tk_planner_solve(p);
 }

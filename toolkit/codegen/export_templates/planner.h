@@ -4,20 +4,26 @@
  *
  * The solver is the projected constrained iLQR of the toolkit's C backend (ilqr.h), with the
  * problem's CasADi kernels compiled in (tk_kernels.c). Fixed at export time: the robot, the
- * dimensions (nq = @NQ@ joints, nc = @NC@ clearance rows per stage, @NOBS@ obstacles), dt = @DT@ s,
- * the cost terms and their constant weights, the obstacles' kinds, the user's constraints, the link
- * spheres, and which joint-window sides have a row. Given at run time: the horizon N, the start x0,
- * the runtime parameters (goals, rotations: tk_planner_set_param; they start at the exported
- * statement's values), the joint goal, the joint windows, the velocity limits, the obstacles'
- * placements and sizes, the profiled weights, the reference path, the initial controls and the
- * solver options.
+ * dynamics (@DYNAMICS@: state x of nx = @NX@, control u of nu = @NU@), the dimensions (nq = @NQ@ joints,
+ * nc = @NC@ clearance rows per stage, @NOBS@ obstacles), dt = @DT@ s, the cost terms and their constant
+ * weights, the obstacles' kinds, the user's constraints, the link spheres, and which joint-window
+ * sides have a row. Given at run time: the horizon N, the start x0, the runtime parameters (goals,
+ * rotations: tk_planner_set_param; they start at the exported statement's values), the joint goal,
+ * the joint windows, the velocity limits (kinematic packages), the control limit (second-order
+ * packages: the efforts at the torque level), the obstacles' placements and sizes, the profiled
+ * weights, the reference path, the initial controls and the solver options.
+ *
+ * Dynamics: "kinematic" x = q, u = q' (x+ = x + dt u); "acceleration" x = (q, v), u = q''; "torque"
+ * x = (q, v), u = tau (v+ = v + dt ABA(q, v, tau), q+ = q + dt v+; the ABA kernels are compiled in).
+ * At the second order the velocity limits are state rows |v| <= vmax compiled into the kernels (the
+ * problem's joint_velocity constraint), and the control limit |u| <= umax is runtime data.
  *
  * Usage (see main.c for a complete program):
  *
  *     tk_planner_options opt;
  *     tk_planner_default_options(&opt);             // the defaults of toolkit ILQROptions()
  *     tk_planner *p = tk_planner_create(N, &opt);   // every allocation happens here, once
- *     tk_planner_set_x0(p, q0);
+ *     tk_planner_set_x0(p, x0);                     // q0 (kinematic), (q0, v0) at the second order
  *     tk_planner_set_goal(p, goal);                 // the parameter "goal" (tk_planner_set_param)
  *     tk_planner_set_joint_goal(p, q_goal);
  *     tk_planner_set_joint_windows(p, lower, upper);
@@ -25,13 +31,14 @@
  *     tk_planner_set_reference(p, x_ref, u_ref);
  *     tk_planner_set_initial_controls(p, u_ref);    // Optimal-Adapt: the reference is also the start
  *     int status = tk_planner_solve(p);             // allocates nothing
- *     const double *xs = tk_planner_xs(p);          // (N + 1) x nq, stage-major
+ *     const double *xs = tk_planner_xs(p);          // (N + 1) x nx, stage-major
  *     tk_planner_destroy(p);
  *
  * problem_data.h has the exported problem's own data and tk_bundled_create(), which does all of
  * the above for it.
  *
- * Conventions: arrays are stage-major and row-major (xs[i * nq + j] is joint j at stage i); angles
+ * Conventions: arrays are stage-major and row-major (xs[i * nx + j] is state entry j at stage i: the
+ * joint positions, then at the second order the joint velocities); angles
  * in rad, positions in m, velocities in rad/s, times in s. Setters copy their input (the caller's
  * arrays may be freed afterwards) and return TK_PLANNER_OK or a negative error code, leaving the
  * planner unchanged on error. A planner is not thread-safe; separate planners are independent
@@ -57,7 +64,7 @@ extern "C" {
 enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
 
 /* Error codes (negative; solver statuses are >= 0: TK_CONVERGED, TK_MAX_ITERATIONS,
- * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START). */
+ * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START, TK_FAILED: no finite initial rollout). */
 enum {
     TK_PLANNER_OK = 0,
     TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window,
@@ -66,7 +73,8 @@ enum {
     TK_PLANNER_EUNSET = -3,    /* tk_planner_solve: some required data was never set */
     TK_PLANNER_ECAPACITY = -4, /* tk_planner_set_options: max_iter above the capacity given at create */
     TK_PLANNER_NOT_SOLVED = -5, /* tk_planner_status before the first successful solve */
-    TK_PLANNER_ENOTSUP = -6    /* tk_planner_plan in a package that cannot plan on its own */
+    TK_PLANNER_ENOTSUP = -6    /* tk_planner_plan in a package that cannot plan on its own;
+                                  tk_planner_set_velocity_limit in a second-order package */
 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions, same names, meanings, units
@@ -137,7 +145,10 @@ void tk_planner_default_options(tk_planner_options *opt);
 const char *tk_planner_options_error(const tk_planner_options *opt);
 
 /* Compile-time facts of this package. */
-int tk_planner_nq(void);                  /* joints (state = input dimension) */
+int tk_planner_nq(void);                  /* joints */
+int tk_planner_nx(void);                  /* state dimension: nq (kinematic), 2 nq (second order) */
+int tk_planner_nu(void);                  /* control dimension (nq) */
+const char *tk_planner_dynamics(void);    /* "kinematic", "acceleration" or "torque" */
 int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
 int tk_planner_nparams(void);             /* runtime parameters: their numbers (TK_NP) */
@@ -171,9 +182,10 @@ int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt);
 /* Copy the planner's current options into *opt. TK_PLANNER_OK, or TK_PLANNER_EINVAL if p or opt is NULL. */
 int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt);
 
-/* Start state (nq): finite and within the robot model's joint limits. A start outside the joint
- * windows is accepted; the solve then reports TK_INFEASIBLE_START. */
-int tk_planner_set_x0(tk_planner *p, const double *q0);
+/* Start state (nx): q0 (kinematic), (q0, v0) at the second order; finite, q0 within the robot model's
+ * joint limits. A start outside the joint windows is accepted; the solve then reports
+ * TK_INFEASIBLE_START. */
+int tk_planner_set_x0(tk_planner *p, const double *x0);
 
 /* All runtime parameters (tk_planner_nparams() of them, the layout of Problem.param_data: names and
  * sizes by tk_planner_param_name / tk_planner_param_size). A planner starts with the exported
@@ -196,9 +208,17 @@ int tk_planner_set_joint_goal(tk_planner *p, const double *q_goal);
  * a clearance row (tk_planner_row_name). A side without a row is ignored. */
 int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const double *upper);
 
-/* Velocity limits (nq, > 0, +inf allowed). A finite limit is held by two rows per stage,
- * vmax_j -+ u_j >= 0 (pinned when active, tolerance tol_joint); +inf: no rows. */
+/* Velocity limits (nq, > 0, +inf allowed) of a kinematic package. A finite limit is held by two rows
+ * per stage, vmax_j -+ u_j >= 0 (pinned when active, tolerance tol_joint); +inf: no rows. In a
+ * second-order package the velocity limits are state rows compiled into the kernels (the exported
+ * problem's, which also bound the IK's travel and the initial path's velocities): TK_PLANNER_ENOTSUP. */
 int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax);
+
+/* Control limit (nu, > 0, +inf allowed): |u_j| <= umax_j held by two rows per stage (pinned when
+ * active, tolerance tol_joint). At the torque level the efforts (N m; default: the exported
+ * problem's, the URDF's efforts or +inf without effort_limits), at the acceleration level rad/s^2
+ * (default +inf: no rows); in a kinematic package the velocity limits (tk_planner_set_velocity_limit). */
+int tk_planner_set_control_limit(tk_planner *p, const double *umax);
 
 /* Obstacles (the numbers of Problem.obstacle_data, each obstacle's in turn: a sphere cx, cy, cz, r;
  * a plane nx, ny, nz, offset (unit normal); a capsule a, b, r; a box centre, half sizes, rotation
@@ -210,23 +230,30 @@ int tk_planner_set_obstacles(tk_planner *p, const double *obstacles);
  * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0. */
 int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w);
 
-/* Reference path tracked by the cost: x_ref ((N + 1) x nq), u_ref (N x nq). The Optimal-Adapt
- * method uses the Adapt path (toolkit.planner.adapt.adapt_path) for both. */
+/* Reference path tracked by the cost: x_ref ((N + 1) x nx), u_ref (N x nu). The Optimal-Adapt
+ * method uses the Adapt path (toolkit.planner.adapt.adapt_path) for both; at the second order its
+ * closed-loop rollout through the problem's dynamics (states (q, v) and controls). */
 int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u_ref);
 
-/* Initial controls (N x nq): the solve starts from their rollout from x0. */
+/* Initial controls (N x nu): the solve starts from their rollout from x0. */
 int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
 
-/* Plan from x0 toward the end-effector goal (3, world, m) with no outside help, as toolkit's
- * plan(problem, "optimal-adapt", backend="c") does for the problem with that start and goal: sets
+/* Plan from x0 (nx) toward the end-effector goal (3, world, m) with no outside help, as toolkit's
+ * plan(problem, method, backend="c") does for the problem with that start and goal: sets
  * x0 and the goal parameter, solves the joint goal by the toolkit's IK (inside the windows, the
  * model's limits and the travel of the horizon, clear of the obstacles and the constraints, 8
  * seeded restarts), runs the Adapt path toward it (the reference and the initial controls), resolves
- * curvature "auto" for it, and solves. The windows (and the obstacles, the weights) must be set
+ * curvature "auto" for it, and solves. At the second order the initial path is the Adapt path from q0
+ * tracked by computed torque + PD and rolled out in closed loop through the problem's dynamics from
+ * x0 = (q0, v0) (tk_closed_loop: the accelerations clipped to the velocity limits and scaled into the
+ * control limit); an optimal-lqr package of a second-order problem rolls out the double integrator's
+ * LQR toward (q_goal, 0) the same way. The windows (and the obstacles, the weights) must be set
  * (tk_bundled_load sets them). In a package whose goal is a pose, the rotation goal is the current
  * value of its parameter (tk_planner_plan_pose sets both). Returns the solve's status, or
  * TK_PLANNER_ENOTSUP in a package whose joint goal is not the IK of one frame's position (and
- * rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr. Differs
+ * rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr on a
+ * kinematic problem (the velocity LQR path is not in C). Other parameters (e.g. a state term's
+ * target) keep their current values. Differs
  * from the toolkit where no IK run reaches the goal clear of the rows: the toolkit then also solves
  * for the closest clear configuration with Ipopt (taken if it is closer), the package keeps the best
  * run (tk_planner_joint_goal_report says reached = 0 or clear = 0). Allocates nothing. */
@@ -255,9 +282,9 @@ int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, 
 int tk_planner_solve(tk_planner *p);
 
 /* Results of the last solve (valid until the next solve or destroy). */
-const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nq joint positions */
-const double *tk_planner_us(const tk_planner *p);     /* N x nq joint velocities */
-const double *tk_planner_gains(const tk_planner *p);  /* N x nq x nq feedback gains K_i */
+const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nx states: joint positions (and velocities) */
+const double *tk_planner_us(const tk_planner *p);     /* N x nu controls: joint velocities, accelerations or torques */
+const double *tk_planner_gains(const tk_planner *p);  /* N x nu x nx feedback gains K_i */
 int tk_planner_status(const tk_planner *p);           /* TK_PLANNER_NOT_SOLVED before a solve */
 const char *tk_planner_status_name(int status);       /* "converged", "max_iterations", ... */
 int tk_planner_iterations(const tk_planner *p);
