@@ -234,11 +234,13 @@ def test_acceleration_level_lqr_package_plans_on_its_own(tmp_path):
     exported = Exported("panda_torque", tmp_path, method="optimal-lqr", dynamics="acceleration")
     out = exported.out
     assert (out["dynamics"], out["method"], out["nx"], out["nu"]) == ("acceleration", "optimal-lqr", 14, 7)
-    assert_same_plan(out, exported.reference())
+    diffs = [assert_same_plan(out, exported.reference())]
     assert out["replans"] is not None and len(out["replans"]) == 3
     assert out["heap_allocations_during_solve"] == 0 and out["heap_allocations_during_replans"] == 0
     for replan in out["replans"]:
-        assert_same_plan(replan, exported.reference(goal=replan["goal"]))
+        diffs.append(assert_same_plan(replan, exported.reference(goal=replan["goal"])))
+    print(f"\npanda_torque, acceleration level, optimal-lqr: max |dx| {max(d['xs'] for d in diffs):.3g}, max |du| "
+          f"{max(d['us'] for d in diffs):.3g} (bundled solve and three plans); build {exported.built.build_time:.1f} s")
 
 
 # -- (e) data, structure, refusals -----------------------------------------------------------------------
