@@ -79,3 +79,10 @@ def test_paper_problem_with_a_control_change_term():
     assert len(pb.costs) == cost_before + 1 and pb.nx == 2 * pb.nq
     r = plan(pb, "optimal-adapt")
     assert r.status == "converged" and r.ee_error < 1e-2
+
+
+def test_export_says_it_is_not_written(tmp_path):
+    from toolkit.codegen.export import export_package
+
+    with pytest.raises(NotImplementedError, match="control-change"):
+        export_package(panda_problem(change_weight=1.0), tmp_path / "pkg")

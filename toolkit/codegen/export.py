@@ -610,6 +610,9 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
         problem = load_problem(str(problem))
     else:
         label = name or f"{problem.robot.name}_problem"
+    if problem.n_memory:
+        raise NotImplementedError("export of a problem with a control-change term (the previous control kept in "
+                                  "the state) is not written; plan it with backend='c'")
     if problem.dynamics_kind not in SECOND_ORDER and not gen.is_kinematic(problem):
         raise NotImplementedError("export of a problem with its own dynamics Function is not written (the package "
                                   "computes the initial path of kinematic, acceleration- and torque-level problems "
