@@ -8,7 +8,7 @@ coarse start (the solver alone on the fine grid); the scaling of the C backend i
 for the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p), with and without the coarse
 start; the per-iteration time breakdown. With the `bench` extra (crocoddyl): Crocoddyl's FDDP on the
 unconstrained problem's LQ subproblem, and at the torque level Crocoddyl's FDDP / BoxFDDP against the
-C backend on panda_torque (N = 100 at dt = 10 ms, N = 1000 at dt = 1 ms; ``--torque`` runs only
+C backend on panda_torque (T = 1 s, N = 100, 200, 500, 1000: dt = 10 ms ... 1 ms; ``--torque`` runs only
 this). Run single-threaded: OMP_NUM_THREADS=1.
 """
 
@@ -139,7 +139,7 @@ def crocoddyl_anchor(repeats: int = 5, dt: float = 0.001, log=print) -> dict | N
             if hasattr(crocoddyl, "__version__") else "unknown"}
 
 
-def torque(repeats: int = 5, Ns=(100, 1000), log=print) -> list[dict] | None:
+def torque(repeats: int = 5, Ns=(100, 200, 500, 1000), log=print) -> list[dict] | None:
     """panda_torque: Crocoddyl's FDDP / BoxFDDP against our C backend on the same problem
     (toolkit.bench_crocoddyl.compare); None where crocoddyl is not installed (the bench extra)."""
     try:

@@ -234,7 +234,7 @@ def _ours(N: int, dt: float, p_goal, efforts: bool, repeats: int, tol: float | N
     return pb, result, statistics.median(times), times
 
 
-def compare(Ns=(100, 1000), T: float = 1.0, repeats: int = 5, efforts=(False, True), tols=(None, 1e-11),
+def compare(Ns=(100, 200, 500, 1000), T: float = 1.0, repeats: int = 5, efforts=(False, True), tols=(None, 1e-11),
             log=print) -> list[dict]:
     """panda_torque at N in Ns (dt = T / N): Crocoddyl FDDP (BoxFDDP with the efforts) from its default
     start against our C backend (plan(): initial path + solve), median wall times of ``repeats`` in this
