@@ -139,8 +139,12 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
 # its held rows to their boundary (the flat test now takes such a step); case 40 (kinova, a
 # via-point and a floor) 3.3x above Ipopt until the initial path passed its via-point. Case 2 (xarm7,
 # a box and a pose goal) was one of them until the speed limits were drawn: its limit of 0.21 m/s, a
-# tenth of the initial path's speed, ends it at max_iterations (docs/method.md, "Mixed constraints")
-STATEMENT = (72, 13, 29, 32, 40, 45, 81)
+# tenth of the initial path's speed, ends it at max_iterations (docs/method.md, "Mixed constraints").
+# Three speed-limit cases that did not converge until the model took the rows' curvature and the line
+# search their second-order correction: 38 (talos, a sphere and a capsule, line_search_failed), 100
+# (xarm7, a via-point and a pose goal, line_search_failed 2e-3 above Ipopt) and 102 (tiago, a sphere,
+# a plane, a via-point and a pose goal: max_iterations 4.4x above Ipopt)
+STATEMENT = (72, 13, 29, 32, 40, 45, 81, 38, 100, 102)
 
 
 @pytest.mark.parametrize("index", STATEMENT)
@@ -155,8 +159,11 @@ def test_statement_case_matches_ipopt(index):
     assert r["stationary"], r["polish_drop"]
 
 
-def test_statement_case_c_matches_numpy():
-    r = fuzz.run_case(SEED, 32, numpy_every=1, polish=False, family="statement")  # two capsules, a via-point
+# 32: two capsules, a via-point; 100: a speed limit whose steps take second-order corrections of the
+# elastic QP's and of the projected steps, on a model with the rows' curvature
+@pytest.mark.parametrize("index", (32, 100))
+def test_statement_case_c_matches_numpy(index):
+    r = fuzz.run_case(SEED, index, numpy_every=1, polish=False, family="statement")
     assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 

@@ -207,18 +207,58 @@ def test_mixed_end_effector_speed_limit(panda):
     pb.add_constraint(lambda x, u, v_max: ca.sumsqr(J(x) @ u) - v_max ** 2, upper=0.0, name="ee_speed",
                       params={"v_max": 0.5})
     assert pb.ni == 1 and pb.input_row_names == ["ee_speed<=0"]
-    # the Gauss-Newton model lacks the row's curvature (2 lambda J^T J in R): the rows converge linearly
-    # (rate 0.7), and with the default tolerance (1e-4 m^2/s^2) they stop at its edge, 1e-5 below
-    # Ipopt's cost; at 1e-6 the planner ends 1.4e-7 below it
-    r = check(pb, tol_obstacle=1e-6)
+    # the model takes the held rows' curvature (2 lambda J^T J in R, and the q-dependence of J) from
+    # the multipliers of the step before: Newton's convergence, 6 iterations to 1.1e-7 below Ipopt's
+    # cost. The Gauss-Newton model alone converged linearly (rate 0.7): 14 iterations, ending at the
+    # edge of the default tolerance (1e-4 m^2/s^2) 1.1e-5 below Ipopt's cost, 22 at 1e-6
+    r = check(pb)
+    assert r.iterations <= 8, r.iterations
     rows = r.problem.input_row_values(r.xs, r.us)  # stages 0..N-1
-    assert rows.shape == (pb.N, 1) and rows.min() >= -1e-6
+    assert rows.shape == (pb.N, 1) and rows.min() >= -1e-6  # inside 1e-4: converged quadratically
     speed = ee_speed(panda, r.xs, r.us)
     assert speed.max() <= 0.5 + 1e-5
     held = speed > 0.5 - 1e-4
     assert 10 < held.sum() < pb.N - 10 and held[0] and not held[-1]  # active early, free later
     faster = r.problem.with_params(v_max=0.8)  # a runtime parameter: the same compiled solver
     assert ee_speed(panda, *(lambda s: (s.xs, s.us))(toolkit.solve(faster))).max() > 0.6
+
+
+def test_mixed_rows_curvature_enters_the_model(panda):
+    """Linearizer.add_input_curvature adds the positive semidefinite part of -lambda d2rho to the stage
+    blocks: for rho = v^2 - ||A u||^2 (no state), exactly 2 lambda A^T A in R, nothing in Q or P, and
+    only at the stages with a positive multiplier; the generated C kernel gives the same Hessian."""
+    from toolkit.codegen import build_library
+    from toolkit.planner.linearize import Linearizer
+
+    pb = reaching(panda, T=0.2)
+    A = np.arange(21.0).reshape(3, 7) / 20
+    pb.add_constraint(lambda x, u: ca.sumsqr(ca.DM(A) @ u), upper=0.25, name="speed")
+    lin = Linearizer(pb)
+    rng = np.random.default_rng(3)
+    xs, us = rng.normal(size=(pb.N + 1, 7)), rng.normal(size=(pb.N, 7))
+    plain, curved = lin(xs, us), lin(xs, us)
+    lam = np.zeros((pb.N, 1))
+    lam[2], lam[5] = 0.7, 2.0
+    lin.add_input_curvature(curved, xs, us, lam)
+    for i in range(pb.N):
+        assert np.allclose(curved.R[i] - plain.R[i], 2 * lam[i, 0] * A.T @ A, atol=1e-12)
+        assert np.allclose(curved.Q[i], plain.Q[i], atol=1e-12) and np.allclose(curved.P[i], plain.P[i], atol=1e-12)
+        if lam[i, 0] == 0:
+            assert np.array_equal(curved.R[i], plain.R[i])
+    # a row on state and control: the curvature's (x, u) block, as the compiled C kernel gives it
+    J = panda.jacobian()
+    pb2 = reaching(panda, T=0.2)
+    pb2.add_constraint(lambda x, u: ca.sumsqr(J(x) @ u), upper=0.25, name="ee_speed")
+    lib = build_library(pb2)
+    structure = lib.sources.structure  # R and P stored per stage: the curvature enters both
+    assert not structure["p_zero"] and structure["r_const"] is None and not structure["r_diag"]
+    kernel = ca.external("tk_input_rows_curv", str(lib.path))
+    lin2 = Linearizer(pb2)
+    for i in (0, 3):
+        H = np.array(kernel(xs[i], us[i], pb2.param_data, 1.5))
+        ref = np.array(lin2.input_curvature(xs[:-1].T, us.T, pb2.param_data, np.full((1, pb2.N), 1.5)))
+        assert np.allclose(H, ref[:, 14 * i:14 * (i + 1)], atol=1e-12)  # symmetric: row-major = CasADi's
+        assert np.allclose(H[7:, 7:], 3.0 * np.array(J(xs[i])).T @ np.array(J(xs[i])), atol=1e-12)
 
 
 def test_mixed_linear_row_on_state_and_control(panda):

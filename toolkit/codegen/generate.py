@@ -23,6 +23,10 @@ tk_clearance       x, lower, upper, obstacles, p          rho (nc)
 tk_input_rows_jac  x, u, p                               rho (ni), F = drho/dx (ni, nq), E = drho/du
                                                           (ni, nq): the mixed constraints' input rows
 tk_input_rows      x, u, p                                rho (ni)
+tk_input_rows_curv x, u, p, lam                           H (2 nq, 2 nq): the curvature -sum lam_k
+                                                          d2rho_k/d(x, u)2 of the input rows with
+                                                          multipliers lam (ni)
+                                                          (linearize.input_rows_curvature)
 tk_stage_cost      x, u, x_ref, u_ref, sqrt_w, p          l (line search)
 tk_terminal_cost   x, p, q_goal                           phi (line search)
 ================== ====================================== ==========================================
@@ -38,7 +42,8 @@ structure read off the CasADi sparsity patterns:
 
 - TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
 - TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
-  stored per stage; TK_R_DIAG: R is structurally diagonal;
+  stored per stage; TK_R_DIAG: R is structurally diagonal; with mixed constraints (TK_NI > 0) none
+  of the three: the model adds the input rows' curvature to Q, R and P (tk_input_rows_curv);
 - tk_drho_const: the clearance rows whose Jacobian is constant (joint windows, +-e_j);
 - tk_row_window_joint: the joint of each window row (-1 for the others), whose velocity rows are
   parallel to it (ProjectedILQR._one_per_input);
@@ -57,10 +62,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..planner.linearize import stage_model, terminal_model
+from ..planner.linearize import input_rows_curvature, stage_model, terminal_model
 
 KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", "tk_input_rows_jac",
-           "tk_input_rows", "tk_stage_cost", "tk_terminal_cost")
+           "tk_input_rows", "tk_input_rows_curv", "tk_stage_cost", "tk_terminal_cost")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -123,6 +128,8 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     r_const = np.array(ca.evalf(ca.densify(R))) if R.is_constant() else None
     rows, cols = R.sparsity().get_triplet()
     r_diag = all(a == b for a, b in zip(rows, cols))
+    if problem.ni:  # the input rows' curvature enters Q, R and P (ProjectedILQR._model)
+        p_zero, r_const, r_diag = False, None, False
     funcs = {}
     funcs["tk_stage_gn"] = ca.Function(
         prefix + "stage_gn", stage_in,
@@ -147,6 +154,10 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
                                              input_names, ["rho", "F", "E"], opts)
     funcs["tk_input_rows"] = ca.Function(prefix + "input_rows", input_in, [ca.densify(rho_u)], input_names, ["rho"],
                                          opts)
+    lam = ca.SX.sym("lam", problem.ni)
+    funcs["tk_input_rows_curv"] = ca.Function(prefix + "input_rows_curv", input_in + [lam],
+                                              [dense_rowmajor(input_rows_curvature(problem, x, u, p, lam))],
+                                              input_names + ["lam"], ["H"], opts)
     funcs["tk_stage_cost"] = ca.Function(prefix + "stage_cost", stage_in,
                                          [ca.densify(problem.stage_cost(*stage_in))], stage_names, ["l"], opts)
     funcs["tk_terminal_cost"] = ca.Function(prefix + "terminal_cost", [x, p, q_goal],

@@ -50,6 +50,19 @@ RATIO = 0.25
 TAIL_RATE = 0.9
 """The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here."""
 
+SOC_MAX = 4
+"""Second-order corrections tried on a full step that fails its line search (ProjectedILQR.line_search;
+Ipopt's max_soc)."""
+
+SOC_SHRINK = 0.99
+"""... while each lowers the largest violation of the trial before it to this fraction (Ipopt's kappa_soc)."""
+
+CURVED_FLOOR = ELASTIC_FLOOR
+"""The mixed rows' curvature enters the model (ProjectedILQR._model) only where no row of the nominal
+is violated by more than this (m, rad or the row's units): farther out, the multipliers are those of
+a restoration, and their curvature held the steps off the rows (a talos case stopped 6e-3 inside
+a sphere at its terminal stage)."""
+
 
 def tail_rate(changes) -> float:
     """r = the last step's merit change over the one before, capped at TAIL_RATE; 0 before two steps."""
@@ -348,11 +361,21 @@ class ProjectedILQR:
         return LQProblem(A=model.A, B=model.B, b=np.zeros((N, pb.nq)), q=q, Q=Q, r=model.r,
                          R=model.R, P=model.P, q_terminal=qN, Q_terminal=QN, C=C, d=d, D=D, Eu=Eu, eu=eu)
 
-    def _model(self, xs, us):
+    def _model(self, xs, us, lam_input=None):
         """The local model with every row (``rows``) and the rows violated at the nominal (``elastic``,
-        while one of them lies deeper than ELASTIC_FLOOR)."""
+        while one of them lies deeper than ELASTIC_FLOOR).
+
+        With the mixed rows' multipliers of the last step (``lam_input``, (N, ni)), and where no row is
+        violated by more than CURVED_FLOOR, the stage blocks take the positive semidefinite part of the
+        rows' curvature -sum lam d2rho (linearize.Linearizer.add_input_curvature): the Gauss-Newton
+        model sees a curved row only through its tangent, and along a speed limit ||J(q) u||^2 <= v^2
+        held on many stages, whose multipliers' curvature 2 lam J^T J dwarfs the control effort's
+        (R = 2e-3), its steps ran far along the tangent, off the rows, and were cut to a fraction
+        (speed-limit cases of the statement fuzz at 4.5 and 124 times Ipopt's cost at max_iter)."""
         model = self.linearize(xs, us)
         model.rows = self.rows(model.rho, us, model.input_rho)
+        if lam_input is not None and self.violation(model.rows) <= CURVED_FLOOR:
+            self.linearize.add_input_curvature(model, xs, us, lam_input)
         model.elastic = model.rows < -self.row_tol
         # an input row acts on u_{i-1} directly: pinned, it is met (a velocity row always; a mixed row
         # as far as its E has rank), so it is never elastic
@@ -363,6 +386,19 @@ class ProjectedILQR:
             # balances a multiplier lambda at |rho| = lambda floor / w (2e-4 m, stuck past tol)
             model.elastic[:] = False
         return model
+
+    def input_multipliers(self, sol, active) -> np.ndarray:
+        """(N, ni) the mixed rows' multipliers in a solution, at least 0: lambda = -nu of the held rows of a
+        projected step (0 for the free ones), the elastic QP's lambda."""
+        nc, nv, N = self.nc, self.nv, self.problem.N
+        if isinstance(sol, l1qp.L1QPSolution):
+            return np.maximum(sol.lam[1:, nc + nv:], 0.0)
+        lam = np.zeros((N, nv + self.ni))
+        for i in range(N):
+            held = active[i + 1, nc:]
+            if held.any():
+                lam[i, held] = -sol.nu_input[i]
+        return np.maximum(lam[:, nv:], 0.0)
 
     def _solve_lq(self, lq: LQProblem, mu: float, timer: _Timer):
         o = self.options
@@ -413,15 +449,18 @@ class ProjectedILQR:
         sol, proposed, lam_max = self.elastic_step(model, mu, w)
         return sol, proposed, proposed, sol.success, mu, inner + 1, lam_max, 0.0
 
-    def elastic_step(self, model, mu, w):
+    def elastic_step(self, model, mu, w, shift=None):
         """The S-l1QP step (l1qp.solve) with the merit's weight w: (solution, the rows at their
-        boundary in it, the largest multiplier of a row it meets)."""
+        boundary in it, the largest multiplier of a row it meets). ``shift``: added to the rows' values
+        at the nominal (the second-order correction, second_order)."""
         h = model.rows - self.bound
         # a row short of its boundary but within its tolerance is one the merit does not count: the
         # QP keeps it from going deeper (h0 = 0), and neither pays cost to restore it nor earns w for
         # it (where it did, its step raised the merit and no bound certified the point: a kinova
         # case stopped 7e-6 m inside a sphere, 1e-4 m allowed, at Ipopt's cost)
         h0 = np.where((h < 0) & (model.rows + self.row_tol >= 0), 0.0, h)
+        if shift is not None:
+            h0 = h0 + shift
         sol = l1qp.solve(model, h0, model.drho, self.velocity_gradient, w, mu, model.input_F, model.input_E)
         predicted = h + self.row_change(model, sol.dx, sol.du)
         proposed = predicted <= self.cross_tol
@@ -443,10 +482,14 @@ class ProjectedILQR:
                 proposed[incumbent, c] = False
         return proposed
 
-    def line_search(self, xs, us, sol, phi, slope, w):
+    def line_search(self, xs, us, sol, phi, slope, w, correct=None):
         """Armijo backtracking on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope (design §3.8).
 
-        Returns (alpha, xs, us, cost, rho, phi) or None."""
+        Where the full step fails, ``correct(rho_new, trial)`` (the rows of the full step of the solution
+        ``trial``) may return the solution of its second-order correction (second_order), whose full
+        step is tested the same way; up to SOC_MAX corrections, each from the last one's rows, while
+        each lowers the largest violation by SOC_SHRINK, before the step is cut. Returns (alpha, xs,
+        us, cost, rho, phi, the solution whose step it took) or None."""
         o, pb = self.options, self.problem
         alpha = 1.0
         while alpha >= o.alpha_min:
@@ -456,9 +499,59 @@ class ProjectedILQR:
                 rho = self.trial_rows(xs_new, us_new)
                 phi_new = self.merit(cost, rho, w)
                 if np.isfinite(phi_new) and phi_new <= phi + o.c1 * alpha * slope:
-                    return alpha, xs_new, us_new, cost, rho, phi_new
+                    return alpha, xs_new, us_new, cost, rho, phi_new, sol
+                if alpha == 1.0 and correct is not None:
+                    # second-order corrections of the full step, each from the rows of the last trial,
+                    # while they lower its largest violation (Ipopt's loop: max_soc 4, kappa_soc 0.99)
+                    trial, rho_c, viol = sol, rho, self.violation(rho)
+                    for _ in range(SOC_MAX):
+                        trial = correct(rho_c, trial)
+                        if trial is None:
+                            break
+                        xs_c, us_c = self.rollout(xs, us, trial.K, trial.k, 1.0)
+                        if not np.all(np.isfinite(xs_c)):
+                            break
+                        cost_c = pb.cost(xs_c, us_c)
+                        rho_c = self.trial_rows(xs_c, us_c)
+                        phi_c = self.merit(cost_c, rho_c, w)
+                        if np.isfinite(phi_c) and phi_c <= phi + o.c1 * slope:
+                            return 1.0, xs_c, us_c, cost_c, rho_c, phi_c, trial
+                        viol, before = self.violation(rho_c), viol
+                        if not viol <= SOC_SHRINK * before:
+                            break
             alpha /= 2
         return None
+
+    def second_order(self, model, sol, active, delta, mu, w, timer, rho_new):
+        """The second-order correction of a full step that failed its line search (Nocedal and Wright
+        §15.6), or None where it does not apply.
+
+        The step meets its rows to first order, rho + drho d; a curved row (an end effector's speed
+        ||J(q) u||^2, a distance) misses that by its curvature, e = rho(x + d) - rho - drho d. Where
+        e leaves a row past its tolerance that the model kept within it, the merit refuses the full
+        step however good it is otherwise: the steps were cut to what the rows' curvature allows, the
+        Levenberg-Marquardt schedule read the cut steps as an overshooting model and raised mu, and
+        the steps crawled (speed limits held on 100 stages: alpha = 1/8 and 1, mu 4..40, 4.5 times
+        Ipopt's cost at max_iter). The correction solves the same model once more with the rows
+        moved by e, so that its step lands on them to second order: the projected step's held rows
+        with the targets delta - e (the same rows, mu and w), the elastic QP with every row's value
+        h0 + e. It applies only where such a row exists, and for the projected step only if it is a
+        held row: linear rows (joint windows, velocity limits) have e = 0 and never call it."""
+        predicted = model.rows + self.row_change(model, sol.dx, sol.du)
+        missed = (rho_new < -self.row_tol) & (predicted >= -self.row_tol)
+        missed[0] = False
+        with np.errstate(invalid="ignore"):  # the +inf rows (stage 0, joints without a limit) have none
+            e = np.where(np.isfinite(rho_new) & np.isfinite(predicted), rho_new - predicted, 0.0)
+        if isinstance(sol, l1qp.L1QPSolution):
+            if not missed.any():
+                return None
+            corrected, _, _ = self.elastic_step(model, mu, w, shift=e)
+        else:
+            if not np.any(missed & active):
+                return None
+            corrected, _ = self._solve_lq(self._lq_problem(model, active, np.where(active, delta - e, delta), w),
+                                          mu, timer)
+        return corrected if corrected.success else None
 
     def solve(self, xs_init, us_init) -> Result:
         """Iterate from the rollout of (xs_init, us_init) (design §3.10)."""
@@ -474,6 +567,7 @@ class ProjectedILQR:
         active = self._one_per_input(np.zeros_like(active), active)
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nq, pb.nq)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
+        lam_input = None  # the mixed rows' multipliers of the last step taken (input_multipliers)
         changes = (None, None)  # the merit changes of the last two steps
         for it in range(o.max_iter):
             rho = model.rows
@@ -538,7 +632,10 @@ class ProjectedILQR:
                     continue
                 if slope < 0:
                     t0 = time.perf_counter()
-                    found = self.line_search(xs, us, sol, phi, slope, w)
+                    found = self.line_search(
+                        xs, us, sol, phi, slope, w,
+                        lambda rho_new, trial, active=active, mu=mu: self.second_order(
+                            model, trial, active, delta, mu, w, timer, rho_new))
                     timer.add("forward", t0)
                     if found:
                         break
@@ -559,8 +656,10 @@ class ProjectedILQR:
                 stationary = sol.success and flat
                 status = CONVERGED if feasible and stationary and rows_settled else LINE_SEARCH_FAILED
                 break
-            alpha, xs, us, _, rho_new, phi_new = found
-            K = sol.K
+            alpha, xs, us, _, rho_new, phi_new, taken = found
+            K = taken.K
+            if self.ni:  # the multipliers of the mixed rows whose curvature the next model takes
+                lam_input = self.input_multipliers(taken, active)
             # Levenberg-Marquardt schedule: a full step that realised at least RATIO of the model's
             # decrease relaxes the regularisation; one that realised less (the model too flat along
             # it: an xarm7 case went on at alpha = 1 for 40 iterations, each realising 3 % of its
@@ -584,7 +683,7 @@ class ProjectedILQR:
                 break
             if it + 1 < o.max_iter:  # the model of the next iteration (none after the last)
                 t0 = time.perf_counter()
-                model = self._model(xs, us)
+                model = self._model(xs, us, lam_input)
                 timer.add("linearize", t0)
 
         if pb.nc and np.any(pb.clearances(pb.q0) < -self.row_tol[:pb.nc]):

@@ -77,6 +77,15 @@ def terminal_model(problem, x, p, q_goal):
     return phi, qN, J.T @ J, ca.jacobian(qN, x) - J.T @ J
 
 
+def input_rows_curvature(problem, x, u, p, lam):
+    """Symbolic curvature -sum_k lam_k d2rho_k/dz2 of the mixed constraints' input rows rho(x, u) >= 0 with
+    multipliers lam >= 0, z = (x, u) (2 nq x 2 nq): the rows' part of the Lagrangian's Hessian, which
+    the Gauss-Newton model lacks (ProjectedILQR._model adds its positive semidefinite part)."""
+    z = ca.vertcat(x, u)
+    rho = problem.input_rows(x, u, p)
+    return ca.hessian(-ca.dot(lam, rho), z)[0]
+
+
 def convexify(QN, CN):
     """Q_N^GN + the positive semidefinite part of the residual curvature C_N (its eigenvalues below 0
     dropped): the curvature that a goal out of reach leaves, without the indefinite directions that
@@ -109,6 +118,10 @@ class Linearizer:
                                      ).map(N + 1)
         self.input_rows = ca.Function("input_rows_and_jacobian", [x, u, p],
                                       [problem.input_rows(x, u, p), *problem.input_rows_jacobian(x, u, p)]).map(N)
+        if problem.ni:
+            lam = ca.SX.sym("lam", problem.ni)
+            self.input_curvature = ca.Function("input_rows_curvature", [x, u, p, lam],
+                                               [input_rows_curvature(problem, x, u, p, lam)]).map(N)
         self.sqrt_w = problem.stage_weights().T
 
     def __call__(self, xs: np.ndarray, us: np.ndarray) -> LocalModel:
@@ -134,6 +147,21 @@ class Linearizer:
             A=_blocks(A, N, nq, nq), B=_blocks(B, N, nq, nq),
             rho=np.array(rho).T.reshape(N + 1, nc), drho=_blocks(np.array(drho), N + 1, nc, nq),
             input_rho=rho_u, input_F=F, input_E=E)
+
+    def add_input_curvature(self, model, xs, us, lam) -> None:
+        """Add to the stage blocks Q_i, R_i, P_i the positive semidefinite part (convexify) of the mixed
+        rows' curvature with multipliers lam (N, ni) >= 0 (input_rows_curvature), at the stages where a
+        multiplier is positive."""
+        pb, nq, N = self.problem, self.problem.nq, self.problem.N
+        stages = np.flatnonzero(np.any(lam > 0, axis=1))
+        if not stages.size:
+            return
+        H = _blocks(np.array(self.input_curvature(xs[:-1].T, us.T, pb.param_data, lam.T)), N, 2 * nq, 2 * nq)
+        for i in stages:
+            C = convexify(np.zeros((2 * nq, 2 * nq)), H[i])
+            model.Q[i] += C[:nq, :nq]
+            model.R[i] += C[nq:, nq:]
+            model.P[i] += C[nq:, :nq]
 
 
 def _blocks(M: np.ndarray, N: int, rows: int, cols: int) -> np.ndarray:

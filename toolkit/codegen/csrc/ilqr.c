@@ -58,6 +58,9 @@ typedef struct {
 #define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
 #define TK_RATIO 0.25         /* ilqr.RATIO */
 #define TK_TAIL_RATE 0.9      /* ilqr.TAIL_RATE */
+#define TK_SOC_MAX 4          /* ilqr.SOC_MAX */
+#define TK_SOC_SHRINK 0.99    /* ilqr.SOC_SHRINK */
+#define TK_CURVED_FLOOR TK_ELASTIC_FLOOR /* ilqr.CURVED_FLOOR */
 
 struct tk_workspace {
     /* the generated kernels' work vector first, at the 64-byte aligned start of the block
@@ -122,6 +125,16 @@ struct tk_workspace {
     double qp_w;      /* the penalty weight of the QP being solved */
     double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
     double *Pq;  /* the Newton system's cross terms: P + the mixed rows' W E F^T (TK_NI > 0 only) */
+    /* the second-order correction of a full step (ProjectedILQR.second_order, line_search): the
+     * step's policy, targets, rows and proposed rows, kept while its corrections are tried; soc_e:
+     * the rows' curvature residual, added to the elastic QP's rows while soc_shift */
+    double *soc_K, *soc_k, *soc_delta, *soc_e;
+    unsigned char *soc_active, *soc_new_active;
+    int soc_shift;
+    /* the mixed rows' multipliers (N x NI, ProjectedILQR.input_multipliers) of the last step taken,
+     * whose curvature the next model takes when have_mlam, and of the step being searched */
+    double *mlam, *mlam_step;
+    int have_mlam;
 };
 
 /* ------------------------------------------------------------------------------------------ */
@@ -204,6 +217,14 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->tdx = carve(&c, N1 * M * d);
     ws->tdu = carve(&c, Nn * M * d);
     ws->Pq = carve(&c, (NI ? Nn * MM : 1) * d);
+    ws->soc_K = carve(&c, Nn * MM * d);
+    ws->soc_k = carve(&c, Nn * M * d);
+    ws->soc_delta = carve(&c, N1 * NR * d);
+    ws->soc_e = carve(&c, N1 * NR * d);
+    ws->soc_active = carve(&c, N1 * NR);
+    ws->soc_new_active = carve(&c, N1 * NR);
+    ws->mlam = carve(&c, (NI ? Nn * NI : 1) * d);
+    ws->mlam_step = carve(&c, (NI ? Nn * NI : 1) * d);
     return c.off + 64;
 }
 
@@ -335,6 +356,48 @@ static void convexify(tk_workspace *ws)
         }
 }
 
+static double violation_of(const tk_workspace *ws, const double *rho, int ncol);
+
+#if TK_NI > 0 && (TK_R_CONST || TK_P_ZERO)
+#error "mixed constraints (TK_NI > 0) need R and P stored per stage: their curvature enters both"
+#endif
+#if TK_NI > 0
+/* Linearizer.add_input_curvature: Q_i, R_i, P_i += the positive semidefinite part of the mixed rows'
+ * curvature -sum lam d2rho/dz2, z = (x_i, u_i), with the multipliers mlam of stage i (tk_input_rows_curv),
+ * at the stages where one is positive; the part as in convexify, (A + |A|) / 2 by one-sided Jacobi */
+static void input_curvature(tk_workspace *ws)
+{
+    enum { Z = 2 * M };
+    double H[Z * Z], A[Z * Z], V[Z * Z], sv[Z];
+    for (int i = 0; i < ws->N; ++i) {
+        const double *lam = ws->mlam + (size_t)i * NI;
+        int any = 0;
+        for (int k = 0; k < NI; ++k) any |= lam[k] > 0;
+        if (!any) continue;
+        ws->arg[0] = ws->xs + (size_t)i * M;
+        ws->arg[1] = ws->us + (size_t)i * M;
+        ws->arg[2] = ws->data->params;
+        ws->arg[3] = lam;
+        ws->res[0] = H;
+        tk_input_rows_curv(ws->arg, ws->res, ws->iw, ws->w, 0);
+        for (int a = 0; a < Z; ++a)
+            for (int b = 0; b < Z; ++b) A[a * Z + b] = 0.5 * (H[a * Z + b] + H[b * Z + a]);
+        memcpy(H, A, sizeof H);
+        tk_jacobi_svd(Z, Z, H, Z, V, sv, 60);
+        double *Q = ws->Q + (size_t)i * MM, *R = ws->R + (size_t)i * MM, *P = ws->P + (size_t)i * MM;
+        for (int a = 0; a < Z; ++a)
+            for (int b = 0; b < Z; ++b) {
+                double t = 0.0;
+                for (int k = 0; k < Z; ++k) t += V[a * Z + k] * sv[k] * V[b * Z + k];
+                const double cab = 0.5 * (A[a * Z + b] + t);
+                if (a < M && b < M) Q[a * M + b] += cab;
+                else if (a >= M && b >= M) R[(a - M) * M + (b - M)] += cab;
+                else if (a >= M) P[(a - M) * M + b] += cab;
+            }
+    }
+}
+#endif
+
 static void linearize(tk_workspace *ws)
 {
     const int N = ws->N;
@@ -368,6 +431,10 @@ static void linearize(tk_workspace *ws)
     }
     velocity_rows(ws, ws->rho, ws->us);
     if (NI) input_rows(ws, ws->rho, ws->xs, ws->us, 1);
+#if TK_NI > 0
+    /* with the mixed rows' multipliers of the last step, near feasibility: their curvature (_model) */
+    if (ws->have_mlam && violation_of(ws, ws->rho, NR) <= TK_CURVED_FLOOR) input_curvature(ws);
+#endif
     /* rows violated at the nominal are elastic while one of them lies deeper than the floor; near
      * feasibility they are pinned instead (ProjectedILQR._model) */
     int n_elastic = 0, deep = 0;
@@ -1602,11 +1669,12 @@ static int qp_riccati(tk_workspace *ws)
 
 /* ProjectedILQR.elastic_step's h0: the row minus its boundary, 0 for a row short of its boundary but
  * within its tolerance (the merit does not count it: the QP keeps it from going deeper, and does
- * not pay cost to restore it) */
+ * not pay cost to restore it); plus the second-order correction's shift while soc_shift */
 static inline double qp_h0(const tk_workspace *ws, size_t ic, int c)
 {
     const double h = ws->rho[ic] - ws->bnd[c];
-    return h < 0.0 && ws->rho[ic] + ws->rtol[c] >= 0.0 ? 0.0 : h;
+    const double h0 = h < 0.0 && ws->rho[ic] + ws->rtol[c] >= 0.0 ? 0.0 : h;
+    return ws->soc_shift ? h0 + ws->soc_e[ic] : h0;
 }
 
 /* l1qp.solve's newton: the Newton step at the QP iterate (ipdx, ipdu, qs, qt, ql, qn) for the
@@ -1930,12 +1998,60 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
     return ok;
 }
 
-/* ProjectedILQR.line_search: Armijo on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope; on success
- * xs_new/us_new/rho_new hold the step */
-static int line_search(tk_workspace *ws, double phi, double slope, double w, double *alpha_out, double *phi_out,
-                       double *cost_out)
+/* ProjectedILQR.input_multipliers into out (N x NI): max(0, lambda) of the mixed rows, lambda = -nu of
+ * the held rows of a projected solution (ws->lam, 0 for the free ones), the elastic QP's lambda */
+static void input_multipliers(const tk_workspace *ws, int elastic, double *out)
+{
+    const double *lam = elastic ? ws->pl : ws->lam;
+    for (int i = 0; i < ws->N; ++i)
+        for (int k = 0; k < NI; ++k) out[(size_t)i * NI + k] = pos_part(lam[(size_t)(i + 1) * NR + NX + k]);
+}
+
+/* ProjectedILQR.second_order: from the rows of the full step (rho_new) of the solution ws holds,
+ * the solution of its second-order correction into ws: 1, or 0 if the solve failed, or -1 (ws
+ * untouched) where it does not apply (no row past its tolerance that the step's model kept within
+ * it; for a projected step, none of its held rows). The held rows' targets move to soc_delta - e
+ * (the step's targets, kept by the caller), the elastic QP's rows by e (soc_shift),
+ * e = rho_new - (rho + chg). */
+static int second_order(tk_workspace *ws, int elastic, double mu, double w)
+{
+    const size_t n1 = (size_t)(ws->N + 1) * NR;
+    int missed = 0;
+    for (size_t ic = 0; ic < n1; ++ic) {
+        const int c = (int)(ic % NR);
+        const double pred = ws->rho[ic] + ws->chg[ic], r = ws->rho_new[ic];
+        ws->soc_e[ic] = isfinite(r) && isfinite(pred) ? r - pred : 0.0;
+        if (ic >= NR && r < -ws->rtol[c] && pred >= -ws->rtol[c] && (elastic || ws->active[ic])) missed = 1;
+    }
+    if (!missed) return -1;
+    if (elastic) {
+        double unused;
+        ws->soc_shift = 1;
+        const int ok = elastic_qp(ws, w, mu, &unused);
+        ws->soc_shift = 0;
+        return ok;
+    }
+    for (size_t ic = 0; ic < n1; ++ic)
+        ws->delta[ic] = ws->active[ic] ? ws->soc_delta[ic] - ws->soc_e[ic] : ws->soc_delta[ic];
+    for (int i = 0; i < ws->N; ++i) stage_targets(ws, i);  /* the same rows: only Theta moves */
+    ws->bw_valid = 0;
+    elastic_lq(ws, w);
+    double m = mu;
+    return solve_lq(ws, &m);
+}
+
+/* ProjectedILQR.line_search: Armijo on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope; where the
+ * full step fails, up to TK_SOC_MAX second-order corrections (second_order), each from the last
+ * trial's rows while each lowers its largest violation to TK_SOC_SHRINK, are tested the same way
+ * before the step is cut. On success xs_new/us_new/rho_new hold the step, ws the solution taken
+ * (K, k; a correction's, or the step's restored) and mlam_step its mixed rows' multipliers. */
+static int line_search(tk_workspace *ws, double phi, double slope, double w, int elastic, double mu,
+                       double *alpha_out, double *phi_out, double *cost_out)
 {
     const tk_options *o = ws->opt;
+    const int N = ws->N;
+    const size_t n1 = (size_t)(N + 1) * NR;
+    if (NI) input_multipliers(ws, elastic, ws->mlam_step);
     double alpha = 1.0;
     while (alpha >= o->alpha_min) {
         ++ws->n_rollouts;
@@ -1947,6 +2063,51 @@ static int line_search(tk_workspace *ws, double phi, double slope, double w, dou
                 *phi_out = phi_new;
                 *cost_out = cost;
                 return 1;
+            }
+            if (alpha == 1.0) {
+                /* keep the step (its policy, targets and rows) while its corrections are tried */
+                memcpy(ws->soc_K, ws->K, sizeof(double) * (size_t)N * MM);
+                memcpy(ws->soc_k, ws->k, sizeof(double) * (size_t)N * M);
+                memcpy(ws->soc_delta, ws->delta, sizeof(double) * n1);
+                memcpy(ws->soc_active, ws->active, n1);
+                memcpy(ws->soc_new_active, ws->new_active, n1);
+                double viol = violation(ws, ws->rho_new);
+                int accepted = 0, tried = 0;
+                for (int n = 0; n < TK_SOC_MAX && !accepted; ++n) {
+                    const int done = second_order(ws, elastic, mu, w);
+                    tried |= done >= 0;
+                    if (done <= 0) break;
+                    memcpy(ws->active, ws->soc_active, n1);  /* the step's rows (elastic_qp sets them) */
+                    memcpy(ws->new_active, ws->soc_new_active, n1);
+                    ++ws->n_rollouts;
+                    if (!rollout(ws, ws->us, ws->K, ws->k, 1.0)) break;
+                    const double cost_c = evaluate_trial(ws, ws->xs_new, ws->us_new);
+                    const double phi_c = merit(ws, cost_c, ws->rho_new, w);
+                    if (isfinite(phi_c) && phi_c <= phi + o->c1 * slope) {
+                        accepted = 1;
+                        *alpha_out = 1.0;
+                        *phi_out = phi_c;
+                        *cost_out = cost_c;
+                        break;
+                    }
+                    const double before = viol;
+                    viol = violation(ws, ws->rho_new);
+                    if (!(viol <= TK_SOC_SHRINK * before)) break;
+                }
+                if (tried) {  /* the step's targets and rows again; its projections' targets too */
+                    memcpy(ws->delta, ws->soc_delta, sizeof(double) * n1);
+                    memcpy(ws->active, ws->soc_active, n1);
+                    memcpy(ws->new_active, ws->soc_new_active, n1);
+                    if (!elastic)
+                        for (int i = 0; i < N; ++i) stage_targets(ws, i);
+                    ws->bw_valid = 0;
+                }
+                if (accepted) {
+                    if (NI) input_multipliers(ws, elastic, ws->mlam_step);
+                    return 1;
+                }
+                memcpy(ws->K, ws->soc_K, sizeof(double) * (size_t)N * MM);
+                memcpy(ws->k, ws->soc_k, sizeof(double) * (size_t)N * M);
             }
         }
         alpha /= 2;
@@ -1983,6 +2144,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
     ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
     ws->proj_any = 0;
+    ws->soc_shift = ws->have_mlam = 0;
     memset(out->K, 0, sizeof(double) * (size_t)N * MM);
     row_constants(ws);
 
@@ -2074,7 +2236,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             }
             if (slope < 0) {
                 t0 = now();
-                found = line_search(ws, phi, slope, w, &alpha, &phi_new, &cost_new);
+                found = line_search(ws, phi, slope, w, elastic, mu, &alpha, &phi_new, &cost_new);
                 ws->t_fw += now() - t0;
                 if (found) break;
             }
@@ -2111,6 +2273,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             break;
         }
         memcpy(out->K, ws->K, sizeof(double) * (size_t)N * MM);
+        if (NI) {  /* the multipliers of the mixed rows whose curvature the next model takes */
+            memcpy(ws->mlam, ws->mlam_step, sizeof(double) * (size_t)N * NI);
+            ws->have_mlam = 1;
+        }
         /* Levenberg-Marquardt schedule: a full step that realised at least TK_RATIO of the model's
          * decrease relaxes the regularisation; one that realised less, or a step cut to a quarter
          * or less, raises it for the next model */
