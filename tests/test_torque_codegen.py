@@ -65,10 +65,11 @@ def test_kernels_match_casadi():
 
 # "limits" takes an elastic QP step at iteration 0: its gains come from interior-point Newton systems
 # at a gap of 1e-12 (row weights ~1 / gap), where the two backends' rounding (BLAS against the C
-# loops) leaves K 1.6e-6 apart; every decision of the 54 iterations is the same, the costs and
-# predicted decreases in between stay within 1e-8 and the trajectories within 1e-9 (the rows'
-# violations, row values of 1e-4 less their bound, to 1e-9 absolute), the final cost within 1e-14
-TOL = {"free": dict(rtol=1e-9), "limits": dict(rtol=1e-8, atol_violation=1e-9)}
+# loops) leaves K 1.6e-6 apart, and its line search takes second-order corrections (the rows of
+# x_{i+1} are curved in (x_i, u_i) through the dynamics), which carry that difference into the
+# steps; every decision of the 27 iterations is the same, the merits in between stay within 4e-7
+# and the trajectories within 1e-8, the final cost within 1e-13
+TOL = {"free": dict(rtol=1e-9), "limits": dict(rtol=1e-6, atol_violation=1e-8)}
 
 
 @pytest.mark.parametrize("case", list(CASES))
