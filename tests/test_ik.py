@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from toolkit import Robot
-from toolkit.planner.ik import IKResult, solve_ik
+from toolkit.planner.ik import IKResult, solve_ik, unwind
 
 GOAL = np.array([0.81, -0.05, 0.80])   # the paper's example goal
 TOL = 1e-6
@@ -122,6 +122,33 @@ def test_bounds_hold_and_continuous_joints_stay_near_the_start(fetch):
         turns = fetch.continuous
         assert np.all(np.abs(res.q[turns] - fetch.home[turns]) <= np.pi + 1e-12)  # the equivalent angle nearest
         assert np.linalg.norm(_fk(fetch, res.q) - goal) < TOL
+
+
+def test_unwind_takes_the_nearest_turn_inside_the_bounds():
+    turn = np.array([True, True, False])
+    q = np.array([7.0, 3.5, 7.0])
+    # the continuous joints at the equivalent angle nearest q_start; the other joint untouched
+    np.testing.assert_allclose(unwind(q, np.zeros(3), turn, np.full(3, -8.0), np.full(3, 8.0)),
+                               [7.0 - 2 * np.pi, 3.5 - 2 * np.pi, 7.0])
+    # the nearest (3.5 - 2 pi = -2.78) outside the bounds: one turn less, here none
+    np.testing.assert_allclose(unwind(q, np.zeros(3), turn, np.full(3, -1.0), np.full(3, 8.0)),
+                               [7.0 - 2 * np.pi, 3.5, 7.0])
+    # without respect_limits the bounds do not count
+    np.testing.assert_allclose(unwind(q, np.zeros(3), turn, np.full(3, -1.0), np.full(3, 8.0), respect_limits=False),
+                               [7.0 - 2 * np.pi, 3.5 - 2 * np.pi, 7.0])
+
+
+def test_a_problems_joint_goal_does_not_turn_continuous_joints_by_whole_turns():
+    # A problem's joint goal has finite bounds on every joint, the travel vmax T of the horizon
+    # (forearm roll: +-7.85 rad in 5 s), where the IK's answer was unwound only for infinite bounds:
+    # this shelf goal (seed 0, goal 25) had its forearm roll at -6.58 rad and its wrist roll at
+    # -7.54 rad (the same pose as -0.29 and -1.26 rad), and the Adapt path drove them there.
+    from toolkit import scene
+
+    problem = scene.make_problem([0.9096391773682666, -0.4123788383488397, 0.682152141092795], 0.01, "shelf")
+    turns = problem.robot.continuous
+    assert problem.joint_goal_info["reached"] and problem.joint_goal_info["clear"]
+    assert np.all(np.abs(problem.q_goal[turns] - problem.q0[turns]) <= np.pi + 1e-12)
 
 
 def test_accept_keeps_searching_and_reports(fetch):

@@ -31,9 +31,9 @@ Joint limits are **not** enforced by default (design §2.3 asks for no clamping)
 ``respect_limits=True`` the iterate is kept inside [lower, upper], the robot's limits or the bounds
 given (a problem passes its joint windows, :meth:`toolkit.Problem.joint_goal`): a joint at a bound
 whose step points outward is frozen (its Jacobian column and nullspace row are removed) and the step
-is recomputed; what remains is clipped. The answer for an unbounded continuous joint is the
-equivalent angle nearest q_start (the same pose; the joint goal of a path must not turn the joint
-by whole turns).
+is recomputed; what remains is clipped. The answer for a continuous joint is the equivalent angle
+nearest q_start (the same pose; the joint goal of a path must not turn the joint by whole turns),
+with ``respect_limits`` the nearest inside the bounds (:func:`unwind`).
 
 Out-of-reach goals: the iteration stops when |e| no longer decreases; with ``strict=True`` (default)
 a ``ValueError`` names the goal and the miss distance, with ``strict=False`` the result comes back
@@ -190,13 +190,11 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
                 float(np.linalg.norm(r))
 
     q0 = np.clip(q_start, lower, upper) if respect_limits else q_start.copy()
-    turn = np.asarray(robot.continuous, bool) & ~np.isfinite(lower) & ~np.isfinite(upper)
+    turn = np.asarray(robot.continuous, bool)
 
     def run(q):
         result = _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
-        # continuous joints without bounds: the equivalent angle nearest q_start (same pose)
-        turns = np.where(turn, np.round((result.q - q_start) / (2 * np.pi)), 0.0)
-        result.q -= 2 * np.pi * turns
+        result.q = unwind(result.q, q_start, turn, lower, upper, respect_limits)
         result.accepted = accept is None or bool(accept(result.q))
         return result
 
@@ -238,6 +236,20 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         exc.result = best
         raise exc
     return best
+
+
+def unwind(q, q_start, turn, lower, upper, respect_limits: bool = True) -> np.ndarray:
+    """q with each continuous joint (``turn``) at the equivalent angle (the same pose) nearest
+    q_start; with ``respect_limits``, nearest inside [lower, upper]: one turn less if the nearest is
+    outside (that one lies between q_start and q, so inside when both are). The bounds of a problem's
+    joint goal are finite for every joint (the travel vmax T of the horizon), so this cannot wait
+    for infinite bounds: a forearm roll 6.6 rad from q_start inside a travel of 7.9 rad is 0.29 rad
+    from it."""
+    k = np.where(turn, np.round((q - q_start) / (2 * np.pi)), 0.0)
+    if respect_limits:
+        wrapped = q - 2 * np.pi * k
+        k = np.where((wrapped >= lower) & (wrapped <= upper), k, k - np.sign(k))
+    return q - 2 * np.pi * k
 
 
 def _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits,

@@ -51,9 +51,13 @@ from .shapes import shape
 
 STAGES = ("running", "terminal")
 
-JOINT_GOAL_RESTARTS = 8
+JOINT_GOAL_RESTARTS = 32
 """Seeded restarts of the joint goal's and the via-points' IK (solve_ik's restarts; the exported package
-holds their draws)."""
+holds their draws). They run where the IK from q0 does not reach the goal clear of the rows, and the
+reaching, clear configuration nearest q0 is kept: with 8, goals in the shelf scene's lower compartment
+got joint goals 3.4-4.0 rad from q0 (norm; the upper arm rolled over by 2.2-2.7 rad), where 32
+restarts find clear ones 1.9-2.4 rad away (four lower-compartment goals of seed 0), at 0.13 s instead of 0.11 s
+per joint goal."""
 
 
 @dataclass(frozen=True)

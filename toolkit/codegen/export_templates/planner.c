@@ -686,9 +686,13 @@ static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, co
                         const double *q_start, const double *lower, const double *upper)
 {
     ik_iterate(s, p_goal, R_goal, q_start, lower, upper);
-    for (int j = 0; j < NQ; ++j) /* continuous joints without bounds: the equivalent angle nearest q_start */
-        if (tk_robot_continuous[j] && !isfinite(lower[j]) && !isfinite(upper[j]))
-            s->q[j] -= 2 * TK_PI * nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
+    for (int j = 0; j < NQ; ++j) /* ik.unwind: continuous joints at the equivalent angle nearest q_start */
+        if (tk_robot_continuous[j]) { /* inside the bounds: one turn less if the nearest is outside */
+            double k = nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
+            const double wrapped = s->q[j] - 2 * TK_PI * k;
+            if (!(wrapped >= lower[j] && wrapped <= upper[j])) k -= (k > 0) - (k < 0);
+            s->q[j] -= 2 * TK_PI * k;
+        }
     s->accepted = ik_clear(p, s->q);
 }
 
