@@ -195,6 +195,33 @@ def test_joint_goal_within_the_travel_of_the_horizon():
     assert Problem(fetch, goal=goal, T=3.0, dt=0.01).joint_goal_info["reached"]
 
 
+def test_velocity_limits_per_joint_are_kept_by_the_initial_paths():
+    """Problem(velocity_limits=per-joint values): the plans' limits, and the Adapt path's model
+    velocity clipped at them where they are below the model's (with the model's limits the Adapt
+    path is the law's own, unclipped)."""
+    from toolkit import Problem, Robot
+    from toolkit.planner.adapt import adapt_path
+    from toolkit.planner.methods import initial_path
+
+    fetch = Robot.load("fetch")
+    goal = [0.81, -0.05, 0.80]
+    limits = fetch.velocity_limit.copy()
+    limits[0] = 0.3
+    slow = Problem(fetch, goal=goal, T=2.0, dt=0.01, velocity_limits=limits)
+    np.testing.assert_array_equal(slow.velocity_limit, limits)
+    xs, us = initial_path(slow, "optimal-adapt")
+    assert np.max(np.abs(us[:, 0])) == pytest.approx(0.3)  # the law drives the pan faster: clipped
+    np.testing.assert_allclose(xs[1:], xs[:-1] + 0.01 * us, atol=1e-12)
+    assert np.all(np.abs(initial_path(slow, "optimal-lqr")[1]) <= limits + 1e-12)
+    free = Problem(fetch, goal=goal, T=2.0, dt=0.01)
+    path = adapt_path(fetch, free.q0, free.q_goal, T=2.0, dt=0.01)
+    assert np.max(np.abs(path.us[:, 0])) > 0.3
+    np.testing.assert_array_equal(initial_path(free, "adapt")[1], path.us)
+    for bad, match in ((np.zeros(7), "positive.*shoulder_pan_joint"), (np.ones(3), "shape"), ("fast", "True, False")):
+        with pytest.raises(ValueError, match=match):
+            Problem(fetch, goal=goal, T=2.0, dt=0.01, velocity_limits=bad)
+
+
 def test_initial_path_passes_the_via_points():
     """A via-point's configuration (IK of its position from the straight joint path at its time,
     inside the windows and the travel) ends the first leg of the initial path; the second leg is the

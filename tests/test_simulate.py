@@ -10,7 +10,7 @@ import pytest
 
 from toolkit import Robot
 from toolkit.planner.adapt import AdaptGains, AdaptiveLaw
-from toolkit.simulate import Execution, Friction, TrackingController, execute
+from toolkit.simulate import Execution, Friction, TrackingController, drive_acceleration, drive_velocity_limit, execute
 from toolkit.simulate.execute import _PinMap
 
 
@@ -318,6 +318,33 @@ def test_effort_saturation_is_respected(fetch, panda):
 
 
 # -- metrics -------------------------------------------------------------------------------------------------
+
+def test_drive_velocity_limit_is_what_the_drive_follows(fetch):
+    # Fetch's shoulder pan: 33.8 N m against up to 5.4 kg m^2 about its axis, 6.2 rad/s^2; the
+    # shoulder lift holds up to 59 N m of gravity of its 131.8 N m; the upper arm roll and the elbow
+    # flex are bounded by what their accelerations ask of the pan (up to 1.62 and 1.97 kg m^2)
+    a = drive_acceleration(fetch)
+    np.testing.assert_allclose(a[:4], [33.82 / 5.447, (131.76 - 59.2) / 3.846, 33.82 / 1.619, 33.82 / 1.973],
+                               rtol=0.01)
+    v = drive_velocity_limit(fetch, 0.05)
+    np.testing.assert_allclose(v[:4], 0.05 * a[:4])
+    np.testing.assert_array_equal(v[4:], fetch.velocity_limit[4:])  # a_j 0.05 s above the URDF limit
+    np.testing.assert_array_equal(drive_velocity_limit(fetch, 10.0), fetch.velocity_limit)
+    # a kinematic plan that steps the pan to +v and reverses it to -v within a stage, the arm stretched
+    # out: at the URDF limit the drive saturates and the executed pan falls 0.5 rad behind; at the
+    # drive's limit it stays within 0.03 rad
+    lags = []
+    for vmax in (fetch.velocity_limit[0], v[0]):
+        us = np.zeros((100, 7))
+        us[:30, 0], us[30:60, 0] = vmax, -vmax
+        xs = np.vstack([np.zeros(7), np.cumsum(0.01 * us, axis=0)])
+        lags.append(np.max(np.abs(execute(fetch, xs, us, 0.01).tracking_error[:, 0])))
+    assert lags[0] > 0.3 and lags[1] < 0.035, lags
+    with pytest.raises(ValueError, match="reach_time must be positive"):
+        drive_velocity_limit(fetch, 0.0)
+    with pytest.raises(ValueError, match="samples must be a positive integer"):
+        drive_acceleration(fetch, samples=0)
+
 
 def test_metrics(fetch):
     xs, us = min_jerk(fetch.home, fetch.home + 0.3, 1.0, 0.01)

@@ -26,6 +26,10 @@ def initial_path(problem, method: str, loop=None):
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
     legs = [(0, problem.q0)] + problem.waypoints() + [(problem.N, problem.q_goal)]
+    # the Adapt model's velocity is clipped where the problem's limits are below the model's (its
+    # torque saturation caps it near the model's own: Problem(velocity_limits=...) below them)
+    tight = problem.velocity_limit < problem.robot.velocity_limit
+    v_max = np.where(tight, problem.velocity_limit, np.inf) if tight.any() else None
     xs, us = [problem.q0[None]], []
     for (k0, _), (k1, target) in zip(legs, legs[1:]):
         if k1 <= k0:  # a via-point at t = 0
@@ -34,7 +38,8 @@ def initial_path(problem, method: str, loop=None):
         if method == "optimal-lqr":
             leg = lqr_path(start, target, k1 - k0, problem.dt, u_max=problem.velocity_limit)
         else:
-            path = adapt_path(problem.robot, start, target, T=(k1 - k0) * problem.dt, dt=problem.dt, loop=loop)
+            path = adapt_path(problem.robot, start, target, T=(k1 - k0) * problem.dt, dt=problem.dt, loop=loop,
+                              velocity_limit=v_max)
             leg = path.xs, path.us
         xs.append(leg[0][1:])
         us.append(leg[1])

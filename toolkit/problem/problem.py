@@ -124,10 +124,13 @@ class Problem:
     ``x_ref``/``u_ref``: the reference path (default: constant at q0), read by terms.reference().
     ``q_goal``: the joint goal of the initial paths and of terms.posture() (default: IK of the
     terminal frame goals, solved when first needed).
+    ``velocity_limits``: True (the model's), False (none) or per joint (nq,) rad/s (m/s), > 0, inf
+    for none: the limits |u| <= v the plans keep (e.g. :func:`toolkit.simulate.drive_velocity_limit`,
+    what the drives can follow).
     """
 
     def __init__(self, robot, goal=None, T=None, dt=None, q0=None, joint_limits=None, obstacles=(),
-                 link_spheres=None, velocity_limits: bool = True, x_ref=None, u_ref=None, q_goal=None,
+                 link_spheres=None, velocity_limits=True, x_ref=None, u_ref=None, q_goal=None,
                  allow_infeasible_start: bool = False, **weights):
         self.robot = robot
         self.nq = robot.nq
@@ -153,7 +156,7 @@ class Problem:
             self.link_spheres = default_link_spheres(robot)
         for s in self.link_spheres:
             robot.frame_id(s.frame)  # unknown frame -> clear error
-        self.velocity_limit = robot.velocity_limit.copy() if velocity_limits else np.full(self.nq, np.inf)
+        self.velocity_limit = _velocity_limits(robot, velocity_limits)
         self.allow_infeasible_start = allow_infeasible_start
         self.x_ref = np.tile(self.q0, (self.N + 1, 1)) if x_ref is None else array(x_ref, (self.N + 1, self.nq), "x_ref")
         self.u_ref = np.zeros((self.N, self.nq)) if u_ref is None else array(u_ref, (self.N, self.nq), "u_ref")
@@ -784,6 +787,23 @@ class Problem:
                 "weights": dataclasses.asdict(self.weights),
                 "costs": [c.describe() for c in self.costs], "constraints": [c.describe() for c in self.constraints],
                 "params": {k: v.tolist() for k, v in self.params.items()}}
+
+
+def _velocity_limits(robot, value) -> np.ndarray:
+    """Problem(velocity_limits=): True, False or per-joint limits (> 0, inf for none)."""
+    if value is True or value is False:
+        return robot.velocity_limit.copy() if value else np.full(robot.nq, np.inf)
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"velocity_limits must be True, False or {robot.nq} limits (rad/s), got {value!r}") from None
+    if v.shape != (robot.nq,):
+        raise ValueError(f"velocity_limits must be True, False or {robot.nq} limits (rad/s), got shape {v.shape}")
+    bad = np.flatnonzero(~(v > 0))  # NaN fails too
+    if bad.size:
+        raise ValueError(f"velocity_limits must be positive (inf for none): {robot.joint_names[bad[0]]} has "
+                         f"{v[bad[0]]!r}")
+    return v.copy()
 
 
 def _bound_rows(con, h, rows) -> list[str]:

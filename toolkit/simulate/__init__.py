@@ -5,8 +5,11 @@
   trajectory and its metrics.
 - :class:`TrackingController` -- the paper's law gamma Lambda(e) + g(q) plus a PD (ours), default gains.
 - :class:`Friction` -- the plant's unmodelled dissipation (URDF damping, 2 % Coulomb by default).
+- :func:`drive_velocity_limit` -- velocity limits a plan may use so that the drives can follow its
+  velocity steps (:mod:`.drive`).
 """
 
+from .drive import drive_acceleration, drive_velocity_limit
 from .execute import Execution, Friction, TrackingController, execute
 
-__all__ = ["Execution", "Friction", "TrackingController", "execute"]
+__all__ = ["Execution", "Friction", "TrackingController", "drive_acceleration", "drive_velocity_limit", "execute"]

@@ -796,8 +796,15 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
         gain_in[j] = TK_DT / m_hat;
         if (!(decay[j] > -1.0)) return TK_PLANNER_EINVAL; /* the estimated model unstable at this dt */
     }
-    tk_adapt_path(p->N, NQ, TK_DT, p->q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->x_ref,
-                  p->u_ref, p->taus, scratch);
+    /* methods.initial_path: the model's velocity clipped where the limits set are below the model's */
+    double v_max[NQ];
+    int tight = 0;
+    for (int j = 0; j < NQ; ++j) {
+        tight |= p->vmax[j] < tk_model_velocity_limit[j];
+        v_max[j] = p->vmax[j] < tk_model_velocity_limit[j] ? p->vmax[j] : INFINITY;
+    }
+    tk_adapt_path(p->N, NQ, TK_DT, p->q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, tight ? v_max : NULL,
+                  p->x_ref, p->u_ref, p->taus, scratch);
     memcpy(p->us_init, p->u_ref, (size_t)p->N * NQ * sizeof(double));
     p->set |= SET_REFERENCE | SET_INITIAL;
     return tk_planner_solve(p);
