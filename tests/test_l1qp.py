@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from toolkit import Robot
 from toolkit.planner import l1qp
 
 
@@ -151,3 +152,29 @@ def test_an_initial_path_through_an_obstacle_takes_the_elastic_step_in_c_as_in_n
     assert abs(c.cost - p.cost) <= 1e-9 * abs(p.cost)
     r = fuzz.run_case(0, 19, numpy_every=0)
     assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+
+
+def test_the_interior_point_gets_the_step_from_a_path_deep_in_a_board():
+    """An Adapt path 7 cm inside the shelf's left wall (a goal of the shelf experiment in its lower
+    compartment, the link spheres padded by 1 cm, the shoulder pan and lift at 0.31 and 0.94 rad/s):
+    the elastic QP of the third step needs 68 interior-point iterations (stopped at the former cap
+    of 50 with a gap of 3e-3, the step failed and the solve ended line_search_failed after 3
+    iterations); with MAX_ITER = 100 the solve goes on, feasible."""
+    from pathlib import Path
+
+    from toolkit import scene
+    from toolkit.methods import plan
+    from toolkit.reproduce.experiments import padded_link_spheres
+
+    c = (Path(l1qp.__file__).parents[1] / "codegen" / "csrc" / "ilqr.c").read_text()
+    assert f"#define TK_QP_MAX_ITER {l1qp.MAX_ITER} " in c  # the C core has the same cap
+    fetch = Robot.load("fetch")
+    problem = scene.make_problem(
+        [0.8735117220190133, -0.32211409998921703, 0.5876138445246752], 0.01, "shelf",
+        q_goal=[-0.7256231364413782, -0.4287821374016218, 0.6149864693020951, 1.0572646778195387,
+                -0.21825079708176523, 0.29596135133753537, 0.0],
+        velocity_limits=[0.31044214, 0.94271473, 1.571, 1.521, 1.571, 2.268, 2.268],
+        link_spheres=padded_link_spheres(fetch, 0.01))
+    result = plan(problem, "optimal-adapt", coarse_dt=None, max_iter=5, constraint_mode="field", rho_0_obstacle=0.01)
+    assert (result.status, result.iterations) == ("max_iterations", 5)
+    assert result.max_violation < 1e-4 and "restart" not in result.info

@@ -33,7 +33,7 @@ import scipy.linalg
 
 from .linearize import cost_change
 
-MAX_ITER = 50
+MAX_ITER = 100  # 50 stopped the shelf experiment's steps from paths 7 cm inside a board at a gap of 2-3e-3 (solved in 68)
 KAPPA = 1e-2      # initial slack of a row beyond its violation (m or rad)
 FRACTION = 0.995  # fraction to the boundary of s, t, lambda, nu
 GAP = 1e-11       # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved: the

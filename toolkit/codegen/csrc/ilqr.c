@@ -1510,7 +1510,7 @@ static void one_per_input(const tk_workspace *ws, const unsigned char *old, unsi
 /* ------------------------------------------------------------------------------------------ */
 /* the elastic QP of a step (l1qp.py)                                                          */
 
-#define TK_QP_MAX_ITER 50     /* l1qp.MAX_ITER */
+#define TK_QP_MAX_ITER 100    /* l1qp.MAX_ITER */
 #define TK_QP_KAPPA 1e-2      /* l1qp.KAPPA */
 #define TK_QP_FRACTION 0.995  /* l1qp.FRACTION */
 #define TK_QP_GAP 1e-11       /* l1qp.GAP */
