@@ -54,3 +54,28 @@ def test_goal_inside_a_board_is_refused_and_unknown_scene():
         scene.obstacles("kitchen")
     with pytest.raises(ValueError, match="goals must be >= 1"):
         scene.make_goals(0, 0, "shelf")
+
+
+def test_the_shelf_trials_problems():
+    """experiments.SETTINGS["shelf"]: the optimal methods plan toward the window's joint goal, at the
+    drives' velocity limits, with link spheres padded by 1 cm (the trials' clearances are the true
+    spheres'); the Adapt row keeps the paper's problem; free space is as first reproduced."""
+    from toolkit.reproduce.experiments import make_problem, obstacle_clearance, padding_of
+    from toolkit.simulate import drive_velocity_limit
+
+    goal, joint = scene.EXAMPLE_GOAL, 0  # the paper's example, shoulder pan held to +-0.1 rad
+    optimal = make_problem(goal, 0.01, joint, scene="shelf", method="optimal-adapt")
+    adapt = make_problem(goal, 0.01, joint, scene="shelf", method="adapt")
+    assert optimal.lower[joint] <= optimal.q_goal[joint] <= optimal.upper[joint]
+    assert abs(adapt.q_goal[joint] - adapt.q0[joint]) > 0.5  # the IK without the window
+    assert np.linalg.norm(np.array(optimal.robot.fk()(optimal.q_goal)[0]).ravel() - goal) < 1e-5
+    np.testing.assert_allclose(optimal.velocity_limit, drive_velocity_limit(optimal.robot, 0.05))
+    assert optimal.velocity_limit[0] < 0.4 < adapt.velocity_limit[0] == optimal.robot.velocity_limit[0]
+    assert padding_of(optimal) == pytest.approx(0.01) and padding_of(adapt) == 0.0
+    rows = np.array(optimal.constraint_kinds) == "obstacle"
+    qs = np.vstack([optimal.q0, optimal.q_goal])
+    np.testing.assert_allclose(optimal.clearances(qs)[:, rows], adapt.clearances(qs)[:, rows] - 0.01, atol=1e-12)
+    assert obstacle_clearance(optimal, qs) == pytest.approx(obstacle_clearance(adapt, qs), abs=1e-12)
+    free = make_problem(goal, 0.01, joint, scene="free", method="optimal-adapt")
+    assert abs(free.q_goal[joint] - free.q0[joint]) > 0.5
+    np.testing.assert_array_equal(free.velocity_limit, free.robot.velocity_limit)

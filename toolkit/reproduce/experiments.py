@@ -11,8 +11,9 @@ point for ``HOLD`` s. Metrics, on the *executed* end-effector trajectory p(t), g
 - reached: final error <= ``GOAL_TOLERANCE``; constraints kept: every tightened window holds on the
   executed joints to ``WINDOW_TOLERANCE`` (tracking error allowance);
 - collided (scene only): some link sphere of the *executed* trajectory enters some obstacle by more
-  than ``COLLISION_TOLERANCE`` (the same link-sphere rows the planners read, evaluated on every 1 ms
-  sample of the execution, not only on the plan);
+  than ``COLLISION_TOLERANCE`` (the default link spheres, the rows RRT and EST read, evaluated on
+  every 1 ms sample of the execution, not only on the plan; the optimal methods plan with padded
+  spheres, ``SETTINGS``, whose rows are these less the padding);
 - completion / success = reached and constraints kept and not collided;
 - time-to-goal: the first time after which ||p - g|| stays <= GOAL_TOLERANCE (the execution length
   if never); total time = planning time + time-to-goal. For RRT/EST the planning time is OMPL's
@@ -25,11 +26,14 @@ against the same link spheres and obstacles (:mod:`toolkit.sampling.ompl_planner
 The optimal methods use the potential-field mode ("field", the paper's literal reading) by default:
 its fixed point keeps a band rho_0 inside a window (0.02 rad) or away from an obstacle, which absorbs
 the tracking error of the executed motion; "pin" plans on the boundary itself. Per-scene settings
-are in ``SETTINGS`` (see its comment).
+(the band, the sampling planners' limit and margin, and in the shelf scene the optimal methods' joint
+goal inside the window, the plans' velocity limits from the drives and the padded link spheres) are
+in ``SETTINGS`` (see its comment).
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass, fields
 
@@ -62,10 +66,47 @@ GOAL_BOX = scenes.FREE_GOAL_BOX
 # trapezoid profile (rest to rest at each waypoint, 5 rad/s^2): the linear profile's velocity jumps
 # give 0.08-0.27 rad of tracking error, which drove a link 2 cm into the table on the example goal
 # (the trapezoid: 0.03 rad, 0.9 cm clear).
+#
+# The constrained experiment's joint goal ("joint_goal"): "unconstrained", the IK of the goal without
+# the window, for every method (the Adapt row's law knows no constraint, and Optimal-Adapt refines
+# that path); "windowed": the Adapt row keeps it, the other methods get the problem's own joint goal,
+# the IK inside the window (what Problem gives any problem with windows): the optimal methods plan
+# toward it, and RRT and EST take it where it is a valid state (inside the windows and clear by
+# their margin), else solve their own IK inside the windows as they did from the unconstrained one.
+# In the shelf scene, from an Adapt path toward a joint goal outside the window (goal 28 of seed 0:
+# the shoulder pan 0.57 rad out of its +-0.1 rad window) through a board 7 cm deep, both optimal
+# methods stopped after 2 iterations (line_search_failed, the restart from the other initial path
+# too); toward the window's joint goal they reach the goal.
+# The plans' velocity limits ("plan_velocity_reach_time"): None, the URDF limits; t, the limits at
+# which the drives follow a velocity step within t s (toolkit.simulate.drive_velocity_limit). The
+# kinematic plan may reverse a joint's velocity within a stage; Fetch's shoulder pan accelerates the
+# extended arm at 6.2 rad/s^2 at most, so a plan that reverses it at its 1.256 rad/s limit saturates
+# the drive: the executed pan fell 0.25-0.39 rad behind converged plans 2 cm clear of the boards and
+# a wrist sphere entered a wall by 6-7 cm (shelf, seed 0, constrained goals 5 and 22). At 0.1 s
+# (the pan at 0.62 rad/s) a converged plan still reversed the pan within a stage, the execution fell
+# behind, overshot to twice the plan's speed catching up, and entered a wall by 7 mm (constrained
+# goal 10); another overshot its window by 0.05 rad (goal 28). At 0.05 s the pan plans at 0.31 rad/s
+# and the shoulder lift at 0.94 rad/s (a_1 = 18.9 rad/s^2 with gravity), and the upper arm roll and
+# the elbow flex at 1.04 and 0.86 rad/s, what their accelerations may ask of the pan's drive (a plan
+# that reversed the upper arm roll at 1.57 rad/s within two stages asked 96 N m of it and dragged it
+# 0.08 rad off the plan, 5 mm into a board: constrained goal 26); the wrist keeps its URDF limits.
+# The Adapt path of the optimal methods keeps these limits (methods.initial_path clips the
+# Adapt model's velocity at them). Only the optimal methods get them: the Adapt row is the paper's,
+# and RRT and EST time their paths with the trapezoid profile at 5 rad/s^2 and the URDF limits.
+# The optimal methods' link spheres ("plan_padding", m): grown by it, so that their hard rows hold
+# that far from the boards (the band rho_0_obstacle is then counted from the padded spheres: 1 cm
+# there, 2 cm from the true ones, as before). In the field mode only rho >= 0 is hard: a converged
+# plan toward a goal the window keeps out of reach (constrained goal 1, 7 cm short) passed 0.5 mm
+# from the table top, and its execution 1.3 mm inside it. The trials' clearances are those of the
+# true spheres (obstacle_clearance adds the padding back); RRT and EST and the Adapt row plan with the
+# true spheres (the samplers' margin is 2 cm on them).
+# free: as first reproduced (no executed collision or failed solve there to mend).
 SETTINGS = {
-    "free": {"options": {}, "sampling_budget": 5.0, "sampling_margin": 0.0, "sampling_profile": "linear"},
-    "shelf": {"options": {"rho_0_obstacle": 0.02}, "sampling_budget": 20.0, "sampling_margin": 0.02,
-              "sampling_profile": "trapezoid"},
+    "free": {"options": {}, "sampling_budget": 5.0, "sampling_margin": 0.0, "sampling_profile": "linear",
+             "joint_goal": "unconstrained", "plan_velocity_reach_time": None, "plan_padding": 0.0},
+    "shelf": {"options": {"rho_0_obstacle": 0.01}, "sampling_budget": 20.0, "sampling_margin": 0.02,
+              "sampling_profile": "trapezoid", "joint_goal": "windowed", "plan_velocity_reach_time": 0.05,
+              "plan_padding": 0.01},
 }
 
 
@@ -116,18 +157,58 @@ def restricted_joint(goal_index: int, nq: int = 7) -> int:
     return goal_index % nq
 
 
+OPTIMAL = ("optimal-adapt", "optimal-lqr")
+
+
+@functools.lru_cache(maxsize=None)
+def _drive_velocity_limit(reach_time: float) -> np.ndarray:
+    from ..simulate import drive_velocity_limit
+
+    limits = drive_velocity_limit(Robot.load("fetch"), reach_time)
+    limits.flags.writeable = False
+    return limits
+
+
+def padded_link_spheres(robot, padding: float) -> list:
+    """The default link spheres with their radii grown by ``padding`` (m): every obstacle row of a
+    problem with them is the true clearance less ``padding`` (a row is distance - radius)."""
+    from ..problem.geometry import LinkSphere, default_link_spheres
+
+    return [LinkSphere(s.frame, s.offset, s.radius + padding) for s in default_link_spheres(robot)]
+
+
+def padding_of(problem) -> float:
+    """How much the problem's link spheres are grown over the default ones (0 for the default)."""
+    from ..problem.geometry import default_link_spheres
+
+    if not problem.link_spheres:
+        return 0.0
+    default = default_link_spheres(problem.robot)
+    return float(problem.link_spheres[0].radius - default[0].radius)
+
+
 def make_problem(goal, dt: float, restricted_joint: int | None = None, T: float = 5.0,
-                 scene: str = "free") -> Problem:
-    """The paper's problem in ``scene``. The joint goal is the IK of the goal without the restriction:
-    in [BVJ] the adaptive law knows no constraint, so the Adapt path (Optimal-Adapt's start and
-    reference) heads for it; a problem stated by a user gets the joint goal inside its windows instead."""
+                 scene: str = "free", method: str | None = None) -> Problem:
+    """The paper's problem in ``scene`` for ``method``; for the optimal methods with the scene's plan
+    velocity limits and padded link spheres (SETTINGS). With a restricted joint, the joint goal is the IK of the goal without the
+    restriction (in [BVJ] the adaptive law knows no constraint, so the Adapt path heads for it), for
+    the Adapt row always and for the other methods where the scene's "joint_goal" is
+    "unconstrained"; with "windowed" they get the problem's own joint goal, inside the window (as a
+    problem stated by a user does)."""
+    settings = SETTINGS[scenes.check(scene)]
+    kwargs = {}
+    if settings["plan_padding"] and method in OPTIMAL:
+        kwargs["link_spheres"] = padded_link_spheres(Robot.load("fetch"), settings["plan_padding"])
+    if settings["plan_velocity_reach_time"] and method in OPTIMAL:
+        kwargs["velocity_limits"] = _drive_velocity_limit(settings["plan_velocity_reach_time"])
     if restricted_joint is None:
-        return scenes.make_problem(goal, dt, scene, T=T)
+        return scenes.make_problem(goal, dt, scene, T=T, **kwargs)
     robot = Robot.load("fetch")
     q0 = robot.home[restricted_joint]
     limits = {robot.joint_names[restricted_joint]: (q0 - WINDOW_HALF_WIDTH, q0 + WINDOW_HALF_WIDTH)}
-    q_goal = scenes.make_problem(goal, dt, scene, T=T).q_goal
-    return scenes.make_problem(goal, dt, scene, T=T, joint_limits=limits, q_goal=q_goal)
+    if settings["joint_goal"] == "unconstrained" or method == "adapt":
+        kwargs["q_goal"] = scenes.make_problem(goal, dt, scene, T=T, **kwargs).q_goal
+    return scenes.make_problem(goal, dt, scene, T=T, joint_limits=limits, **kwargs)
 
 
 def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, backend: str | None,
@@ -137,7 +218,7 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
     from ..simulate import execute
 
     settings = SETTINGS[scenes.check(scene)]
-    problem = make_problem(goal, dt, restricted_joint, scene=scene)
+    problem = make_problem(goal, dt, restricted_joint, scene=scene, method=method)
     t0 = time.perf_counter()
     states = solved = None
     if method in ("rrt", "est"):
@@ -184,11 +265,12 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
 
 
 def obstacle_clearance(problem: Problem, qs) -> float | None:
-    """The smallest obstacle row (m) over the configurations ``qs`` (K, nq); None without obstacles."""
+    """The smallest clearance (m) of the default link spheres from the obstacles over the
+    configurations ``qs`` (K, nq): the problem's obstacle rows plus its padding; None without obstacles."""
     rows = np.array(problem.constraint_kinds) == "obstacle"
     if not rows.any():
         return None
-    return float(np.min(problem.clearances(np.asarray(qs))[:, rows]))
+    return float(np.min(problem.clearances(np.asarray(qs))[:, rows])) + padding_of(problem)
 
 
 def summarise(trials: list[Trial]) -> dict:

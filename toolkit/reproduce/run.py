@@ -51,11 +51,14 @@ def _build_c_solvers(goal, dt: float, restricted_joints, scene: str = "free") ->
     from .experiments import make_problem
 
     for joint in {None, *restricted_joints}:
-        problem = make_problem(goal, dt, joint, scene=scene)
-        CSolver(problem)
-        factor = coarse.factor(problem.N, problem.dt, coarse.COARSE_DT)
-        if factor > 1:
-            CSolver(problem.coarsened(factor))
+        # the optimal methods' link spheres may be padded (experiments.SETTINGS): their radii are
+        # compiled in, so the Adapt row's problem and theirs are built apart
+        for method in ("adapt", "optimal-adapt"):
+            problem = make_problem(goal, dt, joint, scene=scene, method=method)
+            CSolver(problem)
+            factor = coarse.factor(problem.N, problem.dt, coarse.COARSE_DT)
+            if factor > 1:
+                CSolver(problem.coarsened(factor))
 
 
 def trajectory_path(out, experiment: str, method: str, goal_index: int) -> Path:
