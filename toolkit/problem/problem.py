@@ -51,9 +51,13 @@ from .shapes import shape
 
 STAGES = ("running", "terminal")
 
-JOINT_GOAL_RESTARTS = 8
+JOINT_GOAL_RESTARTS = 32
 """Seeded restarts of the joint goal's and the via-points' IK (solve_ik's restarts; the exported package
-holds their draws)."""
+holds their draws). They run where the IK from q0 does not reach the goal clear of the rows, and the
+reaching, clear configuration nearest q0 is kept: with 8, goals in the shelf scene's lower compartment
+got joint goals 3.4-4.0 rad from q0 (norm; the upper arm rolled over by 2.2-2.7 rad), where 32
+restarts find clear ones 1.9-2.4 rad away (four lower-compartment goals of seed 0), at 0.13 s instead of 0.11 s
+per joint goal."""
 
 
 @dataclass(frozen=True)
@@ -136,10 +140,13 @@ class Problem:
     ``x_ref``/``u_ref``: the reference path (default: constant at q0), read by terms.reference().
     ``q_goal``: the joint goal of the initial paths and of terms.posture() (default: IK of the
     terminal frame goals, solved when first needed).
+    ``velocity_limits``: True (the model's), False (none) or per joint (nq,) rad/s (m/s), > 0, inf
+    for none: the limits |u| <= v the plans keep (e.g. :func:`toolkit.simulate.drive_velocity_limit`,
+    what the drives can follow).
     """
 
     def __init__(self, robot, goal=None, T=None, dt=None, q0=None, joint_limits=None, obstacles=(),
-                 link_spheres=None, velocity_limits: bool = True, x_ref=None, u_ref=None, q_goal=None,
+                 link_spheres=None, velocity_limits=True, x_ref=None, u_ref=None, q_goal=None,
                  allow_infeasible_start: bool = False, dynamics="kinematic", v0=None,
                  effort_limits: bool = True, model_limits: bool = True, **weights):
         self.robot = robot
@@ -181,7 +188,7 @@ class Problem:
             self.link_spheres = default_link_spheres(robot)
         for s in self.link_spheres:
             robot.frame_id(s.frame)  # unknown frame -> clear error
-        self.velocity_limit = robot.velocity_limit.copy() if velocity_limits else np.full(self.nq, np.inf)
+        self.velocity_limit = _velocity_limits(robot, velocity_limits)
         # |u_i| <= control_limit: rows on the control with constant gradients (the solvers' bound rows):
         # the joint velocities of a kinematic problem, the URDF's efforts at the torque level
         if self.dynamics_kind == "kinematic":
@@ -203,7 +210,7 @@ class Problem:
         self._building = True
         if goal is not None:
             self._add_paper_terms(array(goal, (3,), "goal"))
-        if self.nx > self.nq and velocity_limits and np.isfinite(self.velocity_limit).any():
+        if self.nx > self.nq and np.isfinite(self.velocity_limit).any():
             # a second-order state holds the velocity: its limits are state rows
             vmax = self.velocity_limit
             self.add_constraint(lambda x: x[self.nq:2 * self.nq], lower=-vmax, upper=vmax, name="joint_velocity")
@@ -870,6 +877,23 @@ class Problem:
                 "weights": dataclasses.asdict(self.weights),
                 "costs": [c.describe() for c in self.costs], "constraints": [c.describe() for c in self.constraints],
                 "params": {k: v.tolist() for k, v in self.params.items()}}
+
+
+def _velocity_limits(robot, value) -> np.ndarray:
+    """Problem(velocity_limits=): True, False or per-joint limits (> 0, inf for none)."""
+    if value is True or value is False:
+        return robot.velocity_limit.copy() if value else np.full(robot.nq, np.inf)
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"velocity_limits must be True, False or {robot.nq} limits (rad/s), got {value!r}") from None
+    if v.shape != (robot.nq,):
+        raise ValueError(f"velocity_limits must be True, False or {robot.nq} limits (rad/s), got shape {v.shape}")
+    bad = np.flatnonzero(~(v > 0))  # NaN fails too
+    if bad.size:
+        raise ValueError(f"velocity_limits must be positive (inf for none): {robot.joint_names[bad[0]]} has "
+                         f"{v[bad[0]]!r}")
+    return v.copy()
 
 
 def _bound_rows(con, h, rows) -> list[str]:

@@ -7,9 +7,13 @@
   feedback gains, u_i = ū_i + K_i (x_i - x̄_i); returns a :class:`PolicyExecution`.
 - :class:`TrackingController` -- the paper's law gamma Lambda(e) + g(q) plus a PD (ours), default gains.
 - :class:`Friction` -- the plant's unmodelled dissipation (URDF damping, 2 % Coulomb by default).
+- :func:`drive_velocity_limit` -- velocity limits a plan may use so that the drives can follow its
+  velocity steps (:mod:`.drive`).
 """
 
+from .drive import drive_acceleration, drive_velocity_limit
 from .execute import Execution, Friction, TrackingController, execute
 from .policy import PolicyExecution, execute_policy
 
-__all__ = ["Execution", "Friction", "PolicyExecution", "TrackingController", "execute", "execute_policy"]
+__all__ = ["Execution", "Friction", "PolicyExecution", "TrackingController", "drive_acceleration",
+           "drive_velocity_limit", "execute", "execute_policy"]

@@ -728,9 +728,13 @@ static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, co
                         const double *q_start, const double *lower, const double *upper)
 {
     ik_iterate(s, p_goal, R_goal, q_start, lower, upper);
-    for (int j = 0; j < NQ; ++j) /* continuous joints without bounds: the equivalent angle nearest q_start */
-        if (tk_robot_continuous[j] && !isfinite(lower[j]) && !isfinite(upper[j]))
-            s->q[j] -= 2 * TK_PI * nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
+    for (int j = 0; j < NQ; ++j) /* ik.unwind: continuous joints at the equivalent angle nearest q_start */
+        if (tk_robot_continuous[j]) { /* inside the bounds: one turn less if the nearest is outside */
+            double k = nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
+            const double wrapped = s->q[j] - 2 * TK_PI * k;
+            if (!(wrapped >= lower[j] && wrapped <= upper[j])) k -= (k > 0) - (k < 0);
+            s->q[j] -= 2 * TK_PI * k;
+        }
     s->accepted = ik_clear(p, s->q);
 }
 
@@ -855,8 +859,15 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
             p->a_ref[(size_t)i * NQ + j] = (p->path_v[(size_t)i * NQ + j] - v) / TK_DT;
         }
 #else
-    tk_adapt_path(p->N, NQ, TK_DT, q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, NULL, p->x_ref,
-                  p->u_ref, p->taus, scratch);
+    /* methods.initial_path: the model's velocity clipped where the limits set are below the model's */
+    double v_max[NQ];
+    int tight = 0;
+    for (int j = 0; j < NQ; ++j) {
+        tight |= p->vmax[j] < tk_model_velocity_limit[j];
+        v_max[j] = p->vmax[j] < tk_model_velocity_limit[j] ? p->vmax[j] : INFINITY;
+    }
+    tk_adapt_path(p->N, NQ, TK_DT, q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, tight ? v_max : NULL,
+                  p->x_ref, p->u_ref, p->taus, scratch);
 #endif
 #endif
 #if SECOND_ORDER
