@@ -96,9 +96,9 @@ class GeneratedSources:
 
 
 def is_kinematic(problem) -> bool:
-    """Whether the problem's dynamics are x+ = x + dt u (A = I, B = dt I, constant): the structure of
-    the core's specialised path. Checked on the CasADi expression (constant Jacobians) and at three
-    seeded random points (to 1e-12)."""
+    """Whether the problem's dynamics are x+ = x + dt u (A = I, B = dt I, constant, no defect): the
+    structure of the core's specialised path. Constant Jacobians make f affine, so its defect
+    f - x - dt u is the same everywhere: checked at x = u = 0 (to 1e-12)."""
     nx, nu = problem.nx, problem.nu
     if nx != nu:
         return False
@@ -107,15 +107,9 @@ def is_kinematic(problem) -> bool:
     A, B = ca.jacobian(f, x), ca.jacobian(f, u)
     if not (A.is_constant() and B.is_constant()):
         return False
-    residual = ca.Function("residual", [x, u], [f - x - problem.dt * u, A, B])
-    rng = np.random.default_rng(0)
-    for _ in range(3):
-        xv, uv = rng.normal(size=nx), rng.normal(size=nu)
-        r, Av, Bv = (np.array(o) for o in residual(xv, uv))
-        if not (np.allclose(r, 0, atol=1e-12) and np.allclose(Av, np.eye(nx), atol=1e-14)
-                and np.allclose(Bv, problem.dt * np.eye(nx), atol=1e-14)):
-            return False
-    return True
+    defect = np.array(ca.Function("defect", [x, u], [f])(np.zeros(nx), np.zeros(nu)))
+    return bool(np.allclose(defect, 0, atol=1e-12) and np.allclose(np.array(ca.evalf(A)), np.eye(nx), atol=1e-14)
+                and np.allclose(np.array(ca.evalf(B)), problem.dt * np.eye(nx), atol=1e-14))
 
 
 def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
@@ -191,8 +185,9 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     rows, cols = drho.sparsity().get_triplet()
     drho_cols = [sorted(int(c) for r_, c in zip(rows, cols) if r_ == k) for k in range(problem.nc)]
     drho_const = [bool(drho[k, :].is_constant()) for k in range(problem.nc)]  # joint rows: +-e_j
-    # a window row is parallel to its joint's velocity row only where B = dt I (ProjectedILQR.parallel)
-    window_joint = list(problem.constraint_joints) if kinematic else [-1] * problem.nc
+    # a window row is parallel to its joint's velocity row only where B = dt I: the rule of
+    # ProjectedILQR.parallel (Problem.kinematic), which C must share to repeat NumPy's run
+    window_joint = list(problem.constraint_joints) if problem.kinematic else [-1] * problem.nc
     structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
                  "drho_const": drho_const, "window_joint": window_joint, "kinematic": kinematic}
     return funcs, structure

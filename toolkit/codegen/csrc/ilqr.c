@@ -918,12 +918,9 @@ static void project_stage(tk_workspace *ws, int i)
     double *Gamma = ws->Gamma + (size_t)i * UX;
     double *Z = ws->Z + (size_t)i * UU, *pinv = ws->pinv + (size_t)i * NU * NR;  /* k x NU (transposed) */
 #if TK_KINEMATIC
-    const double bnorm = fabs(DT), bfro = fabs(DT);  /* ||B||_2, and the bound of the test's shortcut */
+    const double bnorm = fabs(DT);  /* ||B||_2 */
 #else
     const double *B = ws->B + (size_t)i * NX * NU;
-    double bfro = 0.0;  /* ||B||_F >= ||B||_2; ||B||_2 itself only when the shortcut does not decide */
-    for (int a = 0; a < NX * NU; ++a) bfro += B[a] * B[a];
-    bfro = sqrt(bfro);
 #endif
 
     const double *hE = ws->hE + (size_t)i * NI * NU, *hF = ws->hF + (size_t)i * NI * NX;
@@ -957,6 +954,13 @@ static void project_stage(tk_workspace *ws, int i)
         }
     int k = ku;
     if (kc > 0) {
+#if TK_KINEMATIC
+        const double bfro = bnorm;
+#else
+        double bfro = 0.0;  /* ||B||_F >= ||B||_2; ||B||_2 itself only when the shortcut does not decide */
+        for (int a = 0; a < NX * NU; ++a) bfro += B[a] * B[a];
+        bfro = sqrt(bfro);
+#endif
         double ref = o->tau_rd * sqrt(fro2) * bfro;  /* ||C||_F >= ||C||_2: passing this keeps the row */
         int all = 1;
         for (int j = 0; j < kc; ++j) all &= crn[j] > ref;
@@ -1184,6 +1188,63 @@ static inline int riccati_core(double *C, const double *G, const double *g, cons
     return 0;
 }
 
+/* The constrained stage's policy through its nullspace basis Z (NU x NU, the first p columns free):
+ * H = Z^T Hu Z (symmetrised), G = Z^T GG, g = Z^T gg in the first p coordinates (the others padding),
+ * the Riccati core, then k = Theta + Z l, K = Gamma + Z L (lq.backward_pass). Hu: NU x NU, GG: NU x NX,
+ * gg: NU. Returns 1 if H + mu I is not positive definite. */
+static int nullspace_stage(const double *Hu, const double *GG, const double *gg, const double *Z, int p,
+                           const double *Th, const double *Ga, double mu, const double *Shat, const double *shat,
+                           double *S, double *s, double *K, double *k)
+{
+    double HZ[UU], C2[UU], G2[UX], g2[NU], L[UX], l[NU];
+    unsigned char act[NU];
+    for (int a = 0; a < NU; ++a) act[a] = a < p;
+    for (int a = 0; a < NU; ++a)
+        for (int j = 0; j < NU; ++j) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < NU; ++c) v += Hu[a * NU + c] * Z[c * NU + j];
+            HZ[a * NU + j] = v;
+        }
+    for (int j = 0; j < NU; ++j) {
+        double t = 0.0;
+        if (j < p)
+            for (int c = 0; c < NU; ++c) t += Z[c * NU + j] * gg[c];
+        g2[j] = t;
+        for (int b = 0; b < NX; ++b) {
+            double v = 0.0;
+            if (j < p)
+                for (int c = 0; c < NU; ++c) v += Z[c * NU + j] * GG[c * NX + b];
+            G2[j * NX + b] = v;
+        }
+    }
+    for (int j = 0; j < NU; ++j)
+        for (int jj = 0; jj <= j; ++jj) {
+            double v = (double)(j == jj);
+            if (j < p && jj < p) {
+                double x = 0.0, w = 0.0;
+                for (int c = 0; c < NU; ++c) {
+                    x += Z[c * NU + j] * HZ[c * NU + jj];
+                    w += Z[c * NU + jj] * HZ[c * NU + j];
+                }
+                v = 0.5 * (x + w);
+            }
+            C2[j * NU + jj] = C2[jj * NU + j] = v;
+        }
+    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l)) return 1;
+    for (int a = 0; a < NU; ++a) {
+        double t = 0.0, row[NX];
+        for (int b = 0; b < NX; ++b) row[b] = 0.0;
+        for (int j = 0; j < p; ++j) {
+            t += Z[a * NU + j] * l[j];
+            for (int b = 0; b < NX; ++b) row[b] += Z[a * NU + j] * L[j * NX + b];
+        }
+        k[a] = Th[a] + t;
+        for (int b = 0; b < NX; ++b) K[a * NX + b] = Ga[a * NX + b] + row[b];
+    }
+    return 0;
+}
+
 #if TK_KINEMATIC
 /* One backward stage; returns 1 if the reduced Hessian + mu I is not positive definite. */
 static int stage(tk_workspace *ws, int i, double mu)
@@ -1337,54 +1398,8 @@ static int stage(tk_workspace *ws, int i, double mu)
         }
         return 0;
     }
-    /* general Z: H = Z^T Hu Z, G = Z^T GG, g = Z^T gg in the first p coordinates */
-    const double *Z = ws->Z + (size_t)i * MM;
-    double HZ[MM], C2[MM], G2[MM], g2[M];
-    for (int a = 0; a < M; ++a) act[a] = a < p;
-    for (int a = 0; a < M; ++a)
-        for (int j = 0; j < M; ++j) {
-            double v = 0.0;
-            if (j < p)
-                for (int c = 0; c < M; ++c) v += C[a * M + c] * Z[c * M + j];
-            HZ[a * M + j] = v;
-        }
-    for (int j = 0; j < M; ++j) {
-        double t = 0.0;
-        if (j < p)
-            for (int c = 0; c < M; ++c) t += Z[c * M + j] * g[c];
-        g2[j] = t;
-        for (int b = 0; b < M; ++b) {
-            double v = 0.0;
-            if (j < p)
-                for (int c = 0; c < M; ++c) v += Z[c * M + j] * G[c * M + b];
-            G2[j * M + b] = v;
-        }
-    }
-    for (int j = 0; j < M; ++j)
-        for (int jj = 0; jj <= j; ++jj) {
-            double v = (double)(j == jj);
-            if (j < p && jj < p) {
-                double x = 0.0, w = 0.0;
-                for (int c = 0; c < M; ++c) {
-                    x += Z[c * M + j] * HZ[c * M + jj];
-                    w += Z[c * M + jj] * HZ[c * M + j];
-                }
-                v = 0.5 * (x + w);
-            }
-            C2[j * M + jj] = C2[jj * M + j] = v;
-        }
-    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l)) return 1;
-    for (int a = 0; a < M; ++a) {
-        double t = 0.0, row[M];
-        for (int b = 0; b < M; ++b) row[b] = 0.0;
-        for (int j = 0; j < p; ++j) {
-            t += Z[a * M + j] * l[j];
-            for (int b = 0; b < M; ++b) row[b] += Z[a * M + j] * L[j * M + b];
-        }
-        k[a] = Th[a] + t;
-        for (int b = 0; b < M; ++b) K[a * M + b] = Ga[a * M + b] + row[b];
-    }
-    return 0;
+    /* general Z (C holds Hu, G and g the substituted GG and gg) */
+    return nullspace_stage(C, G, g, ws->Z + (size_t)i * MM, p, Th, Ga, mu, Shat, shat, S, s, K, k);
 }
 
 #else
@@ -1514,7 +1529,7 @@ static int stage(tk_workspace *ws, int i, double mu)
     }
     /* gg = gu + Hu Theta, GG = Gu + Hu Gamma; then H = Z^T Hu Z, G = Z^T GG, g = Z^T gg in the first p
      * coordinates (the others padding) */
-    double gg[NU], GG[UX], HZ[UU], C2[UU], G2[UX], g2[NU], L[UX], l[NU];
+    double gg[NU], GG[UX];
     for (int a = 0; a < NU; ++a) {
         double t = gu[a];
         for (int c = 0; c < NU; ++c) t += Hu[a * NU + c] * Th[c];
@@ -1525,51 +1540,7 @@ static int stage(tk_workspace *ws, int i, double mu)
             GG[a * NX + b] = v;
         }
     }
-    for (int a = 0; a < NU; ++a) act[a] = a < p;
-    for (int a = 0; a < NU; ++a)
-        for (int j = 0; j < NU; ++j) {
-            double v = 0.0;
-            if (j < p)
-                for (int c = 0; c < NU; ++c) v += Hu[a * NU + c] * Z[c * NU + j];
-            HZ[a * NU + j] = v;
-        }
-    for (int j = 0; j < NU; ++j) {
-        double t = 0.0;
-        if (j < p)
-            for (int c = 0; c < NU; ++c) t += Z[c * NU + j] * gg[c];
-        g2[j] = t;
-        for (int b = 0; b < NX; ++b) {
-            double v = 0.0;
-            if (j < p)
-                for (int c = 0; c < NU; ++c) v += Z[c * NU + j] * GG[c * NX + b];
-            G2[j * NX + b] = v;
-        }
-    }
-    for (int j = 0; j < NU; ++j)
-        for (int jj = 0; jj <= j; ++jj) {
-            double v = (double)(j == jj);
-            if (j < p && jj < p) {
-                double x = 0.0, w = 0.0;
-                for (int c = 0; c < NU; ++c) {
-                    x += Z[c * NU + j] * HZ[c * NU + jj];
-                    w += Z[c * NU + jj] * HZ[c * NU + j];
-                }
-                v = 0.5 * (x + w);
-            }
-            C2[j * NU + jj] = C2[jj * NU + j] = v;
-        }
-    if (riccati_core(C2, G2, g2, act, mu, Shat, shat, S, s, L, l)) return 1;
-    for (int a = 0; a < NU; ++a) {
-        double t = 0.0, row[NX];
-        for (int b = 0; b < NX; ++b) row[b] = 0.0;
-        for (int j = 0; j < p; ++j) {
-            t += Z[a * NU + j] * l[j];
-            for (int b = 0; b < NX; ++b) row[b] += Z[a * NU + j] * L[j * NX + b];
-        }
-        k[a] = Th[a] + t;
-        for (int b = 0; b < NX; ++b) K[a * NX + b] = Ga[a * NX + b] + row[b];
-    }
-    return 0;
+    return nullspace_stage(Hu, GG, gg, Z, p, Th, Ga, mu, Shat, shat, S, s, K, k);
 }
 #endif
 
