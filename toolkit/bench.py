@@ -145,7 +145,8 @@ def torque(repeats: int = 5, Ns=(100, 200, 500, 1000), log=print) -> list[dict] 
     try:
         from . import bench_crocoddyl
     except ImportError:
-        log("  crocoddyl not installed (pip install -e '.[bench]'): torque-level comparison skipped")
+        log("  crocoddyl not installed (pip install -e '.[bench]' in a separate venv: it pins pin 4.0.0): "
+            "torque-level comparison skipped")
         return None
     return bench_crocoddyl.compare(Ns=Ns, repeats=repeats, log=log)
 
