@@ -8,7 +8,8 @@ One iteration:
    primal-dual active-set rule changes the rows (add predicted crossings, release rows whose
    multiplier pulls, design §3.7); where the rule does not settle, or its step is no descent
    direction, the step is that of the elastic QP of the merit's model (:mod:`.l1qp`);
-4. line search on the merit (design §3.8) with the rollout u_i = ū_i + α k_i + K_i (x_i - x̄_i);
+4. line search on the merit (design §3.8) with the rollout u_i = ū_i + α k_i + K_i (x_i - x̄_i), a
+   full step that a curved row fails first corrected to second order (second_order);
 5. stop when the merit no longer changes, the hard rows hold and the active set is settled, or the
    step has no first-order decrease left (§3.9).
 

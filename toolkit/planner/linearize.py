@@ -17,6 +17,10 @@ flat along the nullspace, where the true cost is curved, and steps overshoot (do
 "Globalisation"). Where the goal is reached Gauss-Newton is Newton's method at a zero residual,
 and converges fastest.
 
+The mixed constraints' rows are curved too (an end effector's speed ||J(q) u||^2): near feasibility
+the solver adds the positive semidefinite part of their curvature -sum lam d2rho/d(x, u)2, with the
+multipliers of its last step, to the stage blocks (Linearizer.add_input_curvature).
+
 Every stage is evaluated in one call of the mapped Function.
 """
 

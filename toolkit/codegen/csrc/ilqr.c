@@ -2427,7 +2427,9 @@ static void input_multipliers(const tk_workspace *ws, int elastic, double *out)
  * it; for a projected step, none of its held rows). The held rows' targets move to soc_delta - e
  * (the step's targets, kept by the caller), the elastic QP's rows by e (soc_shift),
  * e = rho_new - (rho + chg). */
-static int second_order(tk_workspace *ws, int elastic, double mu, double w)
+/* second_order's test: e = rho_new - (rho + chg) into soc_e; 1 if a row of stages 1..N past its
+ * tolerance in rho_new was within it in the step's model (for a projected step, a held row) */
+static int soc_missed(tk_workspace *ws, int elastic)
 {
     const size_t n1 = (size_t)(ws->N + 1) * NR;
     int missed = 0;
@@ -2437,7 +2439,13 @@ static int second_order(tk_workspace *ws, int elastic, double mu, double w)
         ws->soc_e[ic] = isfinite(r) && isfinite(pred) ? r - pred : 0.0;
         if (ic >= NR && r < -ws->rtol[c] && pred >= -ws->rtol[c] && (elastic || ws->active[ic])) missed = 1;
     }
-    if (!missed) return -1;
+    return missed;
+}
+
+static int second_order(tk_workspace *ws, int elastic, double mu, double w)
+{
+    const size_t n1 = (size_t)(ws->N + 1) * NR;
+    if (!soc_missed(ws, elastic)) return -1;
     if (elastic) {
         double unused;
         ws->soc_shift = 1;
@@ -2478,7 +2486,7 @@ static int line_search(tk_workspace *ws, double phi, double slope, double w, int
                 *cost_out = cost;
                 return 1;
             }
-            if (alpha == 1.0) {
+            if (alpha == 1.0 && soc_missed(ws, elastic)) {
                 /* keep the step (its policy, targets and rows) while its corrections are tried */
                 memcpy(ws->soc_K, ws->K, sizeof(double) * (size_t)N * UX);
                 memcpy(ws->soc_k, ws->k, sizeof(double) * (size_t)N * NU);
