@@ -11,7 +11,7 @@ prints the table and checks, on the executed trajectories:
 - RRT and EST give different rows, or else the script says why from their planning statistics.
 
 Writes DIR (default validation/results/shelf_<goals>_<seed>/) and exits 1 if a check fails.
-18-23 minutes for 30 goals on 2 cores (1068 s, 1323 s and, with the drive limits of 17d0702, 1369 s measured).
+18-33 minutes for 30 goals (1068 s, 1323 s and, with the drive limits of 17d0702, 1369 s measured on 2 workers; 1979 s on one worker beside other jobs, on 6fdb03d).
 """
 
 import argparse
