@@ -27,20 +27,20 @@ def initial_path(problem, method: str, loop=None, closed_loop=None):
     closed_loop_rollout after the problem). Default NumPy; the C backend passes its own."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; methods are: {', '.join(METHODS)}")
-    if problem.n_memory and problem.nx_dynamics != problem.nq:
-        raise NotImplementedError("the initial path of a second-order problem with a control-change term is not "
-                                  "written yet: pass one (Problem.with_reference) and solve with the planner")
     legs = [(0, problem.q0)] + problem.waypoints() + [(problem.N, problem.q_goal)]
     # the Adapt model's velocity is clipped where the problem's limits are below the model's (its
     # torque saturation caps it near the model's own: Problem(velocity_limits=...) below them)
     tight = problem.velocity_limit < problem.robot.velocity_limit
     v_max = np.where(tight, problem.velocity_limit, np.inf) if tight.any() else None
-    xs, us = [problem.x0[None, :problem.nx_dynamics]], []
+    second_order = problem.nx_dynamics != problem.nq
+    # a second-order leg is rolled out through the problem's dynamics, the remembered control
+    # (terms.control_change) included; a kinematic leg is a path of q alone
+    xs, us = [problem.x0[None, :] if second_order else problem.x0[None, :problem.nx_dynamics]], []
     for (k0, _), (k1, target) in zip(legs, legs[1:]):
         if k1 <= k0:  # a via-point at t = 0
             continue
         start = xs[-1][-1]
-        if problem.nx_dynamics != problem.nq:
+        if second_order:
             leg = _second_order_leg(problem, method, start, target, k1 - k0, loop, closed_loop)
         elif method == "optimal-lqr":
             leg = lqr_path(start, target, k1 - k0, problem.dt, u_max=problem.velocity_limit)
@@ -51,7 +51,7 @@ def initial_path(problem, method: str, loop=None, closed_loop=None):
         xs.append(leg[0][1:])
         us.append(leg[1])
     xs, us = np.vstack(xs), np.vstack(us)
-    if problem.n_memory:  # the state remembers the previous control (terms.control_change): u_{-1} = 0
+    if problem.n_memory and not second_order:  # the previous control (terms.control_change): u_{-1} = 0
         xs = np.hstack([xs, np.vstack([problem.x0[problem.nx_dynamics:], us])])
     return xs, us
 
@@ -96,7 +96,7 @@ def _second_order_leg(problem, method, x_start, q_target, n, loop=None, closed_l
         q_ref, v_ref, a_ref = np.tile(q_target, (n, 1)), np.zeros((n, nq)), np.zeros((n, nq))
     else:
         path = adapt_path(problem.robot, x_start[:nq], q_target, T=n * dt, dt=dt, loop=loop)
-        v = np.vstack([x_start[nq:], path.us])
+        v = np.vstack([x_start[nq:2 * nq], path.us])
         q_ref, v_ref, a_ref = path.xs[:-1], v[:-1], np.diff(v, axis=0) / dt
         kp, kd = TRACKING_FREQUENCY ** 2, 2 * TRACKING_FREQUENCY
     if closed_loop is None:
@@ -106,7 +106,8 @@ def _second_order_leg(problem, method, x_start, q_target, n, loop=None, closed_l
 
 def closed_loop_rollout(problem, x_start, q_ref, v_ref, a_ref, kp: float, kd: float):
     """Roll the tracking law a_cmd = a_ref_i + kp (q_ref_i - q) + kd (v_ref_i - v) out through the
-    problem's dynamics for n = len(q_ref) stages from x_start (in C: CSolver.closed_loop).
+    problem's dynamics for n = len(q_ref) stages from x_start (in C: CSolver.closed_loop). The state is
+    the problem's, x = (q, v) or, with a control-change term, (q, v, u_prev): the dynamics remember u.
 
     The commanded acceleration is clipped so that |v + dt a_cmd| <= v_max. At the acceleration level
     it is the control. At the torque level u = RNEA(q, v, s a_cmd) = h + s M a_cmd with the largest
@@ -123,7 +124,7 @@ def closed_loop_rollout(problem, x_start, q_ref, v_ref, a_ref, kp: float, kd: fl
     xs, us = np.empty((n + 1, problem.nx)), np.empty((n, problem.nu))
     xs[0] = x = np.asarray(x_start, float)
     for i in range(n):
-        q, v = x[:nq], x[nq:]
+        q, v = x[:nq], x[nq:2 * nq]
         a_cmd = (a_ref[i] + kp * (q_ref[i] - q)) + kd * (v_ref[i] - v)
         a = np.clip(a_cmd, (-vmax - v) / dt, (vmax - v) / dt)
         if torque:

@@ -634,14 +634,25 @@ class Problem:
 
     def _remember_controls(self):
         """x = (x_dynamics, u_prev) where a term reads the previous control (terms.control_change),
-        u_prev+ = u, u_prev = 0 at the start; the plain state otherwise. Resizes x0 and x_ref."""
+        u_prev+ = u, u_prev at the start the control that held the arm there (previous_control_at_start);
+        the plain state otherwise. Resizes x0 and x_ref."""
         n_memory = self.nu if any(c.spec.previous_control for c in self.costs) else 0
         if n_memory == self.n_memory:
             return
         nd = self.nx_dynamics
         self.n_memory, self.nx = n_memory, nd + n_memory
-        self.x0 = np.r_[self.x0[:nd], np.zeros(n_memory)]
+        self.x0 = np.r_[self.x0[:nd], self.previous_control_at_start() if n_memory else np.zeros(0)]
         self.x_ref = np.hstack([self.x_ref[:, :nd], np.zeros((self.N + 1, n_memory))])
+
+    def previous_control_at_start(self) -> np.ndarray:
+        """u_{-1} of terms.control_change: the control that held the arm in x0 before the start, with
+        zero acceleration: at the torque level RNEA(q0, v0, 0) (gravity, and Coriolis if v0 != 0: a
+        change counted from 0 would charge the first stage for holding the arm up), else 0 (at rest
+        for a kinematic problem, no acceleration at the acceleration level)."""
+        if self.dynamics_kind != "torque":
+            return np.zeros(self.nu)
+        nq, x0 = self.nq, self.x0
+        return np.array(self.robot.rnea()(x0[:nq], x0[nq:2 * nq], np.zeros(nq))).ravel()
 
     def _build_functions(self):
         nq, robot = self.nq, self.robot

@@ -168,7 +168,9 @@ def control() -> TermSpec:
 
 def control_change() -> TermSpec:
     """r = u_i - u_{i-1}: the change of the control from one stage to the next (for a kinematic problem
-    the joint velocity's, dt times the acceleration), u_{-1} = 0 (the arm at rest before the start).
+    the joint velocity's, dt times the acceleration), u_{-1} the control that held the arm at x0:
+    0 for kinematic and acceleration-level problems, RNEA(q0, v0, 0) at the torque level
+    (Problem.previous_control_at_start).
 
     A running term of two stages' controls: the problem remembers the previous control in its state,
     x = (x_dynamics, u_prev) with u_prev+ = u (Problem.n_memory), so that every solver reads it as a
