@@ -149,10 +149,3 @@ def test_second_order_c_matches_numpy_iteration_by_iteration(dynamics):
     # with every limit of the panda the elastic QP's Newton systems round apart between BLAS and the
     # C loops (test_torque_codegen.TOL["limits"]): every decision the same, merits within 1e-6
     assert_same_run(CSolver(solved).solve(xs, us), p, rtol=1e-6, atol_violation=1e-8)
-
-
-def test_export_says_it_is_not_written(tmp_path):
-    from toolkit.codegen.export import export_package
-
-    with pytest.raises(NotImplementedError, match="control-change"):
-        export_package(panda_problem(change_weight=1.0), tmp_path / "pkg")

@@ -19,7 +19,10 @@
 Kinematic problems (x = q, u = q') and second-order ones (``dynamics="acceleration"`` or ``"torque"``:
 x = (q, v), u = q'' or tau; the kernels then carry the dynamics and the core runs its general path,
 and the package's initial path is the Adapt path rolled out in closed loop through the dynamics by
-the core's tk_closed_loop, as plan() computes it; no coarse start at the second order) export alike.
+the core's tk_closed_loop, as plan() computes it; no coarse start at the second order) export alike,
+with or without a control-change term (terms.control_change: the state then remembers the previous
+control, x = (x_dyn, u_prev), and the kernels carry that dynamics; the package's x0 is the
+dynamics' state x_dyn, the memory filled as Problem.previous_control_at_start does).
 
 The bundled data are those the Python C backend solves in ``plan(problem, method, backend="c")``,
 coarse start included (the package holds the coarse grid's kernels as a second set, ``src/coarse``):
@@ -178,7 +181,8 @@ def _options_initializer(options, coarse_start: bool) -> str:
                                for n, v in fields) + "\n}"
 
 
-def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method: str = "optimal-adapt") -> str:
+def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method: str = "optimal-adapt",
+                    rnea=None) -> str:
     from ..planner.ilqr import ELASTIC, ILQROptions, terminal_curvature
 
     robot = problem.robot
@@ -205,7 +209,7 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         _c_array("static const double tk_window_lower[TK_NQ]", window_lower, comment=True).rstrip(),
         _c_array("static const double tk_window_upper[TK_NQ]", window_upper, comment=True).rstrip(),
         "",
-        *_dynamics_config(problem),
+        *_dynamics_config(problem, rnea),
         "static const char *const tk_joint_names[TK_NQ] = {",
         *(f"    {c_string(n)}," for n in robot.joint_names),
         "};",
@@ -259,9 +263,11 @@ def window_limits(problem) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
-def _dynamics_config(problem) -> list[str]:
+def _dynamics_config(problem, rnea=None) -> list[str]:
     """planner_config.h's part on the dynamics: the kind, and at the second order the problem's velocity
-    limits (compiled into the kernels' state rows) and control limit (the default of the runtime one)."""
+    limits (compiled into the kernels' state rows) and control limit (the default of the runtime one);
+    with a remembered control at the torque level the work sizes of the generated kernel tk_rnea
+    (``rnea``: its Function), which fills x0's memory."""
     kind = problem.dynamics_kind if problem.dynamics_kind in SECOND_ORDER else "kinematic"
     lines = [
         "/* the dynamics: kinematic (x = q, u = q'), acceleration (x = (q, v), u = q'') or torque (u = tau) */",
@@ -275,6 +281,13 @@ def _dynamics_config(problem) -> list[str]:
             " * IK's travel and the initial path's clip; its control limit |u| <= umax (runtime data, this the default) */",
             _c_array("static const double tk_problem_velocity_limit[TK_NQ]", problem.velocity_limit, comment=True).rstrip(),
             _c_array("static const double tk_problem_control_limit[TK_NU]", problem.control_limit, comment=True).rstrip(),
+        ]
+    if problem.n_memory and kind == "torque":
+        lines += [
+            "/* x0's remembered control: RNEA(q0, v0, 0) (Problem.previous_control_at_start), by the kernel tk_rnea",
+            " * of tk_kernels.c; its work sizes */",
+            *(f"#define TK_PLANNER_RNEA_SZ_{k.upper()} {int(getattr(rnea, 'sz_' + k)())}"
+              for k in ("arg", "res", "iw", "w")),
         ]
     return lines + [""]
 
@@ -442,7 +455,9 @@ extern const char tk_bundled_robot[];
 extern const double tk_bundled_T;          /* s, horizon (dt = TK_DT is compiled in) */
 
 extern const double tk_bundled_q0[TK_NQ];          /* start configuration, rad */
-extern const double tk_bundled_x0[TK_NX];          /* start state: q0 (kinematic), (q0, v0) at the second order */
+extern const double tk_bundled_x0[TK_NX_DYNAMICS]; /* start state: q0 (kinematic), (q0, v0) at the second order
+                                                      (the dynamics' state: tk_planner_set_x0 fills the memory
+                                                      of a control-change term) */
 extern const double tk_bundled_params[TK_NP > 0 ? TK_NP : 1]; /* the runtime parameters (planner_config.h names them) */
 extern const double tk_bundled_q_goal[TK_NQ];      /* joint goal of the terminal cost (IK of the goal) */
 extern const double tk_bundled_lower[TK_NQ];       /* joint windows (model limits tightened), rad */
@@ -505,7 +520,7 @@ def _problem_data_c(problem, name, method, options, xs_ref, us_ref, factor: int)
         f"const double tk_bundled_T = {c_double(problem.T)};  /* {problem.T!r} */",
         "",
         _c_array("const double tk_bundled_q0[TK_NQ]", problem.q0, comment=True),
-        _c_array("const double tk_bundled_x0[TK_NX]", problem.x0, comment=True),
+        _c_array("const double tk_bundled_x0[TK_NX_DYNAMICS]", problem.x0[:problem.nx_dynamics], comment=True),
         _c_array("const double tk_bundled_params[TK_NP > 0 ? TK_NP : 1]",
                  problem.param_data if problem.n_params else np.zeros(1), comment=True),
         _c_array("const double tk_bundled_q_goal[TK_NQ]", problem.q_goal, comment=True),
@@ -579,10 +594,13 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     C backend builds, else ``"python"``. The choice is recorded in manifest.json. (The two agree to
     about 1e-12, bitwise on the bundled problems.)
 
-    A second-order problem (``dynamics="acceleration"`` or ``"torque"``) exports likewise; a problem
+    A second-order problem (``dynamics="acceleration"`` or ``"torque"``) exports likewise, and so does
+    a problem with a control-change term (terms.control_change: x = (x_dyn, u_prev); the package's
+    tk_planner_set_x0 takes x_dyn and fills u_prev as Problem.previous_control_at_start); a problem
     with its own dynamics Function raises NotImplementedError (the package has no initial path for it).
 
-    ``coarse_dt``: the coarse start, as in :func:`~toolkit.methods.plan` (none at the second order). When the problem's
+    ``coarse_dt``: the coarse start, as in :func:`~toolkit.methods.plan` (none at the second order nor
+    with a control-change term). When the problem's
     grid admits one (factor f >= 2), the package also holds the kernels of the grid f * dt
     (``src/coarse/``, C names ``tkc_``, against which the core is compiled a second time) and
     ``tk_planner_solve`` first solves there, as ``plan()`` does; ``coarse_start = 0`` in the options
@@ -610,10 +628,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
         problem = load_problem(str(problem))
     else:
         label = name or f"{problem.robot.name}_problem"
-    if problem.n_memory:
-        raise NotImplementedError("export of a problem with a control-change term (the previous control kept in "
-                                  "the state) is not written; plan it with backend='c'")
-    if problem.dynamics_kind not in SECOND_ORDER and not gen.is_kinematic(problem):
+    # with a remembered control a kinematic problem is not x+ = x + dt u (is_kinematic), but the package has its path
+    if problem.dynamics_kind not in ("kinematic", *SECOND_ORDER) and not gen.is_kinematic(problem):
         raise NotImplementedError("export of a problem with its own dynamics Function is not written (the package "
                                   "computes the initial path of kinematic, acceleration- and torque-level problems "
                                   "only); plan it with backend='c'")
@@ -630,8 +646,9 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     sources = gen.generate(solved, src / "problem")
     written += sources.files
     written += _robot_kernels(solved, src / "problem")
-    # plan() has no coarse start at the second order (it prolongs kinematic paths)
-    factor = coarse.factor(solved.N, solved.dt, coarse_dt) if solved.dynamics_kind not in SECOND_ORDER else 1
+    # plan()'s coarse start prolongs paths of x+ = x + dt u (Problem.kinematic): none at the second
+    # order, nor with a remembered control
+    factor = coarse.factor(solved.N, solved.dt, coarse_dt) if solved.kinematic else 1
     coarse_grid = solved.coarsened(factor) if factor > 1 else solved
     if factor > 1:
         written += gen.generate(coarse_grid, src / "coarse", prefix="tkc_").files
@@ -643,6 +660,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     values = {"PROBLEM": label, "PROJECT": "tk_planner_" + re.sub(r"\W", "_", label), "METHOD": method,
               "TOOLKIT_VERSION": __version__, "CASADI_VERSION": ca.__version__, "NQ": solved.nq, "NC": solved.nc,
               "NOBS": len(solved.obstacles), "DT": repr(solved.dt), "NX": solved.nx, "NU": solved.nu,
+              "NX_DYNAMICS": solved.nx_dynamics,
               "DYNAMICS": solved.dynamics_kind if solved.dynamics_kind in SECOND_ORDER else "kinematic", "N": solved.N, "T": repr(solved.T),
               "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
               "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
@@ -659,7 +677,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
     write(src / "planner.h", _fill("planner.h", values))
     write(src / "planner.c", _fill("planner.c", values))
-    write(src / "planner_config.h", _planner_config(solved, rows, label, factor, coarse_grid.dt, method))
+    write(src / "planner_config.h",
+          _planner_config(solved, rows, label, factor, coarse_grid.dt, method, sources.functions["tk_rnea"]))
     write(src / "problem_data.h", _problem_data_h(solved, label, method))
     write(src / "problem_data.c", _problem_data_c(solved, label, method, settings, xs_ref, us_ref, factor))
     for template in ("CMakeLists.txt", "main.c", "alloc_count.c", "README.md"):

@@ -133,8 +133,8 @@ int main(int argc, char **argv)
     const tk_output *out = tk_planner_output(p);
 
     printf("{\"problem\": \"%s\", \"method\": \"%s\", \"dynamics\": \"%s\", \"N\": %d, \"nq\": %d, \"nx\": %d, "
-           "\"nu\": %d, \"nc\": %d, \"dt\": ", tk_bundled_problem, tk_bundled_method, tk_planner_dynamics(), N, nq, nx,
-           nu, tk_planner_nc());
+           "\"nx_dynamics\": %d, \"nu\": %d, \"nc\": %d, \"dt\": ", tk_bundled_problem, tk_bundled_method,
+           tk_planner_dynamics(), N, nq, nx, tk_planner_nx_dynamics(), nu, tk_planner_nc());
     num(tk_planner_dt());
     printf(",\n\"status\": \"%s\", \"status_code\": %d, \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
            status, tk_planner_iterations(p));
@@ -198,7 +198,7 @@ int main(int argc, char **argv)
 #if TK_BUNDLED_GOAL_OFFSET < 0
     printf("null");
 #else
-#if TK_NX == TK_NQ
+#if TK_NX_DYNAMICS == TK_NQ
     static const double moves[3][3] = {{0.05, 0.0, 0.0}, {0.0, -0.05, 0.0}, {-0.05, 0.0, 0.05}};
 #else
     static const double moves[3][3] = {{0.0, 0.0, 0.0}, {0.05, 0.0, 0.0}, {-0.05, 0.0, 0.05}};

@@ -9,7 +9,9 @@
 #include "planner_config.h" /* row structure, model limits, default options, names */
 
 #define NQ TK_NQ
-#define NX TK_NX /* the state: q (kinematic), (q, v) at the second order */
+#define NX TK_NX /* the state: q (kinematic), (q, v) at the second order, then u_prev of a control-change term */
+#define NXD TK_NX_DYNAMICS /* x0: the dynamics' state, NX without u_prev */
+#define MEMORY (NX > NXD)
 #define NU TK_NU /* the control: q' (kinematic), q'' or tau at the second order */
 #define SECOND_ORDER TK_PLANNER_SECOND_ORDER
 #define NCA (TK_NC > 0 ? TK_NC : 1)
@@ -27,8 +29,11 @@ void tkc_destroy(tkc_workspace_t *ws);
 size_t tkc_workspace_bytes(int N);
 int tkc_solve(tkc_workspace_t *ws, const tk_options *opt, const tk_data *data, const double *us_init, tk_output *out);
 #endif
-#if COARSE > 1 && SECOND_ORDER
-#error "the coarse start prolongs kinematic paths: a second-order package has none"
+#if COARSE > 1 && !TK_KINEMATIC
+#error "the coarse start prolongs paths of x+ = x + dt u: a second-order package has none, nor one with u_prev"
+#endif
+#if MEMORY && TK_PLANNER_TORQUE
+#include "tk_kernels.h" /* tk_rnea: the holding torque of x0 */
 #endif
 
 enum { SET_X0 = 1, SET_PARAMS = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
@@ -60,7 +65,8 @@ struct tk_planner {
     int curvature_auto;                 /* "auto" resolved: for the bundled problem, or by tk_planner_plan */
     double *taus;                       /* tk_planner_plan: the Adapt path's torques (N x nq) */
     double *path_q, *path_v, *v_ref, *a_ref; /* second order: the Adapt path ((N + 1) x nq, N x nq) and the
-                                                closed loop's reference velocities, accelerations (N x nq) */
+                                                closed loop's reference velocities, accelerations (N x nq);
+                                                kinematic with u_prev: path_q, the Adapt path of q */
     int goal_reached, goal_clear;       /* tk_planner_plan: the joint goal's report */
     double goal_error;
 };
@@ -72,6 +78,7 @@ void tk_planner_default_options(tk_planner_options *opt)
 
 int tk_planner_nq(void) { return TK_NQ; }
 int tk_planner_nx(void) { return TK_NX; }
+int tk_planner_nx_dynamics(void) { return TK_NX_DYNAMICS; }
 int tk_planner_nu(void) { return TK_NU; }
 const char *tk_planner_dynamics(void) { return TK_PLANNER_DYNAMICS_NAME; }
 int tk_planner_nc(void) { return TK_NC; }
@@ -143,8 +150,8 @@ static offsets_t offsets(int N, int capacity)
         o.us_start = take(&l, (size_t)N * NQ * sizeof(double));
     }
     o.taus = take(&l, (size_t)N * NQ * sizeof(double));
+    if (SECOND_ORDER || MEMORY) o.path_q = take(&l, ((size_t)N + 1) * NQ * sizeof(double));
     if (SECOND_ORDER) {
-        o.path_q = take(&l, ((size_t)N + 1) * NQ * sizeof(double));
         o.path_v = take(&l, (size_t)N * NQ * sizeof(double));
         o.v_ref = take(&l, (size_t)N * NQ * sizeof(double));
         o.a_ref = take(&l, (size_t)N * NQ * sizeof(double));
@@ -276,8 +283,8 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt)
     p->sqrt_w = (double *)(base + o.fine.sqrt_w);
     p->us_init = (double *)(base + o.fine.us_init);
     p->taus = (double *)(base + o.taus);
+    if (SECOND_ORDER || MEMORY) p->path_q = (double *)(base + o.path_q);
     if (SECOND_ORDER) {
-        p->path_q = (double *)(base + o.path_q);
         p->path_v = (double *)(base + o.path_v);
         p->v_ref = (double *)(base + o.v_ref);
         p->a_ref = (double *)(base + o.a_ref);
@@ -373,12 +380,29 @@ static int copy_finite(double *dst, const double *src, size_t n)
     return TK_PLANNER_OK;
 }
 
+/* Problem.previous_control_at_start: u_prev at x0 is the control that held the arm there, so that the
+ * first stage's change is what the plan adds to it (counted from 0, the term charged holding the arm up) */
+static void previous_control_at_start(tk_planner *p)
+{
+#if MEMORY && TK_PLANNER_TORQUE
+    const double zero[NQ] = {0.0};
+    const casadi_real *arg[TK_PLANNER_RNEA_SZ_ARG] = {p->x0, p->x0 + NQ, zero};
+    casadi_real *res[TK_PLANNER_RNEA_SZ_RES] = {p->x0 + NXD};
+    casadi_int iw[TK_PLANNER_RNEA_SZ_IW > 0 ? TK_PLANNER_RNEA_SZ_IW : 1];
+    casadi_real w[TK_PLANNER_RNEA_SZ_W > 0 ? TK_PLANNER_RNEA_SZ_W : 1];
+    tk_rnea(arg, res, iw, w, 0);
+#else
+    for (int j = NXD; j < NX; ++j) p->x0[j] = 0.0;
+#endif
+}
+
 int tk_planner_set_x0(tk_planner *p, const double *x0)
 {
-    if (!p || !x0 || !all_finite(x0, NX)) return TK_PLANNER_EINVAL;
+    if (!p || !x0 || !all_finite(x0, NXD)) return TK_PLANNER_EINVAL;
     for (int j = 0; j < NQ; ++j) /* the configuration q0 = x0[0 .. nq) */
         if (!(x0[j] >= tk_model_lower[j] && x0[j] <= tk_model_upper[j])) return TK_PLANNER_EINVAL;
-    memcpy(p->x0, x0, sizeof p->x0);
+    memcpy(p->x0, x0, NXD * sizeof(double));
+    previous_control_at_start(p);
     p->set |= SET_X0;
     return TK_PLANNER_OK;
 }
@@ -867,7 +891,15 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
         v_max[j] = p->vmax[j] < tk_model_velocity_limit[j] ? p->vmax[j] : INFINITY;
     }
     tk_adapt_path(p->N, NQ, TK_DT, q0, p->q_goal, gamma, decay, gain_in, tk_model_effort, tight ? v_max : NULL,
-                  p->x_ref, p->u_ref, p->taus, scratch);
+                  MEMORY ? p->path_q : p->x_ref, p->u_ref, p->taus, scratch);
+#if MEMORY
+    /* methods.initial_path: the Adapt path is one of q alone; each state then remembers the control
+     * that led to it, as the problem's dynamics do (u_prev+ = u) */
+    for (int i = 0; i <= p->N; ++i) {
+        memcpy(p->x_ref + (size_t)i * NX, p->path_q + (size_t)i * NQ, NQ * sizeof(double));
+        memcpy(p->x_ref + (size_t)i * NX + NQ, i ? p->u_ref + (size_t)(i - 1) * NU : p->x0 + NQ, NU * sizeof(double));
+    }
+#endif
 #endif
 #endif
 #if SECOND_ORDER

@@ -17,6 +17,11 @@
  * x = (q, v), u = tau (v+ = v + dt ABA(q, v, tau), q+ = q + dt v+; the ABA kernels are compiled in).
  * At the second order the velocity limits are state rows |v| <= vmax compiled into the kernels (the
  * problem's joint_velocity constraint), and the control limit |u| <= umax is runtime data.
+ * With a control-change term (toolkit terms.control_change, r = u_i - u_{i-1}) the state also
+ * remembers the previous control: x = (x_dyn, u_prev), u_prev+ = u, nx = TK_NX_DYNAMICS + nu. The
+ * start x0 is then x_dyn alone, q0 or (q0, v0): tk_planner_set_x0 fills u_prev with the control that
+ * held the arm there (toolkit Problem.previous_control_at_start: RNEA(q0, v0, 0) at the torque level,
+ * by the compiled RNEA kernel; 0 for kinematic and acceleration-level packages).
  *
  * Usage (see main.c for a complete program):
  *
@@ -38,7 +43,8 @@
  * the above for it.
  *
  * Conventions: arrays are stage-major and row-major (xs[i * nx + j] is state entry j at stage i: the
- * joint positions, then at the second order the joint velocities); angles
+ * joint positions, then at the second order the joint velocities, then the remembered control of a
+ * control-change term); angles
  * in rad, positions in m, velocities in rad/s, times in s. Setters copy their input (the caller's
  * arrays may be freed afterwards) and return TK_PLANNER_OK or a negative error code, leaving the
  * planner unchanged on error. A planner is not thread-safe; separate planners are independent
@@ -59,6 +65,10 @@
 #ifdef __cplusplus
 extern "C" {
 #endif
+
+/* the numbers of x0 (tk_planner_set_x0, tk_planner_plan): the dynamics' state, q (kinematic) or (q, v); TK_NX
+ * adds the previous control that a control-change term keeps in the state */
+#define TK_NX_DYNAMICS @NX_DYNAMICS@
 
 /* tk_planner_options.curvature: ILQROptions.curvature "auto", "on", "off" */
 enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
@@ -146,7 +156,9 @@ const char *tk_planner_options_error(const tk_planner_options *opt);
 
 /* Compile-time facts of this package. */
 int tk_planner_nq(void);                  /* joints */
-int tk_planner_nx(void);                  /* state dimension: nq (kinematic), 2 nq (second order) */
+int tk_planner_nx(void);                  /* state dimension: nq (kinematic), 2 nq (second order), + nu with
+                                             a control-change term (the previous control) */
+int tk_planner_nx_dynamics(void);         /* TK_NX_DYNAMICS: the numbers of x0, nx without the previous control */
 int tk_planner_nu(void);                  /* control dimension (nq) */
 const char *tk_planner_dynamics(void);    /* "kinematic", "acceleration" or "torque" */
 int tk_planner_nc(void);                  /* clearance rows per stage */
@@ -182,7 +194,9 @@ int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt);
 /* Copy the planner's current options into *opt. TK_PLANNER_OK, or TK_PLANNER_EINVAL if p or opt is NULL. */
 int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt);
 
-/* Start state (nx): q0 (kinematic), (q0, v0) at the second order; finite, q0 within the robot model's
+/* Start state (TK_NX_DYNAMICS numbers): q0 (kinematic), (q0, v0) at the second order; with a control-change
+ * term the planner's x0 (xs[0]) also holds the previous control, which this sets to the control that held
+ * the arm at x0 (RNEA(q0, v0, 0) at the torque level, else 0). Finite, q0 within the robot model's
  * joint limits. A start outside the joint windows is accepted; the solve then reports
  * TK_INFEASIBLE_START. */
 int tk_planner_set_x0(tk_planner *p, const double *x0);
@@ -238,25 +252,27 @@ int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u
 /* Initial controls (N x nu): the solve starts from their rollout from x0. */
 int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
 
-/* Plan from x0 (nx) toward the end-effector goal (3, world, m) with no outside help, as toolkit's
- * plan(problem, method, backend="c") does for the problem with that start and goal: sets
- * x0 and the goal parameter, solves the joint goal by the toolkit's IK (inside the windows, the
- * model's limits and the travel of the horizon, clear of the obstacles and the constraints, 8
- * seeded restarts), runs the Adapt path toward it (the reference and the initial controls), resolves
- * curvature "auto" for it, and solves. At the second order the initial path is the Adapt path from q0
- * tracked by computed torque + PD and rolled out in closed loop through the problem's dynamics from
- * x0 = (q0, v0) (tk_closed_loop: the accelerations clipped to the velocity limits and scaled into the
- * control limit); an optimal-lqr package of a second-order problem rolls out the double integrator's
- * LQR toward (q_goal, 0) the same way. The windows (and the obstacles, the weights) must be set
- * (tk_bundled_load sets them). In a package whose goal is a pose, the rotation goal is the current
- * value of its parameter (tk_planner_plan_pose sets both). Returns the solve's status, or
- * TK_PLANNER_ENOTSUP in a package whose joint goal is not the IK of one frame's position (and
- * rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr on a
+/* Plan from x0 (TK_NX_DYNAMICS numbers, as tk_planner_set_x0) toward the end-effector goal (3,
+ * world, m) with no outside help, as toolkit's plan(problem, method, backend="c") does for the
+ * problem with that start and goal: sets x0 and the goal parameter, solves the joint goal by the
+ * toolkit's IK (inside the windows, the model's limits and the travel of the horizon, clear of the
+ * obstacles and the constraints, 8 seeded restarts), runs the Adapt path toward it (the reference
+ * and the initial controls), resolves curvature "auto" for it, and solves. At the second order the
+ * initial path is the Adapt path from q0 tracked by computed torque + PD and rolled out in closed
+ * loop through the problem's dynamics from x0 = (q0, v0) (tk_closed_loop: the accelerations clipped
+ * to the velocity limits and scaled into the control limit); an optimal-lqr package of a
+ * second-order problem rolls out the double integrator's LQR toward (q_goal, 0) the same way. With
+ * a control-change term each state of the initial path remembers the control that led to it
+ * (x_ref[i + 1] ends with u_ref[i], x_ref[0] with x0's). The windows (and the obstacles, the
+ * weights) must be set (tk_bundled_load sets them). In a package whose goal is a pose, the rotation
+ * goal is the current value of its parameter (tk_planner_plan_pose sets both). Returns the solve's
+ * status, or TK_PLANNER_ENOTSUP in a package whose joint goal is not the IK of one frame's position
+ * (and rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr on a
  * kinematic problem (the velocity LQR path is not in C). Other parameters (e.g. a state term's
- * target) keep their current values. Differs
- * from the toolkit where no IK run reaches the goal clear of the rows: the toolkit then also solves
- * for the closest clear configuration with Ipopt (taken if it is closer), the package keeps the best
- * run (tk_planner_joint_goal_report says reached = 0 or clear = 0). Allocates nothing. */
+ * target) keep their current values. Differs from the toolkit where no IK run reaches the goal
+ * clear of the rows: the toolkit then also solves for the closest clear configuration with Ipopt
+ * (taken if it is closer), the package keeps the best run (tk_planner_joint_goal_report says
+ * reached = 0 or clear = 0). Allocates nothing. */
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal);
 
 /* tk_planner_plan toward a pose: the goal position (3) and rotation R_goal (3 x 3, row-major, a
@@ -282,7 +298,8 @@ int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, 
 int tk_planner_solve(tk_planner *p);
 
 /* Results of the last solve (valid until the next solve or destroy). */
-const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nx states: joint positions (and velocities) */
+const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nx states: joint positions (and velocities,
+                                                         and the previous controls: xs[i + 1] ends with us[i]) */
 const double *tk_planner_us(const tk_planner *p);     /* N x nu controls: joint velocities, accelerations or torques */
 const double *tk_planner_gains(const tk_planner *p);  /* N x nu x nx feedback gains K_i */
 int tk_planner_status(const tk_planner *p);           /* TK_PLANNER_NOT_SOLVED before a solve */
