@@ -113,6 +113,23 @@ def test_penalty_steering_raises_w_where_the_cost_pulls_rows_in():
     assert abs(c0.cost - p0.cost) <= fuzz.AGREE_TOL * abs(p0.cost)
 
 
+def test_penalty_steering_stops_where_the_held_rows_fix_the_step():
+    """ur5, a capsule, a sphere and an end-effector speed limit that the Adapt path breaks by 3.1
+    (m^2/s^2): the held speed rows fix the step, and raising w changed only the merit's scale (246 LQ
+    solves took w to 1.7e8 with the same step, the solve failed after 2 iterations and the restart
+    from the LQR path ended 4.4x above Ipopt). A tenfold w is kept only where it makes the elastic
+    rows less deep (STEER_GAIN): from the Adapt path it converges at Ipopt's cost, C = NumPy."""
+    import toolkit
+
+    problem = fuzz.make_statement_case(SEED, 62).problem()
+    c = toolkit.solve(problem)
+    assert c.status == "converged" and "restart" not in c.info
+    assert max(h["penalty"] for h in c.history) < 1e5
+    r = fuzz.run_case(SEED, 62, numpy_every=1, polish=False, family="statement")
+    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+
+
 def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
     """panda, two spheres, three windows: from the Adapt path the iteration ends with the elbow 9.5 cm
     inside a sphere, a stationary point of the violation; restarted from the LQR path, on the same

@@ -70,6 +70,10 @@ its tolerance made the LQ ill-conditioned."""
 W_MAX = 1e8
 """The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve)."""
 
+STEER_GAIN = 0.01
+"""... and keeps the raised w only where the step's elastic rows end, to first order, at least this
+fraction less violated than at the weight before."""
+
 W_STEER_MIN = 1.0
 """The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0."""
 RATIO = 0.25
@@ -354,12 +358,16 @@ class ProjectedILQR:
             potential = o.w_U * float(np.sum(slope * change_rho[:, :self.nc]))
         return -float(linear + quadratic + penalty + potential), float(linear + penalty_slope + potential)
 
+    def elastic_depth(self, model, sol) -> float:
+        """sum max(0, -(rho + drho d)) over the elastic rows: their violation after the step, to first order."""
+        rho = model.rows[model.elastic]
+        change = self.row_change(model, sol.dx, sol.du)[model.elastic]
+        return float(np.sum(np.maximum(0.0, -(rho + change))))
+
     def deepens(self, model, sol) -> bool:
         """The step does not reduce the elastic rows' violation to first order: sum max(0, -(rho + drho d))
         >= sum -rho over them."""
-        rho = model.rows[model.elastic]
-        change = self.row_change(model, sol.dx, sol.du)[model.elastic]
-        return float(np.sum(np.maximum(0.0, -(rho + change)))) >= float(np.sum(-rho))
+        return self.elastic_depth(model, sol) >= float(np.sum(-model.rows[model.elastic]))
 
     def _lq_problem(self, model, active, delta, w) -> LQProblem:
         """The LQ of the step: the local model, the active rows pinned at their targets, and the
@@ -641,11 +649,24 @@ class ProjectedILQR:
             # penalty steering: a step that leaves the elastic rows no less violated, to first order,
             # says the cost pulls them in harder than w (exact-penalty theory needs w > |lambda|); a
             # ur5 case went 1.5e-2 -> 6.1e-2 rad deeper over five "descent" steps at w = 1e3
+            # and a step that a tenfold weight leaves as deep (to STEER_GAIN) is fixed by the held rows
+            # (a ur5 case's speed rows, 3.1 past at the start: 246 LQ solves raised w to 1.7e8, the
+            # same step at each, and the solve failed two iterations later): it is taken at the weight before
+            depth = self.elastic_depth(model, sol) if sol.success and model.elastic.any() else 0.0
             while sol.success and model.elastic.any() and w < W_MAX and self.deepens(model, sol):
+                w_before, mu_before = w, mu
                 w = max(10 * w, W_STEER_MIN)
                 sol, active, proposed, rows_settled, mu, extra, lam_max, restore = self.step(
                     model, previous_active, delta, mu, w, timer)
                 inner += extra
+                if sol.success and self.elastic_depth(model, sol) >= (1 - STEER_GAIN) * depth:
+                    w = w_before
+                    sol, active, proposed, rows_settled, mu, extra, lam_max, restore = self.step(
+                        model, previous_active, delta, mu_before, w, timer)
+                    inner += extra
+                    break
+                if sol.success:
+                    depth = self.elastic_depth(model, sol)
             if rows_settled:  # multipliers of an unsettled (possibly inconsistent) set say nothing
                 w = max(w, 2 * lam_max)
             phi = self.merit(model.cost, rho, w)

@@ -65,6 +65,7 @@ typedef struct {
 #define TK_ELASTIC_FLOOR 1e-2 /* ilqr.ELASTIC_FLOOR */
 #define TK_W_MAX 1e8          /* ilqr.W_MAX */
 #define TK_W_STEER_MIN 1.0    /* ilqr.W_STEER_MIN */
+#define TK_STEER_GAIN 0.01    /* ilqr.STEER_GAIN */
 #define TK_RATIO 0.25         /* ilqr.RATIO */
 #define TK_TAIL_RATE 0.9      /* ilqr.TAIL_RATE */
 #define TK_SOC_MAX 4          /* ilqr.SOC_MAX */
@@ -1690,19 +1691,29 @@ static void forward_and_multipliers(tk_workspace *ws)
     row_change(ws, dx, du, ws->chg);
 }
 
-/* ProjectedILQR.deepens: the step of the last LQ solve leaves the elastic rows no less violated to
- * first order, sum max(0, -(rho + chg)) >= sum -rho over them */
-static int deepens(const tk_workspace *ws)
+/* ProjectedILQR.elastic_depth: sum max(0, -(rho + chg)) over the elastic rows, their violation after
+ * the step of the last LQ solve to first order */
+static double elastic_depth(const tk_workspace *ws)
 {
-    double after = 0.0, before = 0.0;
+    double after = 0.0;
     for (int i = 1; i <= ws->N; ++i)
         for (int c = 0; c < NC; ++c)
             if (ELASTIC(ws, i, c)) {
                 const size_t ic = (size_t)i * NR + c;
                 after += pos_part(-(ws->rho[ic] + ws->chg[ic]));
-                before += -ws->rho[ic];
             }
-    return after >= before;
+    return after;
+}
+
+/* ProjectedILQR.deepens: the step of the last LQ solve leaves the elastic rows no less violated to
+ * first order, sum max(0, -(rho + chg)) >= sum -rho over them */
+static int deepens(const tk_workspace *ws)
+{
+    double before = 0.0;
+    for (int i = 1; i <= ws->N; ++i)
+        for (int c = 0; c < NC; ++c)
+            if (ELASTIC(ws, i, c)) before += -ws->rho[(size_t)i * NR + c];
+    return elastic_depth(ws) >= before;
 }
 
 /* The cost model's change along the step (dx, du) of ws: its linear part g.d and its quadratic part
@@ -2624,13 +2635,26 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         double lam_max = 0.0, restore = 0.0;
         int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore, &elastic);
         /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold
-         * (from 0: to TK_W_STEER_MIN) */
+         * (from 0: to TK_W_STEER_MIN), kept where it makes them at least TK_STEER_GAIN less deep; else
+         * the held rows fix the step and it is taken at the weight before (ilqr.py's loop) */
+        double depth = ok && ws->n_elastic ? elastic_depth(ws) : 0.0;
         while (ok && ws->n_elastic && w < TK_W_MAX && deepens(ws)) {
+            const double w_before = w, mu_before = mu;
             w = 10 * w > TK_W_STEER_MIN ? 10 * w : TK_W_STEER_MIN;
             memcpy(ws->active, ws->prev_active, n1);
             int extra = 0;
             ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
             inner += extra;
+            if (ok && elastic_depth(ws) >= (1 - TK_STEER_GAIN) * depth) {
+                w = w_before;
+                mu = mu_before;
+                memcpy(ws->active, ws->prev_active, n1);
+                extra = 0;
+                ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
+                inner += extra;
+                break;
+            }
+            if (ok) depth = elastic_depth(ws);
         }
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
         const double phi = merit(ws, ws->cost, ws->rho, w);
