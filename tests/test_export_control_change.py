@@ -63,11 +63,26 @@ class Exported:
         return plan(statement(self.level, **changes), "optimal-adapt", backend="c")
 
 
-@pytest.fixture(scope="module", params=LEVELS)
-def exported(request, tmp_path_factory):
+_BUILT: dict = {}
+
+
+def _exported(level, tmp_path_factory):
+    """One package per level for the module (the fixtures below share it)."""
     if shutil.which("cmake") is None:
         pytest.skip("cmake is needed to build the exported package")
-    return Exported(request.param, tmp_path_factory.mktemp(request.param))
+    if level not in _BUILT:
+        _BUILT[level] = Exported(level, tmp_path_factory.mktemp(level))
+    return _BUILT[level]
+
+
+@pytest.fixture(scope="module", params=LEVELS)
+def exported(request, tmp_path_factory):
+    return _exported(request.param, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def torque_exported(tmp_path_factory):
+    return _exported("torque", tmp_path_factory)
 
 
 def assert_remembers(got: dict, pb):
@@ -156,9 +171,10 @@ int main(void)
 
 
 @needs_cmake
-def test_x0_is_the_dynamics_state_and_the_package_fills_in_the_holding_torque(exported, tmp_path):
-    if exported.level != "torque":
-        pytest.skip("the holding torque is RNEA(q0, v0, 0) at the torque level alone (0 otherwise: (a))")
+def test_x0_is_the_dynamics_state_and_the_package_fills_in_the_holding_torque(torque_exported, tmp_path):
+    """At the torque level x0's memory is RNEA(q0, v0, 0), here from v0 != 0 (at the other levels it is
+    0, checked by assert_remembers in (a))."""
+    exported = torque_exported
     pkg, built = exported.package.directory, exported.built
     src, exe = tmp_path / "api_test.c", tmp_path / "api_test"
     src.write_text(API_TEST)
