@@ -21,15 +21,13 @@ at the second order tk_closed_loop) toward three goals. Checks:
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
 
 from test_control_change import CHANGE_WEIGHT, panda_problem
-from test_export_torque import TOL, _c_array_values, assert_same_plan, needs_cmake
+from test_export_torque import TOL, _c_array_values, assert_same_plan, needs_cmake, run_api_program
 from toolkit import Problem, Robot, terms
 from toolkit.codegen.export import build_package, export_package, run_example
 from toolkit.methods import plan
@@ -175,18 +173,7 @@ def test_x0_is_the_dynamics_state_and_the_package_fills_in_the_holding_torque(to
     """At the torque level x0's memory is RNEA(q0, v0, 0), here from v0 != 0 (at the other levels it is
     0, checked by assert_remembers in (a))."""
     exported = torque_exported
-    pkg, built = exported.package.directory, exported.built
-    src, exe = tmp_path / "api_test.c", tmp_path / "api_test"
-    src.write_text(API_TEST)
-    cc = os.environ.get("CC", "cc")
-    cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I", str(pkg / "src"),
-           "-I", str(pkg / "src" / "problem"), str(src), str(built.build_dir / "libtk_problem_data.a"),
-           str(built.build_dir / "libtk_planner.a"), "-lm", "-o", str(exe)]
-    comp = subprocess.run(cmd, capture_output=True, text=True)
-    assert comp.returncode == 0, comp.stderr
-    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    got = json.loads(run.stdout)
+    got = run_api_program(API_TEST, exported.package.directory, exported.built, tmp_path)
     pb, v0 = exported.problem, np.array([0.05, -0.1, 0.1, 0.0, 0.1, -0.05, 0.2])
     xs, us = np.reshape(got["xs"], (pb.N + 1, pb.nx)), np.reshape(got["us"], (pb.N, pb.nu))
     # Problem.previous_control_at_start of the start (q0, v0): gravity and Coriolis (panda_torque's

@@ -176,13 +176,10 @@ int main(void)
 """
 
 
-@needs_cmake
-def test_planner_api_at_the_torque_level(torque, tmp_path):
-    if torque.name != "fetch_torque_limited":
-        pytest.skip("the API program is written for fetch_torque_limited's package")
-    pkg, built = torque.package.directory, torque.built
+def run_api_program(source: str, pkg, built, tmp_path) -> dict:
+    """Compile a C program against a built package's libraries, run it, and read its JSON output."""
     src, exe = tmp_path / "api_test.c", tmp_path / "api_test"
-    src.write_text(API_TEST)
+    src.write_text(source)
     cc = os.environ.get("CC", "cc")
     cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I", str(pkg / "src"),
            "-I", str(pkg / "src" / "problem"), str(src), str(built.build_dir / "libtk_problem_data.a"),
@@ -191,7 +188,14 @@ def test_planner_api_at_the_torque_level(torque, tmp_path):
     assert comp.returncode == 0, comp.stderr
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
-    got = json.loads(run.stdout)
+    return json.loads(run.stdout)
+
+
+@needs_cmake
+def test_planner_api_at_the_torque_level(torque, tmp_path):
+    if torque.name != "fetch_torque_limited":
+        pytest.skip("the API program is written for fetch_torque_limited's package")
+    got = run_api_program(API_TEST, torque.package.directory, torque.built, tmp_path)
     assert got["bundled_iterations"] == torque.out["iterations"]
     v0 = [0.05, -0.1, 0.1, 0.0, 0.1, -0.05, 0.2]
     ref = torque.reference(v0=v0)
