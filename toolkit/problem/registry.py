@@ -1,4 +1,4 @@
-"""Problems by name (a file in the repository's problems/ folder) or by path to a Python file.
+"""Problems by name (a module of the bundled ``problems`` package) or by path to a Python file.
 
 Errors of the file itself (it does not import, defines no ``make_problem``, or ``make_problem``
 returns something else than a :class:`~toolkit.Problem`) are :class:`ProblemFileError`; errors
@@ -19,7 +19,9 @@ from pathlib import Path
 
 from .. import checks
 
-PROBLEMS_DIR = Path(__file__).resolve().parents[2] / "problems"
+BUNDLED_PACKAGE = "problems"
+"""The package of the bundled problems: the repository's problems/ folder, installed beside the
+toolkit (pyproject.toml), so that a name resolves the same from a checkout and from a wheel."""
 
 MAX_STAGES = 10 ** 6
 """Default limit of :func:`load_checked` on N = T / dt (the headline problem has N = 5000; at 10^6
@@ -45,8 +47,18 @@ class OverrideError(ValueError):
         super().__init__(f"{shown}: {reason}" if shown else reason)
 
 
+def problems_dir() -> Path:
+    """The folder of the bundled problems (found by import, not as a path beside the toolkit: in a
+    wheel it is site-packages/problems, in a checkout the repository's)."""
+    spec = importlib.util.find_spec(BUNDLED_PACKAGE)
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError(f"the bundled problems (package {BUNDLED_PACKAGE!r}) are not installed; "
+                                  "reinstall the toolkit (pip install .)")
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
 def problem_names() -> list[str]:
-    return sorted(p.stem for p in PROBLEMS_DIR.glob("*.py") if not p.name.startswith("_"))
+    return sorted(p.stem for p in problems_dir().glob("*.py") if not p.name.startswith("_"))
 
 
 def problem_file(name_or_path: str) -> Path:
@@ -55,7 +67,7 @@ def problem_file(name_or_path: str) -> Path:
         if not path.is_file():
             raise FileNotFoundError(f"problem file not found: {path}")
         return path
-    candidate = PROBLEMS_DIR / f"{name_or_path}.py"
+    candidate = problems_dir() / f"{name_or_path}.py"
     if not candidate.is_file():
         raise ValueError(f"unknown problem {name_or_path!r}; problems are: {', '.join(problem_names())} "
                          "(or give a path to a Python file defining make_problem)")
