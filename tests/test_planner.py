@@ -7,10 +7,13 @@ a least-squares residual of ~5e-5 m); goal within 1 cm; planner cost within 1% o
 on the same problem (the acceptance bound of the planner issue).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import toolkit
+from toolkit import Result
 from toolkit.problem.registry import load_problem
 from toolkit.validate import validate
 from toolkit.planner.ilqr import ILQROptions
@@ -32,15 +35,15 @@ def joint_goal_outside():
 
 def test_joint_limited_pin_mode_matches_ipopt(joint_goal_outside):
     report = validate(joint_goal_outside, method="optimal-adapt", constraint_mode="pin")
-    res, pb = report["planner_result"], report["problem"]
+    res, pb = report.planner, report.problem
     assert res.status == "converged"
     assert res.iterations <= 10
     pan = res.xs[:, 0]
     assert pan.min() >= -0.1 - 1e-6 and pan.max() <= 0.1 + 1e-6
     assert np.min(pan) < -0.1 + 1e-6, "the window is active on this problem"
     assert res.ee_error < 0.01
-    assert abs(report["cost_gap"]) < 0.01
-    assert report["max_state_diff"] < 1e-2
+    assert abs(report.cost_gap) < 0.01
+    assert report.max_state_diff < 1e-2
     # the reference path the planner tracked is the Adapt path, and it breaks the window
     assert pb.x_ref[:, 0].min() < -0.3
 
@@ -99,10 +102,10 @@ def test_panda_obstacle_keeps_every_link_sphere_out():
 def test_unconstrained_reach_converges_in_few_iterations(method):
     pb = load_problem("fetch_reach", dt=0.01)
     report = validate(pb, method=method)
-    res = report["planner_result"]
+    res = report.planner
     assert res.status == "converged" and res.iterations <= 6
     assert res.ee_error < 0.01
-    assert abs(report["cost_gap"]) < 1e-4
+    assert abs(report.cost_gap) < 1e-4
     keys = {"iteration", "cost", "merit", "violation", "active_rows", "step", "regularization", "inner_solves",
             "predicted", "slope", "penalty"}
     assert all(keys <= set(h) for h in res.history)
@@ -113,6 +116,20 @@ def test_adapt_alone_is_the_initial_path():
     res = toolkit.solve(pb, method="adapt")
     assert res.iterations == 0
     np.testing.assert_array_equal(res.xs, res.reference[0])
+
+
+def test_a_result_has_declared_fields_only():
+    """The problem solved, the initial path and the gains are fields of Result (None where a method
+    has none), and nothing else can be attached to a result at run time."""
+    pb = load_problem("fetch_reach", T=0.5, dt=0.02)
+    res = toolkit.solve(pb, method="optimal-adapt")
+    assert {"problem", "reference", "gains"} <= {f.name for f in dataclasses.fields(Result)}
+    assert res.problem.N == pb.N and np.array_equal(res.problem.x_ref, res.reference[0])
+    assert res.gains.shape == (pb.N, pb.nu, pb.nx)
+    ipopt = toolkit.solve(pb, method="ipopt")
+    assert ipopt.problem is None and ipopt.reference is None and ipopt.gains is None
+    with pytest.raises(AttributeError):
+        res.attached = "no"
 
 
 def test_statuses_never_nan():

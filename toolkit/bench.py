@@ -1,9 +1,12 @@
 """``toolkit bench``: the paper's headline problem by the C backend, the NumPy backend and Ipopt.
 
 Fetch, T = 5 s, dt = 1 ms, N = 5000, unconstrained (fetch_reach) and with the shoulder pan held to
-+-0.1 rad (fetch_joint_limited). Reported: median wall time of repeated solves (planner time
-includes the initial path and the coarse start; the C builds are cached and excluded), iterations,
-cost, and the ratios against the C backend measured in the same run; the C backend also without the
++-0.1 rad (fetch_joint_limited). Reported: the median solve time of repeated solves (the solver's own
+timer: the initial path, the coarse start, the iLQR) and the median wall time of the same
+``toolkit.solve`` calls (with the code generation and the compiled library's lookup; the first
+call, which builds or loads it, reported apart), iterations, cost, and the ratios against the C
+backend measured in the same run; Ipopt's NLP construction and solve apart, its speedup both on the
+solve alone and on the wall time with set-up on both sides; the C backend also without the
 coarse start (the solver alone on the fine grid); the scaling of the C backend in N (500 to 20000
 for the same 5 s motion, dt = T / N; fitted exponent of t ~ N^p), with and without the coarse
 start; the per-iteration time breakdown. With the `bench` extra (crocoddyl): Crocoddyl's FDDP on the
@@ -22,18 +25,25 @@ import time
 import numpy as np
 
 from .problem.registry import load_problem
-from .reference import solve_ipopt
 from .solve import solve
 
 
+def _timed_solve(problem, **kw):
+    """(result, wall time of the ``toolkit.solve`` call in s)."""
+    t0 = time.perf_counter()
+    result = solve(problem, **kw)
+    return result, time.perf_counter() - t0
+
+
 def _median_solve(problem, repeats: int, **kw):
-    """(first result, median solve_time, all results) of ``repeats`` solves."""
-    runs = [solve(problem, **kw) for _ in range(repeats)]
-    return runs[0], statistics.median(r.solve_time for r in runs), runs
+    """(first result, median solve_time, all results, median wall time) of ``repeats`` solves."""
+    runs, walls = zip(*(_timed_solve(problem, **kw) for _ in range(repeats)))
+    return runs[0], statistics.median(r.solve_time for r in runs), runs, statistics.median(walls)
 
 
-def _c_entry(res, t, runs) -> dict:
+def _c_entry(res, t, runs, wall) -> dict:
     entry = _entry(res, t, len(runs))
+    entry["wall_time_s"] = wall
     entry["lq_solves"] = int(sum(h["inner_solves"] for h in res.history))
     entry["breakdown_per_iteration_s"] = {k[5:-2]: v / max(1, res.iterations)
                                           for k, v in res.info.items() if k.startswith("time_")}
@@ -48,24 +58,30 @@ def _c_entry(res, t, runs) -> dict:
 def headline(repeats: int = 5, python: bool = True, ipopt: bool = True, dt: float = 0.001, log=print) -> list[dict]:
     """Per problem: the C backend as plan() runs it (with the coarse start) and without the coarse
     start (``c_direct``: the paper's pipeline, Adapt path then the iLQR on the fine grid), the NumPy
-    backend (with the coarse start) and Ipopt on the same problem."""
+    backend (with the coarse start) and Ipopt on the same problem (``ipopt_over_c``: the solves alone;
+    ``ipopt_wall_over_c``: the wall times of the calls, Ipopt's NLP construction and the C backend's
+    code generation and library lookup included)."""
     rows = []
     for name in ("fetch_reach", "fetch_joint_limited"):
         problem = load_problem(name, dt=dt)
-        solve(problem, backend="c")  # build (or load from cache) both grids' libraries outside the timing
-        res_c, t_c, runs_c = _median_solve(problem, repeats, backend="c")
-        res_d, t_d, runs_d = _median_solve(problem, repeats, backend="c", coarse_dt=None)
-        row = {"problem": name, "N": problem.N, "dt": dt, "c": _c_entry(res_c, t_c, runs_c),
-               "c_direct": _c_entry(res_d, t_d, runs_d), "direct_over_c": t_d / t_c}
+        # the first call builds (or loads from the cache) both grids' libraries: timed, outside the medians
+        _, first_wall = _timed_solve(problem, backend="c")
+        res_c, t_c, runs_c, wall_c = _median_solve(problem, repeats, backend="c")
+        res_d, t_d, runs_d, wall_d = _median_solve(problem, repeats, backend="c", coarse_dt=None)
+        row = {"problem": name, "N": problem.N, "dt": dt, "c": _c_entry(res_c, t_c, runs_c, wall_c),
+               "c_direct": _c_entry(res_d, t_d, runs_d, wall_d), "direct_over_c": t_d / t_c}
+        row["c"]["first_wall_time_s"] = first_wall
         if python:
-            res_p, t_p, _ = _median_solve(problem, 1, backend="python")
+            res_p, t_p, _, _ = _median_solve(problem, 1, backend="python")
             row["python"] = _entry(res_p, t_p, 1)
             row["python_over_c"] = t_p / t_c
         if ipopt:
-            ip = solve_ipopt(res_c.problem, warm_start=res_c.reference)
+            ip, ip_wall = _timed_solve(res_c.problem, method="ipopt", warm_start=res_c.reference)
             row["ipopt"] = _entry(ip, ip.solve_time, 1)
-            row["ipopt"]["build_time_s"] = ip.info["build_time_s"]
+            row["ipopt"]["build_time_s"] = ip.info["build_time_s"]  # the NLP's construction
+            row["ipopt"]["wall_time_s"] = ip_wall
             row["ipopt_over_c"] = ip.solve_time / t_c
+            row["ipopt_wall_over_c"] = ip_wall / wall_c
             row["cost_gap_c_vs_ipopt"] = (res_c.cost - ip.cost) / abs(ip.cost)
             row["cost_gap_c_direct_vs_ipopt"] = (res_d.cost - ip.cost) / abs(ip.cost)
         rows.append(row)
@@ -84,7 +100,7 @@ def scaling(Ns=(500, 1000, 2000, 5000, 10000, 20000), repeats: int = 3, T: float
             for N in Ns:
                 problem = load_problem(name, dt=T / N, T=T)
                 solve(problem, backend="c", **kw)
-                res, t, _ = _median_solve(problem, repeats, backend="c", **kw)
+                res, t, _, _ = _median_solve(problem, repeats, backend="c", **kw)
                 per_iteration = t / max(1, res.iterations)
                 pts.append({"N": N, "time_s": t, "iterations": res.iterations, "time_per_iteration_s": per_iteration,
                             "coarse_iterations": res.info.get("coarse_iterations", 0),
@@ -183,8 +199,10 @@ def _entry(res, t, repeats) -> dict:
 
 def _row_text(row) -> str:
     def c_text(label, c):
-        text = (f"{label} {c['time_s'] * 1e3:7.1f} ms ({c['iterations']} it, {c['lq_solves']} LQ solves, "
-                f"cost {c['cost']:.10g})")
+        text = (f"{label} {c['time_s'] * 1e3:7.1f} ms, wall {c['wall_time_s'] * 1e3:.1f} ms ({c['iterations']} it, "
+                f"{c['lq_solves']} LQ solves, cost {c['cost']:.10g})")
+        if "first_wall_time_s" in c:
+            text += f"; first call {c['first_wall_time_s']:.2f} s (the libraries built or loaded)"
         if "coarse" in c:
             k = c["coarse"]
             text += (f" after a coarse solve of {k['time_s'] * 1e3:.1f} ms (dt {k['dt'] * 1e3:g} ms, N {k['N']}, "
@@ -197,7 +215,9 @@ def _row_text(row) -> str:
     if "python" in row:
         parts.append(f"NumPy {row['python']['time_s']:7.2f} s (x{row['python_over_c']:.0f})")
     if "ipopt" in row:
-        parts.append(f"Ipopt {row['ipopt']['time_s']:6.2f} s + build {row['ipopt']['build_time_s']:.1f} s "
-                     f"({row['ipopt']['iterations']} it, x{row['ipopt_over_c']:.0f}, gap {row['cost_gap_c_vs_ipopt']:.1e},"
+        ip = row["ipopt"]
+        parts.append(f"Ipopt {ip['time_s']:6.2f} s + NLP construction {ip['build_time_s']:.1f} s, wall "
+                     f"{ip['wall_time_s']:.1f} s ({ip['iterations']} it; x{row['ipopt_over_c']:.0f} on the solve alone, "
+                     f"x{row['ipopt_wall_over_c']:.0f} on the wall time with set-up; gap {row['cost_gap_c_vs_ipopt']:.1e},"
                      f" no coarse {row['cost_gap_c_direct_vs_ipopt']:.1e})")
     return "\n    ".join(parts)

@@ -175,7 +175,7 @@ def _solve(args) -> int:
     summary = {"problem": args.problem, **result.to_json(problem)}
     failed = None
     if args.out:
-        solved = getattr(result, "problem", problem)
+        solved = result.problem if result.problem is not None else problem
         summary["files"], failed = _write(args, lambda: write_solution(solved, result, args.out, summary))
     code = _print_solve(args, problem, result, summary)
     if failed:
@@ -223,18 +223,18 @@ def _print_joint_goal(problem) -> None:
 
 def _validate(args) -> int:
     from .output import check_output_dir, solution_names, write_solution
-    from .validate import json_part, validate
+    from .validate import validate
 
     options = _planner_options(args)
     if args.out:  # before the two solves
         _check_out(args, lambda: check_output_dir(args.out, solution_names("ipopt")))
     problem = _load(args)
     report = validate(problem, method=args.method, backend=args.backend, **options)
-    summary = {"problem": args.problem, **json_part(report)}
+    summary = {"problem": args.problem, **report.to_json()}
     failed = None
     if args.out:
         summary["files"], failed = _write(args, lambda: write_solution(
-            report["problem"], report["planner_result"], args.out, summary, compare=report["ipopt_result"]))
+            report.problem, report.planner, args.out, summary, compare=report.ipopt))
     _print_validate(args, problem, summary)
     if failed:
         print(f"error: {failed}", file=sys.stderr)
@@ -254,17 +254,30 @@ def _print_validate(args, problem, summary) -> None:
                             ("max_violation", "max violation", ".2e"), ("ee_error", "final ee error (m)", ".2e"),
                             ("solve_time_s", "solve time (s)", ".3f")]:
         print(f"  {label:<22}{format(p[key], fmt):>24}{format(i[key], fmt):>16}")
+    tp, ti = summary["time"]["planner"], summary["time"]["ipopt"]
+    print(f"  {'set-up (s)':<22}{tp['setup_s']:>24.3f}{ti['setup_s']:>16.3f}")
+    print(f"  {'wall time (s)':<22}{tp['wall_s']:>24.3f}{ti['wall_s']:>16.3f}")
     if "coarse_factor" in p:
         print(f"  planner's coarse start: {p['coarse_iterations']} iterations ({p['coarse_status']}) on a "
               f"{p['coarse_dt'] * 1e3:g} ms grid (N = {p['coarse_N']}) in {p['coarse_time_s'] * 1e3:.1f} ms, "
               "included in its solve time")
     print(f"  cost gap (J_planner - J_ipopt)/|J_ipopt| = {summary['cost_gap']:.3e}")
-    print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad; speedup t_ipopt/t_planner = "
-          f"{summary['speedup']:.2f}")
+    print(f"  max joint-trajectory difference = {summary['max_state_diff']:.3e} rad")
+    print(f"  speedup t_ipopt/t_planner: {summary['speedup_solve']:.1f}x on the solve alone, "
+          f"{summary['speedup_wall']:.1f}x on the wall time with set-up (planner: {_planner_setup(p)}; "
+          "Ipopt: the NLP's construction)")
     _print_restart(p)
     _print_joint_goal(problem)
     for f in summary.get("files", []):
         print(f"  wrote {f}")
+
+
+def _planner_setup(planner: dict) -> str:
+    """What the planner's set-up time holds (toolkit.validate.Timing)."""
+    if planner["backend"] != "c":
+        return "the joint goal"
+    library = "its compiled library found in the cache" if planner["cached"] else "its library compiled (first use)"
+    return f"the joint goal, the code generation, {library}"
 
 
 def _reproduce(args) -> int:

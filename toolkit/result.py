@@ -14,14 +14,20 @@ INFEASIBLE_START = "infeasible_start"
 FAILED = "failed"
 
 
-@dataclass
+@dataclass(slots=True)  # slots: an attribute that is not a declared field cannot be attached
 class Result:
     """A trajectory and how it was found.
 
-    xs (N+1, nq) joint positions, us (N, nq) joint velocities; cost J of the problem;
+    xs (N+1, nx) states and us (N, nu) controls: x = q (rad) and u = dq/dt (rad/s) for a kinematic
+    problem; x = (q, v) and u = the joint accelerations (rad/s^2) at the acceleration level, or the
+    joint torques (N m) at the torque level; with a control-change term the state ends with the
+    remembered control (Problem.n_memory). cost J of the problem;
     status one of converged / max_iterations / line_search_failed / infeasible_start / failed;
     max_violation over stages 1..N (rad, m or rad/s); ee_error = ||p(x_N) - goal|| (m).
     history: per-iteration records (dicts), where the method has iterations.
+    The planner's results also carry the problem it solved (``problem``: the one given with the
+    initial path as its reference), that initial path (``reference``, (xs, us)) and the feedback
+    gains K_i (``gains``, (N, nu, nx), from the iLQR); None where a method has none (Ipopt; Adapt's gains).
     """
 
     xs: np.ndarray
@@ -36,6 +42,9 @@ class Result:
     backend: str
     history: list[dict] = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    problem: object | None = field(default=None, repr=False)
+    reference: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    gains: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def success(self) -> bool:

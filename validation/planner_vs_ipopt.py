@@ -13,7 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from toolkit.problem.registry import load_problem  # noqa: E402
-from toolkit.validate import json_part, validate  # noqa: E402
+from toolkit.validate import validate  # noqa: E402
 
 PROBLEMS = ("fetch_reach", "fetch_joint_limited", "panda_obstacle")
 
@@ -31,8 +31,8 @@ def main() -> None:
     for name in args.problems:
         problem = load_problem(name, dt=args.dt)
         options = {"constraint_mode": args.mode}
-        report = json_part(validate(problem, method="optimal-adapt", backend=args.backend, **options))
-        report["problem"] = name
+        compared = validate(problem, method="optimal-adapt", backend=args.backend, **options)
+        report = {"problem": name, **compared.to_json()}
         rows.append(report)
         p, i = report["planner"], report["ipopt"]
         print(f"{name:<22}{p['status']:<11}{p['iterations']:>4}{p['cost']:>12.6g}{i['cost']:>12.6g}"

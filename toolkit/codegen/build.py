@@ -472,6 +472,5 @@ class CSolver:
         # expressions; tests/test_codegen.py checks them against Problem.cost and max_violation)
         result = Result(xs=xs, us=us, cost=out.cost, status=STATUSES[out.status], iterations=int(out.iterations),
                         solve_time=solve_time, max_violation=out.max_violation, ee_error=pb.ee_error(xs),
-                        method="ilqr", backend="c", history=history, info=info)
-        result.gains = K
+                        method="ilqr", backend="c", history=history, info=info, gains=K)
         return result

@@ -780,8 +780,8 @@ class ProjectedILQR:
             info["error"] = error
         result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=status, iterations=len(history),
                         solve_time=time.perf_counter() - t_start, max_violation=pb.max_violation(xs, us),
-                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", history=history, info=info)
-        result.gains = K
+                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", history=history, info=info,
+                        gains=K)
         return result
 
     def _failed_start(self, xs, t_start, info) -> Result:
@@ -794,7 +794,7 @@ class ProjectedILQR:
         info = {**info, "error": f"the initial rollout is not finite from stage {bad}"}
         result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=FAILED, iterations=0,
                         solve_time=time.perf_counter() - t_start, max_violation=pb.max_violation(xs, us),
-                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", info=info)
-        result.gains = np.zeros((pb.N, pb.nu, pb.nx))
+                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", info=info,
+                        gains=np.zeros((pb.N, pb.nu, pb.nx)))
         return result
 
