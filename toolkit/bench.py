@@ -217,7 +217,7 @@ def _row_text(row) -> str:
     if "ipopt" in row:
         ip = row["ipopt"]
         parts.append(f"Ipopt {ip['time_s']:6.2f} s + NLP construction {ip['build_time_s']:.1f} s, wall "
-                     f"{ip['wall_time_s']:.1f} s ({ip['iterations']} it; x{row['ipopt_over_c']:.0f} on the solve alone, "
-                     f"x{row['ipopt_wall_over_c']:.0f} on the wall time with set-up; gap {row['cost_gap_c_vs_ipopt']:.1e},"
-                     f" no coarse {row['cost_gap_c_direct_vs_ipopt']:.1e})")
+                     f"{ip['wall_time_s']:.1f} s ({ip['iterations']} it; x{row['ipopt_over_c']:.0f} on the solve "
+                     f"alone, x{row['ipopt_wall_over_c']:.0f} on the wall time with set-up; gap "
+                     f"{row['cost_gap_c_vs_ipopt']:.1e}, no coarse {row['cost_gap_c_direct_vs_ipopt']:.1e})")
     return "\n    ".join(parts)
