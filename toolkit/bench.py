@@ -201,12 +201,12 @@ def _row_text(row) -> str:
     def c_text(label, c):
         text = (f"{label} {c['time_s'] * 1e3:7.1f} ms, wall {c['wall_time_s'] * 1e3:.1f} ms ({c['iterations']} it, "
                 f"{c['lq_solves']} LQ solves, cost {c['cost']:.10g})")
-        if "first_wall_time_s" in c:
-            text += f"; first call {c['first_wall_time_s']:.2f} s (the libraries built or loaded)"
         if "coarse" in c:
             k = c["coarse"]
             text += (f" after a coarse solve of {k['time_s'] * 1e3:.1f} ms (dt {k['dt'] * 1e3:g} ms, N {k['N']}, "
                      f"{k['iterations']} it, {k['lq_solves']} LQ solves)")
+        if "first_wall_time_s" in c:
+            text += f"; first call {c['first_wall_time_s']:.2f} s (the libraries built or loaded)"
         b = c["breakdown_per_iteration_s"]
         return text + "\n      per iteration: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in b.items())
 
