@@ -97,11 +97,16 @@ def horizon(T, dt) -> tuple[float, float, int]:
     return T, dt, N
 
 
+ROTATION_TOL = 1e-9
+"""R^T R = I to this (numpy.allclose's atol) for a rotation matrix; the exported package checks the same."""
+
+
 def rotation(value, name: str) -> np.ndarray:
-    """A 3x3 rotation matrix (R^T R = I to 1e-9, det R = +1), a copy."""
+    """A 3x3 rotation matrix (R^T R = I to ROTATION_TOL, det R = +1), a copy."""
     R = array(value, (3, 3), name)
-    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
-        raise ValueError(f"{name} must be a rotation matrix (R^T R = I to 1e-9, det R = +1), got {np.round(R, 6).tolist()}")
+    if not (np.allclose(R.T @ R, np.eye(3), atol=ROTATION_TOL) and np.linalg.det(R) > 0):
+        raise ValueError(f"{name} must be a rotation matrix (R^T R = I to {ROTATION_TOL:g}, det R = +1), "
+                         f"got {np.round(R, 6).tolist()}")
     return R
 
 

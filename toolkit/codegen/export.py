@@ -53,8 +53,13 @@ from pathlib import Path
 import numpy as np
 
 from . import generate as gen
+from .. import checks
+from ..problem import shapes
 from ..planner import coarse
+from ..planner import options as option_table
 from ..planner.coarse import COARSE_DT
+from ..planner.lq import TAU_RD
+from ..planner.projection import SIGMA_FLOOR
 
 TEMPLATES = Path(__file__).resolve().parent / "export_templates"
 """CMakeLists.txt, README.md, main.c, alloc_count.c, planner.h, planner.c with @NAME@ placeholders."""
@@ -100,6 +105,18 @@ class BuiltPackage:
     configure_time: float    # s, cmake -S -B
     build_time: float        # s, cmake --build
     options: dict = field(default_factory=dict)
+
+
+RUNTIME_MAGNITUDE_MAX = 1e6
+"""The largest |v| of a runtime number the exported package's setters accept (x0, parameters, joint
+goal, reference, initial controls, obstacles, sqrt_w): far above any position (m, rad), velocity,
+torque or square root of a weight of an arm's problem (the bundled weights' roots are at most 1e2),
+and low enough that the cost, sums of up to fourth powers of such numbers over the stages (1e24 per
+entry), cannot overflow: near 1e300 the solve ended with cost = inf (planner.h, "Conventions")."""
+
+UNIT_NORMAL_TOL = 1e-9
+"""A plane's normal in the package's data is a unit vector to this: Plane normalises the normal it
+is given, and the kernels read the data's as it is (a longer normal would scale the distance)."""
 
 
 # -- C literals ----------------------------------------------------------------------------------
@@ -159,26 +176,11 @@ def row_structure(problem) -> list[tuple[str, str, int, int]]:
 
 
 def _options_initializer(options, coarse_start: bool) -> str:
-    from ..planner.lq import TAU_RD
-    from ..planner.projection import SIGMA_FLOOR
-
-    o = options
-    fields = [("constraint_mode", "TK_MODE_PIN" if o.constraint_mode == "pin" else "TK_MODE_FIELD"),
-              ("max_iter", str(int(o.max_iter)))]
-    for name in ("tol", "tol_joint", "tol_obstacle", "rho_b", "rho_0_joint", "rho_0_obstacle", "w_h", "w_U",
-                 "mu0", "mu_min", "mu_max"):
-        fields.append((name, c_double(getattr(o, name))))
-    fields.append(("max_inner", str(int(o.max_inner))))
-    for name in ("tau_mu", "tau_rank", "alpha_min", "c1"):
-        fields.append((name, c_double(getattr(o, name))))
-    fields += [("max_mu_increases", str(int(o.max_mu_increases))), ("clip_velocity", str(int(bool(o.clip_velocity)))),
-               ("curvature", {"auto": "TK_CURVATURE_AUTO", "on": "TK_CURVATURE_ON", "off": "TK_CURVATURE_OFF"}[o.curvature]),
-               ("sigma_floor", c_double(SIGMA_FLOOR)), ("tau_rd", c_double(TAU_RD)),
-               ("coarse_start", str(int(coarse_start)))]
-    width = max(len(n) for n, _ in fields)
-    readable = {**dataclasses.asdict(o), "sigma_floor": SIGMA_FLOOR, "tau_rd": TAU_RD}
-    return "{\n" + "\n".join(f"    .{n:<{width}} = {v}," + (f"  /* {readable[n]!r} */" if "0x" in v else "")
-                               for n, v in fields) + "\n}"
+    """tk_planner_options for the ILQROptions ``options`` (the C-only fields: the NumPy reference's
+    constants, and the coarse start if the package has one), from the table of options."""
+    values = {**dataclasses.asdict(options), "sigma_floor": SIGMA_FLOOR, "tau_rd": TAU_RD,
+              "coarse_start": coarse_start}
+    return option_table.c_initializer(values, c_double)
 
 
 def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method: str = "optimal-adapt",
@@ -195,6 +197,7 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         "#ifndef TK_PLANNER_CONFIG_H",
         "#define TK_PLANNER_CONFIG_H",
         "",
+        "#include <limits.h>",
         "#include <math.h>",
         "",
         "#include \"planner.h\"",
@@ -237,6 +240,7 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         "",
         "/* ilqr.ELASTIC: weight of a violated row's penalty model in the LQ, relative to the merit's (not an",
         " * option: the solver's tk_options.elastic) */",
+        *_data_check_config(problem),
         f"#define TK_PLANNER_ELASTIC {c_double(ELASTIC)}  /* {ELASTIC!r} */",
         "",
         "/* curvature \"auto\" resolved for this problem (ilqr.terminal_curvature: on if its joint goal was",
@@ -244,6 +248,14 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         f"#define TK_PLANNER_CURVATURE_AUTO {int(terminal_curvature(problem, ILQROptions(curvature='auto')))}",
         "",
         *_plan_config(problem, method),
+        "/* tk_planner_options_error: the ranges of the table of options (toolkit.planner.options), which",
+        " * ILQROptions checks too */",
+        "static const char *tk_options_range_error(const tk_planner_options *o)",
+        "{",
+        option_table.c_range_checks(),
+        "    return NULL;",
+        "}",
+        "",
         "/* ILQROptions() */",
         f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",
         "",
@@ -251,6 +263,29 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         "",
     ]
     return "\n".join(lines)
+
+
+def _data_check_config(problem) -> list[str]:
+    """planner_config.h's part for the setters' checks (planner.c, "data"): the tolerances of the
+    statement's checks, each obstacle's kind and first number, which parameters are rotation goals."""
+    kinds = list(shapes.SHAPES)
+    offsets = np.cumsum([0] + [o.size for o in problem.obstacles]).tolist()
+    rotations = {c.spec.frame_goal[2] for c in problem.costs if c.spec.frame_goal and c.spec.frame_goal[2]}
+    nobs = max(len(problem.obstacles), 1)
+    return [
+        "/* the setters' checks (toolkit.checks, toolkit.problem.shapes; the magnitude bound in planner.h) */",
+        f"#define TK_PLANNER_ROTATION_TOL {checks.ROTATION_TOL!r}",
+        f"#define TK_PLANNER_UNIT_NORMAL_TOL {UNIT_NORMAL_TOL!r}",
+        f"#define TK_PLANNER_CAPSULE_LENGTH_MIN {shapes.CAPSULE_LENGTH_MIN!r}",
+        f"enum {{ {', '.join(f'TK_SHAPE_{k.upper()} = {i}' for i, k in enumerate(kinds))} }};",
+        f"static const int tk_obstacle_kind[{nobs}] = "
+        f"{{{', '.join(f'TK_SHAPE_{o.kind.upper()}' for o in problem.obstacles) or '0'}}};",
+        f"static const int tk_obstacle_offset[{len(offsets)}] = {{{', '.join(str(k) for k in offsets)}}};",
+        "/* 1: the parameter is the rotation goal of an orientation term (a rotation matrix, row-major) */",
+        f"static const int tk_param_rotation[{max(len(problem.params), 1)}] = "
+        f"{{{', '.join(str(int(n in rotations)) for n in problem.params) or '0'}}};",
+        "",
+    ]
 
 
 def window_limits(problem) -> tuple[np.ndarray, np.ndarray]:
@@ -667,6 +702,10 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),
               "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
+              "OPTIONS_FIELDS": option_table.c_struct_fields(),
+              "MAGNITUDE_MAX": f"{RUNTIME_MAGNITUDE_MAX:.0e}".replace("e+0", "e"), "UNIT_NORMAL_TOL": repr(UNIT_NORMAL_TOL),
+              "ROTATION_TOL": repr(checks.ROTATION_TOL),
+              "CAPSULE_LENGTH_MIN": repr(shapes.CAPSULE_LENGTH_MIN),
               "OPTIONS": ", ".join(f"{k}={v!r}" for k, v in sorted(options.items())) or "the defaults",
               "ROWS": "\n".join(f"| {c} | `{n}` | {kind} |" for c, (n, kind, _, _) in enumerate(rows))
               or "| - | (none) | - |"}

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-MODES = ("pin", "field")
+from . import options
+
+MODES = options.BY_NAME["constraint_mode"].choices  # the one table of options
 
 
 def field_target(rho: np.ndarray, rho_0: np.ndarray, eps_rho: np.ndarray) -> np.ndarray:

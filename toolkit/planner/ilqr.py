@@ -20,12 +20,11 @@ solver never returns NaN.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 
 import numpy as np
 
-from . import active_set, l1qp
-from .. import checks
+from . import active_set, l1qp, options
 from .linearize import Linearizer, cost_change
 from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, FAILED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
@@ -102,9 +101,6 @@ def tail_rate(changes) -> float:
     return min(last / before, TAIL_RATE) if before and last is not None else 0.0
 
 
-CURVATURE = ("auto", "on", "off")
-
-
 def clearance_tolerances(problem, options) -> np.ndarray:
     """Each clearance row's hard-violation tolerance: options.tol_joint (rad) for a joint window row,
     options.tol_obstacle (m) for an obstacle row."""
@@ -135,75 +131,27 @@ def terminal_curvature(problem, options) -> bool:
     return info.get("source") == "ik" and not (info.get("reached", True) and info.get("clear", True))
 
 
-@dataclass
-class ILQROptions:
-    """Solver settings; defaults follow the design reference."""
+def _check_options(self):
+    options.check(self)
 
-    constraint_mode: str = "pin"     # "pin" (mode B) or "field" (mode F, the paper's literal reading)
-    max_iter: int = 100              # tails along constraint arcs took 50-60 in the fuzz harness
-    tol: float = 1e-6                # relative merit change |dPhi| <= tol (1 + |Phi|)   (§3.9 a)
-    tol_joint: float = 1e-6          # hard violation allowed on joint rows, rad           (§3.9 b)
-    tol_obstacle: float = 1e-4       # ... on obstacle rows, m
-    rho_b: float = 0.0               # pin margin (mode B)
-    rho_0_joint: float = 0.02        # potential-field band, rad (mode F target, look-ahead)
-    rho_0_obstacle: float = 0.05     # ... m
-    w_h: float = 1e3                 # initial weight of the exact penalty (raised to 2x the largest multiplier)
-    w_U: float = 1e-6                # merit weight of Khatib's potential (mode F), eta = 1
-    mu0: float = 1e-6                # regularisation schedule (§3.6)
-    mu_min: float = 1e-8
-    mu_max: float = 1e6
-    max_inner: int = 40              # active-set re-solves per iteration
-    tau_mu: float = 1e-9             # release threshold on multipliers
-    tau_rank: float = 5e-2           # relative singular-value cut of the row projection (§3.3): rows
-                                     # within ~3 deg of dependence are merged (least squares)
-    alpha_min: float = 2.0 ** -10
-    c1: float = 1e-4                 # Armijo constant
-    max_mu_increases: int = 5        # per failed line search
-    clip_velocity: bool = True
-    curvature: str = "auto"          # terminal Hessian: "auto", "on" (J^T J + the convexified residual
-                                     # curvature), "off" (Gauss-Newton); auto: on when the goal cannot be
-                                     # reached within the windows (terminal_curvature)
 
-    def __post_init__(self):
-        if self.curvature not in CURVATURE:
-            raise ValueError(f"curvature must be one of {', '.join(CURVATURE)}, got {self.curvature!r}")
-        if self.constraint_mode not in active_set.MODES:
-            raise ValueError(f"constraint_mode must be one of {', '.join(active_set.MODES)}, "
-                             f"got {self.constraint_mode!r}")
-        for name, lowest in (("max_iter", 0), ("max_inner", 1), ("max_mu_increases", 0)):
-            value = getattr(self, name)
-            if not checks.is_integer(value):
-                raise ValueError(f"{name} must be an integer, got {value!r}")
-            if value < lowest:
-                raise ValueError(f"{name} must be >= {lowest}, got {value}")
-        for name, kind in self.__annotations__.items():
-            if kind == "float":
-                value = getattr(self, name)
-                if not checks.is_number(value):
-                    raise ValueError(f"{name} must be a finite number, got {value!r}")
-        # the ranges of the exported C API's tk_planner_options_error (planner.h documents them)
-        for name, lo, hi, lo_open, hi_open in (
-                ("tol", 0, None, False, False), ("tol_joint", 0, None, False, False),
-                ("tol_obstacle", 0, None, False, False), ("rho_b", 0, None, False, False),
-                ("rho_0_joint", 0, None, True, False), ("rho_0_obstacle", 0, None, True, False),
-                ("w_h", 0, None, False, False), ("w_U", 0, None, False, False), ("tau_mu", 0, None, False, False),
-                ("mu0", 0, None, True, False), ("mu_min", 0, None, True, False), ("mu_max", 0, None, True, False),
-                ("tau_rank", 0, 1, True, True), ("alpha_min", 0, 1, True, False), ("c1", 0, 1, True, True)):
-            value = getattr(self, name)
-            if value < lo or (lo_open and value == lo) or (hi is not None and (value > hi or (hi_open and value == hi))):
-                interval = f"{'(' if lo_open else '['}{lo}, {'inf' if hi is None else hi}{')' if hi_open or hi is None else ']'}"
-                raise ValueError(f"{name} must be in {interval}, got {value!r}")
-        if not self.mu_min <= self.mu0 <= self.mu_max:
-            raise ValueError(f"mu0 must be in [mu_min, mu_max] = [{self.mu_min:g}, {self.mu_max:g}], got {self.mu0!r}")
+def _from_options(cls, values: dict, what: str = "the planner") -> "ILQROptions":
+    """Settings from keyword options; an unknown name is a TypeError listing the known ones."""
+    unknown = set(values) - set(cls.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"unknown option(s) for {what}: {', '.join(sorted(unknown))}; "
+                        f"options are: {', '.join(cls.__dataclass_fields__)}")
+    return cls(**values)
 
-    @classmethod
-    def from_options(cls, options: dict, what: str = "the planner") -> "ILQROptions":
-        """Settings from keyword options; an unknown name is a TypeError listing the known ones."""
-        unknown = set(options) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise TypeError(f"unknown option(s) for {what}: {', '.join(sorted(unknown))}; "
-                            f"options are: {', '.join(cls.__dataclass_fields__)}")
-        return cls(**options)
+
+# the fields, defaults and checks are those of the one table of options (toolkit.planner.options),
+# which also writes the exported C API's options struct, defaults and checks
+ILQROptions = make_dataclass(
+    "ILQROptions", options.python_fields(),
+    namespace={"__post_init__": _check_options, "from_options": classmethod(_from_options),
+               "__doc__": "Solver settings: the fields of toolkit.planner.options.OPTIONS (defaults, ranges).\n\n"
+                          + "\n".join(f"{o.name} = {o.default!r}: {o.doc}" for o in options.OPTIONS if o.python)})
+ILQROptions.__module__ = __name__
 
 
 @dataclass

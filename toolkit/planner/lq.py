@@ -37,6 +37,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import scipy.linalg
 
+from toolkit.planner import options
 from toolkit.planner.projection import (
     SIGMA_FLOOR,
     TAU_RANK,
@@ -45,7 +46,7 @@ from toolkit.planner.projection import (
     project_constraints_projector,
 )
 
-TAU_RD = 1e-9
+TAU_RD = options.BY_NAME["tau_rd"].default
 """Relative-degree test: a row c of C_{i+1} is dropped when ||c B_i|| <= TAU_RD ||C_{i+1}|| ||B_i||
 (§3.2; the design gives no value, this is ours)."""
 

@@ -28,10 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import options
+
 TAU_RANK = 1e-9
 """Relative singular-value threshold of the rank test (§3.3 item 2)."""
 
-SIGMA_FLOOR = 1e-12
+SIGMA_FLOOR = options.BY_NAME["sigma_floor"].default
 """Absolute floor of the largest singular value in the rank test (§3.3 item 2)."""
 
 

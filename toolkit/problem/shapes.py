@@ -41,6 +41,9 @@ from ..checks import array, positive
 BOX_EPS = 1e-9
 """m: the box distance's smoothing of the square root on the surface (see the module docstring)."""
 
+CAPSULE_LENGTH_MIN = 1e-9
+"""m: a capsule's ends a and b at least this far apart (closer, its axis has no direction)."""
+
 
 class Shape:
     """An obstacle: ``kind``, its runtime numbers ``data()`` (``size`` of them) and the signed
@@ -136,7 +139,7 @@ class Capsule(Shape):
 
     def __init__(self, a, b, radius):
         self.a, self.b = array(a, (3,), "Capsule a"), array(b, (3,), "Capsule b")
-        if np.linalg.norm(self.b - self.a) < 1e-9:
+        if np.linalg.norm(self.b - self.a) < CAPSULE_LENGTH_MIN:
             raise ValueError(f"Capsule a and b must differ (a sphere is a Sphere), got {self.a.tolist()} twice")
         self.radius = positive(radius, "Capsule radius")
 

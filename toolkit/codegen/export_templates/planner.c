@@ -3,6 +3,8 @@
 
 #include <limits.h>
 #include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -69,6 +71,7 @@ struct tk_planner {
                                                 kinematic with u_prev: path_q, the Adapt path of q */
     int goal_reached, goal_clear;       /* tk_planner_plan: the joint goal's report */
     double goal_error;
+    char error[160];                    /* tk_planner_error_message: why data were last rejected */
 };
 
 void tk_planner_default_options(tk_planner_options *opt)
@@ -174,45 +177,12 @@ static void bind_output(tk_output *out, char *base, const solve_offsets_t *o)
 
 static int capacity_of(const tk_planner_options *opt) { return opt->max_iter > 1 ? opt->max_iter : 1; }
 
-/* finite and >= lo (NaN fails every comparison) */
-static int finite_from(double v, double lo) { return isfinite(v) && v >= lo; }
-/* finite and > lo */
-static int finite_above(double v, double lo) { return isfinite(v) && v > lo; }
-
-/* The ranges documented in planner.h, field by field in the struct's order, then the relations.
- * NULL: valid. */
+/* The ranges documented in planner.h (planner_config.h: generated from toolkit.planner.options),
+ * field by field in the struct's order, then the relations. NULL: valid. */
 const char *tk_planner_options_error(const tk_planner_options *o)
 {
     if (!o) return "opt: NULL";
-    if (o->constraint_mode != TK_MODE_PIN && o->constraint_mode != TK_MODE_FIELD)
-        return "constraint_mode: must be TK_MODE_PIN or TK_MODE_FIELD";
-    if (o->max_iter < 0) return "max_iter: must be >= 0";
-    if (!finite_from(o->tol, 0.0)) return "tol: must be finite and >= 0";
-    if (!finite_from(o->tol_joint, 0.0)) return "tol_joint: must be finite and >= 0";
-    if (!finite_from(o->tol_obstacle, 0.0)) return "tol_obstacle: must be finite and >= 0";
-    if (!finite_from(o->rho_b, 0.0)) return "rho_b: must be finite and >= 0";
-    if (!finite_above(o->rho_0_joint, 0.0)) return "rho_0_joint: must be finite and > 0";
-    if (!finite_above(o->rho_0_obstacle, 0.0)) return "rho_0_obstacle: must be finite and > 0";
-    if (!finite_from(o->w_h, 0.0)) return "w_h: must be finite and >= 0";
-    if (!finite_from(o->w_U, 0.0)) return "w_U: must be finite and >= 0";
-    if (!finite_above(o->mu0, 0.0)) return "mu0: must be finite and > 0";
-    if (!finite_above(o->mu_min, 0.0)) return "mu_min: must be finite and > 0";
-    if (!finite_above(o->mu_max, 0.0)) return "mu_max: must be finite and > 0";
-    if (o->max_inner < 1) return "max_inner: must be >= 1";
-    if (!finite_from(o->tau_mu, 0.0)) return "tau_mu: must be finite and >= 0";
-    if (!(o->tau_rank > 0.0 && o->tau_rank < 1.0)) return "tau_rank: must be in (0, 1)";
-    if (!(o->alpha_min > 0.0 && o->alpha_min <= 1.0)) return "alpha_min: must be in (0, 1]";
-    if (!(o->c1 > 0.0 && o->c1 < 1.0)) return "c1: must be in (0, 1)";
-    if (o->max_mu_increases < 0 || o->max_mu_increases == INT_MAX) return "max_mu_increases: must be in [0, INT_MAX)";
-    if (o->clip_velocity != 0 && o->clip_velocity != 1) return "clip_velocity: must be 0 or 1";
-    if (o->curvature != TK_CURVATURE_AUTO && o->curvature != TK_CURVATURE_ON && o->curvature != TK_CURVATURE_OFF)
-        return "curvature: must be TK_CURVATURE_AUTO, TK_CURVATURE_ON or TK_CURVATURE_OFF";
-    if (!finite_from(o->sigma_floor, 0.0)) return "sigma_floor: must be finite and >= 0";
-    if (!(o->tau_rd >= 0.0 && o->tau_rd < 1.0)) return "tau_rd: must be in [0, 1)";
-    if (o->coarse_start != 0 && o->coarse_start != 1) return "coarse_start: must be 0 or 1";
-    if (!(o->mu_min <= o->mu_max)) return "mu_max: must be >= mu_min";
-    if (!(o->mu0 >= o->mu_min && o->mu0 <= o->mu_max)) return "mu0: must be in [mu_min, mu_max]";
-    return NULL;
+    return tk_options_range_error(o);
 }
 
 size_t tk_planner_bytes(int N, int max_iter)
@@ -349,9 +319,23 @@ void tk_planner_destroy(tk_planner *p)
 
 int tk_planner_horizon(const tk_planner *p) { return p ? p->N : 0; }
 
+/* The message of tk_planner_error_message: a rejected call writes it, and changes nothing else */
+const char *tk_planner_error_message(const tk_planner *p) { return p ? p->error : "p: NULL"; }
+
+static int reject(tk_planner *p, const char *format, ...)
+{
+    va_list args;
+    va_start(args, format);
+    vsnprintf(p->error, sizeof p->error, format, args);
+    va_end(args);
+    return TK_PLANNER_EINVAL;
+}
+
 int tk_planner_set_options(tk_planner *p, const tk_planner_options *opt)
 {
-    if (!p || !opt || tk_planner_options_error(opt)) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    const char *why = tk_planner_options_error(opt);
+    if (why) return reject(p, "%s", why);
     if (opt->max_iter > p->capacity) return TK_PLANNER_ECAPACITY;
     apply_options(p, opt); /* only now: an invalid set changes nothing */
     return TK_PLANNER_OK;
@@ -366,17 +350,122 @@ int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt)
 
 /* -- data ------------------------------------------------------------------------------------- */
 
-static int all_finite(const double *v, size_t n)
+/* The checks of the runtime data, one per kind, as the Python statement checks the same data
+ * (toolkit.checks, toolkit.problem.shapes, Problem): every setter that takes a kind calls its check
+ * before it copies anything, so a rejected call leaves the planner as it was (but for the message
+ * of tk_planner_error_message).
+ * Each check returns TK_PLANNER_OK, or TK_PLANNER_EINVAL with the message naming the field. */
+
+/* a runtime number the cost or the rows read (a position, a goal, a reference, a control): finite
+ * and within +-TK_PLANNER_MAGNITUDE_MAX, where the cost and its model cannot overflow */
+static int bounded(double v) { return fabs(v) <= TK_PLANNER_MAGNITUDE_MAX; } /* NaN fails, +-inf too */
+
+/* numbers (n of them, not NULL): each bounded */
+static int check_numbers(tk_planner *p, const char *field, const double *v, size_t n)
 {
+    if (!v && n) return reject(p, "%s: NULL", field);
     for (size_t k = 0; k < n; ++k)
-        if (!isfinite(v[k])) return 0;
-    return 1;
+        if (!bounded(v[k]))
+            return reject(p, "%s: entry %zu is %g; must be finite and within +-%g", field, k, v[k],
+                          TK_PLANNER_MAGNITUDE_MAX);
+    return TK_PLANNER_OK;
 }
 
-static int copy_finite(double *dst, const double *src, size_t n)
+/* checks.rotation: R^T R = I to TK_PLANNER_ROTATION_TOL (numpy.allclose: atol, and its rtol 1e-5 on
+ * the diagonal), det R > 0; R row-major */
+static int is_rotation(const double *R)
 {
-    if (!src || !all_finite(src, n)) return TK_PLANNER_EINVAL;
-    memcpy(dst, src, n * sizeof(double));
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            double v = 0.0;
+            for (int k = 0; k < 3; ++k) v += R[3 * k + a] * R[3 * k + b];
+            if (!(fabs(v - (a == b)) <= TK_PLANNER_ROTATION_TOL + 1e-5 * (a == b))) return 0;
+        }
+    const double det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6])
+                       + R[2] * (R[3] * R[7] - R[4] * R[6]);
+    return det > 0;
+}
+
+static int check_rotation(tk_planner *p, const char *field, const double *R)
+{
+    const int e = check_numbers(p, field, R, 9);
+    if (e) return e;
+    if (!is_rotation(R)) return reject(p, "%s: must be a rotation matrix (R^T R = I to %g, det R = +1)", field,
+                                       TK_PLANNER_ROTATION_TOL);
+    return TK_PLANNER_OK;
+}
+
+/* the runtime parameters params[at, at + n) of parameter k: bounded numbers, a rotation goal a rotation
+ * (terms.ee_orientation) */
+static int check_param(tk_planner *p, int k, const double *value)
+{
+    const int n = tk_param_offsets[k + 1] - tk_param_offsets[k];
+    if (tk_param_rotation[k]) return check_rotation(p, tk_param_names[k], value);
+    return check_numbers(p, tk_param_names[k], value, (size_t)n);
+}
+
+/* the start (TK_NX_DYNAMICS numbers): bounded, q0 within the robot model's joint limits (Problem) */
+static int check_start(tk_planner *p, const double *x0)
+{
+    const int e = check_numbers(p, "x0", x0, NXD);
+    if (e) return e;
+    for (int j = 0; j < NQ; ++j) /* the configuration q0 = x0[0 .. nq) */
+        if (!(x0[j] >= tk_model_lower[j] && x0[j] <= tk_model_upper[j]))
+            return reject(p, "x0: %s = %g is outside the joint limits [%g, %g]", tk_joint_names[j], x0[j],
+                          tk_model_lower[j], tk_model_upper[j]);
+    return TK_PLANNER_OK;
+}
+
+/* weights (the profiled sqrt_w): bounded and >= 0 (Problem: weights and profile factors >= 0) */
+static int check_weights(tk_planner *p, const char *field, const double *v, size_t n)
+{
+    const int e = check_numbers(p, field, v, n);
+    if (e) return e;
+    for (size_t k = 0; k < n; ++k)
+        if (v[k] < 0.0) return reject(p, "%s: entry %zu is %g; weights must be >= 0", field, k, v[k]);
+    return TK_PLANNER_OK;
+}
+
+/* a length of a shape (a radius, a half size): bounded and > 0 */
+static int positive_length(double v) { return bounded(v) && v > 0.0; }
+
+/* the obstacles' numbers, each shape as toolkit.problem.shapes states it: bounded numbers; a sphere's
+ * and a capsule's radius > 0, a capsule's ends apart; a plane's normal a unit vector (the statement
+ * normalises it, the kernels read it as given); a box's half sizes > 0 and its rotation a rotation */
+static int check_obstacles(tk_planner *p, const double *v)
+{
+    const int e = check_numbers(p, "obstacles", v, (size_t)TK_NOBS_DATA);
+    if (e) return e;
+    for (int k = 0; k < TK_NOBS; ++k) {
+        const double *d = v + tk_obstacle_offset[k];
+        switch (tk_obstacle_kind[k]) {
+        case TK_SHAPE_SPHERE:
+            if (!positive_length(d[3])) return reject(p, "obstacles: sphere %d: radius %g must be > 0", k, d[3]);
+            break;
+        case TK_SHAPE_PLANE: {
+            const double length = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            if (!(fabs(length - 1.0) <= TK_PLANNER_UNIT_NORMAL_TOL))
+                return reject(p, "obstacles: plane %d: normal (%g, %g, %g) must be a unit vector (to %g)", k, d[0],
+                              d[1], d[2], TK_PLANNER_UNIT_NORMAL_TOL);
+            break;
+        }
+        case TK_SHAPE_CAPSULE: {
+            const double ab[3] = {d[3] - d[0], d[4] - d[1], d[5] - d[2]};
+            if (!(sqrt(ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]) >= TK_PLANNER_CAPSULE_LENGTH_MIN))
+                return reject(p, "obstacles: capsule %d: a and b must differ (by %g m)", k, TK_PLANNER_CAPSULE_LENGTH_MIN);
+            if (!positive_length(d[6])) return reject(p, "obstacles: capsule %d: radius %g must be > 0", k, d[6]);
+            break;
+        }
+        case TK_SHAPE_BOX:
+            for (int a = 0; a < 3; ++a)
+                if (!positive_length(d[3 + a]))
+                    return reject(p, "obstacles: box %d: half size %d is %g; must be > 0", k, a, d[3 + a]);
+            if (!is_rotation(d + 6))
+                return reject(p, "obstacles: box %d: rotation must be a rotation matrix (R^T R = I to %g, det R = +1)",
+                              k, TK_PLANNER_ROTATION_TOL);
+            break;
+        }
+    }
     return TK_PLANNER_OK;
 }
 
@@ -398,9 +487,9 @@ static void previous_control_at_start(tk_planner *p)
 
 int tk_planner_set_x0(tk_planner *p, const double *x0)
 {
-    if (!p || !x0 || !all_finite(x0, NXD)) return TK_PLANNER_EINVAL;
-    for (int j = 0; j < NQ; ++j) /* the configuration q0 = x0[0 .. nq) */
-        if (!(x0[j] >= tk_model_lower[j] && x0[j] <= tk_model_upper[j])) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    const int e = check_start(p, x0);
+    if (e) return e;
     memcpy(p->x0, x0, NXD * sizeof(double));
     previous_control_at_start(p);
     p->set |= SET_X0;
@@ -410,24 +499,32 @@ int tk_planner_set_x0(tk_planner *p, const double *x0)
 int tk_planner_set_params(tk_planner *p, const double *params)
 {
     if (!p) return TK_PLANNER_EINVAL;
-    if (TK_NP > 0 && copy_finite(p->params, params, TK_NP)) return TK_PLANNER_EINVAL;
+    if (TK_NP > 0) {
+        if (!params) return reject(p, "params: NULL");
+        for (int k = 0; k < TK_PLANNER_NPARAMS; ++k) {
+            const int e = check_param(p, k, params + tk_param_offsets[k]);
+            if (e) return e;
+        }
+        memcpy(p->params, params, TK_NP * sizeof(double));
+    }
     p->set |= SET_PARAMS;
     return TK_PLANNER_OK;
 }
 
 int tk_planner_set_param(tk_planner *p, const char *name, const double *value)
 {
-    if (!p || !name) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    if (!name) return reject(p, "name: NULL");
     for (int k = 0; k < TK_PLANNER_NPARAMS; ++k)
         if (strcmp(name, tk_param_names[k]) == 0) {
+            const int e = check_param(p, k, value);
+            if (e) return e;
             const int at = tk_param_offsets[k], n = tk_param_offsets[k + 1] - at;
-            double v[NPA];
-            if (copy_finite(v, value, (size_t)n)) return TK_PLANNER_EINVAL;
-            memcpy(p->params + at, v, (size_t)n * sizeof(double));
+            memcpy(p->params + at, value, (size_t)n * sizeof(double));
             p->set |= SET_PARAMS;
             return TK_PLANNER_OK;
         }
-    return TK_PLANNER_EINVAL;
+    return reject(p, "name: no parameter \"%.80s\"", name);
 }
 
 int tk_planner_set_goal(tk_planner *p, const double *goal)
@@ -437,24 +534,31 @@ int tk_planner_set_goal(tk_planner *p, const double *goal)
 
 int tk_planner_set_joint_goal(tk_planner *p, const double *q_goal)
 {
-    if (!p || copy_finite(p->q_goal, q_goal, NQ)) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    const int e = check_numbers(p, "q_goal", q_goal, NQ);
+    if (e) return e;
+    memcpy(p->q_goal, q_goal, sizeof p->q_goal);
     p->set |= SET_QGOAL;
     return TK_PLANNER_OK;
 }
 
 int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const double *upper)
 {
-    if (!p || !lower || !upper) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    if (!lower || !upper) return reject(p, "%s: NULL", lower ? "upper" : "lower");
     double lo[NQ], hi[NQ];
     for (int j = 0; j < NQ; ++j) {
-        if (isnan(lower[j]) || isnan(upper[j])) return TK_PLANNER_EINVAL;
+        if (isnan(lower[j]) || isnan(upper[j])) return reject(p, "windows: %s has NaN", tk_joint_names[j]);
         lo[j] = lower[j] > tk_window_lower[j] ? lower[j] : tk_window_lower[j]; /* Problem._windows */
         hi[j] = upper[j] < tk_window_upper[j] ? upper[j] : tk_window_upper[j];
-        if (!(lo[j] < hi[j])) return TK_PLANNER_EINVAL;
+        if (!(lo[j] < hi[j]))
+            return reject(p, "windows: %s: empty within the model's limits [%g, %g]", tk_joint_names[j],
+                          tk_window_lower[j], tk_window_upper[j]);
     }
     for (int c = 0; c < TK_NC; ++c) {
         const int j = tk_row_joint[c];
-        if (j >= 0 && !isfinite(tk_row_side[c] < 0 ? lo[j] : hi[j])) return TK_PLANNER_EINVAL;
+        if (j >= 0 && !isfinite(tk_row_side[c] < 0 ? lo[j] : hi[j]))
+            return reject(p, "windows: %s must be finite (it has a row)", tk_row_names[c]);
     }
     memcpy(p->lower, lo, sizeof lo);
     memcpy(p->upper, hi, sizeof hi);
@@ -462,12 +566,21 @@ int tk_planner_set_joint_windows(tk_planner *p, const double *lower, const doubl
     return TK_PLANNER_OK;
 }
 
+/* a limit of |u| (velocity or control): > 0, +inf allowed (no rows) */
+static int check_limits(tk_planner *p, const char *field, const double *v, int n)
+{
+    if (!v) return reject(p, "%s: NULL", field);
+    for (int j = 0; j < n; ++j)
+        if (!(v[j] > 0.0)) return reject(p, "%s: entry %d is %g; must be > 0 (+inf: no limit)", field, j, v[j]);
+    return TK_PLANNER_OK;
+}
+
 int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax)
 {
-    if (!p || !vmax) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
     if (SECOND_ORDER) return TK_PLANNER_ENOTSUP; /* state rows, compiled into the kernels */
-    for (int j = 0; j < NQ; ++j)
-        if (!(vmax[j] > 0.0)) return TK_PLANNER_EINVAL; /* also NaN; +inf is allowed */
+    const int e = check_limits(p, "vmax", vmax, NQ);
+    if (e) return e;
     memcpy(p->vmax, vmax, sizeof p->vmax);
     return TK_PLANNER_OK;
 }
@@ -475,9 +588,9 @@ int tk_planner_set_velocity_limit(tk_planner *p, const double *vmax)
 int tk_planner_set_control_limit(tk_planner *p, const double *umax)
 {
     if (!SECOND_ORDER) return tk_planner_set_velocity_limit(p, umax); /* the control is the velocity */
-    if (!p || !umax) return TK_PLANNER_EINVAL;
-    for (int j = 0; j < NU; ++j)
-        if (!(umax[j] > 0.0)) return TK_PLANNER_EINVAL; /* also NaN; +inf is allowed */
+    if (!p) return TK_PLANNER_EINVAL;
+    const int e = check_limits(p, "umax", umax, NU);
+    if (e) return e;
     memcpy(p->umax, umax, sizeof p->umax);
     return TK_PLANNER_OK;
 }
@@ -485,11 +598,11 @@ int tk_planner_set_control_limit(tk_planner *p, const double *umax)
 int tk_planner_set_obstacles(tk_planner *p, const double *obstacles)
 {
     if (!p) return TK_PLANNER_EINVAL;
-    if (TK_NOBS == 0) {
-        p->set |= SET_OBSTACLES;
-        return TK_PLANNER_OK;
+    if (TK_NOBS > 0) {
+        const int e = check_obstacles(p, obstacles);
+        if (e) return e;
+        memcpy(p->obstacles, obstacles, (size_t)TK_NOBS_DATA * sizeof(double));
     }
-    if (copy_finite(p->obstacles, obstacles, (size_t)TK_NOBS_DATA)) return TK_PLANNER_EINVAL;
     p->set |= SET_OBSTACLES;
     return TK_PLANNER_OK;
 }
@@ -498,7 +611,8 @@ int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w)
 {
     if (!p) return TK_PLANNER_EINVAL;
     if (NW > 0) {
-        if (!sqrt_w || !all_finite(sqrt_w, (size_t)p->N * NW)) return TK_PLANNER_EINVAL;
+        const int e = check_weights(p, "sqrt_w", sqrt_w, (size_t)p->N * NW);
+        if (e) return e;
         memcpy(p->sqrt_w, sqrt_w, (size_t)p->N * NW * sizeof(double));
     }
     p->set |= SET_WEIGHTS;
@@ -507,9 +621,11 @@ int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w)
 
 int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u_ref)
 {
-    if (!p || !x_ref || !u_ref) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
     const size_t nx = ((size_t)p->N + 1) * NX, nu = (size_t)p->N * NU;
-    if (!all_finite(x_ref, nx) || !all_finite(u_ref, nu)) return TK_PLANNER_EINVAL;
+    int e = check_numbers(p, "x_ref", x_ref, nx);
+    if (!e) e = check_numbers(p, "u_ref", u_ref, nu);
+    if (e) return e;
     memcpy(p->x_ref, x_ref, nx * sizeof(double));
     memcpy(p->u_ref, u_ref, nu * sizeof(double));
     p->set |= SET_REFERENCE;
@@ -518,7 +634,10 @@ int tk_planner_set_reference(tk_planner *p, const double *x_ref, const double *u
 
 int tk_planner_set_initial_controls(tk_planner *p, const double *us_init)
 {
-    if (!p || copy_finite(p->us_init, us_init, (size_t)p->N * NU)) return TK_PLANNER_EINVAL;
+    if (!p) return TK_PLANNER_EINVAL;
+    const int e = check_numbers(p, "us_init", us_init, (size_t)p->N * NU);
+    if (e) return e;
+    memcpy(p->us_init, us_init, (size_t)p->N * NU * sizeof(double));
     p->set |= SET_INITIAL;
     return TK_PLANNER_OK;
 }
@@ -778,20 +897,6 @@ static int ik_better(const ik_run *a, const ik_run *b, const double *q_start)
     return (!a->accepted) < (!b->accepted) || ((!a->accepted) == (!b->accepted) && a->residual < b->residual);
 }
 
-/* checks.rotation: R^T R = I to 1e-9 (numpy.allclose, atol), det R > 0 */
-static int is_rotation(const double *R)
-{
-    for (int a = 0; a < 3; ++a)
-        for (int b = 0; b < 3; ++b) {
-            double v = 0.0;
-            for (int k = 0; k < 3; ++k) v += R[3 * k + a] * R[3 * k + b];
-            if (!(fabs(v - (a == b)) <= 1e-9 + 1e-5 * (a == b))) return 0;
-        }
-    const double det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6])
-                       + R[2] * (R[3] * R[7] - R[4] * R[6]);
-    return det > 0;
-}
-
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal)
 {
     return tk_planner_plan_pose(p, x0, goal, NULL);
@@ -802,14 +907,19 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     if (!p) return TK_PLANNER_EINVAL;
     if (!(p->set & SET_WINDOWS)) return TK_PLANNER_EUNSET;
     double g[3], R[9];
-    if (copy_finite(g, goal, 3)) return TK_PLANNER_EINVAL;
+    int e = check_numbers(p, "goal", goal, 3);
+    if (e) return e;
+    memcpy(g, goal, sizeof g);
 #if TK_PLAN_ROTATION_OFFSET >= 0
-    if (R_goal && (copy_finite(R, R_goal, 9) || !is_rotation(R))) return TK_PLANNER_EINVAL;
+    if (R_goal) {
+        if ((e = check_rotation(p, "R_goal", R_goal))) return e;
+        memcpy(R, R_goal, sizeof R);
+    }
 #else
-    if (R_goal) return TK_PLANNER_EINVAL; /* the package's goal is a position */
+    if (R_goal) return reject(p, "R_goal: the package's goal is a position"); /* no rotation to set */
     (void)R;
 #endif
-    int e = tk_planner_set_x0(p, x0);
+    e = tk_planner_set_x0(p, x0);
     if (e) return e;
     const double *q0 = p->x0; /* the start configuration: x0's first nq entries */
     memcpy(p->params + TK_PLAN_GOAL_OFFSET, g, sizeof g);

@@ -47,7 +47,14 @@
  * control-change term); angles
  * in rad, positions in m, velocities in rad/s, times in s. Setters copy their input (the caller's
  * arrays may be freed afterwards) and return TK_PLANNER_OK or a negative error code, leaving the
- * planner unchanged on error. A planner is not thread-safe; separate planners are independent
+ * planner unchanged on error. They check their data as the toolkit's Python statement does (finite
+ * numbers, positive sizes, rotations, unit normals, non-negative weights), and also bound every
+ * number the cost reads (x0, parameters, joint goal, reference, initial controls, obstacles, weights)
+ * by |v| <= TK_PLANNER_MAGNITUDE_MAX (@MAGNITUDE_MAX@): positions in m and rad, velocities, torques
+ * and square roots of weights all stay far below it, and the cost, built from up to fourth powers of
+ * such numbers summed over the stages, then cannot overflow (1e24 per entry against DBL_MAX = 1.8e308);
+ * beyond it the solve ended with cost = inf. On TK_PLANNER_EINVAL, tk_planner_error_message(p) names
+ * the field and says why, e.g. "sqrt_w: entry 3 is -1; weights must be >= 0". A planner is not thread-safe; separate planners are independent
  * (the kernels and the solver keep no global state).
  *
  * Memory: tk_planner_create makes two allocations (the planner with its data and output buffers,
@@ -70,6 +77,9 @@ extern "C" {
  * adds the previous control that a control-change term keeps in the state */
 #define TK_NX_DYNAMICS @NX_DYNAMICS@
 
+/* the largest magnitude of a runtime number the setters accept (see "Conventions" above) */
+#define TK_PLANNER_MAGNITUDE_MAX @MAGNITUDE_MAX@
+
 /* tk_planner_options.curvature: ILQROptions.curvature "auto", "on", "off" */
 enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
 
@@ -77,8 +87,10 @@ enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
  * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START, TK_FAILED: no finite initial rollout). */
 enum {
     TK_PLANNER_OK = 0,
-    TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window,
-                                  an option outside its range (tk_planner_options) */
+    TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf or a number beyond TK_PLANNER_MAGNITUDE_MAX
+                                  where a number is needed, a size or weight out of range, not a
+                                  rotation or a unit normal, empty window, an option outside its
+                                  range (tk_planner_options); tk_planner_error_message says which */
     TK_PLANNER_ENOMEM = -2,    /* tk_planner_create: out of memory */
     TK_PLANNER_EUNSET = -3,    /* tk_planner_solve: some required data was never set */
     TK_PLANNER_ECAPACITY = -4, /* tk_planner_set_options: max_iter above the capacity given at create */
@@ -88,62 +100,19 @@ enum {
 };
 
 /* Solver settings: the fields of toolkit.planner.ilqr.ILQROptions, same names, meanings, units
- * and defaults (tk_planner_default_options).
+ * and defaults (tk_planner_default_options), generated with their ranges from the one table of
+ * options (toolkit.planner.options), which also writes ILQROptions' own checks: a value is valid
+ * here exactly where ILQROptions accepts it (an int is a C int there too).
  *
  * Valid values are given next to each field ("valid: ..."). Every field is checked, also those the
- * chosen constraint_mode does not use; "finite" excludes NaN and +-inf, and -0.0 counts as 0.
- * ILQROptions itself asks only for integers and finite numbers (and max_iter >= 0, max_inner >= 1,
- * max_mu_increases >= 0); the ranges below go further and also reject values that make no sense for
- * the solver (a negative tolerance or weight, a zero regularisation, a step, cut or Armijo constant
- * outside its interval), which would otherwise show only as a failed or endless solve.
+ * chosen constraint_mode does not use; "finite" excludes NaN and +-inf, and -0.0 counts as 0. The
+ * ranges reject values that make no sense for the solver (a negative tolerance or weight, a zero
+ * regularisation, a step, cut or Armijo constant outside its interval), which would otherwise show
+ * only as a failed or endless solve; then mu_min <= mu0 <= mu_max.
  * tk_planner_create and tk_planner_set_options reject an invalid set (NULL / TK_PLANNER_EINVAL) and
  * then change nothing; tk_planner_options_error names the first offending field. */
 typedef struct {
-    int constraint_mode;     /* TK_MODE_PIN ("pin", mode B) or TK_MODE_FIELD ("field", mode F).
-                                valid: TK_MODE_PIN or TK_MODE_FIELD */
-    int max_iter;            /* iterations. valid: >= 0 (0: no iteration, the initial rollout is
-                                returned), and <= the capacity fixed at create (TK_PLANNER_ECAPACITY) */
-    double tol;              /* relative merit change |dPhi| <= tol (1 + |Phi|). valid: finite, >= 0
-                                (0: stop only on an unchanged merit or a vanishing descent) */
-    double tol_joint;        /* hard violation allowed on joint rows, rad, and on the velocity rows,
-                                rad/s. valid: finite, >= 0 (0: no violation tolerated) */
-    double tol_obstacle;     /* ... on obstacle rows, m. valid: finite, >= 0 */
-    double rho_b;            /* pin margin (mode B), rad or m. valid: finite, >= 0 (a negative margin
-                                would pin rows inside the violated region) */
-    double rho_0_joint;      /* potential-field band of joint rows, rad (mode F target, look-ahead).
-                                valid: finite, > 0 (the field divides by it) */
-    double rho_0_obstacle;   /* ... of obstacle rows, m. valid: finite, > 0 */
-    double w_h;              /* initial weight of the exact penalty of the merit (the solve raises it to
-                                twice the largest multiplier). valid: finite, >= 0 */
-    double w_U;              /* merit weight of Khatib's potential (mode F). valid: finite, >= 0 */
-    double mu0, mu_min, mu_max; /* regularisation schedule: start, floor, ceiling. valid: each finite
-                                   and > 0 (mu = 0 never grows: the retry loop would not end), and
-                                   mu_min <= mu0 <= mu_max */
-    int max_inner;           /* active-set re-solves per iteration. valid: >= 1 */
-    double tau_mu;           /* release threshold on multipliers (a row is released when its
-                                multiplier < -tau_mu). valid: finite, >= 0 */
-    double tau_rank;         /* relative singular-value cut of the row projection. valid: 0 < tau_rank < 1
-                                (0 keeps numerically dependent rows, >= 1 drops every row) */
-    double alpha_min;        /* smallest line-search step (steps 1, 1/2, ... >= alpha_min are tried).
-                                valid: 0 < alpha_min <= 1 (0: the halving never ends; > 1: no step) */
-    double c1;               /* Armijo constant. valid: 0 < c1 < 1 */
-    int max_mu_increases;    /* per failed line search. valid: 0 <= max_mu_increases < INT_MAX */
-    int clip_velocity;       /* 1: clip the initial rollout's velocities at the velocity limits (the
-                                steps' rollouts are held by the velocity rows). valid: 0 or 1 */
-    int curvature;           /* terminal Hessian: TK_CURVATURE_ON (Gauss-Newton + the positive part of
-                                the terminal residual's curvature), TK_CURVATURE_OFF (Gauss-Newton),
-                                TK_CURVATURE_AUTO (as toolkit resolved "auto" for the exported
-                                problem: on if its joint goal was out of reach within the windows,
-                                tk_planner_curvature_auto()). valid: TK_CURVATURE_AUTO, TK_CURVATURE_ON
-                                or TK_CURVATURE_OFF */
-    double sigma_floor;      /* sigma_floor and tau_rd: constants of the NumPy reference (projection.
-                                SIGMA_FLOOR, lq.TAU_RD); not ILQROptions fields, change only for
-                                experiments. Norm floor of the row scaling. valid: finite, >= 0 */
-    double tau_rd;           /* relative-degree test of the rows. valid: 0 <= tau_rd < 1 (>= 1 drops
-                                every row) */
-    int coarse_start;        /* 1: solve on the coarse grid first (plan()'s coarse start), when this
-                                package has one (tk_planner_coarse_factor() > 1) and it divides N.
-                                valid: 0 or 1 */
+@OPTIONS_FIELDS@
 } tk_planner_options;
 
 /* The defaults of ILQROptions() (valid: tk_planner_options_error gives NULL for them). */
@@ -185,6 +154,11 @@ tk_planner *tk_planner_create(int N, const tk_planner_options *opt);
 void tk_planner_destroy(tk_planner *p);  /* NULL is allowed */
 int tk_planner_horizon(const tk_planner *p);
 size_t tk_planner_bytes(int N, int max_iter);  /* heap memory of a planner, bytes */
+
+/* Why the last call on p that returned TK_PLANNER_EINVAL rejected its input: the field's name, ": ",
+ * the reason (the setters, tk_planner_set_options, tk_planner_plan, tk_planner_plan_pose). "" if none
+ * has; "p: NULL" for a NULL p (a NULL planner has nowhere to keep it). Valid until the next call on p. */
+const char *tk_planner_error_message(const tk_planner *p);
 
 /* Replace the options. TK_PLANNER_EINVAL if p or opt is NULL or opt is invalid (any field outside
  * its range in tk_planner_options; tk_planner_options_error says which), TK_PLANNER_ECAPACITY if
@@ -236,12 +210,15 @@ int tk_planner_set_control_limit(tk_planner *p, const double *umax);
 
 /* Obstacles (the numbers of Problem.obstacle_data, each obstacle's in turn: a sphere cx, cy, cz, r;
  * a plane nx, ny, nz, offset (unit normal); a capsule a, b, r; a box centre, half sizes, rotation
- * row-major: 15; m). */
+ * row-major: 15; m). Checked as toolkit.problem.shapes states them: radii and half sizes > 0, a
+ * plane's normal of length 1 to @UNIT_NORMAL_TOL@, a capsule's ends @CAPSULE_LENGTH_MIN@ m apart or more, a box's
+ * rotation R^T R = I to @ROTATION_TOL@ with det R > 0. */
 int tk_planner_set_obstacles(tk_planner *p, const double *obstacles);
 
 /* Profiled weights sqrt_w (N x nw, nw = tk_planner_nw()): sqrt(w profile(t_i / T)) of each profiled
  * running term at t_i = i dt (Problem.stage_weights(); for the paper's problem (sqrt w_x(t_i),
- * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0. */
+ * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0. Each >= 0 (a
+ * negative weight rewards the residual: the solve then reported converged on a cost with no minimum). */
 int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w);
 
 /* Reference path tracked by the cost: x_ref ((N + 1) x nx), u_ref (N x nu). The Optimal-Adapt
