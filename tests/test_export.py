@@ -29,6 +29,7 @@ import subprocess
 import numpy as np
 import pytest
 
+from test_export_torque import run_api_program
 from toolkit.codegen.export import build_package, c_double, export_package, run_example
 from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
@@ -363,14 +364,23 @@ def test_export_options_and_errors(problem, tmp_path):
         export_package(problem, tmp_path / "bad", method="adapt")
 
 
+@pytest.fixture(scope="module")
+def fetch_table(tmp_path_factory):
+    """fetch_table at dt = 20 ms (a plane and a box), exported and built once for the tests below."""
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is needed to build the exported package")
+    tmp = tmp_path_factory.mktemp("fetch_table")
+    pkg = export_package(load_problem("fetch_table", dt=0.02), tmp / "pkg", name="fetch_table")
+    return pkg, build_package(pkg.directory, tmp / "build", count_allocs=True)
+
+
 @needs_cmake
-def test_fetch_table_package_plans_to_new_goals_without_python(tmp_path):
+def test_fetch_table_package_plans_to_new_goals_without_python(fetch_table):
     """The package of fetch_table (a plane and a box) re-plans from its start to three new goals in C
     alone (tk_planner_plan: the IK and the Adapt path in C): each trajectory equals plan() of the
     problem with that goal (the Python C backend, its IK in NumPy) to 1e-9, no heap call."""
     pb = load_problem("fetch_table", dt=0.02)
-    pkg = export_package(pb, tmp_path / "pkg", name="fetch_table")
-    out = run_example(build_package(pkg.directory, tmp_path / "build", count_allocs=True).executable)
+    out = run_example(fetch_table[1].executable)
     assert out["_returncode"] == 0, out["_stderr"]
     assert out["heap_allocations_during_replans"] == 0
     assert len(out["replans"]) == 3
@@ -383,6 +393,134 @@ def test_fetch_table_package_plans_to_new_goals_without_python(tmp_path):
         assert replan["joint_goal_reached"] and replan["joint_goal_clear"]
     goals = np.array([r["goal"] for r in out["replans"]])
     assert np.min(np.linalg.norm(goals - pb.goal, axis=1)) >= 0.05 - 1e-12  # new goals, 5 cm or more away
+
+
+# Data the setters must reject (TK_PLANNER_EINVAL, the field named by tk_planner_error_message) in
+# fetch_table's package: its obstacles are a plane (numbers 0-3: normal, offset) and a box (4-18:
+# centre, half sizes, rotation row-major). Each case: (label, field, C statements on the copies of
+# the bundled data in `d`, then the call). Before these checks, every one of them was accepted: the
+# shapes and the negative weight silently, the numbers near 1e300 ending in cost = inf.
+HUGE = "1e300"
+BAD_DATA = [
+    ("box half size < 0", "obstacles", "d.obstacles[4 + 3] = -0.1;", "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("box half size = 0", "obstacles", "d.obstacles[4 + 5] = 0.0;", "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("box rotation = 0", "obstacles", "for (int k = 0; k < 9; ++k) d.obstacles[4 + 6 + k] = 0.0;",
+     "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("box rotation a reflection", "obstacles", "d.obstacles[4 + 6] = -d.obstacles[4 + 6];",
+     "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("plane normal = 0", "obstacles", "d.obstacles[0] = d.obstacles[1] = d.obstacles[2] = 0.0;",
+     "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("box centre huge", "obstacles", f"d.obstacles[4] = {HUGE};", "tk_planner_set_obstacles(p, d.obstacles)"),
+    ("stage weight < 0", "sqrt_w", "d.sqrt_w[7] = -1.0;", "tk_planner_set_stage_weights(p, d.sqrt_w)"),
+    ("stage weight huge", "sqrt_w", f"d.sqrt_w[7] = {HUGE};", "tk_planner_set_stage_weights(p, d.sqrt_w)"),
+    ("x_ref huge", "x_ref", f"d.x_ref[3 * TK_NX + 2] = {HUGE};", "tk_planner_set_reference(p, d.x_ref, d.u_ref)"),
+    ("u_ref huge", "u_ref", f"d.u_ref[5] = -{HUGE};", "tk_planner_set_reference(p, d.x_ref, d.u_ref)"),
+    ("joint goal huge", "q_goal", f"d.q_goal[1] = {HUGE};", "tk_planner_set_joint_goal(p, d.q_goal)"),
+    ("goal huge", "goal", f"d.params[0] = {HUGE};", "tk_planner_set_goal(p, d.params)"),
+    ("params: goal huge", "goal", f"d.params[2] = {HUGE};", "tk_planner_set_params(p, d.params)"),
+    ("initial controls huge", "us_init", f"d.us_init[9] = {HUGE};", "tk_planner_set_initial_controls(p, d.us_init)"),
+    ("x0 NaN", "x0", "d.x0[0] = NAN;", "tk_planner_set_x0(p, d.x0)"),
+    ("plan toward a huge goal", "goal", f"d.params[1] = {HUGE};", "tk_planner_plan(p, d.x0, d.params)"),
+    ("options: max_mu_increases = INT_MAX", "max_mu_increases", "d.options.max_mu_increases = INT_MAX;",
+     "tk_planner_set_options(p, &d.options)"),
+]
+
+DATA_CHECKS_HEAD = r"""
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include "planner.h"
+#include "problem_data.h"
+
+#define N TK_BUNDLED_N
+typedef struct {
+    double x0[TK_NX_DYNAMICS], params[TK_NP], q_goal[TK_NQ], obstacles[TK_NOBS_DATA], sqrt_w[N * TK_NW];
+    double x_ref[(N + 1) * TK_NX], u_ref[N * TK_NU], us_init[N * TK_NU];
+    tk_planner_options options;
+} data_t;
+static data_t d;
+static double xs0[(N + 1) * TK_NX], us0[N * TK_NU];
+
+static void bundled_data(void)
+{
+    memcpy(d.x0, tk_bundled_x0, sizeof d.x0);
+    memcpy(d.params, tk_bundled_params, sizeof d.params);
+    memcpy(d.q_goal, tk_bundled_q_goal, sizeof d.q_goal);
+    memcpy(d.obstacles, tk_bundled_obstacles, sizeof d.obstacles);
+    memcpy(d.sqrt_w, tk_bundled_sqrt_w, sizeof d.sqrt_w);
+    memcpy(d.x_ref, tk_bundled_x_ref, sizeof d.x_ref);
+    memcpy(d.u_ref, tk_bundled_u_ref, sizeof d.u_ref);
+    memcpy(d.us_init, tk_bundled_us_init, sizeof d.us_init);
+    d.options = tk_bundled_options;
+}
+
+static tk_planner *p;
+static int status0, iterations0;
+static double cost0;
+
+/* the solve after a rejected call: bitwise the first solve's */
+static int same_solve(void)
+{
+    const int status = tk_planner_solve(p);
+    const double cost = tk_planner_cost(p);
+    return status == status0 && tk_planner_iterations(p) == iterations0 && memcmp(&cost, &cost0, sizeof cost) == 0
+           && memcmp(xs0, tk_planner_xs(p), sizeof xs0) == 0 && memcmp(us0, tk_planner_us(p), sizeof us0) == 0;
+}
+
+/* case k: the call's return code, the message, whether the next solve is bitwise the first */
+static void report(int k, int rc)
+{
+    printf("%s{\"rc\": %d, \"message\": \"", k ? ", " : "", rc);
+    for (const char *c = tk_planner_error_message(p); *c; ++c) printf(*c == '"' || *c == '\\' ? "\\%c" : "%c", *c);
+    printf("\", \"same_solve\": %d}", same_solve());
+    if (rc != TK_PLANNER_EINVAL) tk_bundled_load(p); /* an accepted case must not spoil the next cases */
+}
+
+int main(void)
+{
+    p = tk_planner_create(N, &tk_bundled_options);
+    if (!p || tk_bundled_load(p) != TK_PLANNER_OK) return 1;
+    status0 = tk_planner_solve(p);
+    iterations0 = tk_planner_iterations(p);
+    cost0 = tk_planner_cost(p);
+    memcpy(xs0, tk_planner_xs(p), sizeof xs0);
+    memcpy(us0, tk_planner_us(p), sizeof us0);
+    printf("{\"status\": \"%s\", \"iterations\": %d, \"cost\": %.17g", tk_planner_status_name(status0),
+           iterations0, cost0);
+    /* the bounds themselves are accepted (then the bundled data again) */
+    bundled_data();
+    d.q_goal[1] = TK_PLANNER_MAGNITUDE_MAX;
+    d.sqrt_w[7] = 0.0;
+    const int at_bounds = tk_planner_set_joint_goal(p, d.q_goal) == TK_PLANNER_OK
+                          && tk_planner_set_stage_weights(p, d.sqrt_w) == TK_PLANNER_OK;
+    printf(", \"accepted_at_bounds\": %d, \"reloaded\": %d", at_bounds, tk_bundled_load(p) == TK_PLANNER_OK);
+    printf(", \"cases\": [");
+@CASES@
+    printf("]}\n");
+    tk_planner_destroy(p);
+    return 0;
+}
+"""
+
+
+def data_checks_program() -> str:
+    cases = [f"    bundled_data();\n    {change}\n    report({k}, {call});" for k, (_, _, change, call) in enumerate(BAD_DATA)]
+    return DATA_CHECKS_HEAD.replace("@CASES@", "\n".join(cases))
+
+
+@needs_cmake
+def test_setters_reject_bad_data_name_the_field_and_change_nothing(fetch_table, tmp_path):
+    """Every case of BAD_DATA: TK_PLANNER_EINVAL, tk_planner_error_message names the field, and the
+    next solve is bitwise the first solve of the bundled problem (the rejected call changed nothing)."""
+    pkg, built = fetch_table
+    got = run_api_program(data_checks_program(), pkg.directory, built, tmp_path)
+    assert got["status"] == "converged" and got["accepted_at_bounds"] == 1 and got["reloaded"] == 1
+    assert len(got["cases"]) == len(BAD_DATA)
+    for (label, field, _, _), case in zip(BAD_DATA, got["cases"]):
+        assert case["rc"] == -1, f"{label}: returned {case['rc']}, not TK_PLANNER_EINVAL"
+        assert case["message"].startswith(f"{field}: "), f"{label}: message {case['message']!r}"
+        assert case["same_solve"] == 1, f"{label}: the next solve differs from the first"
 
 
 @needs_cmake

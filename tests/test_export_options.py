@@ -14,14 +14,19 @@ with the same options (no partial update of the solver's settings). The program 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import re
 import shutil
 import subprocess
+import sys
 
 import pytest
 
-from toolkit.codegen.export import build_package, export_package
+from toolkit.codegen.export import build_package, c_double, export_package
+from toolkit.planner import options
+from toolkit.planner.ilqr import ILQROptions
 from toolkit.problem.registry import load_problem
 
 needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None or shutil.which(os.environ.get("CC", "cc")) is None,
@@ -262,13 +267,13 @@ def package(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def run(package, tmp_path_factory):
-    """Build the package, compile and run the option checks; their output and expected counts."""
+def built(package, tmp_path_factory):
     if shutil.which("cmake") is None or shutil.which(os.environ.get("CC", "cc")) is None:
         pytest.skip("cmake and a C compiler are needed to build the exported package")
-    tmp = tmp_path_factory.mktemp("options")
-    built = build_package(package.directory, tmp / "build", count_allocs=False, jobs=1)
-    text, n_bad, n_good = program()
+    return build_package(package.directory, tmp_path_factory.mktemp("options") / "build", count_allocs=False, jobs=1)
+
+
+def _compile_and_run(text: str, package, built, tmp) -> subprocess.CompletedProcess:
     src = tmp / "options_test.c"
     src.write_text(text)
     exe = tmp / "options_test"
@@ -279,7 +284,14 @@ def run(package, tmp_path_factory):
            "-o", str(exe)]
     comp = subprocess.run(cmd, capture_output=True, text=True)
     assert comp.returncode == 0, comp.stderr
-    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+    return subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def run(package, built, tmp_path_factory):
+    """Compile and run the option checks; their output and expected counts."""
+    text, n_bad, n_good = program()
+    proc = _compile_and_run(text, package, built, tmp_path_factory.mktemp("options"))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = re.search(r"^SUMMARY bad=(\d+) good=(\d+) api=(\d+) fail=(\d+)$", proc.stdout, re.M)
     assert summary, proc.stdout + proc.stderr
@@ -328,3 +340,94 @@ def test_every_field_has_a_documented_range_and_a_case(package):
             assert FIELDS[n][0] == m.group(1), n
     assert names == list(FIELDS), "the struct's fields and this test's tables differ"
     assert set(BASE) == set(FIELDS)
+
+
+# -- Python and C agree: the one table of options (toolkit.planner.options) ---------------------------
+
+def _bound_values(option) -> list[tuple[str, object]]:
+    """(C expression, the same value in Python) at and around each end of the option's range."""
+    if option.kind == "flag":
+        return [("-1", -1), ("0", False), ("1", True), ("2", 2), ("0", 0), ("1", 1)]
+    if option.kind == "choice":  # the C enum's values are the choices' positions
+        return ([(c, v) for c, v in zip(option.c_names, option.choices)]
+                + [("-1", "no such choice"), (str(len(option.choices)), "no such choice")])
+    if option.kind == "int":
+        values = [option.low - 1, option.low, option.low + 1, options.INT_MAX - 1, options.INT_MAX]
+        return [(str(v) if v < options.INT_MAX else "INT_MAX", v) for v in values]
+    values = [math.nan, math.inf, -math.inf, -0.0, sys.float_info.max, -sys.float_info.max]
+    for end in (option.low, option.high):
+        if end is not None:
+            values += [math.nextafter(end, -math.inf), end, math.nextafter(end, math.inf)]
+    return [(c_double(v), v) for v in values]
+
+
+def _python_accepts(values: dict) -> bool:
+    """ILQROptions(**values) is valid; a C-only field (a constant of the NumPy reference, the coarse
+    start) by the table's own check, which ILQROptions runs for its fields."""
+    only_c = {k: v for k, v in values.items() if not options.BY_NAME[k].python}
+    if any(options.BY_NAME[k].error(v) for k, v in only_c.items()):
+        return False
+    try:
+        ILQROptions(**{k: v for k, v in values.items() if k not in only_c})
+    except ValueError:
+        return False
+    return True
+
+
+def _agreement_cases() -> list[tuple[str, dict, dict]]:
+    """(label, C assignments, Python values) on top of the defaults: each field at its bounds, then
+    mu0, mu_min, mu_max at the ends of their relations."""
+    cases = [(f"{o.name}={py!r}", {o.name: c}, {o.name: py}) for o in options.OPTIONS for c, py in _bound_values(o)]
+    d = ILQROptions()
+    below, above = (lambda x: math.nextafter(x, 0.0)), (lambda x: math.nextafter(x, math.inf))
+    for values in ({"mu0": d.mu_min}, {"mu0": below(d.mu_min)}, {"mu0": d.mu_max}, {"mu0": above(d.mu_max)},
+                   {"mu_min": d.mu0}, {"mu_min": above(d.mu0)}, {"mu_max": d.mu0}, {"mu_max": below(d.mu0)},
+                   {"mu_min": 1.0, "mu0": 1.0, "mu_max": 1.0}, {"mu_min": 1.0, "mu0": 1.0, "mu_max": below(1.0)}):
+        cases.append((",".join(f"{k}={v!r}" for k, v in values.items()),
+                      {k: c_double(v) for k, v in values.items()}, values))
+    return cases
+
+
+AGREEMENT_PROGRAM = r"""
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include "planner.h"
+
+int main(void)
+{
+    tk_planner_options def, o;
+    tk_planner_default_options(&def);
+@CASES@
+    return 0;
+}
+"""
+
+
+def test_python_and_c_accept_the_same_options_at_every_bound(package, built, tmp_path):
+    """Each option of the table at and beside each end of its range (and the relations of mu0,
+    mu_min, mu_max): ILQROptions accepts it exactly where the package's tk_planner_options_error
+    does. Before the table, only C rejected max_mu_increases = INT_MAX."""
+    cases = _agreement_cases()
+    lines = [f"    o = def; {' '.join(f'o.{k} = {v};' for k, v in c.items())} "
+             f"printf(\"%d\\n\", tk_planner_options_error(&o) == NULL);" for _, c, _ in cases]
+    proc = _compile_and_run(AGREEMENT_PROGRAM.replace("@CASES@", "\n".join(lines)), package, built, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    c_accepts = [line == "1" for line in proc.stdout.split()]
+    assert len(c_accepts) == len(cases)
+    differ = []
+    for (label, _, values), in_c in zip(cases, c_accepts):
+        in_python = _python_accepts(values)
+        if in_python != in_c:
+            differ.append(f"{label}: Python {'accepts' if in_python else 'rejects'}, C {'accepts' if in_c else 'rejects'}")
+    assert not differ, "\n".join(differ)
+    assert sum(c_accepts) >= 60 and len(c_accepts) - sum(c_accepts) >= 80  # both sides of every bound ran
+
+
+def test_the_package_states_the_table():
+    """planner.h's struct and planner_config.h's checks come from the table: every field, in order."""
+    fields = options.c_struct_fields()
+    assert [re.search(r"(int|double) (\w+);", line).group(2) for line in fields.splitlines()
+            if re.search(r"^    (int|double) ", line)] == [o.name for o in options.OPTIONS] == list(FIELDS)
+    assert [f.name for f in dataclasses.fields(ILQROptions)] == [o.name for o in options.OPTIONS if o.python]
+    assert ILQROptions() == ILQROptions(**{o.name: o.default for o in options.OPTIONS if o.python})
