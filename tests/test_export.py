@@ -15,7 +15,9 @@ too), builds it with CMake in a temporary folder, runs the example, and checks:
     $TOOLKIT_REQUIRE_VALGRIND is set (then it fails);
 (e) the planner.h API: error codes, options, re-solves (a small C program linked to the package);
 (f) the data are exact (hex literals), the export is deterministic, and `toolkit export` writes the
-    same package.
+    same package;
+(g) on fetch_table's package (a plane and a box): re-plans in C alone, and the setters reject bad
+    data (shapes, weights, numbers near 1e300) with the field named, changing nothing.
 """
 
 from __future__ import annotations

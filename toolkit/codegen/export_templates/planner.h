@@ -54,8 +54,10 @@
  * and square roots of weights all stay far below it, and the cost, built from up to fourth powers of
  * such numbers summed over the stages, then cannot overflow (1e24 per entry against DBL_MAX = 1.8e308);
  * beyond it the solve ended with cost = inf. On TK_PLANNER_EINVAL, tk_planner_error_message(p) names
- * the field and says why, e.g. "sqrt_w: entry 3 is -1; weights must be >= 0". A planner is not thread-safe; separate planners are independent
- * (the kernels and the solver keep no global state).
+ * the field and says why, e.g. "sqrt_w: entry 3 is -1; weights must be >= 0".
+ *
+ * A planner is not thread-safe; separate planners are independent (the kernels and the solver keep
+ * no global state).
  *
  * Memory: tk_planner_create makes two allocations (the planner with its data and output buffers,
  * and the solver workspace), three with the coarse start (its workspace), about
@@ -157,7 +159,8 @@ size_t tk_planner_bytes(int N, int max_iter);  /* heap memory of a planner, byte
 
 /* Why the last call on p that returned TK_PLANNER_EINVAL rejected its input: the field's name, ": ",
  * the reason (the setters, tk_planner_set_options, tk_planner_plan, tk_planner_plan_pose). "" if none
- * has; "p: NULL" for a NULL p (a NULL planner has nowhere to keep it). Valid until the next call on p. */
+ * has; "p: NULL" for a NULL p (a NULL planner has nowhere to keep it). Kept until the next rejected
+ * call on p. */
 const char *tk_planner_error_message(const tk_planner *p);
 
 /* Replace the options. TK_PLANNER_EINVAL if p or opt is NULL or opt is invalid (any field outside
@@ -217,8 +220,9 @@ int tk_planner_set_obstacles(tk_planner *p, const double *obstacles);
 
 /* Profiled weights sqrt_w (N x nw, nw = tk_planner_nw()): sqrt(w profile(t_i / T)) of each profiled
  * running term at t_i = i dt (Problem.stage_weights(); for the paper's problem (sqrt w_x(t_i),
- * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0. Each >= 0 (a
- * negative weight rewards the residual: the solve then reported converged on a cost with no minimum). */
+ * sqrt w_p(t_i)), w_x(t) = w_x0 (1 - t/T) + w_xmin and w_p(t) = w_p0 (t/T)^4). Not needed if nw = 0.
+ * Each >= 0, a square root as the statement states it (its weights and profiles are >= 0): the cost
+ * reads (sqrt_w r)^2, so a negative entry acted as its absolute value, hiding a sign error. */
 int tk_planner_set_stage_weights(tk_planner *p, const double *sqrt_w);
 
 /* Reference path tracked by the cost: x_ref ((N + 1) x nx), u_ref (N x nu). The Optimal-Adapt
