@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from test_codegen import assert_same_run, rel
+from support import assert_same_run, rel
 from toolkit.planner import coarse
 from toolkit.methods import plan
 from toolkit.problem.registry import load_problem

@@ -11,7 +11,7 @@ the acceleration level, x = (q, v, u_prev): the second-order initial path rolled
 import numpy as np
 import pytest
 
-from test_codegen import assert_same_run
+from support import CHANGE_WEIGHT, assert_same_run, panda_problem
 from toolkit import Problem, Robot, terms
 from toolkit.problem.registry import load_problem
 from toolkit.codegen import CSolver
@@ -19,20 +19,6 @@ from toolkit.methods import plan
 from toolkit.planner.ilqr import ProjectedILQR
 from toolkit.planner.methods import initial_path
 from toolkit.reference import solve_ipopt
-
-
-def panda_problem(change_weight=None, z_min=None):
-    """A reach with the base joint held to +-0.1 rad (its window rows active on an arc)."""
-    robot = Robot.load("panda")
-    goal = np.array(robot.fk()(robot.home)[0]).ravel() + [0.1, 0.2, -0.1]
-    pb = Problem(robot, T=1.0, dt=0.02, q0=robot.home, joint_limits={"panda_joint1": (-0.1, 0.1)})
-    pb.add_cost(terms.ee_position(goal), weight=1e3, stage="terminal")
-    pb.add_cost(terms.control(), weight=1e-2)
-    if change_weight is not None:
-        pb.add_cost(terms.control_change(), weight=change_weight)
-    if z_min is not None:  # a constraint of x: it still receives the joint positions alone
-        pb.add_constraint(lambda x: robot.fk()(x)[0][2], lower=z_min, name="ee_above")
-    return pb
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +77,6 @@ def torque_problem(dynamics="torque", change_weight=None):
     if change_weight is not None:
         pb.add_cost(terms.control_change(), weight=change_weight)
     return pb
-
-
-CHANGE_WEIGHT = {"torque": 1.0, "acceleration": 1e-3}
 
 
 @pytest.mark.parametrize("dynamics", ["torque", "acceleration"])

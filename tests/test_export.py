@@ -31,7 +31,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from test_export_torque import run_api_program
+from support import run_api_program
 from toolkit.codegen.export import build_package, c_double, export_package, run_example
 from toolkit.methods import plan
 from toolkit.problem.registry import load_problem

@@ -26,8 +26,8 @@ import shutil
 import numpy as np
 import pytest
 
-from test_control_change import CHANGE_WEIGHT, panda_problem
-from test_export_torque import TOL, _c_array_values, assert_same_plan, needs_cmake, run_api_program
+from support import CHANGE_WEIGHT, panda_problem
+from support import TOL, assert_same_plan, c_array_values, needs_cmake, run_api_program
 from toolkit import Problem, Robot, terms
 from toolkit.codegen.export import build_package, export_package, run_example
 from toolkit.methods import plan
@@ -193,7 +193,7 @@ def test_bundled_data_are_exact(exported):
     pb, text = exported.package.problem, (exported.package.directory / "src" / "problem_data.c").read_text()
     nd = pb.nx_dynamics
     for name, value in [("tk_bundled_x0", pb.x0[:nd]), ("tk_bundled_x_ref", pb.x_ref), ("tk_bundled_u_ref", pb.u_ref)]:
-        assert np.array_equal(_c_array_values(text, name), np.ravel(value)), name
+        assert np.array_equal(c_array_values(text, name), np.ravel(value)), name
     assert np.array_equal(pb.x_ref[1:, nd:], pb.u_ref)  # the reference remembers its controls
     assert f"#define TK_NX_DYNAMICS {nd}" in (exported.package.directory / "src" / "planner.h").read_text()
     assert "#define TK_KINEMATIC 0" in (exported.package.directory / "src" / "problem" / "problem_config.h").read_text()

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import subprocess
 
@@ -35,12 +34,7 @@ import pytest
 from toolkit.codegen.export import build_package, export_package, run_example
 from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
-
-TOL = 1e-9
-
-needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None or shutil.which(os.environ.get("CC", "cc")) is None,
-                                 reason="cmake and a C compiler are needed to build the exported package")
-
+from support import TOL, assert_same_plan, c_array_values, needs_cmake, run_api_program
 
 class Exported:
     """A problem's package, built, and its example's output."""
@@ -62,21 +56,6 @@ def torque(request, tmp_path_factory):
     if shutil.which("cmake") is None:
         pytest.skip("cmake is needed to build the exported package")
     return Exported(request.param, tmp_path_factory.mktemp(request.param))
-
-
-def differences(got: dict, ref) -> dict:
-    """max |dx|, max |du| and the relative cost difference of a JSON plan against a Result."""
-    xs, us = np.array(got["xs"], dtype=float), np.array(got["us"], dtype=float)
-    assert xs.shape == ref.xs.shape and us.shape == ref.us.shape
-    return {"xs": float(np.max(np.abs(xs - ref.xs))), "us": float(np.max(np.abs(us - ref.us))),
-            "cost": abs(got["cost"] - ref.cost) / abs(ref.cost)}
-
-
-def assert_same_plan(got: dict, ref, tol=TOL) -> dict:
-    assert got["status"] == ref.status == "converged" and got["iterations"] == ref.iterations
-    diff = differences(got, ref)
-    assert max(diff.values()) <= tol, diff
-    return diff
 
 
 # -- (a) ----------------------------------------------------------------------------------------------
@@ -176,21 +155,6 @@ int main(void)
 """
 
 
-def run_api_program(source: str, pkg, built, tmp_path) -> dict:
-    """Compile a C program against a built package's libraries, run it, and read its JSON output."""
-    src, exe = tmp_path / "api_test.c", tmp_path / "api_test"
-    src.write_text(source)
-    cc = os.environ.get("CC", "cc")
-    cmd = [cc, "-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I", str(pkg / "src"),
-           "-I", str(pkg / "src" / "problem"), str(src), str(built.build_dir / "libtk_problem_data.a"),
-           str(built.build_dir / "libtk_planner.a"), "-lm", "-o", str(exe)]
-    comp = subprocess.run(cmd, capture_output=True, text=True)
-    assert comp.returncode == 0, comp.stderr
-    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    return json.loads(run.stdout)
-
-
 @needs_cmake
 def test_planner_api_at_the_torque_level(torque, tmp_path):
     if torque.name != "fetch_torque_limited":
@@ -249,20 +213,13 @@ def test_acceleration_level_lqr_package_plans_on_its_own(tmp_path):
 
 # -- (e) data, structure, refusals -----------------------------------------------------------------------
 
-def _c_array_values(text: str, name: str) -> np.ndarray:
-    body = re.search(rf"\b{name}\[[^\]]*\] = \{{(?:\s*/\*.*?\*/)?(.*?)\}};", text, re.S).group(1)
-    tokens = [t.strip() for t in body.replace("\n", " ").split(",") if t.strip()]
-    special = {"INFINITY": np.inf, "-INFINITY": -np.inf, "NAN": np.nan}
-    return np.array([special[t] if t in special else float.fromhex(t) for t in tokens])
-
-
 @needs_cmake
 def test_bundled_data_are_exact(torque):
     pb, text = torque.package.problem, (torque.package.directory / "src" / "problem_data.c").read_text()
     for name, value in [("tk_bundled_x0", pb.x0), ("tk_bundled_control_limit", pb.control_limit),
                         ("tk_bundled_x_ref", pb.x_ref), ("tk_bundled_u_ref", pb.u_ref),
                         ("tk_bundled_us_init", torque.package.reference[1]), ("tk_bundled_params", pb.param_data)]:
-        assert np.array_equal(_c_array_values(text, name), np.ravel(value)), name
+        assert np.array_equal(c_array_values(text, name), np.ravel(value)), name
     assert "tk_planner_set_control_limit(p, tk_bundled_control_limit)" in text
     config = (torque.package.directory / "src" / "planner_config.h").read_text()
     assert '#define TK_PLANNER_DYNAMICS_NAME "torque"' in config and "#define TK_PLANNER_SECOND_ORDER 1" in config

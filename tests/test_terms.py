@@ -5,7 +5,6 @@ Tolerances: cost within 1e-6 relative of Ipopt's from the same start (the planne
 rows within the solver's tolerances; C = NumPy: same status and iterations, cost to 1e-9.
 """
 
-import math
 
 import casadi as ca
 import numpy as np

@@ -14,6 +14,7 @@ from toolkit.planner.methods import double_integrator_lqr_gain, initial_path
 from toolkit.problem.registry import load_problem
 from toolkit.reference import solve_ipopt
 from toolkit.simulate import execute_policy
+from support import open_loop_path
 
 PAN = (-0.1, 0.1)
 
@@ -132,15 +133,6 @@ def test_plan_tracked_with_the_planners_gains(fetch):
 
 # -- statuses, never NaN, never an exception -------------------------------------------------------------
 
-def open_loop_path(pb):
-    """The initial path of before: the kinematic Adapt path's torques by RNEA (2.1x the pan's effort)."""
-    nq, dt, n = pb.nq, pb.dt, pb.N
-    path = adapt_path(pb.robot, pb.q0, pb.q_goal, T=n * dt, dt=dt)
-    v = np.vstack([np.zeros(nq), path.us])
-    tau = np.array(pb.robot.rnea().map(n)(path.xs[:-1].T, v[:-1].T, (np.diff(v, axis=0) / dt).T)).T
-    return np.hstack([path.xs, v]), tau
-
-
 @pytest.fixture(scope="module")
 def short():
     """fetch_torque_limited over 1 s (N = 50): the statuses' tests."""
@@ -213,12 +205,13 @@ def test_both_methods_at_both_levels_match_ipopt(dynamics, method):
 
 
 def test_panda_torque_at_1ms_matches_ipopt():
-    """N = 1000 (19 s with Ipopt): NumPy 17 iterations (12.5 s) at tol = 1e-7; at the default 1e-6 it stops after 14
-    iterations 1.1e-6 above Ipopt (steps alternating alpha = 1 and 1/2, the last full step realising
-    13 % of its model's decrease)."""
+    """N = 1000, on the C backend (the NumPy run of the same iterations took 12.5 s; C = NumPy at the
+    torque level is tests/test_torque_codegen.py's): 17 iterations at tol = 1e-7; at the default 1e-6
+    it stops after 14 iterations 1.1e-6 above Ipopt (steps alternating alpha = 1 and 1/2, the last full
+    step realising 13 % of its model's decrease)."""
     pb = load_problem("panda_torque", dt=0.001)
     assert pb.N == 1000
-    r = plan(pb, "optimal-adapt", backend="python", tol=1e-7)
+    r = plan(pb, "optimal-adapt", backend="c", tol=1e-7)
     ip = solve_ipopt(r.problem, warm_start=(r.xs, r.us))
     assert r.status == "converged" and ip.status == "converged"
     assert gap(r, ip) <= 1e-6

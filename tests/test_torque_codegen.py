@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from test_codegen import assert_same_run, rel
+from support import assert_same_run, rel
 from toolkit.codegen import KERNELS, CSolver, build_library
 from toolkit.codegen.generate import is_kinematic
 from toolkit.planner.ilqr import ProjectedILQR
@@ -125,7 +125,7 @@ def test_fetch_torque_limited_c_matches_numpy(fetch_torque):
 def test_general_path_on_kinematic_problems(name):
     """-DTK_KINEMATIC=0 runs the dense path (A, B from the generated kernels) on a kinematic problem:
     the same run as NumPy, as the specialised path gives it."""
-    from test_codegen import CASES as KINEMATIC, numpy_result, solved_problem
+    from support import CASES as KINEMATIC, numpy_result, solved_problem
 
     problem, xs, us = solved_problem(name, **KINEMATIC[name])
     c = CSolver(problem, defines={"TK_KINEMATIC": 0}).solve(xs, us)
@@ -150,7 +150,7 @@ def test_initial_rollout_fallback_and_failed_start():
     """The C core's counterpart of ProjectedILQR.solve's start: a clipped initial rollout that diverges
     is rolled out unclipped (the same run as NumPy after it), one that diverges both ways ends at once
     with status failed at x0 (finite numbers, as NumPy's)."""
-    from test_torque import open_loop_path
+    from support import open_loop_path
     from toolkit.planner.ilqr import ILQROptions
 
     problem = load_problem("fetch_torque_limited", T=1.0)
