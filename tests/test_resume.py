@@ -67,20 +67,61 @@ def test_a_folder_of_another_setting_is_refused(tmp_path, capsys):
     assert "holds trials of another setting: seed 0 (now 1)" in capsys.readouterr().err
 
 
-def test_a_running_cluster_by_its_scheduler_address(tmp_path, capsys):
-    """--scheduler ADDRESS: the trials run on that cluster's workers (here a one-worker cluster of
-    this test), which first build the compiled solvers."""
-    import dask
-    from dask.distributed import LocalCluster
+def test_a_failing_trial_is_recorded_the_others_run_and_the_next_run_retries_it_once(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "rep"
+    command = ["reproduce", "--goals", "1", "--methods", "adapt", "--workers", "1", "--out", str(out), "--json"]
 
-    with dask.config.set({"distributed.worker.daemon": False}):  # its worker forks OMPL's children
-        cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0")
-    try:
-        out = tmp_path / "rep"
-        assert main(["reproduce", "--goals", "2", "--methods", "adapt,est", "--scheduler", cluster.scheduler_address,
-                     "--out", str(out), "--json"]) == 0
-        meta = json.loads(capsys.readouterr().out)["meta"]
-        assert meta["scheduler"] == cluster.scheduler_address and meta["trials_run"] == 8
-        assert len(_lines(out / "trials.jsonl")) == 8
-    finally:
-        cluster.close()
+    def run():
+        assert main(command) == 0
+        return json.loads(capsys.readouterr().out), json.loads((out / "results.json").read_text())
+
+    monkeypatch.setenv("TOOLKIT_TRIAL_FAULT", "constrained/0/adapt")  # the engine's workers inherit it
+    printed, result = run()
+    assert (printed["meta"]["trials_run"], printed["meta"]["trials_failed"]) == (2, 1)
+    assert [t["experiment"] for t in result["trials"]] == ["unconstrained"]
+    assert (printed["summary"]["unconstrained"]["adapt"]["n"], printed["summary"]["unconstrained"]["adapt"]["failed"]) \
+        == (1, 0)
+    assert printed["summary"]["constrained"]["adapt"] == {"n": 0, "failed": 1}
+    [failed] = result["failed_trials"]
+    assert (failed["experiment"], failed["goal_index"], failed["method"], failed["attempts"]) == \
+        ("constrained", 0, "adapt", 1)
+    assert failed["error"].startswith("RuntimeError: TOOLKIT_TRIAL_FAULT")
+    assert "Traceback" in failed["traceback"] and "in _task" in failed["traceback"]  # the worker's own
+    assert "**Failed trials** (1" in (out / "results.md").read_text()
+
+    printed, result = run()  # retried, fails again
+    assert (printed["meta"]["trials_run"], printed["meta"]["trials_failed"]) == (1, 1)
+    assert result["failed_trials"][0]["attempts"] == 2
+    monkeypatch.delenv("TOOLKIT_TRIAL_FAULT")
+    printed, result = run()  # failed twice: it stays failed, nothing runs
+    assert (printed["meta"]["trials_run"], printed["meta"]["trials_failed"]) == (0, 1)
+    lines = _lines(out / "trials.jsonl")
+    assert sorted(("trial" in r, r["invocation"]) for r in lines) == [(False, 0), (False, 1), (True, 0)]
+    run_file = json.loads((out / "run.json").read_text())
+    assert [(i["ran"], i["failed"]) for i in run_file["invocations"]] == [(2, 1), (1, 1), (0, 0)]
+
+
+def test_a_retried_trial_that_succeeds_counts_as_run(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "rep"
+    command = ["reproduce", "--goals", "1", "--methods", "adapt", "--workers", "1", "--out", str(out), "--json"]
+    monkeypatch.setenv("TOOLKIT_TRIAL_FAULT", "unconstrained/0/adapt")
+    assert main(command) == 0
+    assert json.loads(capsys.readouterr().out)["meta"]["trials_failed"] == 1
+    monkeypatch.delenv("TOOLKIT_TRIAL_FAULT")
+    assert main(command) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert (printed["meta"]["trials_run"], printed["meta"]["trials_failed"]) == (1, 0)
+    assert printed["summary"]["unconstrained"]["adapt"]["n"] == 1
+    assert json.loads((out / "results.json").read_text())["failed_trials"] == []
+
+
+def test_a_line_cut_by_a_kill_is_dropped_and_the_next_starts_a_line(tmp_path):
+    from toolkit.reproduce.journal import Journal
+
+    lines = tmp_path / "trials.jsonl"
+    lines.write_text(json.dumps({"invocation": 0, "trial": {"k": 1}}) + "\n" + '{"invocation": 0, "tri')
+    journal = Journal(lines, tmp_path / "run.json", {"seed": 0}, key=lambda r: (r["k"],), field="trial")
+    assert list(journal.results) == [(1,)]
+    journal.begin(wanted=2, found=1)
+    journal.add({"k": 2})
+    assert [r["trial"]["k"] for r in _lines(lines)] == [1, 2]

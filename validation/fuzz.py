@@ -3,6 +3,14 @@
     OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 [--seed 0] [--workers 2]
     OMP_NUM_THREADS=1 python validation/fuzz.py --seed 0 --case 17      # replay one case alone
     OMP_NUM_THREADS=1 python validation/fuzz.py --family statement --cases 140   # the composable statement
+    OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 --scheduler tcp://HOST:8786   # on a Dask cluster
+
+The cases run on the reproduce engine (toolkit.reproduce.engine: a local Dask cluster of --workers
+processes, or the cluster of --scheduler) and each one's record is appended to OUT's ``.jsonl``
+twin as it ends (toolkit.reproduce.journal; the settings in the ``.run.json`` twin): the same
+command run again (after Ctrl-C, a kill, or with more --cases) runs only the cases missing there,
+and retries once a case that raised (a harness error). The workers of another machine need the
+toolkit only: this script's code travels with each case.
 
 Family "statement" (make_statement_case, generator [seed, index, 1]): problems stated with terms
 and shapes, Problem(robot, T, dt, q0) + control effort, a terminal position or pose goal (40 %),
@@ -46,7 +54,6 @@ import math
 import sys
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -366,15 +373,6 @@ def _summary(result) -> dict:
     return out
 
 
-def _safe_run(args) -> dict:
-    seed, index, numpy_every, polish, options, backend, family = args
-    try:
-        return run_case(seed, index, numpy_every, polish, options, backend, family)
-    except Exception as err:  # noqa: BLE001
-        return {"case": {"seed": seed, "index": index}, "harness_error": f"{type(err).__name__}: {err}",
-                "traceback": traceback.format_exc()}
-
-
 def summarise(records: list[dict]) -> dict:
     """The acceptance counts of the issue over the records."""
     solved = [r for r in records if "planner" in r]
@@ -432,12 +430,19 @@ def row(r: dict) -> str:
             f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
 
 
+def _case_key(record: dict) -> tuple:
+    """A case's key from its record or its failure line (both have "case": {"index": ...})."""
+    return (int(record["case"]["index"]),)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--case", type=int, action="append", default=None, help="replay these cases only")
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=1, help="worker processes of the local Dask cluster")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster of --workers)")
     parser.add_argument("--numpy-every", type=int, default=10, help="every k-th case also by NumPy (0: none)")
     parser.add_argument("--no-polish", action="store_true", help="skip Ipopt from the planner's solution")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="planner option")
@@ -450,6 +455,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     from toolkit.planner.ilqr import ILQROptions
     from toolkit.problem.registry import parse_overrides
+    from toolkit.reproduce.engine import run_tasks
+    from toolkit.reproduce.journal import Journal
 
     try:  # checked once here, not as an error in every case
         options = parse_overrides(args.option)
@@ -459,28 +466,67 @@ def main(argv=None) -> int:
     indices = args.case if args.case is not None else list(range(args.cases))
     if args.seed < 0 or min(indices, default=0) < 0 or args.cases < 1:
         parser.error("--seed, --case and --cases must be non-negative (--cases at least 1)")
-    jobs = [(args.seed, k, args.numpy_every, not args.no_polish, options, args.backend, args.family) for k in indices]
-    print(HEADER, flush=True)
-    records = []
-    t0 = time.perf_counter()
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            for r in pool.map(_safe_run, jobs):
-                records.append(r)
-                print(row(r), flush=True)
-    else:
-        for job in jobs:
-            records.append(_safe_run(job))
-            print(row(records[-1]), flush=True)
-    summary = summarise(records)
-    summary["wall_time_s"] = time.perf_counter() - t0
-    print(json.dumps(summary, indent=1))
+    if args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
     stem = f"fuzz_{args.seed}" if args.family == "reach" else f"fuzz_{args.family}_{args.seed}"
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"{stem}.json"
-    if args.case is None or args.out:  # a replay does not overwrite the seed's results unless told where to write
+    settings = {"seed": args.seed, "family": args.family, "options": options, "backend": args.backend,
+                "numpy_every": args.numpy_every, "polish": not args.no_polish}
+    journal = None
+    if args.case is None or args.out:  # a replay does not touch the seed's results unless told where to write
         out.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            journal = Journal(out.with_suffix(".jsonl"), out.with_suffix(".run.json"), settings, key=_case_key,
+                              field="record", noun="cases")
+        except ValueError as err:
+            parser.error(str(err))
+    wanted = [(k,) for k in indices]
+    tasks = [dict(seed=args.seed, index=k, numpy_every=args.numpy_every, polish=not args.no_polish, options=options,
+                  backend=args.backend, family=args.family)
+             for (k,) in wanted if journal is None or not journal.done((k,))]
+    records: dict[tuple, dict] = {}
+    failures: dict[tuple, dict] = {}  # raised, as harness errors with the worker's traceback
+
+    def arrived(task, record):
+        records[_case_key(record)] = record
+        if journal is not None:
+            journal.add(record)
+        print(row(record), flush=True)
+
+    def failed(task, error):
+        identity = {"case": {"seed": task["seed"], "index": task["index"]}}
+        if journal is not None:
+            journal.add_failure(identity, error)
+        failures[_case_key(identity)] = {**identity, "harness_error": error.error, "traceback": error.traceback}
+        print(row(failures[_case_key(identity)]), flush=True)
+
+    if journal is not None:
+        journal.begin(len(wanted), len(wanted) - len(tasks))
+        if len(tasks) < len(wanted):
+            print(f"{out.with_suffix('.jsonl')}: {len(wanted) - len(tasks)} of {len(wanted)} cases already there, "
+                  f"running the other {len(tasks)}", flush=True)
+    if __name__ != "__main__":  # imported (the tests): its functions go to the workers by value, as from a script
+        import cloudpickle
+
+        cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    print(HEADER, flush=True)
+    t0 = time.perf_counter()
+    run_tasks(run_case, tasks, arrived, failed, workers=args.workers, scheduler=args.scheduler)
+    if journal is not None:
+        journal.end()
+        records = {**journal.results, **records}
+        for key in wanted:
+            failure = journal.failure(key)
+            if failure is not None:
+                failures[key] = {"case": failure["case"], "harness_error": failure["error"],
+                                 "traceback": failure["traceback"], "attempts": failure["attempts"]}
+    ordered = [records[key] if key in records else failures[key] for key in wanted]
+    summary = summarise(ordered)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    print(json.dumps(summary, indent=1))
+    if journal is not None:
         out.write_text(json.dumps({"seed": args.seed, "family": args.family, "options": options, "summary": summary,
-                                   "cases": records},
+                                   "cases": ordered},
                                   indent=1, default=float))
         print(f"wrote {out}")
     return 0

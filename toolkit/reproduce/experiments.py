@@ -273,21 +273,27 @@ def obstacle_clearance(problem: Problem, qs) -> float | None:
     return float(np.min(problem.clearances(np.asarray(qs))[:, rows])) + padding_of(problem)
 
 
-def summarise(trials: list[Trial]) -> dict:
+def summarise(trials: list[Trial], failed: list[dict] = ()) -> dict:
     """Per experiment and method: mean RMSE, completion %, mean total time and its STD, planning-time
-    spread, collisions %, success RMSE."""
+    spread, collisions %, success RMSE over the trials that ran (``n``); ``failed``: how many of its
+    trials raised instead (``failed``: their failure records, with "experiment" and "method"), counted
+    apart from every rate. A method whose every trial failed has a row of ``n`` 0 and ``failed``."""
     out = {}
     for experiment in EXPERIMENTS:
         rows = {}
         for method in METHODS:
             ts = [t for t in trials if t.experiment == experiment and t.method == method]
+            n_failed = sum(f["experiment"] == experiment and f["method"] == method for f in failed)
             if not ts:
+                if n_failed:
+                    rows[method] = {"n": 0, "failed": n_failed}
                 continue
             ok = [t for t in ts if t.success]
             total = np.array([t.total_time for t in ts])
             planning = np.array([t.planning_time for t in ts])
             rows[method] = {
                 "n": len(ts),
+                "failed": n_failed,
                 "rmse_m": float(np.mean([t.rmse for t in ts])),
                 "completion_pct": 100.0 * len(ok) / len(ts),
                 "mean_total_time_s": float(np.mean(total)),

@@ -6,16 +6,22 @@ Output folder:
 - ``run.json``: what the trials depend on (scene, seed, dt, backend, constraint mode) and one entry
   per invocation (how many trials it found on disk, how many it ran);
 - ``trials.jsonl``: one line per finished trial, appended and flushed as it arrives, so an
-  interrupted run loses only the trials in flight. Run the same command again (or with more
-  ``--goals``: the goals are a seeded sequence, goal k is the same for every count) and only the
-  missing trials run; a folder made with other settings is refused;
+  interrupted run loses only the trials in flight (:mod:`.journal`). Run the same command again (or
+  with more ``--goals``: the goals are a seeded sequence, goal k is the same for every count) and
+  only the missing trials run; a folder made with other settings is refused. A trial that raised is
+  a line too, with its error and traceback: the sweep goes on, the summary counts it apart
+  (``failed`` in each row, ``failed_trials`` in results.json), and the next run retries it once;
 - ``trajectories/``: the executed trajectories of the first KEEP_GOALS goals (figures, ``toolkit
   animate``);
 - ``results.json``, ``results.md`` and the figures, from all the trials of the requested goals.
+
+Test hook: with ``TOOLKIT_TRIAL_FAULT=EXPERIMENT/GOAL/METHOD`` in a worker's environment (e.g.
+``constrained/0/adapt``) that trial raises instead of running, to show what a failing trial does.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -26,17 +32,20 @@ import numpy as np
 
 from .. import scene as scenes
 from .engine import run_tasks
-from .experiments import (EXPERIMENTS, KEEP_GOALS, METHODS, Trial, make_goals, restricted_joint, run_trial,
+from .journal import Journal
+from .experiments import (EXPERIMENTS, KEEP_GOALS, METHODS, make_goals, restricted_joint, run_trial,
                           summarise, trial_dict, trial_from_dict, trial_key)
 from .figures import write_figures
 from .table import markdown_table
 
 TRIALS, RUN, TRAJECTORIES = "trials.jsonl", "run.json", "trajectories"
-SETTINGS_KEYS = ("scene", "seed", "dt", "backend", "constraint_mode")
+FAULT = "TOOLKIT_TRIAL_FAULT"
 
 
 def _task(**task):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if os.environ.get(FAULT) == f"{task['experiment']}/{task['goal_index']}/{task['method']}":
+        raise RuntimeError(f"{FAULT}: a fault injected into this trial (a test hook)")
     return run_trial(**task)
 
 
@@ -89,53 +98,9 @@ def _save_trajectory(path: Path, traj: dict) -> None:
     os.replace(tmp, path)  # a trial's trajectory is whole or absent
 
 
-class TrialStore:
-    """The finished trials of an output folder: ``trials.jsonl``, appended one line per trial."""
-
-    def __init__(self, out: Path, settings: dict):
-        self.out, self.settings = Path(out), settings
-        self.path = self.out / TRIALS
-        run_file = self.out / RUN
-        self.run = json.loads(run_file.read_text()) if run_file.exists() else {"settings": settings, "invocations": []}
-        theirs = {k: self.run["settings"].get(k) for k in SETTINGS_KEYS}
-        if theirs != settings:
-            differ = ", ".join(f"{k} {theirs[k]!r} (now {settings[k]!r})" for k in SETTINGS_KEYS if theirs[k] != settings[k])
-            raise ValueError(f"{self.out} holds trials of another setting: {differ}; choose another --out folder")
-        self.trials: dict[tuple, Trial] = {}
-        ran: dict[int, int] = {}
-        if self.path.exists():
-            for line in self.path.read_text().splitlines():
-                try:
-                    record = json.loads(line)
-                    trial = trial_from_dict(record["trial"])
-                except (ValueError, KeyError, TypeError):
-                    continue  # a line cut short by an interruption: that trial runs again
-                self.trials[trial.key] = trial
-                ran[record.get("invocation", -1)] = ran.get(record.get("invocation", -1), 0) + 1
-        for n, entry in enumerate(self.run["invocations"]):  # an interrupted invocation: count its lines
-            entry["ran"] = ran.get(n, 0)
-        self.invocation = len(self.run["invocations"])
-
-    def begin(self, wanted: int, found: int) -> None:
-        self.run["invocations"].append({"wanted": wanted, "found_on_disk": found, "ran": 0, "finished": False})
-        self._write_run()
-
-    def add(self, trial: Trial) -> None:
-        with open(self.path, "a") as f:
-            f.write(json.dumps({"invocation": self.invocation, "trial": trial_dict(trial)}) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        self.trials[trial.key] = trial
-        self.run["invocations"][-1]["ran"] += 1
-
-    def end(self) -> None:
-        self.run["invocations"][-1]["finished"] = True
-        self._write_run()
-
-    def _write_run(self) -> None:
-        tmp = self.out / (RUN + ".tmp")
-        tmp.write_text(json.dumps(self.run, indent=2))
-        os.replace(tmp, self.out / RUN)
+def _key_of(record: dict) -> tuple:
+    """A trial's key from its record or its failure line."""
+    return trial_key(record["experiment"], record["goal_index"], record["method"])
 
 
 def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out", workers: int = 2,
@@ -143,7 +108,8 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
               constraint_mode: str = "field", scene: str = "free", scheduler: str | None = None) -> dict:
     """Both experiments on ``goals`` seeded goals of ``scene``; returns the summary (also written to
     out/). Trials already in ``out/trials.jsonl`` (an interrupted or smaller run of the same setting)
-    are not run again."""
+    are not run again, but for those that failed there once (retried once). ``scheduler``: a running
+    Dask cluster's address (``workers`` is then that cluster's business)."""
     if goals < 1:
         raise ValueError(f"goals must be >= 1, got {goals}")
     if workers < 1:
@@ -157,17 +123,19 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     settings = {"scene": scene, "seed": seed, "dt": dt, "backend": backend or "default", "constraint_mode": constraint_mode}
-    store = TrialStore(out, settings)
+    journal = Journal(out / TRIALS, out / RUN, settings, key=_key_of, field="trial", parse=trial_from_dict,
+                      noun="trials")
     targets = make_goals(goals, seed, scene=scene)
-    for trial in store.trials.values():  # the goals are seeded: the trials on disk must be of these goals
+    for trial in journal.results.values():  # the goals are seeded: the trials on disk must be of these goals
         if trial.goal_index < goals and not np.allclose(trial.goal, targets[trial.goal_index], atol=1e-9):
             raise ValueError(f"{out / TRIALS}: goal {trial.goal_index} is {trial.goal}, this run's is "
                              f"{targets[trial.goal_index].tolist()}; choose another --out folder")
     wanted = [trial_key(e, g, m) for g in range(goals) for m in methods for e in EXPERIMENTS]
-    found = [k for k in wanted if k in store.trials]
+    found = [k for k in wanted if journal.done(k)]
+    retried = [k for k in wanted if not journal.done(k) and journal.failure(k)]
     tasks = []
     for experiment, g, method in wanted:
-        if (experiment, g, method) in store.trials:
+        if journal.done((experiment, g, method)):
             continue
         tasks.append(dict(experiment=experiment, goal_index=g, goal=targets[g], method=method, dt=dt, backend=backend,
                           restricted_joint=restricted_joint(g) if experiment == "constrained" else None, seed=seed,
@@ -175,38 +143,50 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
     joints = {restricted_joint(g) for g in range(goals)}
     build = None
     if backend in (None, "c") and any(t["method"] in ("optimal-adapt", "optimal-lqr", "adapt") for t in tasks):
-        _build_c_solvers(targets[0], dt, joints, scene)
-        build = lambda: _build_c_solvers(targets[0], dt, joints, scene)  # noqa: E731  (a real cluster's workers)
-    store.begin(len(wanted), len(found))
+        if scheduler:  # every worker builds into its own machine's cache before its first trial
+            build = functools.partial(_build_c_solvers, targets[0], dt, joints, scene)
+        else:  # the local cluster's workers share this process's cache: built once, here
+            _build_c_solvers(targets[0], dt, joints, scene)
+    journal.begin(len(wanted), len(found))
     done = [len(found)]
 
     def arrived(task, value):
         trial, traj = value
         if traj is not None:
             _save_trajectory(trajectory_path(out, task["experiment"], task["method"], task["goal_index"]), traj)
-        store.add(trial)
+        journal.add(trial_dict(trial), trial)
         done[0] += 1
         if progress:
-            _progress(done[0], len(wanted), time.perf_counter() - t_start, trial, len(found))
+            _progress(done[0], len(wanted), time.perf_counter() - t_start, _label(task), len(found))
 
-    if progress and found:
-        print(f"{out}: {len(found)} of {len(wanted)} trials already on disk, running the other {len(tasks)}",
-              file=sys.stderr)
-    run_tasks(_task, tasks, arrived, workers=workers, scheduler=scheduler, prepare=build if scheduler else None)
+    def failed(task, error):
+        journal.add_failure({k: task[k] for k in ("experiment", "goal_index", "method")}, error)
+        done[0] += 1
+        if progress:
+            _progress(done[0], len(wanted), time.perf_counter() - t_start, _label(task) + " FAILED", len(found))
+
+    if progress and (found or retried):
+        print(f"{out}: {len(found)} of {len(wanted)} trials already on disk, running the other {len(tasks)}"
+              + (f" ({len(retried)} of them failed before: retried once)" if retried else ""), file=sys.stderr)
+    run_tasks(_task, tasks, arrived, failed, workers=workers, scheduler=scheduler, prepare=build)
     if progress and tasks:
         print(file=sys.stderr)
-    store.end()
-    trials = sorted((store.trials[k] for k in wanted),
+    journal.end()
+    trials = sorted((journal.results[k] for k in wanted if k in journal.results),
                     key=lambda t: (t.experiment, t.goal_index, METHODS.index(t.method)))
-    summary = summarise(trials)
-    command = (f"toolkit reproduce --scene {scene} --goals {goals} --seed {seed} --dt {dt} --workers {workers}"
+    failed_trials = [journal.failure(k) for k in wanted if k not in journal.results]
+    summary = summarise(trials, failed_trials)
+    where = f"--scheduler {scheduler}" if scheduler else f"--workers {workers}"
+    command = (f"toolkit reproduce --scene {scene} --goals {goals} --seed {seed} --dt {dt} {where}"
                + (f" --methods {','.join(methods)}" if list(methods) != list(METHODS) else ""))
     meta = {"goals": goals, "seed": seed, "dt": dt, "backend": backend or "default", "workers": workers,
             "constraint_mode": constraint_mode, "scene": scene, "engine": "dask.distributed",
             "scheduler": scheduler or "local cluster",
             "wall_time_s": time.perf_counter() - t_start, "methods": list(methods),
-            "trials_found_on_disk": len(found), "trials_run": len(tasks), "command": command}
+            "trials_found_on_disk": len(found), "trials_run": len(tasks), "trials_failed": len(failed_trials),
+            "command": command}
     result = {"meta": meta, "summary": summary, "trials": [trial_dict(t) for t in trials],
+              "failed_trials": failed_trials,
               "goals": targets.tolist(), "regions": [scenes.region_of(g) for g in targets] if scene != "free" else None}
     (out / "results.json").write_text(json.dumps(result, indent=2))
     (out / "results.md").write_text(markdown_table(result))
@@ -220,11 +200,15 @@ def reproduce(goals: int = 30, seed: int = 0, out: str | Path = "reproduce_out",
     return result
 
 
-def _progress(done: int, total: int, elapsed: float, trial, resumed: int = 0) -> None:
+def _label(task: dict) -> str:
+    return f"{task['experiment'][:5]} goal {task['goal_index']} {task['method']}"
+
+
+def _progress(done: int, total: int, elapsed: float, last: str, resumed: int = 0) -> None:
     width = 30
     filled = int(width * done / total)
     ran = done - resumed
     eta = elapsed / ran * (total - done) if ran else 0.0
     sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {elapsed:5.0f} s elapsed, "
-                     f"~{eta:4.0f} s left  (last: {trial.experiment[:5]} goal {trial.goal_index} {trial.method})   ")
+                     f"~{eta:4.0f} s left  (last: {last})   ")
     sys.stderr.flush()

@@ -32,6 +32,9 @@ def markdown_table(result: dict) -> str:
              "| planning time min–max (s) |" + (" collisions (%) | min clearance (m) |" if in_scene else ""),
              "|---|---|---|---|---|---|---|" + ("---|---|" if in_scene else "")]
     for method, row in summary.get("unconstrained", {}).items():
+        if not row["n"]:
+            lines.append(f"| {NAMES[method]} | every trial failed ({row['failed']}) |")
+            continue
         p = PAPER_TABLE.get(method)
         line = (f"| {NAMES[method]} | {row['rmse_m']:.3f} \\| {p[0]:.3f} | {row['completion_pct']:.0f} \\| {p[1]} "
                 f"| {row['mean_total_time_s']:.3f} \\| {p[2]:.3f} | {row['std_total_time_s']:.3f} \\| {p[3]:.3f} "
@@ -43,6 +46,9 @@ def markdown_table(result: dict) -> str:
               + (" collisions (%) | min clearance (m) |" if in_scene else ""),
               "|---|---|---|---|---|---|" + ("---|---|" if in_scene else "")]
     for method, row in summary.get("constrained", {}).items():
+        if not row["n"]:
+            lines.append(f"| {NAMES[method]} | every trial failed ({row['failed']}) |")
+            continue
         paper = PAPER_CONSTRAINED_ERROR.get(method)
         line = (f"| {NAMES[method]} | {row['completion_pct']:.0f} | {row['constraints_kept_pct']:.0f} | "
                 f"{_f(row['rmse_successful_m'], '.3f')} | {_f(row['final_error_successful_m'], '.4f')} | "
@@ -58,6 +64,12 @@ def markdown_table(result: dict) -> str:
         for experiment, method, row in sampling:
             lines.append(f"| {experiment} | {NAMES[method]} | {row['sampling_solved_pct']:.0f} | "
                          f"{row['mean_tree_states']:.0f} | {_range(row)} |")
+    if result.get("failed_trials"):
+        lines += ["", f"**Failed trials** ({len(result['failed_trials'])}: they raised, so they are in no row above; "
+                      "their tracebacks are in results.json)", ""]
+        for f in result["failed_trials"]:
+            lines.append(f"- {f['experiment']} goal {f['goal_index']} {NAMES[f['method']]}: {f['error']} "
+                         f"({f['attempts']} attempt{'s' if f['attempts'] > 1 else ''})")
     return "\n".join(lines) + "\n"
 
 

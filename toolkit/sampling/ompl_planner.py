@@ -91,7 +91,12 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
+import pickle
+import signal
+import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -195,29 +200,52 @@ def _in_child(fn, *args, **kwargs):
 
     The ompl 1.7.0 wheel (the only one that binds EST) crashes in its static destructors when the
     interpreter that imported it exits ("free(): invalid pointer"), which would turn a passing test
-    run or CLI call into exit code 134. A forked multiprocessing child ends with os._exit and never
-    runs those destructors, so OMPL is only ever imported in such a child.
+    run or CLI call into exit code 134. A forked child that ends with os._exit never runs those
+    destructors, so OMPL is only ever imported in such a child.
+
+    The child is made by ``os.fork`` itself, not by ``multiprocessing.Process``: multiprocessing
+    refuses to start a child from a daemonic process ("daemonic processes are not allowed to have
+    children"), and a Dask worker started by ``dask worker`` is one. That check keeps
+    multiprocessing's own registry of children from being orphaned when a daemon is terminated; this
+    child is no member of it: it lives for this call only and is reaped here. Its result comes back
+    pickled through a pipe, read whole before the child is reaped (a result larger than the pipe's
+    buffer would otherwise block the child's write forever).
     """
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("fork")
-    receive, send = ctx.Pipe(duplex=False)
-
-    def target():
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into the caller's code
+        os.close(read_end)
+        code = 0
         try:
-            send.send(("ok", fn(*args, **kwargs)))
-        except BaseException as err:  # sent to the parent, re-raised there
-            send.send(("error", err))
-
-    child = ctx.Process(target=target, daemon=True)
-    child.start()
-    send.close()
+            try:
+                payload = pickle.dumps(("ok", fn(*args, **kwargs)))
+            except BaseException as err:  # sent to the parent, re-raised there
+                try:
+                    payload = pickle.dumps(("error", err))
+                except Exception:  # an exception that does not pickle: its text travels instead
+                    payload = pickle.dumps(("error", RuntimeError(traceback.format_exc())))
+            with os.fdopen(write_end, "wb") as pipe:
+                pipe.write(payload)
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except BaseException:  # noqa: BLE001 - nothing may escape the child but its exit code
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    reaped = False
     try:
-        kind, value = receive.recv()
-    except EOFError:
-        child.join()
-        raise OMPLUnavailableError(f"the OMPL child process died (exit code {child.exitcode})") from None
-    child.join()
+        with os.fdopen(read_end, "rb") as pipe:
+            payload = pipe.read()
+        _, status = os.waitpid(pid, 0)
+        reaped = True
+    finally:
+        if not reaped:  # interrupted while the child plans: do not leave it running
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    if not payload:
+        raise OMPLUnavailableError(f"the OMPL child process died (wait status {status})")
+    kind, value = pickle.loads(payload)
     if kind == "error":
         raise value
     return value
@@ -418,7 +446,8 @@ def _profile(n, dt, t_min, t_acc, peak, A, trapezoid):
 def plan_sampling(problem, planner: str = "rrt", time_budget: float = 5.0, seed: int = 0,
                   goal_tolerance: float = 1e-3, shortcut: bool = True, **options) -> SamplingPlan:
     """Plan ``problem`` with OMPL's RRT or EST, shortcut, and time-parametrise (see
-    :func:`_plan_sampling` for the options). OMPL runs in a forked child process (:func:`_in_child`)."""
+    :func:`_plan_sampling` for the options). OMPL runs in a forked child process (:func:`_in_child`),
+    also from a daemonic process such as a Dask worker."""
     return _in_child(_plan_sampling, problem, planner, time_budget, seed, goal_tolerance, shortcut, **options)
 
 
