@@ -6,6 +6,9 @@ GAP_TOL) or to a point Ipopt cannot improve (a local minimum, POLISH_TOL), witho
 violated row; on one case the NumPy reference must agree with C (1e-9 relative cost).
 """
 
+import json
+import operator
+
 import numpy as np
 import pytest
 
@@ -189,3 +192,33 @@ def test_statement_cases_replay_alone():
     a, b = fuzz.make_statement_case(SEED, 13), fuzz.make_statement_case(SEED, 13)
     assert a.describe() == b.describe()
     assert {o["kind"] for o in a.obstacles} == {"box", "plane"}
+
+
+def test_fuzz_runs_on_the_engine_streams_every_case_and_resumes(tmp_path):
+    out = tmp_path / "fuzz.json"
+    common = ["--seed", "0", "--numpy-every", "0", "--no-polish", "--workers", "1", "--out", str(out)]
+    assert fuzz.main(["--cases", "1", *common]) == 0
+    lines = [json.loads(line) for line in out.with_suffix(".jsonl").read_text().splitlines()]
+    assert [(line["record"]["case"]["index"], line["invocation"]) for line in lines] == [(0, 0)]
+    assert fuzz.main(["--cases", "2", *common]) == 0  # only case 1 runs
+    lines = [json.loads(line) for line in out.with_suffix(".jsonl").read_text().splitlines()]
+    assert [(line["record"]["case"]["index"], line["invocation"]) for line in lines] == [(0, 0), (1, 1)]
+    result = json.loads(out.read_text())
+    assert [r["case"]["index"] for r in result["cases"]] == [0, 1]
+    assert [r["planner"]["status"] for r in result["cases"]] == ["converged"] * 2
+    run = json.loads(out.with_suffix(".run.json").read_text())
+    assert [(i["found_on_disk"], i["ran"]) for i in run["invocations"]] == [(0, 1), (1, 1)]
+    with pytest.raises(SystemExit):  # another setting (polish) in the same files is refused
+        fuzz.main(["--cases", "2", "--numpy-every", "0", "--workers", "1", "--out", str(out)])
+
+
+def test_a_fuzz_case_that_raises_is_a_harness_error_retried_once(tmp_path, monkeypatch):
+    out = tmp_path / "fuzz.json"
+    # the harness's code goes to the worker by value: a family that raises there (seed / index: 0 / 0)
+    monkeypatch.setitem(fuzz.FAMILIES, "reach", operator.truediv)
+    for attempts in (1, 2, 2):  # the third run does not retry a case that failed twice
+        assert fuzz.main(["--cases", "1", "--workers", "1", "--out", str(out)]) == 0
+        [record] = json.loads(out.read_text())["cases"]
+        assert record["harness_error"] == "ZeroDivisionError: division by zero"
+        assert "in run_case" in record["traceback"] and record["attempts"] == attempts
+        assert json.loads(out.read_text())["summary"]["errors"] == [0]

@@ -16,6 +16,11 @@ On several machines (each with the toolkit installed, the same version)::
 The workers are Dask's own, daemonic processes; the OMPL baselines' child process is forked without
 multiprocessing (:func:`toolkit.sampling.ompl_planner._in_child`), so no worker option is needed.
 
+The task function (and ``prepare``) go to the workers by cloudpickle, once per sweep: a module
+registered with ``cloudpickle.register_pickle_by_value`` (a validation script imported by the
+tests) then travels by value to workers that do not have it. (Dask itself would pickle a function
+passed as an argument by reference.)
+
 A task that raises does not end the sweep: its exception comes back as a :class:`TaskError` (the
 worker's traceback as text) to ``on_error``, and the other tasks go on. So does a task whose worker
 died under it (Dask gives up on it after its ``allowed-failures`` restarts).
@@ -50,6 +55,7 @@ def run_tasks(fn: Callable, tasks: Iterable[dict], on_result: Callable, on_error
     tasks = list(tasks)
     if not tasks:
         return
+    import cloudpickle
     from dask.distributed import Client, LocalCluster, as_completed
 
     if scheduler:
@@ -59,9 +65,9 @@ def run_tasks(fn: Callable, tasks: Iterable[dict], on_result: Callable, on_error
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
-    preparation = None if prepare is None else (uuid.uuid4().hex, prepare)  # one per sweep
+    sweep = (uuid.uuid4().hex, cloudpickle.dumps((fn, prepare)))
     try:
-        futures = {client.submit(_call, fn, task, preparation, pure=False): n for n, task in enumerate(tasks)}
+        futures = {client.submit(_call, sweep, task, pure=False): n for n, task in enumerate(tasks)}
         for future in as_completed(futures):
             task = tasks[futures[future]]
             if future.status == "error":  # not fn's exception (_call returns those): the worker died under it
@@ -81,20 +87,24 @@ def run_tasks(fn: Callable, tasks: Iterable[dict], on_result: Callable, on_error
             cluster.close()
 
 
-_prepared: set = set()  # in a worker process: the sweeps whose prepare has run here
+_sweeps: dict = {}  # in a worker process: sweep token -> its task function, once its prepare has run here
 _prepare_lock = threading.Lock()  # a worker of several threads prepares once
 
 
-def _call(fn, task: dict, preparation):
-    """In a worker: prepare once per process and sweep, then ``fn(**task)``, its exception returned
-    as a TaskError (with this process's traceback, which a re-raised exception would not carry)."""
+def _call(sweep: tuple, task: dict):
+    """In a worker: load the sweep's function and prepare, once per process, then ``fn(**task)``, its
+    exception returned as a TaskError (with this process's traceback, which a re-raised exception
+    would not carry)."""
     try:
-        if preparation is not None:
-            token, prepare = preparation
-            with _prepare_lock:
-                if token not in _prepared:
+        token, payload = sweep
+        with _prepare_lock:
+            if token not in _sweeps:
+                import cloudpickle
+
+                fn, prepare = cloudpickle.loads(payload)
+                if prepare is not None:
                     prepare()
-                    _prepared.add(token)
-        return fn(**task)  # the task's keywords kept apart from submit()'s own (key, priority, ...)
+                _sweeps[token] = fn
+        return _sweeps[token](**task)  # the task's keywords kept apart from submit()'s own (key, priority, ...)
     except Exception as err:  # noqa: BLE001 - a failing task is a result of the sweep
         return TaskError(f"{type(err).__name__}: {err}", traceback.format_exc())
