@@ -4,7 +4,7 @@ disk, then write the results, the table and the figures.
 Output folder:
 
 - ``run.json``: what the trials depend on (scene, seed, dt, backend, constraint mode) and one entry
-  per invocation (how many trials it found on disk, how many it ran);
+  per invocation (how many trials it found on disk, how many it ran, how many of those failed);
 - ``trials.jsonl``: one line per finished trial, appended and flushed as it arrives, so an
   interrupted run loses only the trials in flight (:mod:`.journal`). Run the same command again (or
   with more ``--goals``: the goals are a seeded sequence, goal k is the same for every count) and
@@ -32,10 +32,10 @@ import numpy as np
 
 from .. import scene as scenes
 from .engine import run_tasks
-from .journal import Journal
 from .experiments import (EXPERIMENTS, KEEP_GOALS, METHODS, make_goals, restricted_joint, run_trial,
                           summarise, trial_dict, trial_from_dict, trial_key)
 from .figures import write_figures
+from .journal import Journal
 from .table import markdown_table
 
 TRIALS, RUN, TRAJECTORIES = "trials.jsonl", "run.json", "trajectories"
