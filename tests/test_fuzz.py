@@ -38,24 +38,21 @@ def test_fuzz_case_matches_ipopt(index):
 # direction at mu = 0.04 (solved again at mu0); 156, full steps realising 3 % of the model's
 # decrease to max_iterations (such a step raises mu)
 MENDED = (5, 155, 3, 156)
+MENDED_C_VS_NUMPY = (5, 155)  # ... and on these the NumPy reference repeats the C run
 
 
 @pytest.mark.parametrize("index", MENDED)
 def test_fuzz_case_mended(index):
-    r = fuzz.run_case(SEED, index, numpy_every=0)
+    r = fuzz.run_case(SEED, index, numpy_every=1 if index in MENDED_C_VS_NUMPY else 0)
     p = r["planner"]
     assert r["ipopt"]["status"] == "converged"
     assert p["status"] == "converged" and not p["restarted"], p
     assert p["max_violation"] <= fuzz.FEASIBLE_TOL
     assert r["stationary"], r["polish_drop"]
     assert r["cost_gap"] <= fuzz.GAP_TOL or index == 156  # 156: another local minimum, 2.2x Ipopt's cost
-
-
-@pytest.mark.parametrize("index", (5, 155))
-def test_fuzz_mended_case_c_matches_numpy(index):
-    r = fuzz.run_case(SEED, index, numpy_every=1, polish=False)
-    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
-    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+    if index in MENDED_C_VS_NUMPY:
+        assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+        assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
 def test_fuzz_tail_counted_by_the_stop_test():
@@ -165,11 +162,15 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
 # (xarm7, a via-point and a pose goal, line_search_failed 2e-3 above Ipopt) and 102 (tiago, a sphere,
 # a plane, a via-point and a pose goal: max_iterations 4.4x above Ipopt)
 STATEMENT = (72, 13, 29, 32, 40, 45, 81, 38, 100, 102)
+# ... and on these the NumPy reference repeats the C run: 32, two capsules and a via-point; 100, a
+# speed limit whose steps take second-order corrections of the elastic QP's and of the projected
+# steps, on a model with the rows' curvature
+STATEMENT_C_VS_NUMPY = (32, 100)
 
 
 @pytest.mark.parametrize("index", STATEMENT)
 def test_statement_case_matches_ipopt(index):
-    r = fuzz.run_case(SEED, index, numpy_every=0, family="statement")
+    r = fuzz.run_case(SEED, index, numpy_every=1 if index in STATEMENT_C_VS_NUMPY else 0, family="statement")
     assert "planner" in r, r.get("planner_error") or r.get("refused")
     p = r["planner"]
     assert r["ipopt"]["status"] == "converged"
@@ -177,15 +178,9 @@ def test_statement_case_matches_ipopt(index):
     assert p["max_violation"] <= fuzz.FEASIBLE_TOL
     assert r["cost_gap"] <= fuzz.GAP_TOL, r["cost_gap"]
     assert r["stationary"], r["polish_drop"]
-
-
-# 32: two capsules, a via-point; 100: a speed limit whose steps take second-order corrections of the
-# elastic QP's and of the projected steps, on a model with the rows' curvature
-@pytest.mark.parametrize("index", (32, 100))
-def test_statement_case_c_matches_numpy(index):
-    r = fuzz.run_case(SEED, index, numpy_every=1, polish=False, family="statement")
-    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
-    assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
+    if index in STATEMENT_C_VS_NUMPY:
+        assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+        assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
 def test_statement_cases_replay_alone():
