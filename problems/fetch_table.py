@@ -3,7 +3,7 @@
 The table top is the half-space z >= 0.55 m in front of the robot (a plane: every link sphere stays
 above it, the arm cannot reach under the table), the box 0.2 m on each side stands on it, turned
 0.3 rad about the vertical, and the goal is 0.1 m above the box's top. The cost is the paper's
-(design §5), so the problem differs from fetch_reach only by its two obstacles and its goal.
+(docs/method.md, 'The problem'), so the problem differs from fetch_reach only by its two obstacles and its goal.
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Adaptive initial path (design §2.1-2.2): the law's structure, the exact kinematic consistency of the
+"""The Adapt path (docs/method.md, 'The initial paths'): the law's structure, the exact kinematic consistency of the
 path, a hand-computed start, and convergence toward the IK joint goal within T = 5 s."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Position IK (design §2.3): reaches reachable goals to 1e-6 m, reports unreachable ones with the miss distance."""
+"""Position IK (docs/method.md, 'The problem'): reaches reachable goals to 1e-6 m, reports the miss of others."""
 
 import time
 

@@ -1,4 +1,4 @@
-"""Velocity-LQR baseline (design §6) against scipy's DARE and the LQ solver (design §9, item 6)."""
+"""Velocity LQR (docs/method.md, 'The initial paths') against scipy's DARE and the LQ solver ('Test oracles', 6)."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import scipy.linalg
 from toolkit.planner.lq import LQProblem, solve_lq
 from toolkit.planner.lqr import lqr_gain, lqr_path, lqr_riccati_scalar, lqr_weights
 
-ATOL_GAIN = 1e-10  # closed-form gain vs solve_discrete_are (§9.6)
+ATOL_GAIN = 1e-10  # closed-form gain vs solve_discrete_are (docs/method.md, 'Test oracles')
 N_JOINTS = 7
 
 

@@ -1,7 +1,7 @@
 """The paper's planner end to end (default backend: the generated C solver, itself checked against the
 NumPy reference iteration by iteration in test_codegen.py), judged against Ipopt and the constraints.
 
-Tolerances: joint windows 1e-6 rad in pin mode (design §3.9 b); obstacles 1e-4 m (the iLQR's
+Tolerances: joint windows 1e-6 rad in pin mode (docs/method.md, 'Stopping rule'); obstacles 1e-4 m (the iLQR's
 obstacle tolerance; the rank cut of the projection merges nearly dependent sphere rows, which leaves
 a least-squares residual of ~5e-5 m); goal within 1 cm; planner cost within 1% of Ipopt's optimum
 on the same problem (the acceptance bound of the planner issue).

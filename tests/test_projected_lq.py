@@ -1,4 +1,4 @@
-"""Oracle tests of the projected (nullspace) constrained LQ solve (design §9, items 1-5).
+"""Oracle tests of the projected (nullspace) constrained LQ solve (docs/method.md, 'Test oracles', items 1-5).
 
 The reference is a dense KKT solve of the whole equality-constrained QP over all dx_0..dx_N and
 du_0..du_{N-1}, written here independently of the solver. Multiplier convention (both sides):
@@ -16,9 +16,9 @@ from toolkit.planner.projection import (
     project_prioritized,
 )
 
-ATOL_KKT = 1e-9  # projected solve vs dense KKT, dx and du (§9.1)
-ATOL_RESIDUAL = 1e-12  # constraint residual of the projected solution (§9.1)
-ATOL_MULT = 1e-9  # §3.7 multipliers vs KKT multipliers (§9.2)
+ATOL_KKT = 1e-9  # projected solve vs dense KKT, dx and du (docs/method.md, 'Test oracles')
+ATOL_RESIDUAL = 1e-12  # constraint residual of the projected solution (docs/method.md, 'Test oracles')
+ATOL_MULT = 1e-9  # 'Multipliers' vs KKT multipliers (docs/method.md, 'Test oracles')
 ATOL_EXACT = 1e-12  # identities that hold to rounding (closed forms, duplicates)
 
 # --------------------------------------------------------------------------------------------
@@ -134,7 +134,7 @@ def rows_at(problem, rows: dict):
 
 
 def lq_cost(problem, dx, du):
-    """Quadratic model cost J(dx, du) of §3.1 (without constants)."""
+    """Quadratic model cost J(dx, du) of docs/method.md, 'Local model' (without constants)."""
     J = 0.0
     for i in range(problem.N):
         J += problem.q[i] @ dx[i] + problem.r[i] @ du[i]
@@ -246,7 +246,7 @@ def cat(vs):
 
 
 # --------------------------------------------------------------------------------------------
-# §9.1 Projected LQ = KKT; basis form = projector form
+# docs/method.md, 'Test oracles', 1: Projected LQ = KKT; basis form = projector form
 # --------------------------------------------------------------------------------------------
 
 
@@ -304,7 +304,7 @@ def test_projection_basis_and_projector_families_agree():
 
 
 # --------------------------------------------------------------------------------------------
-# §9.2 Multipliers
+# docs/method.md, 'Test oracles', 2: Multipliers
 # --------------------------------------------------------------------------------------------
 
 
@@ -352,7 +352,7 @@ def test_multiplier_sign_convention_is_sensitivity():
 
 
 # --------------------------------------------------------------------------------------------
-# §9.3 Unconstrained limit
+# docs/method.md, 'Test oracles', 3: Unconstrained limit
 # --------------------------------------------------------------------------------------------
 
 
@@ -437,7 +437,7 @@ def test_kinematic_diagonal_equals_per_joint_scalar_riccati():
 
 
 # --------------------------------------------------------------------------------------------
-# §9.4 Joint-limit closed form (§4.4)
+# docs/method.md, 'Test oracles', 4: Joint-limit closed form ('Potential fields')
 # --------------------------------------------------------------------------------------------
 
 
@@ -476,7 +476,7 @@ def test_joint_limit_row_closed_form(sigma):
 
 
 # --------------------------------------------------------------------------------------------
-# §9.5 Rank handling: duplicates, conflicts, k >= m; dropped rows; regularisation
+# docs/method.md, 'Test oracles', 5: Rank handling: duplicates, conflicts, k >= m; dropped rows; regularisation
 # --------------------------------------------------------------------------------------------
 
 
@@ -605,7 +605,7 @@ def test_failed_cholesky_is_reported_and_mu_raised():
 
 
 # --------------------------------------------------------------------------------------------
-# §3.4 Priorities
+# Priorities (docs/method.md, 'Projection')
 # --------------------------------------------------------------------------------------------
 
 

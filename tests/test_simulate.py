@@ -63,7 +63,7 @@ def test_pin_map_matches_to_pinocchio(fetch, panda):
 
 
 def _command(robot, ctrl, ex):
-    """tau_cmd of every step, recomputed from the recorded history (design §2.1 conventions for Lambda,
+    """tau_cmd of every step, recomputed from the recorded history (method.md, 'The initial paths': Lambda,
     the gains after the caps at each step's q)."""
     model, data = robot.model, robot.model.createData()
     e = ex.q_plan[:-1] - ex.q[:-1]

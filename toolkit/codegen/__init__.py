@@ -1,4 +1,4 @@
-"""Generated C backend of the projected constrained iLQR (design §10).
+"""Generated C backend of the projected constrained iLQR (docs/method.md, 'Implementation').
 
 - :mod:`toolkit.codegen.generate` -- the per-stage CasADi kernels of a problem (Gauss-Newton
   blocks, terminal blocks and the terminal residual's curvature, clearances and their Jacobian, stage and terminal cost) in one C file,

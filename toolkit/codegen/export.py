@@ -507,7 +507,7 @@ extern const double tk_bundled_u_ref[TK_BUNDLED_N * TK_NU];
 extern const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NX]; /* initial nominal (the solver uses */
 extern const double tk_bundled_us_init[TK_BUNDLED_N * TK_NU];       /* the rollout of us_init from x0) */
 
-/* Cost weights (design §5). w_x0, w_xmin, w_p0 enter through tk_bundled_sqrt_w; w_du, w_u, w_T, w_q
+/* Cost weights (docs/method.md, 'The problem'). w_x0, w_xmin, w_p0 enter through tk_bundled_sqrt_w; w_du, w_u, w_T, w_q
  * are compiled into the kernels (tk_kernels.c) and listed for information. */
 typedef struct {{
     double w_x0, w_xmin, w_p0, w_du, w_u, w_T, w_q;

@@ -1,4 +1,4 @@
-"""Generated part of the C backend: the per-stage kernels of one problem (design §10).
+"""Generated part of the C backend: the per-stage kernels of one problem (docs/method.md, 'Implementation').
 
 Only what varies from problem to problem is generated; the solver core is the hand-written C of
 ``toolkit/codegen/csrc/`` (``ilqr.c``, ``linalg.c``), specialised at compile time by the generated

@@ -1,8 +1,8 @@
-"""Which inequality rows enter the projection, and with which target (design §4).
+"""Which inequality rows enter the projection, and with which target (docs/method.md, 'Potential fields').
 
 Every clearance row rho_c(x_i) >= 0 (stages i = 1..N) becomes, when active, the linear equality
 
-    drho_c(x̄_i) . dx_i = delta_c,i                                      (design §4.3)
+    drho_c(x̄_i) . dx_i = delta_c,i                                      (docs/method.md, 'Potential fields')
 
 Two target modes:
 
@@ -14,7 +14,7 @@ Two target modes:
   row is pushed back in; its fixed point is the band edge rho = rho_0 (limits tightened by rho_0).
 
 Activation follows a primal-dual active-set rule on the LQ subproblem (our resolution of the slow
-release of design §4.5, which freed 1-3 stages per iteration): a row is active in the next inner
+release of docs/method.md, 'Potential fields', which freed 1-3 stages per iteration): a row is active in the next inner
 solve if it was active and its multiplier holds (lambda = -nu >= -tau_mu), or if it was inactive and
 the LQ step predicts it crosses its boundary (rho_b for "pin", rho_0 for "field"). Whole arcs enter
 and leave in one inner solve, and the arc junctions are placed by a secant search on the junction

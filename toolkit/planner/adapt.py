@@ -1,6 +1,6 @@
-"""Adaptive initial path ("Adapt", [BVJ] Sec. III-A; design §2.1-2.2).
+"""Adaptive initial path ("Adapt", [BVJ] Sec. III-A; docs/method.md, 'The initial paths').
 
-Low-level law (per joint j, element-wise; design §2.1)::
+Low-level law (per joint j, element-wise; docs/method.md, 'The initial paths')::
 
     e_i     = x_goal - x_i
     edot_i  = (e_i - e_{i-1}) / dt,        e_{-1} := e_0, so edot_0 = 0
@@ -13,7 +13,7 @@ Lam = e (e^2 + edot^2 + I^2) ~ e (e^2 + I_inf^2): the stiffness left at the end 
 joint that starts close to its goal (small I_inf) converges slowly -- the steady offset of [BVJ]'s
 joint 5.
 
-Estimated model and path (design §2.2): per joint, M_hat qdd + D_hat qd = tau - g_c(q) with
+Estimated model and path (docs/method.md, 'The initial paths'): per joint, M_hat qdd + D_hat qd = tau - g_c(q) with
 M_hat = diag(m_hat), D_hat = diag(d_hat); gravity is compensated exactly and cancels. Semi-implicit
 Euler, starting at rest::
 
@@ -24,7 +24,7 @@ Outputs xs[i] = q_i (i = 0..N) and us[i] = qd_{i+1} (i = 0..N-1). ``xs[i+1]`` is
 ``xs[i] + dt * us[i]``, so the kinematic model x+ = x + dt u of the optimiser reproduces the path
 exactly, and us[i] = (xs[i+1] - xs[i]) / dt up to rounding.
 
-Default gains (:meth:`AdaptGains.for_robot`) [proposal, design §2.4 leaves them to tuning]
+Default gains (:meth:`AdaptGains.for_robot`) [ours; the paper leaves them to tuning]
 -----------------------------------------------------------------------------------------
 With the physical values (m = diag M(q0), d = URDF damping) the law cannot converge in 5 s: on
 Fetch's shoulder lift d/m = 1/1.88 s^-1, so any oscillation decays at d/(2m) = 0.27 s^-1 at best, and
@@ -71,7 +71,7 @@ _FALLBACK_TAU_V = 0.1     # m/d when the URDF has no effort or velocity limit, s
 
 
 def lam(e, e_dot, integral):
-    """Lambda(e) = e^3 + e edot^2 + e I^2, element-wise (design §2.1)."""
+    """Lambda(e) = e^3 + e edot^2 + e I^2, element-wise (docs/method.md, 'The initial paths')."""
     e = np.asarray(e, dtype=float)
     return e * (e * e + np.square(e_dot) + np.square(integral))
 
@@ -188,7 +188,7 @@ class AdaptPath:
 
 def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: AdaptGains | None = None,
                tau_max=None, velocity_limit=None, loop=None) -> AdaptPath:
-    """Simulate the adaptive law in closed loop on the estimated model (design §2.1-2.2).
+    """Simulate the adaptive law in closed loop on the estimated model (docs/method.md, 'The initial paths').
 
     Parameters
     ----------
@@ -197,7 +197,7 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
     T, dt : horizon and step, s; N = T / dt steps (T must be a multiple of dt).
     gains : AdaptGains; default ``AdaptGains.for_robot(robot, x0)``.
     tau_max : torque saturation (nq,) or scalar; default ``robot.effort_limit``; ``np.inf`` = none.
-    velocity_limit : None/False = no velocity clipping (design §2); True = ``robot.velocity_limit``;
+    velocity_limit : None/False = no velocity clipping (as the paper); True = ``robot.velocity_limit``;
         or an array/scalar: the model velocity qd (= us) is clipped to +-velocity_limit.
     loop : the simulation loop, :func:`adapt_loop` (default) or the C one of the generated backend
         (``CSolver.adapt_loop``), which has the same arguments.
@@ -233,7 +233,7 @@ def adapt_path(robot, x0, x_goal, *, T: float = 5.0, dt: float = 1e-3, gains: Ad
 
 
 def adapt_loop(N, dt, x0, x_goal, gamma, decay, gain_in, tau_max, v_max):
-    """The closed loop of the law on the estimated model (design §2.1-2.2): xs, us, taus."""
+    """The closed loop of the law on the estimated model (docs/method.md, 'The initial paths'): xs, us, taus."""
     nq = x0.size
     xs = np.empty((N + 1, nq))
     us = np.empty((N, nq))

@@ -10,7 +10,7 @@ velocity passes through the coarse knots exactly and moves linearly between them
 (boxes, convex) hold at every fine stage where they held at the knots.
 
 The fine solve is the unchanged solver from a better start: its result is the fine problem's optimum
-and meets the same stopping rule (design §3.9). With joint windows its active-set search only moves
+and meets the same stopping rule (docs/method.md, 'Stopping rule'). With joint windows its active-set search only moves
 the junctions of the pinned arcs, by less than one coarse stage (2 fine iterations on Fetch); with
 obstacles, whose rows are nonlinear between the knots, it takes more (7 on panda_obstacle).
 """

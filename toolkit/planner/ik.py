@@ -1,4 +1,4 @@
-"""Inverse kinematics: the joint goal x_goal = IK(p_goal[, R_goal]) of the adaptive path (design §2.3).
+"""Inverse kinematics: the joint goal x_goal = IK(p_goal[, R_goal]) of the Adapt path (docs/method.md, 'The problem').
 
 Damped least squares (Levenberg-Marquardt) on the robot's CasADi forward kinematics and frame
 Jacobian, with a nullspace pull toward the start configuration. Each iteration, with the task error
@@ -27,7 +27,7 @@ the residual of terms.ee_orientation):
   Gauss-Newton steps reach ``tol`` in one or two iterations instead of fighting the O(|dq_null|^2)
   error each nullspace step adds.
 
-Joint limits are **not** enforced by default (design §2.3 asks for no clamping). With
+Joint limits are **not** enforced by default (the paper lets the Adapt path break them, method.md 'The problem'). With
 ``respect_limits=True`` the iterate is kept inside [lower, upper], the robot's limits or the bounds
 given (a problem passes its joint windows, :meth:`toolkit.Problem.joint_goal`): a joint at a bound
 whose step points outward is frozen (its Jacobian column and nullspace row are removed) and the step

@@ -1,4 +1,4 @@
-"""The projected constrained iLQR (design §3.10), NumPy reference implementation.
+"""The projected constrained iLQR (docs/method.md, 'One iteration'), NumPy reference implementation.
 
 One iteration:
 
@@ -6,12 +6,12 @@ One iteration:
 2. choose the active clearance rows and their targets (:mod:`.active_set`);
 3. solve the equality-constrained LQ by projection + Riccati (:mod:`.lq`), re-solving while the
    primal-dual active-set rule changes the rows (add predicted crossings, release rows whose
-   multiplier pulls, design §3.7); where the rule does not settle, or its step is no descent
+   multiplier pulls, docs/method.md, 'Multipliers'); where the rule does not settle, or its step is no descent
    direction, the step is that of the elastic QP of the merit's model (:mod:`.l1qp`);
-4. line search on the merit (design §3.8) with the rollout u_i = ū_i + α k_i + K_i (x_i - x̄_i), a
+4. line search on the merit (docs/method.md, 'Line search') with the rollout u_i = ū_i + α k_i + K_i (x_i - x̄_i), a
    full step that a curved row fails first corrected to second order (second_order);
 5. stop when the merit no longer changes, the hard rows hold and the active set is settled, or the
-   step has no first-order decrease left (§3.9).
+   step has no first-order decrease left (docs/method.md, 'Stopping rule').
 
 A failed line search or a singular step ends with a status and the best iterate; the
 solver never returns NaN.
@@ -173,7 +173,7 @@ class ProjectedILQR:
         self.options = options or ILQROptions()
         self.linearize = Linearizer(problem, curvature=terminal_curvature(problem, self.options))
         # rows: the problem's clearances (nc, stages 0..N), then the input rows, which act on u_{i-1}
-        # at row stage i = 1..N (the stage whose state rows are also moved onto u_{i-1}, design §3.2),
+        # at row stage i = 1..N (the stage whose state rows are also moved onto u_{i-1}, docs/method.md, 'Moving rows'),
         # pinned in both modes: two velocity rows per joint with a finite limit, vmax - u_{i-1} >= 0
         # and vmax + u_{i-1} >= 0 (constant gradients), then the ni rows of the mixed constraints,
         # rho(x_{i-1}, u_{i-1}) >= 0 (gradients F on dx_{i-1}, E on du_{i-1} from the model)
@@ -269,7 +269,7 @@ class ProjectedILQR:
         return float(np.max(-rho[1:], initial=0.0))
 
     def merit(self, cost, rho, w) -> float:
-        """Exact-penalty merit Phi = J + w sum_{i>=1} max(0, -rho - tol) (+ w_U sum U in mode F), §3.8.
+        """Exact-penalty merit Phi = J + w sum_{i>=1} max(0, -rho - tol) (+ w_U sum U in mode F), 'Line search'.
 
         It depends on the iterate only (not on which rows are active), so the iterates' merits
         can be compared from one iteration to the next. It counts violations past each row's
@@ -282,7 +282,7 @@ class ProjectedILQR:
         return phi
 
     def model_decrease(self, model, sol, w) -> tuple[float, float]:
-        """(pred, slope) of the merit along the LQ step d = (dx, du) (design §3.8, our globalisation).
+        """(pred, slope) of the merit along the LQ step d = (dx, du) (docs/method.md, 'Line search', our globalisation).
 
         pred = m(0) - m(d) is the decrease of the merit's local model
             m(d) = J + g.d + 1/2 d^T H d + w sum max(0, -(rho + tol + drho d)) (+ w_U sum U' drho d),
@@ -330,7 +330,7 @@ class ProjectedILQR:
         nc = self.nc
         C = [model.drho[i][active[i, :nc]] for i in range(N + 1)]
         d = [delta[i, :nc][active[i, :nc]] for i in range(N + 1)]
-        # the input rows of row stage i + 1 on stage i, Eu du_i + D dx_i = eu (design §3.2's state-input
+        # the input rows of row stage i + 1 on stage i, Eu du_i + D dx_i = eu ('Moving rows': state-input
         # rows): the velocity rows (D = 0) above the mixed rows, in column order (their multipliers
         # nu_input come back in that order, step())
         velocity, mixed = slice(nc, nc + self.nv), slice(nc + self.nv, None)
@@ -407,7 +407,7 @@ class ProjectedILQR:
 
     # -- the loop ----------------------------------------------------------------------------------
     def step(self, model, active, delta, mu, w, timer):
-        """LQ step with primal-dual active-set re-solves (design §3.3-3.7, §4.4).
+        """LQ step with primal-dual active-set re-solves (docs/method.md, 'Potential fields').
 
         The loop ends when the primal-dual rule keeps the rows (``settled``); when it proposes rows
         it proposed before in this iteration (a cycle: the rule alone would not settle) or after
@@ -427,7 +427,7 @@ class ProjectedILQR:
             sol, mu = self._solve_lq(self._lq_problem(model, active, delta, w), mu, timer)
             if not sol.success:
                 return sol, active, active, False, mu, inner, 0.0, 0.0
-            lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu (§3.7)
+            lam = np.zeros_like(rho)  # holding multipliers of the active rows, lambda = -nu ('Multipliers')
             for i in np.flatnonzero(active.any(axis=1)):
                 lam[i, :nc][active[i, :nc]] = -np.nan_to_num(sol.nu_state[i], nan=0.0)
                 if i:
@@ -487,7 +487,7 @@ class ProjectedILQR:
         return proposed
 
     def line_search(self, xs, us, sol, phi, slope, w, correct=None):
-        """Armijo backtracking on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope (design §3.8).
+        """Armijo backtracking on the merit, Phi(alpha) <= Phi(0) + c1 alpha slope (docs/method.md, 'Line search').
 
         Where the full step fails, ``correct(rho_new, trial)`` (the rows of the full step of the solution
         ``trial``) may return the solution of its second-order correction (second_order), whose full
@@ -558,7 +558,7 @@ class ProjectedILQR:
         return corrected if corrected.success else None
 
     def solve(self, xs_init, us_init) -> Result:
-        """Iterate from the rollout of (xs_init, us_init) (design §3.10)."""
+        """Iterate from the rollout of (xs_init, us_init) (docs/method.md, 'One iteration')."""
         pb, o = self.problem, self.options
         t_start = time.perf_counter()
         timer = _Timer()
@@ -577,8 +577,8 @@ class ProjectedILQR:
         t0 = time.perf_counter()
         model = self._model(xs, us)
         timer.add("linearize", t0)
-        active = model.rows < self.bound + self.row_tol  # rows at or past their boundary (design §4)
-        active[0] = False  # x_0 is fixed: its rows cannot be influenced (design §3.2)
+        active = model.rows < self.bound + self.row_tol  # rows at or past their boundary ('One iteration')
+        active[0] = False  # x_0 is fixed: its rows cannot be influenced (docs/method.md, 'Moving rows')
         active = self._one_per_input(np.zeros_like(active), active)
         mu, K, history, status = o.mu0, np.zeros((pb.N, pb.nu, pb.nx)), [], MAX_ITERATIONS
         w = o.w_h  # exact-penalty weight: never below twice the largest holding multiplier
@@ -623,7 +623,7 @@ class ProjectedILQR:
             # a linear tail leaves change / (1 - r) where a step's change is small: the stop tests
             # compare to small (1 - r) what they measure
             small_flat = small * (1 - tail_rate(changes))
-            for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation (§3.8)
+            for attempt in range(o.max_mu_increases + 1):  # on a failed search: more regularisation ('Line search')
                 if not sol.success:
                     break
                 pred, slope = self.model_decrease(model, sol, w)
@@ -721,7 +721,7 @@ class ProjectedILQR:
                 timer.add("linearize", t0)
 
         if pb.nc and np.any(pb.clearances(pb.x0) < -self.row_tol[:pb.nc]):
-            status = INFEASIBLE_START  # rows at x_0 cannot be influenced (design §3.2)
+            status = INFEASIBLE_START  # rows at x_0 cannot be influenced (docs/method.md, 'Moving rows')
         info = {"constraint_mode": o.constraint_mode, "active_rows": int(active.sum()),
                 **{f"time_{k}_s": v for k, v in timer.totals.items()}, **start_info}
         if error:

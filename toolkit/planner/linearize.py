@@ -1,4 +1,4 @@
-"""Local model of a problem along a nominal trajectory (design §3.1).
+"""Local model of a problem along a nominal trajectory (docs/method.md, 'Local model').
 
 Built from the problem's own CasADi Functions, so the planner cannot drift from what Ipopt solves:
 

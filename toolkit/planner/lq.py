@@ -1,9 +1,9 @@
 """Projected (nullspace) equality-constrained LQ solve: the inner step of the constrained iLQR.
 
-NumPy reference implementation of design §3.1-3.7, independent of any robot. It is written to
+NumPy reference implementation of docs/method.md, 'Local model' to 'Multipliers', robot-free. It is written to
 be read and to serve as the oracle of the generated C solver.
 
-Problem (§3.1), deviations about a nominal, stages i = 0..N-1::
+Problem (docs/method.md, 'Local model'), deviations about a nominal, stages i = 0..N-1::
 
     minimise   sum_i [ q_i^T dx_i + r_i^T du_i + 1/2 dx_i^T Q_i dx_i + 1/2 du_i^T R_i du_i
                        + du_i^T P_i dx_i ]  +  q_N^T dx_N + 1/2 dx_N^T Q_N dx_N
@@ -13,15 +13,15 @@ Problem (§3.1), deviations about a nominal, stages i = 0..N-1::
 
 Steps:
 
-1. :func:`stack_stage_constraints` moves the rows of stage i+1 onto u_i (§3.2), with F built from
+1. :func:`stack_stage_constraints` moves the rows of stage i+1 onto u_i ('Moving rows'), with F built from
    **A_i**, and drops rows that fail the relative-degree test.
-2. :func:`project_stages` projects every stage (§3.3-3.4, :mod:`toolkit.planner.projection`).
-3. :func:`backward_pass` runs the Riccati recursion on the reparametrised stages (§3.5-3.6).
+2. :func:`project_stages` projects every stage (docs/method.md, 'Projection', :mod:`toolkit.planner.projection`).
+3. :func:`backward_pass` runs the Riccati recursion on the reparametrised stages (docs/method.md, 'Riccati recursion').
 4. :func:`forward_pass_linear` rolls the LQ policy out from dx_0 = 0.
-5. :func:`row_multipliers` recovers the row multipliers (§3.7).
+5. :func:`row_multipliers` recovers the row multipliers (docs/method.md, 'Multipliers').
 
 :func:`solve_lq` chains them and returns an :class:`LQSolution`; :func:`solve_lq_regularised`
-raises mu on a failed Cholesky (the schedule of §3.6).
+raises mu on a failed Cholesky (the schedule of docs/method.md, 'Riccati recursion').
 
 Sign convention of the multipliers: L = J + sum nu^T (row(dx, du) - rhs), i.e. stationarity
 reads grad J + (row Jacobian)^T nu = 0. For a pure-state row moved onto u_{i-1} the multiplier is
@@ -48,10 +48,10 @@ from toolkit.planner.projection import (
 
 TAU_RD = options.BY_NAME["tau_rd"].default
 """Relative-degree test: a row c of C_{i+1} is dropped when ||c B_i|| <= TAU_RD ||C_{i+1}|| ||B_i||
-(§3.2; the design gives no value, this is ours)."""
+(docs/method.md, 'Moving rows'; the paper gives no value, this is ours)."""
 
 TOL_INFEASIBLE_START = 1e-12
-"""A stage-0 row with |d_0| above this is reported as an infeasible start (§3.2)."""
+"""A stage-0 row with |d_0| above this is reported as an infeasible start (docs/method.md, 'Moving rows')."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -95,7 +95,7 @@ def _rhs(vec_list, blocks, name):
 
 @dataclass
 class LQProblem:
-    """Data of the equality-constrained LQ problem of §3.1 (time-first arrays).
+    """Data of the equality-constrained LQ problem of docs/method.md, 'Local model' (time-first arrays).
 
     Per-stage arrays have a leading axis of length N (stages 0..N-1). Row lists may hold
     ``None`` or empty blocks; every stage can have a different number of rows.
@@ -172,7 +172,7 @@ class LQProblem:
 
 
 # --------------------------------------------------------------------------------------------
-# §3.2 Moving pure-state rows onto the previous input
+# Moving pure-state rows onto the previous input (docs/method.md, 'Moving rows')
 # --------------------------------------------------------------------------------------------
 
 
@@ -200,7 +200,7 @@ class RowOrigin(NamedTuple):
 
 @dataclass
 class StageRows:
-    """Rows moved onto stage i: E_i du_i + F_i dx_i = e_i (§3.2)."""
+    """Rows moved onto stage i: E_i du_i + F_i dx_i = e_i (docs/method.md, 'Moving rows')."""
 
     E: np.ndarray
     F: np.ndarray
@@ -211,7 +211,7 @@ class StageRows:
 def stack_stage_constraints(
     problem: LQProblem, *, tau_rd: float = TAU_RD
 ) -> tuple[list[StageRows], list[DroppedRow], bool]:
-    """Build E_i, F_i, e_i for i = 0..N-1 (design §3.2).
+    """Build E_i, F_i, e_i for i = 0..N-1 (docs/method.md, 'Moving rows').
 
     E_i = [Eu_i ; C_{i+1} B_i],  F_i = [D_i ; C_{i+1} A_i],  e_i = [eu_i ; d_{i+1} - C_{i+1} b_i].
 
@@ -258,7 +258,7 @@ def project_stages(
     tau_rank: float = TAU_RANK,
     sigma_floor: float = SIGMA_FLOOR,
 ) -> list[Projection]:
-    """Project every stage (design §3.3-3.4)."""
+    """Project every stage (docs/method.md, 'Projection')."""
     project = project_constraints if nullspace == "basis" else project_constraints_projector
     return [
         project(st.E, st.F, st.e, scale_rows=scale_rows, tau_rank=tau_rank, sigma_floor=sigma_floor)
@@ -267,7 +267,7 @@ def project_stages(
 
 
 # --------------------------------------------------------------------------------------------
-# §3.5-3.6 Reparametrised stage and backward Riccati recursion
+# Reparametrised stage and backward Riccati recursion (docs/method.md, 'Riccati recursion')
 # --------------------------------------------------------------------------------------------
 
 
@@ -283,7 +283,7 @@ class BackwardResult:
     k: np.ndarray | None = None
     """(N, m) feedforward k_i = Theta_i + Z_i l_i."""
     Zl: np.ndarray | None = None
-    """(N, m) nullspace part Z_i l_i of the feedforward (scaled by alpha in the line search, §3.8)."""
+    """(N, m) nullspace part Z_i l_i of the feedforward (scaled by alpha in the line search, 'Line search')."""
     l: list = field(default_factory=list)
     """(p_i,) free feedforward in nullspace coordinates."""
     L: list = field(default_factory=list)
@@ -308,7 +308,7 @@ def backward_pass(
     nullspace: Literal["basis", "projector"] = "basis",
     projector_rcond: float = 1e-10,
 ) -> BackwardResult:
-    """Riccati recursion on the reparametrised stages (design §3.5-3.6).
+    """Riccati recursion on the reparametrised stages (docs/method.md, 'Riccati recursion').
 
     Parameters
     ----------
@@ -350,7 +350,7 @@ def backward_pass(
         Theta, Gamma, Z = proj.Theta, proj.Gamma, proj.Z
         p = Z.shape[1]
 
-        # §3.5: substitute du = Theta + Gamma dx + Z v.
+        # docs/method.md, 'Riccati recursion': substitute du = Theta + Gamma dx + Z v.
         A_t = A + B @ Gamma
         B_t = B @ Z
         b_t = b + B @ Theta
@@ -362,7 +362,7 @@ def backward_pass(
         R_tt = Z.T @ R @ Z
         P_tt = Z.T @ (P + R @ Gamma)
 
-        # §3.6: stage quantities of the Riccati recursion.
+        # docs/method.md, 'Riccati recursion': stage quantities of the Riccati recursion.
         S_next, s_next = S[i + 1], s[i + 1]
         s_plus = s_next + S_next @ b_t
         g = r_tt + B_t.T @ s_plus  # (p,)
@@ -371,7 +371,7 @@ def backward_pass(
         H = 0.5 * (H + H.T)
 
         if p == 0:
-            # k_i >= m with full rank: u_i is fixed by the rows, no factorisation (§3.4).
+            # k_i >= m with full rank: u_i is fixed by the rows, no factorisation (docs/method.md, 'Projection').
             l, L = np.zeros(0), np.zeros((0, n))
         elif nullspace == "basis":
             try:
@@ -387,7 +387,7 @@ def backward_pass(
             l = -H_pinv @ g
             L = -H_pinv @ G
 
-        # Value function, regularised form (§3.6).
+        # Value function, regularised form (docs/method.md, 'Riccati recursion').
         LtG = L.T @ G
         S_i = Q_t + A_t.T @ S_next @ A_t + L.T @ H @ L + LtG + LtG.T
         S[i] = 0.5 * (S_i + S_i.T)
@@ -407,7 +407,7 @@ def backward_pass(
 
 
 # --------------------------------------------------------------------------------------------
-# Linear forward pass and §3.7 multipliers
+# Linear forward pass and multipliers (docs/method.md, 'Multipliers')
 # --------------------------------------------------------------------------------------------
 
 
@@ -436,7 +436,7 @@ def row_multipliers(
     dx: np.ndarray,
     du: np.ndarray,
 ) -> list[np.ndarray]:
-    """Multipliers of the stacked rows of every stage (design §3.7).
+    """Multipliers of the stacked rows of every stage (docs/method.md, 'Multipliers').
 
         nu_i = -(E_i^+)^T [ r_i + R_i du_i + P_i dx_i + B_i^T (s_{i+1} + S_{i+1} dx_{i+1}) ]
 
@@ -470,7 +470,7 @@ class LQSolution:
     failed_stage: int | None
     """Stage of the failed factorisation, else None."""
     dropped_rows: list[DroppedRow]
-    """Pure-state rows not enforced (§3.2)."""
+    """Pure-state rows not enforced (docs/method.md, 'Moving rows')."""
     infeasible_start: bool
     """A stage-0 row is violated by x_0."""
     row_origin: list[list[RowOrigin]]
@@ -563,7 +563,7 @@ def solve_lq(
     sigma_floor: float = SIGMA_FLOOR,
     tau_rd: float = TAU_RD,
 ) -> LQSolution:
-    """Solve the equality-constrained LQ problem by projection and Riccati (design §3.2-3.7).
+    """Solve the equality-constrained LQ problem by projection and Riccati ('Riccati recursion').
 
     Parameters
     ----------
@@ -598,7 +598,7 @@ def solve_lq_regularised(
     timings: dict | None = None,
     **kwargs,
 ) -> LQSolution:
-    """:func:`solve_lq` with the mu schedule of §3.6: on failure mu <- max(10 mu, mu_min), retry.
+    """:func:`solve_lq` with the mu schedule ('Riccati recursion'): on failure mu <- max(10 mu, mu_min), retry.
 
     The projection is computed once. Returns the last (failed) solution if mu exceeds mu_max
     (``solution.mu`` is the mu of the last backward pass). ``timings``: a dict whose "project",

@@ -1,4 +1,4 @@
-"""Velocity-LQR baseline initial path (design §6, "Optimal-LQR").
+"""Velocity-LQR baseline initial path (docs/method.md, 'The initial paths', "Optimal-LQR").
 
 For the kinematic model x_{i+1} = x_i + dt u_i with Q_L = q_L I and R_L = r_L I the discrete
 algebraic Riccati equation decouples per joint into the scalar equation
@@ -19,7 +19,7 @@ import numpy as np
 
 
 def lqr_riccati_scalar(q_L: float, r_L: float, dt: float) -> float:
-    """Positive root s of the scalar DARE of x+ = x + dt u (design §6)."""
+    """Positive root s of the scalar DARE of x+ = x + dt u (docs/method.md, 'The initial paths')."""
     if q_L <= 0 or r_L <= 0 or dt <= 0:
         raise ValueError("q_L, r_L and dt must be positive")
     dt2 = dt * dt
@@ -27,7 +27,7 @@ def lqr_riccati_scalar(q_L: float, r_L: float, dt: float) -> float:
 
 
 def lqr_gain(q_L: float, r_L: float, dt: float) -> float:
-    """Scalar velocity-LQR gain K_L = dt s / (r_L + dt^2 s) (design §6), the same for every joint."""
+    """Scalar velocity-LQR gain K_L = dt s / (r_L + dt^2 s) ('The initial paths'), the same for every joint."""
     s = lqr_riccati_scalar(q_L, r_L, dt)
     return dt * s / (r_L + dt * dt * s)
 
@@ -47,7 +47,7 @@ def lqr_path(
     time_constant: float = 1.0,
     u_max: float | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Roll out the saturated velocity LQR toward ``x_goal`` (design §6).
+    """Roll out the saturated velocity LQR toward ``x_goal`` (docs/method.md, 'The initial paths').
 
     Parameters
     ----------

@@ -1,10 +1,10 @@
 """The paper's methods by name, their initial paths (the methods themselves, over both backends, are
 :func:`toolkit.methods.plan`).
 
-- ``adapt``: the adaptive initial path alone (design §2).
+- ``adapt``: the adaptive initial path alone (docs/method.md, 'The initial paths').
 - ``optimal-adapt``: the projected constrained iLQR with the Adapt path as initial nominal and as
   the tracked reference (the paper's method).
-- ``optimal-lqr``: the same solver and cost with the velocity-LQR path (design §6; at the acceleration
+- ``optimal-lqr``: the same solver and cost with the velocity-LQR path ('The initial paths'; at the acceleration
   and torque levels a double-integrator LQR per joint, executed in closed loop: _second_order_leg).
 """
 

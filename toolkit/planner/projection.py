@@ -1,14 +1,14 @@
-"""Per-stage projection of equality rows onto the input (design §3.3-3.4).
+"""Per-stage projection of equality rows onto the input (docs/method.md, 'Projection').
 
 At one stage the active rows read ``E du + F dx = e`` (k rows, m inputs, n states).
 Every input that meets them (in the least-squares sense when they conflict) is
 
     du = Theta + Gamma dx + Z v,        v free in R^p,  p = m - rank(E)
 
-with Theta = E^+ e, Gamma = -E^+ F and Z an orthonormal basis of null(E) (design §3.3 item 4).
+with Theta = E^+ e, Gamma = -E^+ F and Z an orthonormal basis of null(E) (docs/method.md, 'Projection').
 E^+ is the truncated-SVD Moore-Penrose pseudo-inverse, so dependent rows are dropped and
 conflicting rows give the minimum-norm least-squares compromise, whose residual
-``eps = e - E Theta`` is reported (§3.3 item 5, §3.4).
+``eps = e - E Theta`` is reported (docs/method.md, 'Projection').
 
 Typical use::
 
@@ -19,7 +19,7 @@ Functions
 ---------
 project_constraints            basis form, the default used by the LQ solver
 project_constraints_projector  projector form N = I - E^+ E of [BVJ]/[GB] (reference for tests)
-project_prioritized            task-priority levels (§3.4 "Priorities")
+project_prioritized            task-priority levels (docs/method.md, 'Projection')
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ import numpy as np
 from . import options
 
 TAU_RANK = 1e-9
-"""Relative singular-value threshold of the rank test (§3.3 item 2)."""
+"""Relative singular-value threshold of the rank test (docs/method.md, 'Projection')."""
 
 SIGMA_FLOOR = options.BY_NAME["sigma_floor"].default
-"""Absolute floor of the largest singular value in the rank test (§3.3 item 2)."""
+"""Absolute floor of the largest singular value in the rank test (docs/method.md, 'Projection')."""
 
 
 @dataclass
@@ -72,7 +72,7 @@ class Projection:
         return float(np.linalg.norm(self.eps))
 
     def multipliers(self, grad_u: np.ndarray) -> np.ndarray:
-        """Row multipliers nu with E^T nu = -grad_u in the least-squares sense (design §3.7).
+        """Row multipliers nu with E^T nu = -grad_u in the least-squares sense (docs/method.md, 'Multipliers').
 
         ``grad_u`` is the gradient of the Lagrangian without the rows with respect to du, i.e.
         ``r + R du + P dx + B^T lambda_next``. The convention is L = J + nu^T (E du + F dx - e).
@@ -86,7 +86,7 @@ class Projection:
 
 
 def _empty_projection(m: int, n: int) -> Projection:
-    # k = 0: Z = I, Theta = 0, Gamma = 0, the unconstrained stage (§3.5 last sentence).
+    # k = 0: Z = I, Theta = 0, Gamma = 0, the unconstrained stage (docs/method.md, 'Riccati recursion').
     return Projection(
         Theta=np.zeros(m),
         Gamma=np.zeros((m, n)),
@@ -110,7 +110,7 @@ def _check_shapes(E, F, e):
 
 
 def row_scaling(E: np.ndarray, scale_rows: bool = True, sigma_floor: float = SIGMA_FLOOR) -> np.ndarray:
-    """Divisor of each row: the norm of the E-row (§3.3 item 1), 1 if off or the row is ~zero."""
+    """Divisor of each row: the norm of the E-row (docs/method.md, 'Projection'), 1 if off or the row is ~zero."""
     scale = np.ones(E.shape[0])
     if scale_rows and E.shape[0] > 0:
         norms = np.linalg.norm(E, axis=1)
@@ -122,7 +122,7 @@ def row_scaling(E: np.ndarray, scale_rows: bool = True, sigma_floor: float = SIG
 def _truncated_svd_pinv(M: np.ndarray, reference_sigma: float, tau_rank: float, sigma_floor: float):
     """Rank, pseudo-inverse and nullspace basis of M (rows x cols) from the full SVD.
 
-    Rank r = #{sigma_j > tau_rank * max(reference_sigma, sigma_floor)} (§3.3 item 2).
+    Rank r = #{sigma_j > tau_rank * max(reference_sigma, sigma_floor)} (docs/method.md, 'Projection').
     """
     rows, cols = M.shape
     if rows == 0 or cols == 0:
@@ -131,7 +131,7 @@ def _truncated_svd_pinv(M: np.ndarray, reference_sigma: float, tau_rank: float, 
     threshold = tau_rank * max(reference_sigma, sigma_floor)
     r = int(np.count_nonzero(sv > threshold))
     V = Vt.T
-    # E^+ = V_r Sigma_r^{-1} U_r^T, Z = V[:, r:]  (§3.3 item 3)
+    # E^+ = V_r Sigma_r^{-1} U_r^T, Z = V[:, r:]  (docs/method.md, 'Projection')
     pinv = V[:, :r] @ (U[:, :r].T / sv[:r, None])
     return r, pinv, V[:, r:]
 
@@ -145,7 +145,7 @@ def project_constraints(
     tau_rank: float = TAU_RANK,
     sigma_floor: float = SIGMA_FLOOR,
 ) -> Projection:
-    """Project the rows ``E du + F dx = e`` of one stage (design §3.3, basis form).
+    """Project the rows ``E du + F dx = e`` of one stage (docs/method.md, 'Projection', basis form).
 
     Parameters
     ----------
@@ -156,9 +156,9 @@ def project_constraints(
     e : (k,) array
         Right-hand side.
     scale_rows : bool
-        Divide each row of [E F e] by the norm of its E-row first (§3.3 item 1).
+        Divide each row of [E F e] by the norm of its E-row first (docs/method.md, 'Projection').
     tau_rank, sigma_floor : float
-        Rank test of the thin SVD (§3.3 item 2).
+        Rank test of the thin SVD (docs/method.md, 'Projection').
 
     Returns
     -------
@@ -178,9 +178,9 @@ def project_constraints(
     sigma_max = np.linalg.norm(Es, 2)
     rank, E_pinv, Z = _truncated_svd_pinv(Es, sigma_max, tau_rank, sigma_floor)
 
-    Theta = E_pinv @ es  # §3.3 item 4: feedforward
-    Gamma = -E_pinv @ Fs  # §3.3 item 4: feedback
-    eps = e - E @ Theta  # §3.3 item 5: what cannot be met
+    Theta = E_pinv @ es  # docs/method.md, 'Projection': feedforward
+    Gamma = -E_pinv @ Fs  # docs/method.md, 'Projection': feedback
+    eps = e - E @ Theta  # docs/method.md, 'Projection': what cannot be met
     return Projection(Theta, Gamma, Z, eps, rank, E_pinv, scale)
 
 
@@ -196,7 +196,7 @@ def project_constraints_projector(
     """Projector form of [BVJ]/[GB]: same Theta, Gamma, but ``Z`` is N = I - E^+ E (m, m).
 
     E^+ comes from :func:`numpy.linalg.pinv` (independent of the SVD code above). The reduced
-    Hessian N^T R N is then singular and the Riccati gain needs a pseudo-inverse (§3.3,
+    Hessian N^T R N is then singular and the Riccati gain needs a pseudo-inverse (docs/method.md, 'Projection',
     "Projector form"). Kept as a reference for the tests; the basis form is the one to use.
     """
     E, F, e = _check_shapes(E, F, e)
@@ -227,7 +227,7 @@ def project_prioritized(
 ) -> Projection:
     """Task-priority projection: level 0 first, each next level inside the remaining nullspace.
 
-    Implements §3.4 "Priorities": with the basis Z of the levels above,
+    The priority levels of docs/method.md, 'Projection': with the basis Z of the levels above,
 
         Ebar = E^l Z;  Theta += Z Ebar^+ (e^l - E^l Theta);  Gamma -= Z Ebar^+ (F^l + E^l Gamma);
         Z <- Z null(Ebar).
@@ -253,7 +253,7 @@ def project_prioritized(
     The rank test of level l uses the largest singular value of the *unprojected* scaled E^l as
     its reference (not that of Ebar). A row that is fully dependent on higher levels then has a
     projected singular value ~1e-16, which is correctly treated as zero; with Z = I (one level)
-    this is exactly the test of §3.3.
+    this is exactly the test of docs/method.md, 'Projection'.
     """
     Theta = np.zeros(m)
     Gamma = np.zeros((m, n))

@@ -11,7 +11,7 @@ joint window (the model's limits, tightened by ``joint_limits``), one row per (l
 obstacle) pair (:mod:`.shapes`), and the rows of the user's own constraints (lower <= h(x) <= upper);
 the user's mixed constraints, lower <= h(x, u) <= upper, give the input rows rho_k(x_i, u_i).
 
-The paper's reaching problem (design reference §5) is ``Problem(robot, goal=..., T=..., dt=...)``,
+The paper's reaching problem (docs/method.md, 'The problem') is ``Problem(robot, goal=..., T=..., dt=...)``,
 built from the same terms:
 
     running  reference()        weight 1, profile w_x(t) = w_x0 (1 - t/T) + w_xmin
@@ -62,7 +62,7 @@ per joint goal."""
 
 @dataclass(frozen=True)
 class Weights:
-    """Cost weights of the paper's problem, design §5 (defaults tuned in the design prototype)."""
+    """Cost weights of the paper's problem, docs/method.md, 'The problem' (defaults tuned on a prototype)."""
 
     w_x0: float = 1.0     # tracking of the reference path, early
     w_xmin: float = 1e-2  # tracking floor, late
@@ -221,7 +221,7 @@ class Problem:
             self.q_goal  # the paper's problem: its joint goal (and its report) at once
 
     def _add_paper_terms(self, goal):
-        """The paper's cost (design §5) as terms: module docstring."""
+        """The paper's cost (docs/method.md, 'The problem') as terms: module docstring."""
         w = self.weights
         self.add_cost(terms.reference(), weight=1.0, profile=lambda s: w.w_x0 * (1 - s) + w.w_xmin, name="reference")
         self.add_cost(terms.ee_position(goal), weight=1.0, profile=lambda s: w.w_p0 * s ** 4, name="goal_pull")
@@ -793,7 +793,7 @@ class Problem:
 
     def stage_weights(self) -> np.ndarray:
         """(N, n) sqrt(w profile(t_i / T)) of the n profiled running terms (the paper's: w_x(t_i), w_p(t_i),
-        design §5)."""
+        docs/method.md, 'The problem')."""
         columns = [np.sqrt(c.weight * self._profile(c)) for c in self.costs if c.profiled]
         return np.column_stack(columns) if columns else np.zeros((self.N, 0))
 

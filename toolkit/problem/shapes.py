@@ -5,8 +5,8 @@ An obstacle row keeps one link sphere (centre p(q), radius r_s) away from one ob
     rho(q) = d(p(q)) - r_s        (rho >= 0 is safe)
 
 with d the signed distance from a point to the shape (negative inside). One row per (link sphere,
-obstacle) pair, no min over pairs: a min is not smooth and would hide rank information (design
-§4.1). Every shape's numbers (centre, size, pose) are runtime data, ``data()``, read by the compiled
+obstacle) pair, no min over pairs: a min is not smooth and would hide rank information
+(docs/method.md, 'Projection'). Every shape's numbers (centre, size, pose) are runtime data, ``data()``, read by the compiled
 solvers as an input: one compiled solver serves every placement of the same kinds of shapes.
 
 Smoothness. The planner linearises the rows (their Jacobians enter the projection and the elastic

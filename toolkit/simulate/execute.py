@@ -1,4 +1,4 @@
-"""Simulated execution of a plan on the arm's forward dynamics (design §3.8, "Execution feedback α").
+"""Simulated execution of a plan on the arm's forward dynamics (docs/method.md, 'Execution feedback').
 
 What is simulated
 -----------------
@@ -127,11 +127,11 @@ class TrackingController:
         e       = x_plan(t) - q                       tracking error, rad
         tau_cmd = g(q) + kp(q) e + kd(q) (v_plan(t) - v) + gamma Lambda(e)
 
-    * **The paper's part** ([BVJ] Sec. III-A, design §2.1): ``gamma Lambda(e) + g(q)``, with
+    * **The paper's part** ([BVJ] Sec. III-A, docs/method.md, 'The initial paths'): ``gamma Lambda(e) + g(q)``, with
       Lambda(e) = e^3 + e edot^2 + e I^2, edot the backward difference of e over one control step
       (edot_0 = 0) and I = sum e dt since the start (the current step included), exactly as in
       :mod:`toolkit.planner.adapt`; g(q) is gravity compensation with the model's own gravity
-      (pin.computeGeneralizedGravity). Design §3.8 makes the same law the execution feedback (α).
+      (pin.computeGeneralizedGravity). The paper's execution feedback α is the same law.
     * **Ours**: the PD term ``kp e + kd (v_plan - v)`` (a velocity feed-forward toward the plan plus
       damping) and its per-step caps. The Lambda law alone is cubic, hence weak near e = 0: an error of
       0.01 rad gives gamma Lambda ~ gamma 1e-6 N m, far below the friction; executed alone

@@ -1,4 +1,4 @@
-/* The Adapt initial path in C: the loop of toolkit/planner/adapt.py::adapt_path (design §2.1-2.2). */
+/* The Adapt initial path in C: the loop of adapt.py's adapt_path (docs/method.md, 'The initial paths'). */
 #ifndef TK_ADAPT_H
 #define TK_ADAPT_H
 

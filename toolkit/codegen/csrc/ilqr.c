@@ -1,7 +1,7 @@
 /* Projected constrained iLQR, C backend (see ilqr.h). Mirrors toolkit/planner/ilqr.py,
  * active_set.py, lq.py and projection.py; the comments name the Python function each block
  * follows. Two variants, chosen at compile time by problem_config.h: TK_KINEMATIC, specialised to
- * x+ = x + dt u (A = I, B = dt I, b = 0, design §1, §7), and the general one with the dense A_i, B_i
+ * x+ = x + dt u (A = I, B = dt I, b = 0, docs/method.md, 'The problem'), and the general one with the dense A_i, B_i
  * of the generated dynamics kernels (torque and acceleration level, issue 13). */
 #define _POSIX_C_SOURCE 200112L
 #include "ilqr.h"
@@ -939,7 +939,7 @@ static void project_stage(tk_workspace *ws, int i)
             idx[ku] = c;
             rn[ku++] = n;
         }
-    /* candidate state rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (§3.2) */
+    /* candidate state rows and the relative-degree test ||c B|| > tau_rd ||C||_2 ||B||_2 (method.md 'Moving rows') */
     int kc = 0;
     double fro2 = 0.0;
     int *cidx = idx + ku;
@@ -986,7 +986,7 @@ static void project_stage(tk_workspace *ws, int i)
         ws->sel[i] = 1;
         return;  /* unconstrained stage: Z = I, Theta = Gamma = 0 (handled in the backward pass) */
     }
-    /* row scaling (§3.3 item 1): Es = E / ||E_j|| (es = e / ||E_j|| in stage_targets) */
+    /* row scaling (docs/method.md, 'Projection'): Es = E / ||E_j|| (es = e / ||E_j|| in stage_targets) */
     for (int j = 0; j < k; ++j) {
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
@@ -1097,11 +1097,11 @@ static void project(tk_workspace *ws)
 }
 
 /* ------------------------------------------------------------------------------------------ */
-/* backward Riccati pass (lq.backward_pass, §3.5-3.6)                                           */
+/* backward Riccati pass (lq.backward_pass, docs/method.md, 'Riccati recursion')                    */
 /*
- * With A = I, B = dt I, b = 0 the stage quantities of §3.6 are those of the full input space,
+ * With A = I, B = dt I, b = 0 the stage quantities of 'Riccati recursion' are those of the full input space,
  *     Hu = R + dt^2 S',  Gu = P + dt S',  gu = r + dt s',
- * seen through the substitution du = Theta + Gamma dx + Z v (§3.5):
+ * seen through the substitution du = Theta + Gamma dx + Z v (docs/method.md, 'Riccati recursion'):
  *     H = Z^T Hu Z,  G = Z^T (Gu + Hu Gamma),  g = Z^T (gu + Hu Theta)
  * (the matrices of lq.backward_pass, computed in fewer operations). Shat = Q_t + A_t^T S' A_t and
  * shat = q_t + A_t^T s_plus only change on the support of Theta and Gamma (the pinned joints for
@@ -1114,7 +1114,7 @@ static void project(tk_workspace *ws)
  * act[j] = 0 are padding (identity rows in H, zero rows in G and g), so every loop has the
  * compile-time extent NU and the padded rows of L, l come out exactly zero.
  * With the Cholesky factor C of H + mu I: L = -(C C^T)^-1 G, l = -(C C^T)^-1 g, and since
- * H L = -G - mu L, the regularised value function of §3.6,
+ * H L = -G - mu L, the regularised value function of docs/method.md, 'Riccati recursion',
  *     S = Shat + L^T H L + L^T G + G^T L,   s = shat + L^T H l + L^T g + G^T l,
  * reduces to
  *     S = Shat + (G - mu L)^T L,   s = shat + (G - mu L)^T l,
@@ -1404,7 +1404,7 @@ static int stage(tk_workspace *ws, int i, double mu)
 }
 
 #else
-/* One backward stage with the dense A_i, B_i of the model (lq.backward_pass, §3.5-3.6); returns 1 if
+/* One backward stage with the dense A_i, B_i of the model (lq.backward_pass, 'Riccati recursion'); returns 1 if
  * the reduced Hessian + mu I is not positive definite. With the full input space's
  *     Hu = R + B^T S' B,  Gu = P + B^T S' A,  gu = r + B^T s',
  * the substitution du = Theta + Gamma dx + Z v (A_t = A + B Gamma, b_t = B Theta) gives

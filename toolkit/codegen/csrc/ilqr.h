@@ -1,4 +1,4 @@
-/* Projected constrained iLQR (design §3, §4), the C backend of toolkit.planner.ilqr.ProjectedILQR.
+/* Projected constrained iLQR (docs/method.md), the C backend of toolkit.planner.ilqr.ProjectedILQR.
  *
  * The algorithm is the NumPy reference's, step for step (same activation, targets, primal-dual
  * active set with the secant junction search and the repeated-set stop, projection, regularised

@@ -2,9 +2,9 @@
  *
  * Only what the solver needs, for matrices of a few rows and columns (n = 7 for the arms):
  *   - tk_chol / tk_chol_solve: Cholesky factorisation A = L L^T and solves, failing like LAPACK
- *     potrf (a pivot <= 0 or NaN) so that the mu schedule of design §3.6 takes the same decisions;
+ *     potrf (a pivot <= 0 or NaN) so that the mu schedule (method.md, 'Riccati recursion') decides alike;
  *   - tk_jacobi_svd: one-sided (Hestenes) Jacobi SVD of a k x m matrix, giving the full m x m V,
- *     which the rank-revealing projection of design §3.3 needs (nullspace basis = columns of V
+ *     which the rank-revealing projection of docs/method.md, 'Projection' needs (nullspace basis = columns of V
  *     with small singular values). Accurate to working precision; no allocation.
  * Allocation-free: every routine works in caller memory.
  */
