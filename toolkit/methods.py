@@ -17,6 +17,7 @@ import numpy as np
 
 from .planner import coarse
 from .planner.ilqr import ILQROptions, ProjectedILQR, clearance_tolerances, input_row_tolerances
+from .outcome import classify
 from .planner.methods import METHODS, initial_path
 from .result import CONVERGED, INFEASIBLE_START, Result
 
@@ -85,6 +86,7 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
         if result.status not in (CONVERGED, INFEASIBLE_START) and not feasible(solved, result, settings):
             result = _restart(solver, solved, settings, method, result)
         result.method = method
+    classify(solved, result, settings)  # the end point against the frame goals: goal_not_reached
     goal_info = problem.joint_goal_info
     result.info["joint_goal"] = goal_info
     if goal_info.get("source") == "ik":

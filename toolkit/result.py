@@ -12,6 +12,10 @@ MAX_ITERATIONS = "max_iterations"
 LINE_SEARCH_FAILED = "line_search_failed"
 INFEASIBLE_START = "infeasible_start"
 FAILED = "failed"
+# a stationary point (the solver converged) whose frame goal is missed by more than its tolerance
+# (toolkit.outcome): not a success
+GOAL_NOT_REACHED = "goal_not_reached"
+STATIONARY = (CONVERGED, GOAL_NOT_REACHED)
 
 
 @dataclass
@@ -19,7 +23,9 @@ class Result:
     """A trajectory and how it was found.
 
     xs (N+1, nq) joint positions, us (N, nq) joint velocities; cost J of the problem;
-    status one of converged / max_iterations / line_search_failed / infeasible_start / failed;
+    status one of converged / goal_not_reached / max_iterations / line_search_failed / infeasible_start /
+    failed (goal_not_reached: converged, but a frame goal missed, toolkit.outcome; info["goal"] has the
+    distance and the rows that keep it away, for every status of a problem with a frame goal);
     max_violation over stages 1..N (rad, m or rad/s); ee_error = ||p(x_N) - goal|| (m).
     history: per-iteration records (dicts), where the method has iterations.
     """
@@ -39,7 +45,13 @@ class Result:
 
     @property
     def success(self) -> bool:
+        """Converged and, where the problem has frame goals, at them (toolkit.outcome)."""
         return self.status == CONVERGED
+
+    @property
+    def stationary(self) -> bool:
+        """The solver converged (a stationary point), whether or not it reached the goal."""
+        return self.status in STATIONARY
 
     def to_json(self, problem=None) -> dict:
         out = {"method": self.method, "backend": self.backend, "status": self.status,
@@ -51,4 +63,6 @@ class Result:
         if "restart" in self.info:  # toolkit.methods._restart: what the first solve ended with
             out["restart"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                               for k, v in self.info["restart"].items()}
+        if "goal" in self.info:  # toolkit.outcome: the frame goal's distance and what keeps it away
+            out["goal"] = dict(self.info["goal"])
         return out

@@ -244,6 +244,7 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         f"#define TK_PLANNER_CURVATURE_AUTO {int(terminal_curvature(problem, ILQROptions(curvature='auto')))}",
         "",
         *_plan_config(problem, method),
+        *_goal_config(problem),
         "/* ILQROptions() */",
         f"static const tk_planner_options tk_default_options = {_options_initializer(ILQROptions(), factor > 1)};",
         "",
@@ -322,8 +323,8 @@ def plans_on_its_own(problem, method: str) -> bool:
 def _robot_kernels(problem, directory: Path) -> list[Path]:
     """tk_robot.c/.h: the kernels tk_planner_plan needs, q -> (p, J) of the goal's frame, or
     (q, R_goal) -> (p, J, r, Jr) for a pose (ik.ik_function), q -> diag M(q) (the Adapt gains,
-    AdaptGains.for_robot) and the clearance rows (the IK's clearance test), in CasADi's calling
-    convention."""
+    AdaptGains.for_robot) and the clearance rows (the IK's clearance test), and the goal check of
+    every solve's end (Problem.goal_check, toolkit.outcome), in CasADi's calling convention."""
     import casadi as ca
 
     from ..planner.ik import ik_function
@@ -348,6 +349,11 @@ def _robot_kernels(problem, directory: Path) -> list[Path]:
     funcs.append(ca.Function("tk_robot_clear", [q, lower, upper, obstacles, params],
                              [ca.densify(problem.clearance(x, lower, upper, obstacles, params))],
                              ["q", "lower", "upper", "obstacles", "p"], ["rho"], {"cse": True}))
+    check = problem.goal_check  # toolkit.outcome: the frame goal's miss and its blocking rows at x_N
+    if check is not None:
+        ins = check.sx_in()
+        funcs.append(ca.Function("tk_robot_goal_check", ins, check(*ins), check.name_in(), check.name_out(),
+                                 {"cse": True}))
     cg = ca.CodeGenerator("tk_robot.c", {"with_header": True, "casadi_real": "double",
                                           "casadi_int": "long long int", "prefix": "tk_robot_"})
     for f in funcs:
@@ -360,6 +366,22 @@ def _robot_kernels(problem, directory: Path) -> list[Path]:
         "#ifndef TK_ROBOT_SIZES_H\n#define TK_ROBOT_SIZES_H\n"
         + "".join(f"#define TK_ROBOT_SZ_{k.upper()} {v}\n" for k, v in sizes.items()) + "#endif\n")
     return [directory / "tk_robot.c", directory / "tk_robot.h", directory / "tk_robot_sizes.h"]
+
+
+def _goal_config(problem) -> list[str]:
+    """The goal check's sizes (toolkit.outcome.goal_check_function: its position and rotation goals)
+    and constants; TK_GOAL_CHECK 0 for a problem without a frame goal."""
+    from .. import outcome
+
+    check = problem.goal_check
+    sizes = [0, 0] if check is None else [int(check.size1_out(k)) for k in (0, 1)]
+    return ["/* toolkit.outcome: is the frame goal reached at x_N, and which rows keep it away */",
+            f"#define TK_GOAL_CHECK {int(check is not None)}",
+            f"#define TK_GOAL_NPOSITION {sizes[0]}  /* position goals */",
+            f"#define TK_GOAL_NROTATION {sizes[1]}  /* rotation goals */",
+            f"#define TK_GOAL_ACTIVE_BAND {c_double(outcome.ACTIVE_BAND)}  /* m or rad, outcome.ACTIVE_BAND */",
+            f"#define TK_GOAL_OPPOSING_COSINE {c_double(outcome.OPPOSING_COSINE)}  /* outcome.OPPOSING_COSINE */",
+            ""]
 
 
 def _plan_config(problem, method: str) -> list[str]:
@@ -609,7 +631,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
     Apart from that, only CasADi code generation runs. Existing files of the package are overwritten;
     other files in ``out_dir`` are left alone.
     """
-    from .. import __version__
+    from .. import __version__, outcome
     from ..planner.ilqr import ILQROptions
     from ..planner.methods import initial_path
     from ..problem.registry import load_problem
@@ -664,6 +686,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "DYNAMICS": solved.dynamics_kind if solved.dynamics_kind in SECOND_ORDER else "kinematic", "N": solved.N, "T": repr(solved.T),
               "ROBOT": solved.robot.name, "EXECUTABLE": EXECUTABLE,
               "CORE_SOURCES": "\n".join(f"  src/{f}" for f in core_sources),
+              "GOAL_TOLERANCE": repr(outcome.GOAL_TOLERANCE),  # a decimal literal that reads as the same double
+              "GOAL_ROTATION_TOLERANCE": repr(outcome.GOAL_ROTATION_TOLERANCE),
               "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),
               "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),

@@ -36,6 +36,7 @@ backend's structure detection reads it: R constant and diagonal for the paper's 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 from dataclasses import dataclass
@@ -654,8 +655,17 @@ class Problem:
         nq, x0 = self.nq, self.x0
         return np.array(self.robot.rnea()(x0[:nq], x0[nq:2 * nq], np.zeros(nq))).ravel()
 
+    @functools.cached_property
+    def goal_check(self):
+        """toolkit.outcome.goal_check_function(self): the terminal frame goals' misses and the rows that
+        oppose them, built when first asked for (every solve's outcome reads it); None without a frame goal."""
+        from ..outcome import goal_check_function
+
+        return goal_check_function(self)
+
     def _build_functions(self):
         nq, robot = self.nq, self.robot
+        self.__dict__.pop("goal_check", None)  # the terms or rows changed: built again when asked for
         self._remember_controls()
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         x_ref, u_ref, q_goal = ca.SX.sym("x_ref", self.nx), ca.SX.sym("u_ref", self.nu), ca.SX.sym("q_goal", nq)

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..checks import positive
+from ..outcome import classify
 from ..result import CONVERGED, FAILED, INFEASIBLE_START, MAX_ITERATIONS, Result
 
 DEFAULT_OPTIONS = {"tol": 1e-8, "max_iter": 3000, "print_level": 0, "sb": "yes", "mu_strategy": "adaptive"}
@@ -207,7 +208,8 @@ def solve_ipopt(problem, warm_start=None, options=None, trust_radius=None) -> Re
             "n_variables": int(nlp["x"].numel()), "n_constraints": int(nlp["g"].numel())}
     if error:
         info["error"] = error
-    return Result(xs=xs, us=us, cost=problem.cost(xs, us), status=status,
-                  iterations=int(stats.get("iter_count", 0)), solve_time=solve_time,
-                  max_violation=problem.max_violation(xs, us), ee_error=problem.ee_error(xs),
-                  method="ipopt", backend="casadi", info=info)
+    result = Result(xs=xs, us=us, cost=problem.cost(xs, us), status=status,
+                    iterations=int(stats.get("iter_count", 0)), solve_time=solve_time,
+                    max_violation=problem.max_violation(xs, us), ee_error=problem.ee_error(xs),
+                    method="ipopt", backend="casadi", info=info)
+    return classify(problem, result)  # a converged point that misses its frame goal: goal_not_reached

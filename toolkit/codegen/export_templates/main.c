@@ -4,12 +4,14 @@
  *
  * REPEATS (default 1) solves the same problem that many times with the same planner (to time it and
  * to check the solves are repeatable). Printed: status, iterations, cost, timings, the per-iteration
- * history, the coarse start's solve (or null), and the trajectory xs ((N + 1) x nx) and us (N x nu)
+ * history, the frame goal at the end ("goal": reached, distance_m, rotation_error_rad and the
+ * blocking rows' names, tk_planner_goal_outcome; status "goal_not_reached" where the solver converged
+ * but the goal is missed by more than TK_GOAL_TOLERANCE), the coarse start's solve (or null), and the trajectory xs ((N + 1) x nx) and us (N x nu)
  * with %.17g (round-trip exact); then the plans toward new goals made in C alone ("replans").
  * With TK_COUNT_ALLOCS (CMake option, GNU ld), "heap_allocations_during_solve" counts the calls of
  * malloc / calloc / realloc / free made by the solver code during the solves, and
  * "heap_calls_before_solve" those of the set-up (which shows the counter works); else both are null.
- * Exit status: 0 if the solver ran (whatever its status), 2 on an API error.
+ * Exit status: 0 if the solver ran (whatever its status, goal_not_reached included), 2 on an API error.
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
@@ -85,6 +87,28 @@ static void history(const tk_output *out)
     printf("]");
 }
 
+/* "goal": the frame goal at the end of the last solve (tk_planner_goal_outcome): reached, the distance
+ * (m), the rotation error (rad) and the names of the rows that keep it away; null in a package
+ * without a frame goal */
+static void goal_outcome(const tk_planner *p)
+{
+    int reached = 0, rows[TK_NC > 0 ? TK_NC : 1];
+    double distance = 0.0, rotation = 0.0;
+    const int n = tk_planner_goal_outcome(p, &reached, &distance, &rotation, rows, TK_NC);
+    printf(", \"goal\": ");
+    if (n < 0) {
+        printf("null");
+        return;
+    }
+    printf("{\"reached\": %s, \"distance_m\": ", reached ? "true" : "false");
+    num(distance);
+    printf(", \"rotation_error_rad\": ");
+    num(rotation);
+    printf(", \"blocking_rows\": [");
+    for (int k = 0; k < n; ++k) printf(k ? ", \"%s\"" : "\"%s\"", tk_planner_row_name(rows[k]));
+    printf("]}");
+}
+
 static int cmp_double(const void *a, const void *b)
 {
     const double x = *(const double *)a, y = *(const double *)b;
@@ -139,6 +163,7 @@ int main(int argc, char **argv)
     printf(",\n\"status\": \"%s\", \"status_code\": %d, \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
            status, tk_planner_iterations(p));
     num(tk_planner_cost(p));
+    goal_outcome(p);
     printf(", \"active_rows\": %d,\n\"solve_time_s\": ", out->active_rows);
     num(first_time);
     printf(", \"solve_time_median_s\": ");
@@ -250,6 +275,7 @@ int main(int argc, char **argv)
         printf(", \"status\": \"%s\", \"iterations\": %d, \"cost\": ", tk_planner_status_name(status),
                tk_planner_iterations(p));
         num(tk_planner_cost(p));
+        goal_outcome(p);
         printf(", \"plan_time_s\": ");
         num(t_plan);
         printf(", \"joint_goal_reached\": %s, \"joint_goal_clear\": %s", reached ? "true" : "false",

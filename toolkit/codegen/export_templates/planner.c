@@ -69,7 +69,12 @@ struct tk_planner {
                                                 kinematic with u_prev: path_q, the Adapt path of q */
     int goal_reached, goal_clear;       /* tk_planner_plan: the joint goal's report */
     double goal_error;
+    /* the outcome of the last solve (check_goal): the frame goal reached, its misses, the blocking rows */
+    int outcome_reached, n_blocking, blocking[NCA];
+    double outcome_distance, outcome_rotation;
 };
+
+static void check_goal(tk_planner *p);
 
 void tk_planner_default_options(tk_planner_options *opt)
 {
@@ -568,6 +573,7 @@ int tk_planner_solve(tk_planner *p)
     }
 #endif
     p->status = tk_solve(p->ws, &p->opt, &p->data, us_init, &p->out);
+    check_goal(p);
     return p->status;
 }
 
@@ -941,6 +947,65 @@ int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, 
 }
 #endif
 
+/* -- the outcome: the frame goal at the end of the solve (toolkit.outcome) ---------------------- */
+
+#if TK_GOAL_CHECK
+#include "tk_robot.h"
+#include "tk_robot_sizes.h"
+
+/* outcome.goal_outcome: the kernel tk_robot_goal_check (Problem.goal_check) at x_N, and a converged
+ * solve that misses the goal becomes TK_GOAL_NOT_REACHED (outcome.classify) */
+static void check_goal(tk_planner *p)
+{
+    double position[TK_GOAL_NPOSITION > 0 ? TK_GOAL_NPOSITION : 1], rotation[TK_GOAL_NROTATION > 0 ? TK_GOAL_NROTATION : 1];
+    double rho[NCA], cosine[NCA];
+    const casadi_real *arg[TK_ROBOT_SZ_ARG > 0 ? TK_ROBOT_SZ_ARG : 1];
+    casadi_real *res[TK_ROBOT_SZ_RES > 0 ? TK_ROBOT_SZ_RES : 1];
+    casadi_int iw[TK_ROBOT_SZ_IW > 0 ? TK_ROBOT_SZ_IW : 1];
+    casadi_real w[TK_ROBOT_SZ_W > 0 ? TK_ROBOT_SZ_W : 1];
+    arg[0] = p->out.xs + (size_t)p->N * NX, arg[1] = p->lower, arg[2] = p->upper, arg[3] = p->obstacles;
+    arg[4] = p->params;
+    res[0] = TK_GOAL_NPOSITION ? position : NULL, res[1] = TK_GOAL_NROTATION ? rotation : NULL;
+    res[2] = TK_NC ? rho : NULL, res[3] = TK_NC ? cosine : NULL;
+    tk_robot_goal_check(arg, res, iw, w, 0);
+    p->outcome_distance = p->outcome_rotation = 0.0;
+    for (int k = 0; k < TK_GOAL_NPOSITION; ++k) /* numpy's max: a NaN (a failed solve's state) stays */
+        if (isnan(position[k]) || position[k] > p->outcome_distance) p->outcome_distance = position[k];
+    for (int k = 0; k < TK_GOAL_NROTATION; ++k)
+        if (isnan(rotation[k]) || rotation[k] > p->outcome_rotation) p->outcome_rotation = rotation[k];
+    p->n_blocking = 0;
+    for (int c = 0; c < TK_NC; ++c) { /* outcome.row_bands: the activation boundary + tolerance + band */
+        const double boundary = p->popt.constraint_mode == TK_MODE_PIN ? p->rho_b[c] : p->rho_0[c];
+        if (rho[c] <= boundary + p->row_tol[c] + TK_GOAL_ACTIVE_BAND && cosine[c] < -TK_GOAL_OPPOSING_COSINE)
+            p->blocking[p->n_blocking++] = c;
+    }
+    p->outcome_reached = p->outcome_distance <= TK_GOAL_TOLERANCE && p->outcome_rotation <= TK_GOAL_ROTATION_TOLERANCE;
+    if (p->status == TK_CONVERGED && !p->outcome_reached) p->status = TK_GOAL_NOT_REACHED;
+}
+
+int tk_planner_goal_outcome(const tk_planner *p, int *reached, double *distance_m, double *rotation_rad, int *rows,
+                            int capacity)
+{
+    if (!p || capacity < 0 || (!rows && capacity > 0)) return TK_PLANNER_EINVAL;
+    if (p->status < 0) return TK_PLANNER_NOT_SOLVED;
+    if (reached) *reached = p->outcome_reached;
+    if (distance_m) *distance_m = p->outcome_distance;
+    if (rotation_rad) *rotation_rad = p->outcome_rotation;
+    for (int k = 0; k < p->n_blocking && k < capacity; ++k) rows[k] = p->blocking[k];
+    return p->n_blocking;
+}
+#else
+static void check_goal(tk_planner *p) { (void)p; } /* no frame goal: nothing to reach */
+
+int tk_planner_goal_outcome(const tk_planner *p, int *reached, double *distance_m, double *rotation_rad, int *rows,
+                            int capacity)
+{
+    (void)reached, (void)distance_m, (void)rotation_rad, (void)rows;
+    if (!p || capacity < 0 || (!rows && capacity > 0)) return TK_PLANNER_EINVAL;
+    return p->status < 0 ? TK_PLANNER_NOT_SOLVED : TK_PLANNER_ENOTSUP;
+}
+#endif
+
 const double *tk_planner_xs(const tk_planner *p) { return p ? p->out.xs : NULL; }
 const double *tk_planner_us(const tk_planner *p) { return p ? p->out.us : NULL; }
 const double *tk_planner_gains(const tk_planner *p) { return p ? p->out.K : NULL; }
@@ -959,6 +1024,7 @@ const char *tk_planner_status_name(int status)
 {
     switch (status) {
     case TK_CONVERGED: return "converged";
+    case TK_GOAL_NOT_REACHED: return "goal_not_reached";
     case TK_MAX_ITERATIONS: return "max_iterations";
     case TK_LINE_SEARCH_FAILED: return "line_search_failed";
     case TK_INFEASIBLE_START: return "infeasible_start";

@@ -73,8 +73,19 @@ extern "C" {
 /* tk_planner_options.curvature: ILQROptions.curvature "auto", "on", "off" */
 enum { TK_CURVATURE_AUTO = 0, TK_CURVATURE_ON = 1, TK_CURVATURE_OFF = 2 };
 
+/* The status of a converged solve whose end misses its frame goal (toolkit.outcome): beside the core's
+ * statuses (ilqr.h: TK_CONVERGED 0 ... TK_FAILED 4). tk_planner_solve and tk_planner_plan return it
+ * where the core converged (a stationary point) but the goal frame ends more than TK_GOAL_TOLERANCE
+ * (m) from its goal position, or more than TK_GOAL_ROTATION_TOLERANCE (rad) from its goal rotation;
+ * tk_planner_goal_outcome gives the distance and the rows that keep it away. The same tolerances
+ * as the toolkit's (toolkit.outcome.GOAL_TOLERANCE, GOAL_ROTATION_TOLERANCE). */
+#define TK_GOAL_NOT_REACHED 5
+#define TK_GOAL_TOLERANCE @GOAL_TOLERANCE@          /* m */
+#define TK_GOAL_ROTATION_TOLERANCE @GOAL_ROTATION_TOLERANCE@ /* rad */
+
 /* Error codes (negative; solver statuses are >= 0: TK_CONVERGED, TK_MAX_ITERATIONS,
- * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START, TK_FAILED: no finite initial rollout). */
+ * TK_LINE_SEARCH_FAILED, TK_INFEASIBLE_START, TK_FAILED: no finite initial rollout, and
+ * TK_GOAL_NOT_REACHED: converged, the frame goal missed). */
 enum {
     TK_PLANNER_OK = 0,
     TK_PLANNER_EINVAL = -1,    /* NULL pointer, NaN/inf where a finite number is needed, empty window,
@@ -284,7 +295,8 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
  * pose), clear (of the rows), and the end effector's distance to the goal there (m). */
 int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m);
 
-/* Solve. Returns the solver status (>= 0) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
+/* Solve. Returns the solver status (>= 0; TK_GOAL_NOT_REACHED where the core converged but the frame
+ * goal is missed, tk_planner_goal_outcome) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
  * the windows, the stage weights, the reference, the initial controls or (nobs > 0) the obstacles
  * were never set. No heap allocation; the run time is a few ms to a few hundred ms.
  *
@@ -297,13 +309,29 @@ int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, 
  * tk_planner_coarse_output has the coarse solve's. */
 int tk_planner_solve(tk_planner *p);
 
+/* The frame goal at the end of the last solve (or plan), as toolkit.outcome reads it in Python (the
+ * same CasADi expression, compiled in): *reached (1 if every goal position is within
+ * TK_GOAL_TOLERANCE and every goal rotation within TK_GOAL_ROTATION_TOLERANCE at x_N),
+ * *distance_m (the largest distance of a goal frame from its goal position, m; 0 without a position
+ * goal), *rotation_rad (the largest angle |log(R_goal^T R)|, rad; 0 without a rotation goal), and the
+ * clearance rows that keep the goal away: rows at their boundary at x_N (within 1e-3 plus their
+ * tolerance of rho_b in pin mode, rho_0 in field mode) whose gradient points against the goal
+ * terms' descent direction (cosine < -1e-3). Their indices (tk_planner_row_name: an obstacle row
+ * "sphere3@link~obstacle0" is link sphere 3 against obstacle 0) go to rows[0 .. min(n, capacity) - 1],
+ * in row order. Any output pointer may be NULL (rows then needs capacity 0). Returns n, the number of
+ * blocking rows (0: none opposes the goal, e.g. a goal out of reach in free space), or
+ * TK_PLANNER_NOT_SOLVED before a solve, TK_PLANNER_ENOTSUP in a package whose problem has no frame
+ * goal (cost terms only), TK_PLANNER_EINVAL if p is NULL or capacity < 0. Allocates nothing. */
+int tk_planner_goal_outcome(const tk_planner *p, int *reached, double *distance_m, double *rotation_rad, int *rows,
+                            int capacity);
+
 /* Results of the last solve (valid until the next solve or destroy). */
 const double *tk_planner_xs(const tk_planner *p);     /* (N + 1) x nx states: joint positions (and velocities,
                                                          and the previous controls: xs[i + 1] ends with us[i]) */
 const double *tk_planner_us(const tk_planner *p);     /* N x nu controls: joint velocities, accelerations or torques */
 const double *tk_planner_gains(const tk_planner *p);  /* N x nu x nx feedback gains K_i */
 int tk_planner_status(const tk_planner *p);           /* TK_PLANNER_NOT_SOLVED before a solve */
-const char *tk_planner_status_name(int status);       /* "converged", "max_iterations", ... */
+const char *tk_planner_status_name(int status);       /* "converged", "goal_not_reached", "max_iterations", ... */
 int tk_planner_iterations(const tk_planner *p);
 double tk_planner_cost(const tk_planner *p);          /* J at the returned xs, us */
 double tk_planner_solve_time(const tk_planner *p);    /* s, measured inside the solver (both grids) */
