@@ -192,10 +192,18 @@ def _print_solve(args, problem, result, summary) -> int:
               f"{result.solve_time:.3f} s; cost {result.cost:.6g}, max violation {result.max_violation:.2e}, "
               f"end-effector error {1000 * result.ee_error:.3f} mm (N = {problem.N}, dt = {problem.dt:g} s)")
         _print_joint_goal(problem)
+        _print_goal(summary)
         _print_restart(summary)
         for f in summary.get("files", []):
             print(f"  wrote {f}")
-    return 0 if result.status == "converged" else 1
+    return 0 if result.success else 1  # goal_not_reached is no success: 1, as every status but converged
+
+
+def _print_goal(solved: dict) -> None:
+    """One line when the solve ends away from its frame goal (toolkit.outcome): how far, and what keeps it away."""
+    goal = solved.get("goal")
+    if goal and not goal["reached"]:
+        print(f"  goal not reached: {goal['explanation']}")
 
 
 def _print_restart(planner: dict) -> None:
@@ -263,6 +271,7 @@ def _print_validate(args, problem, summary) -> None:
           f"{summary['speedup']:.2f}")
     _print_restart(p)
     _print_joint_goal(problem)
+    _print_goal(p)
     for f in summary.get("files", []):
         print(f"  wrote {f}")
 

@@ -173,8 +173,9 @@ def explain(problem, report: dict, blocking: list[int]) -> str:
     causes = [f"{_where(problem.obstacles[b])} keeps link sphere{'s' if len(a) > 1 else ''} {_and(a)} away"
               for b, a in spheres.items()] + others
     if not blocking:
-        causes = ["no row at its boundary opposes the goal at the end (the horizon, the velocity limits or the "
-                  "cost's weights keep it away)" if not report["reached"] else "no row opposes it"]
+        causes = ["no row at its boundary opposes the goal at the end (the goal is beyond the arm's reach, or the "
+                  "horizon, the velocity limits or the cost's weights keep it away)" if not report["reached"]
+                  else "no row opposes it"]
         info = problem.joint_goal_info or {}
         if not report["reached"] and info.get("source") == "ik" and not info.get("reached", True):
             binding = ", ".join(info.get("binding", [])) or "no bound"

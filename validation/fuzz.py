@@ -54,6 +54,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from toolkit.result import STATIONARY  # noqa: E402
+
 ROBOTS = ("fetch", "panda", "xarm7", "talos_arm", "tiago", "kinova", "ur5")
 GAP_TOL = 1e-4      # planner cost within this (relative) of Ipopt's counts as the same optimum
 POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at most this times
@@ -329,7 +331,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["ipopt"] = _summary(ipopt)
     record["cost_gap"] = (planner.cost - ipopt.cost) / max(abs(ipopt.cost), 1e-12)
     record["max_state_diff"] = float(np.max(np.abs(planner.xs - ipopt.xs)))
-    if polish and (planner.status == "converged" or record["cost_gap"] > GAP_TOL):
+    if polish and (planner.stationary or record["cost_gap"] > GAP_TOL):
         polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us), options=POLISH_OPTIONS,
                                trust_radius=POLISH_RADIUS)
         record["polish"] = _summary(polished)
@@ -354,7 +356,7 @@ def stationary(cost: float, polish: dict, moved: float) -> bool:
     edge is Ipopt restoring a row the planner holds within its tolerance)."""
     drop = cost - polish["cost"]
     inside = moved < POLISH_RADIUS - 1e-6
-    return polish["status"] == "converged" and drop <= POLISH_TOL * (1 + abs(cost)) and (inside or drop <= 0)
+    return polish["status"] in STATIONARY and drop <= POLISH_TOL * (1 + abs(cost)) and (inside or drop <= 0)
 
 
 def _summary(result) -> dict:
@@ -378,16 +380,17 @@ def _safe_run(args) -> dict:
 def summarise(records: list[dict]) -> dict:
     """The acceptance counts of the issue over the records."""
     solved = [r for r in records if "planner" in r]
-    both = [r for r in solved if r["ipopt"]["status"] == "converged"]
-    converged = [r for r in both if r["planner"]["status"] == "converged"]
+    # converged: stationary, whether or not the goal is reached (goal_not_reached, toolkit.outcome)
+    both = [r for r in solved if r["ipopt"]["status"] in STATIONARY]
+    converged = [r for r in both if r["planner"]["status"] in STATIONARY]
     # at or below Ipopt's cost, and feasible: a cost below Ipopt's that violates a row is no success
     within = [r for r in both if r["cost_gap"] <= GAP_TOL and r["planner"]["max_violation"] <= FEASIBLE_TOL]
     above = [r for r in both if r["cost_gap"] > GAP_TOL]
-    bad_converged = [r["case"]["index"] for r in solved if r["planner"]["status"] == "converged"
+    bad_converged = [r["case"]["index"] for r in solved if r["planner"]["status"] in STATIONARY
                      and (r["planner"]["max_violation"] > FEASIBLE_TOL or r.get("stationary") is False)]
     numpy = [r for r in solved if "numpy" in r]
     agree = [r for r in numpy if r["c_vs_numpy"]["same_status"]
-             and (r["planner"]["status"] != "converged" or r["c_vs_numpy"]["cost_rel"] <= AGREE_TOL)]
+             and (r["planner"]["status"] not in STATIONARY or r["c_vs_numpy"]["cost_rel"] <= AGREE_TOL)]
     statuses: dict = {}
     for r in solved:
         statuses[r["planner"]["status"]] = statuses.get(r["planner"]["status"], 0) + 1

@@ -23,13 +23,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from toolkit.reproduce import reproduce  # noqa: E402
 from toolkit.reproduce.experiments import COLLISION_TOLERANCE, WINDOW_TOLERANCE  # noqa: E402
+from toolkit.result import STATIONARY  # noqa: E402
 
 
 def checks(result: dict) -> list[tuple[str, bool, str]]:
     trials = result["trials"]
     oa = [t for t in trials if t["method"] == "optimal-adapt"]
     free = [t for t in oa if t["experiment"] == "unconstrained"]
-    converged = [t for t in oa if t["status"] == "converged"]
+    converged = [t for t in oa if t["status"] in STATIONARY]  # goal_not_reached plans too: stationary, kept clear
     out = [("Optimal-Adapt unconstrained: no executed collision", not any(t["collided"] for t in free),
             f"closest {min(t['min_clearance'] for t in free):.4f} m over {len(free)} trials"),
            ("converged Optimal-Adapt plans: no collision, windows kept",

@@ -8,7 +8,8 @@ point for ``HOLD`` s. Metrics, on the *executed* end-effector trajectory p(t), g
 - RMSE = sqrt(mean_k ||p(t_k) - g||^2) over the whole execution (the paper's "RMSE for the end
   effector"; its values of 0.1-0.2 m can only be a trajectory average, not a final error);
 - final error = ||p(t_end) - g||;
-- reached: final error <= ``GOAL_TOLERANCE``; constraints kept: every tightened window holds on the
+- reached: final error <= ``GOAL_TOLERANCE`` (toolkit.outcome's, the one goal tolerance: the plan's
+  own goal check uses it too) and the plan not ``goal_not_reached``; constraints kept: every tightened window holds on the
   executed joints to ``WINDOW_TOLERANCE`` (tracking error allowance);
 - collided (scene only): some link sphere of the *executed* trajectory enters some obstacle by more
   than ``COLLISION_TOLERANCE`` (the default link spheres, the rows RRT and EST read, evaluated on
@@ -39,15 +40,17 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from .. import outcome
 from .. import scene as scenes
 from ..methods import plan
 from ..problem import Problem
+from ..result import GOAL_NOT_REACHED
 from ..robot import Robot
 
 METHODS = ("optimal-adapt", "optimal-lqr", "adapt", "rrt", "est")
 EXPERIMENTS = ("unconstrained", "constrained")
 EXAMPLE_GOAL = scenes.EXAMPLE_GOAL
-GOAL_TOLERANCE = 0.05       # m
+GOAL_TOLERANCE = outcome.GOAL_TOLERANCE  # m: the plans' goal check (Result status goal_not_reached) too
 WINDOW_TOLERANCE = 0.01     # rad: allowance for tracking error on the executed trajectory
 COLLISION_TOLERANCE = 1e-4  # m: the solver's own tolerance on obstacle rows (ILQROptions.tol_obstacle)
 WINDOW_HALF_WIDTH = 0.1     # rad: constrained experiment, window q0_j +- 0.1 (the paper's joint 1: +-0.1)
@@ -237,7 +240,9 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
     run = execute(problem.robot, xs, us, problem.dt, extra_time=HOLD)
     dist = np.linalg.norm(run.ee - problem.goal, axis=1)
     outside = np.flatnonzero(dist > GOAL_TOLERANCE)
-    reached = dist[-1] <= GOAL_TOLERANCE
+    # a plan that ends beyond the tolerance says so (goal_not_reached): its execution is not counted
+    # reached even where the tracking error happens to carry it within the tolerance
+    reached = dist[-1] <= GOAL_TOLERANCE and status != GOAL_NOT_REACHED
     time_to_goal = float(run.t[outside[-1] + 1]) if reached and outside.size else (0.0 if reached else float(run.t[-1]))
     window, violation = None, 0.0
     if restricted_joint is not None:
