@@ -446,3 +446,55 @@ def test_a_package_with_a_mixed_constraint(tmp_path):
     assert ref.status == "converged" and pb.input_row_values(ref.xs, ref.us).min() >= -1e-4
     assert pb.input_row_values(ref.xs, ref.us).min() <= 1e-6  # the speed limit is active
     assert_agrees(out, ref)
+
+
+# -- (g) the outcome: a goal out of reach is no success in the package either ---------------------------
+
+FAR_GOAL_TEST = r"""
+#include <stdio.h>
+#include "planner.h"
+#include "problem_data.h"
+
+int main(void)
+{
+    tk_planner *p = tk_bundled_create();
+    if (!p) return 1;
+    int rows[TK_NC], reached = 1;
+    double distance = 0.0, rotation = -1.0;
+    if (tk_planner_goal_outcome(p, &reached, &distance, &rotation, rows, TK_NC) != TK_PLANNER_NOT_SOLVED) return 1;
+    const double far[3] = {3.8, -0.05, 0.8}; /* 3 m beyond the bundled goal: out of the arm's reach */
+    const int status = tk_planner_plan(p, tk_bundled_x0, far);
+    const int n = tk_planner_goal_outcome(p, &reached, &distance, &rotation, rows, TK_NC);
+    printf("{\"status\": %d, \"status_name\": \"%s\", \"reached\": %d, \"distance_m\": %.17g, \"rotation\": %.17g, "
+           "\"goal_not_reached\": %d, \"rows\": [", status, tk_planner_status_name(status), reached, distance,
+           rotation, TK_GOAL_NOT_REACHED);
+    for (int k = 0; k < n; ++k) printf(k ? ", \"%s\"" : "\"%s\"", tk_planner_row_name(rows[k]));
+    printf("], \"xs\": [");
+    for (int k = 0; k < (TK_BUNDLED_N + 1) * tk_planner_nx(); ++k) printf(k ? ", %.17g" : "%.17g", tk_planner_xs(p)[k]);
+    printf("]}\n");
+    tk_planner_destroy(p);
+    return 0;
+}
+"""
+
+
+@needs_cmake
+def test_package_reports_a_goal_3_m_away_not_reached(built, package, problem, python_result, tmp_path):
+    """The bundled solve's goal report equals plan()'s; a plan toward a goal 3 m away in C is
+    TK_GOAL_NOT_REACHED (not TK_CONVERGED), and its distance and blocking rows are those
+    toolkit.outcome reads from the same trajectory (the same CasADi expression, compiled in)."""
+    from test_export_torque import run_api_program
+
+    from toolkit.outcome import GOAL_TOLERANCE, goal_outcome
+
+    bundled = run_example(built.executable)["goal"]
+    ref = python_result.info["goal"]
+    assert bundled["reached"] and ref["reached"] and bundled["blocking_rows"] == ref["blocking_rows"]
+    assert abs(bundled["distance_m"] - ref["distance_m"]) <= TOL
+    got = run_api_program(FAR_GOAL_TEST, package.directory, built, tmp_path)
+    assert got["status"] == got["goal_not_reached"] == 5 and got["status_name"] == "goal_not_reached"
+    assert not got["reached"] and got["distance_m"] > 2.0 > GOAL_TOLERANCE and got["rotation"] == 0.0
+    xs = np.array(got["xs"]).reshape(problem.N + 1, problem.nx)
+    far = problem.with_params(goal=[3.8, -0.05, 0.8])
+    report = goal_outcome(far, xs, package.options)
+    assert abs(report["distance_m"] - got["distance_m"]) <= TOL and report["blocking_rows"] == got["rows"]
