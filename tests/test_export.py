@@ -487,7 +487,7 @@ def test_package_reports_a_goal_3_m_away_not_reached(built, package, problem, py
 
     from toolkit.outcome import GOAL_TOLERANCE, goal_outcome
 
-    bundled = run_example(built.executable)["goal"]
+    bundled = run_example(built.executable)["goal_outcome"]
     ref = python_result.info["goal"]
     assert bundled["reached"] and ref["reached"] and bundled["blocking_rows"] == ref["blocking_rows"]
     assert abs(bundled["distance_m"] - ref["distance_m"]) <= TOL

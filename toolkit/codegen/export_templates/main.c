@@ -4,7 +4,7 @@
  *
  * REPEATS (default 1) solves the same problem that many times with the same planner (to time it and
  * to check the solves are repeatable). Printed: status, iterations, cost, timings, the per-iteration
- * history, the frame goal at the end ("goal": reached, distance_m, rotation_error_rad and the
+ * history, the frame goal at the end ("goal_outcome": reached, distance_m, rotation_error_rad and the
  * blocking rows' names, tk_planner_goal_outcome; status "goal_not_reached" where the solver converged
  * but the goal is missed by more than TK_GOAL_TOLERANCE), the coarse start's solve (or null), and the trajectory xs ((N + 1) x nx) and us (N x nu)
  * with %.17g (round-trip exact); then the plans toward new goals made in C alone ("replans").
@@ -87,7 +87,7 @@ static void history(const tk_output *out)
     printf("]");
 }
 
-/* "goal": the frame goal at the end of the last solve (tk_planner_goal_outcome): reached, the distance
+/* "goal_outcome": the frame goal at the end of the last solve (tk_planner_goal_outcome): reached, the distance
  * (m), the rotation error (rad) and the names of the rows that keep it away; null in a package
  * without a frame goal */
 static void goal_outcome(const tk_planner *p)
@@ -95,7 +95,7 @@ static void goal_outcome(const tk_planner *p)
     int reached = 0, rows[TK_NC > 0 ? TK_NC : 1];
     double distance = 0.0, rotation = 0.0;
     const int n = tk_planner_goal_outcome(p, &reached, &distance, &rotation, rows, TK_NC);
-    printf(", \"goal\": ");
+    printf(", \"goal_outcome\": ");
     if (n < 0) {
         printf("null");
         return;
