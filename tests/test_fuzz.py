@@ -9,6 +9,7 @@ violated row; on one case the NumPy reference must agree with C (1e-9 relative c
 import numpy as np
 import pytest
 
+from toolkit.result import STATIONARY  # converged, goal reached or not (toolkit.outcome): what these cases measure
 from validation import fuzz
 
 SEED = 0
@@ -21,8 +22,8 @@ def test_fuzz_case_matches_ipopt(index):
     assert "planner" in r, r.get("planner_error") or r.get("refused")
     p, i = r["planner"], r["ipopt"]
     assert not p["nan"]
-    assert i["status"] == "converged"
-    assert p["status"] == "converged", (p, r["case"])
+    assert i["status"] in STATIONARY
+    assert p["status"] in STATIONARY, (p, r["case"])
     assert p["max_violation"] <= 1e-4
     assert r["cost_gap"] <= fuzz.GAP_TOL or r["stationary"], r["cost_gap"]
     assert r["stationary"], r["polish_drop"]  # Ipopt from the planner's solution does not improve it
@@ -41,8 +42,8 @@ MENDED = (5, 155, 3, 156)
 def test_fuzz_case_mended(index):
     r = fuzz.run_case(SEED, index, numpy_every=0)
     p = r["planner"]
-    assert r["ipopt"]["status"] == "converged"
-    assert p["status"] == "converged" and not p["restarted"], p
+    assert r["ipopt"]["status"] in STATIONARY
+    assert p["status"] in STATIONARY and not p["restarted"], p
     assert p["max_violation"] <= fuzz.FEASIBLE_TOL
     assert r["stationary"], r["polish_drop"]
     assert r["cost_gap"] <= fuzz.GAP_TOL or index == 156  # 156: another local minimum, 2.2x Ipopt's cost
@@ -51,7 +52,7 @@ def test_fuzz_case_mended(index):
 @pytest.mark.parametrize("index", (5, 155))
 def test_fuzz_mended_case_c_matches_numpy(index):
     r = fuzz.run_case(SEED, index, numpy_every=1, polish=False)
-    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["planner"]["status"] == r["numpy"]["status"] in STATIONARY
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
@@ -61,7 +62,7 @@ def test_fuzz_tail_counted_by_the_stop_test():
     with ten times tol left). The stop tests now count the tail, change / (1 - r); C = NumPy on it."""
     r = fuzz.run_case(1, 80, numpy_every=1)
     p = r["planner"]
-    assert p["status"] == r["numpy"]["status"] == "converged" and not p["restarted"], p
+    assert p["status"] == r["numpy"]["status"] in STATIONARY and not p["restarted"], p
     assert r["cost_gap"] <= fuzz.POLISH_TOL, r["cost_gap"]
     assert r["stationary"], r["polish_drop"]
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
@@ -77,7 +78,7 @@ def test_tail_rate():
 
 def test_fuzz_c_matches_numpy():
     r = fuzz.run_case(SEED, 7, numpy_every=1, polish=False)
-    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["planner"]["status"] == r["numpy"]["status"] in STATIONARY
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
     assert r["c_vs_numpy"]["same_iterations"]
 
@@ -101,10 +102,10 @@ def test_penalty_steering_raises_w_where_the_cost_pulls_rows_in():
 
     problem = fuzz.make_case(SEED, 48).problem()
     c = toolkit.solve(problem)
-    assert c.status == "converged" and c.max_violation <= 1e-6
+    assert c.stationary and c.max_violation <= 1e-6
     assert max(h["penalty"] for h in c.history) >= 1e4
     r = fuzz.run_case(SEED, 48, numpy_every=1, polish=False)
-    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["ipopt"]["status"] in STATIONARY and r["cost_gap"] <= fuzz.GAP_TOL
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
     # from w_h = 0 (allowed: [0, inf)) the rule starts at W_STEER_MIN: tenfold alone stayed at 0, forever
     c0, p0 = (toolkit.solve(problem, backend=b, w_h=0.0) for b in ("c", "python"))
@@ -123,10 +124,10 @@ def test_penalty_steering_stops_where_the_held_rows_fix_the_step():
 
     problem = fuzz.make_statement_case(SEED, 62).problem()
     c = toolkit.solve(problem)
-    assert c.status == "converged" and "restart" not in c.info
+    assert c.stationary and "restart" not in c.info
     assert max(h["penalty"] for h in c.history) < 1e5
     r = fuzz.run_case(SEED, 62, numpy_every=1, polish=False, family="statement")
-    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["ipopt"]["status"] in STATIONARY and r["cost_gap"] <= fuzz.GAP_TOL
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
@@ -140,11 +141,11 @@ def test_restart_from_the_other_initial_path_after_a_local_infeasibility():
     c = toolkit.solve(problem)
     first = c.info["restart"]
     assert first["first_status"] == "line_search_failed" and first["first_max_violation"] > 1e-2
-    assert c.status == "converged" and c.max_violation <= 1e-4
+    assert c.stationary and c.max_violation <= 1e-4
     assert np.allclose(c.problem.x_ref, c.reference[0])  # the problem solved is the Adapt path's
     r = fuzz.run_case(SEED, 134, numpy_every=1, polish=False)
     assert r["planner"]["restarted"] and r["numpy"]["restarted"]
-    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["ipopt"]["status"] in STATIONARY and r["cost_gap"] <= fuzz.GAP_TOL
     assert r["c_vs_numpy"]["same_status"] and r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
 
 
@@ -169,8 +170,8 @@ def test_statement_case_matches_ipopt(index):
     r = fuzz.run_case(SEED, index, numpy_every=0, family="statement")
     assert "planner" in r, r.get("planner_error") or r.get("refused")
     p = r["planner"]
-    assert r["ipopt"]["status"] == "converged"
-    assert p["status"] == "converged" and not p["nan"], (p, r["case"])
+    assert r["ipopt"]["status"] in STATIONARY
+    assert p["status"] in STATIONARY and not p["nan"], (p, r["case"])
     assert p["max_violation"] <= fuzz.FEASIBLE_TOL
     assert r["cost_gap"] <= fuzz.GAP_TOL, r["cost_gap"]
     assert r["stationary"], r["polish_drop"]
@@ -181,7 +182,7 @@ def test_statement_case_matches_ipopt(index):
 @pytest.mark.parametrize("index", (32, 100))
 def test_statement_case_c_matches_numpy(index):
     r = fuzz.run_case(SEED, index, numpy_every=1, polish=False, family="statement")
-    assert r["planner"]["status"] == r["numpy"]["status"] == "converged"
+    assert r["planner"]["status"] == r["numpy"]["status"] in STATIONARY
     assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL and r["c_vs_numpy"]["same_iterations"]
 
 
