@@ -82,7 +82,27 @@ def test_an_unreachable_goal_3_m_away_is_not_reached(backend):
 def test_a_reachable_goal_stays_converged(backend):
     r = toolkit.solve(reach(GOAL), backend=backend)
     assert r.status == "converged" and r.success and r.info["goal"]["reached"]
-    assert r.info["goal"]["distance_m"] < 1e-4
+    assert r.info["goal"]["distance_m"] < 1e-4 and r.info["goal"]["explanation"].endswith(": reached")
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_windows_that_keep_the_goal_away_are_named(backend):
+    """A goal 2 rad round the base with the panda's three yaw joints held to +-0.1 rad: the windows
+    (and the shoulder's model limit) that the motion toward the goal would cross are the blocking rows."""
+    robot = Robot.load("panda")
+    q = robot.home.copy()
+    q[0] += 2.0
+    goal = np.array(robot.fk()(q)[0]).ravel()
+    windows = {name: (-0.1, 0.1) for name in ("panda_joint1", "panda_joint3", "panda_joint5")}
+    pb = quiet(Problem, robot, T=1.0, dt=0.02, joint_limits=windows)
+    pb.add_cost(terms.ee_position(goal), weight=1e4, stage="terminal")
+    pb.add_cost(terms.control(), weight=1e-1)
+    pb.add_cost(terms.posture(), weight=1e-2, stage="terminal")
+    r = quiet(toolkit.solve, pb, backend=backend)
+    goal = r.info["goal"]
+    assert r.status == "goal_not_reached" and goal["distance_m"] > GOAL_TOLERANCE
+    assert {"panda_joint1>=lower", "panda_joint3<=upper", "panda_joint5<=upper"} <= set(goal["blocking_rows"])
+    assert "the window of panda_joint1 holds it at its lower bound (-0.1 rad)" in goal["explanation"]
 
 
 def test_a_problem_without_a_frame_goal_is_not_classified():

@@ -156,7 +156,9 @@ def explain(problem, report: dict, blocking: list[int]) -> str:
                     f"(tolerance {GOAL_ROTATION_TOLERANCE:g} rad)")
     frames = {c.spec.frame_goal[0] for c in problem._frame_goals()}
     who = "the end effector" if frames == {None} else "the goal frame"
-    head = (f"{who} ends " + " and ".join(miss)) if not report["reached"] else "the goal is reached"
+    head = f"{who} ends " + " and ".join(miss)
+    if report["reached"]:
+        return f"{head}: reached"
     spheres: dict[int, list[int]] = {}
     others = []
     for k in blocking:
@@ -167,17 +169,18 @@ def explain(problem, report: dict, blocking: list[int]) -> str:
         elif kind == "joint":
             j = problem.constraint_joints[k]
             side, bound = ("upper", problem.upper[j]) if name.endswith("<=upper") else ("lower", problem.lower[j])
-            others.append(f"the window of {problem.robot.joint_names[j]} holds it at its {side} bound ({bound:.4g} rad)")
+            model = problem.robot.upper[j] if side == "upper" else problem.robot.lower[j]
+            what = "joint limit" if bound == model else "window"
+            others.append(f"the {what} of {problem.robot.joint_names[j]} holds it at its {side} bound ({bound:.4g} rad)")
         else:
             others.append(f"the constraint row {name} holds it at its bound")
     causes = [f"{_where(problem.obstacles[b])} keeps link sphere{'s' if len(a) > 1 else ''} {_and(a)} away"
               for b, a in spheres.items()] + others
     if not blocking:
         causes = ["no row at its boundary opposes the goal at the end (the goal is beyond the arm's reach, or the "
-                  "horizon, the velocity limits or the cost's weights keep it away)" if not report["reached"]
-                  else "no row opposes it"]
+                  "horizon, the velocity limits or the cost's weights keep it away)"]
         info = problem.joint_goal_info or {}
-        if not report["reached"] and info.get("source") == "ik" and not info.get("reached", True):
+        if info.get("source") == "ik" and not info.get("reached", True):
             binding = ", ".join(info.get("binding", [])) or "no bound"
             causes = [f"no row at its boundary opposes the goal at the end; the joint goal it heads for (IK) leaves "
                       f"it {1000 * info['error_m']:.1f} mm away, at {binding}"]
