@@ -283,7 +283,8 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
  * target) keep their current values. Differs from the toolkit where no IK run reaches the goal
  * clear of the rows: the toolkit then also solves for the closest clear configuration with Ipopt
  * (taken if it is closer), the package keeps the best run (tk_planner_joint_goal_report says
- * reached = 0 or clear = 0). Allocates nothing. */
+ * reached = 0 or clear = 0). A plan that converges away from its goal (out of reach, inside an
+ * obstacle) returns TK_GOAL_NOT_REACHED (tk_planner_goal_outcome). Allocates nothing. */
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal);
 
 /* tk_planner_plan toward a pose: the goal position (3) and rotation R_goal (3 x 3, row-major, a
