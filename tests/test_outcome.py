@@ -163,3 +163,23 @@ def test_pose_goal_rotation_counts():
     assert r.status == "goal_not_reached" and goal["distance_m"] < 1e-3
     # the end's rotation is the posture the position pull leaves, about 90 degrees off the turned goal
     assert goal["rotation_error_rad"] > 1.0 and "rad from its goal rotation" in goal["explanation"]
+
+
+def test_an_experiment_trial_of_a_goal_not_reached_plan_is_no_success(monkeypatch):
+    """The experiments count a trial reached only if its plan does not say goal_not_reached: the same
+    plan of the paper's example goal, its execution within GOAL_TOLERANCE, is a success as the planner
+    labels it and no success relabelled (the label is all that differs)."""
+    real = experiments.plan
+    trials = {}
+    for label in ("converged", "goal_not_reached"):
+        def relabelled(*args, _label=label, **kw):
+            r = real(*args, **kw)
+            r.status = _label
+            return r
+
+        monkeypatch.setattr(experiments, "plan", relabelled)
+        trials[label], _ = experiments.run_trial("unconstrained", 0, experiments.EXAMPLE_GOAL, "optimal-adapt",
+                                                 dt=0.01, backend="c", restricted_joint=None, seed=0)
+    ok, missed = trials["converged"], trials["goal_not_reached"]
+    assert ok.final_error == missed.final_error <= GOAL_TOLERANCE
+    assert ok.reached and ok.success and not missed.reached and not missed.success
