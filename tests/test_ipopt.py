@@ -79,7 +79,9 @@ def test_trust_radius_keeps_the_states_near_the_warm_start():
     start = (pb.x_ref, pb.u_ref)
     free = solve_ipopt(pb, warm_start=start)
     boxed = solve_ipopt(pb, warm_start=start, trust_radius=0.01)
-    assert free.status == boxed.status == "converged"
+    assert free.status == "converged"
+    # held within 0.01 rad of the start, the arm cannot reach the goal: converged there, the goal missed
+    assert boxed.status == "goal_not_reached" and boxed.stationary
     assert np.max(np.abs(free.xs - pb.x_ref)) > 0.05
     assert np.max(np.abs(boxed.xs - pb.x_ref)) <= 0.01 + 1e-6  # Ipopt relaxes bounds by ~1e-8 (relative)
     assert boxed.cost > free.cost

@@ -114,6 +114,15 @@ def test_a_problem_without_a_frame_goal_is_not_classified():
     assert pb.goal_check is None and "goal" not in r.info and r.status == "converged"
 
 
+def test_a_goal_of_weight_zero_is_not_asked_for():
+    robot = Robot.load("panda")
+    pb = Problem(robot, T=1.0, dt=0.02, q_goal=robot.home)
+    pb.add_cost(terms.ee_position(FAR), weight=0.0, stage="terminal")
+    pb.add_cost(terms.control(), weight=1e-1)
+    r = toolkit.solve(pb, backend="python")
+    assert pb.goal_check is None and "goal" not in r.info and r.status == "converged"
+
+
 def test_the_goal_check_follows_the_problem_terms():
     pb = reach(GOAL)
     first = pb.goal_check
@@ -149,14 +158,15 @@ def test_the_experiments_tolerance_is_the_outcome_tolerance():
 
 
 def test_pose_goal_rotation_counts():
-    """A pose goal whose rotation is missed (its weight zero: the position alone pulls) is not reached."""
+    """A pose goal whose rotation is missed (its weight 1e-6: the position pulls 1e10 times harder) is
+    not reached."""
     robot = Robot.load("panda")
     q = robot.home + np.array([0.3, 0.2, 0.0, -0.2, 0.0, 0.3, 0.0])
     p, R = (np.array(v) for v in robot.fk()(q))
     turned = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]) @ R  # 90 degrees about z
     pb = Problem(robot, T=1.0, dt=0.02, q_goal=q)
     pb.add_cost(terms.ee_position(p.ravel()), weight=1e4, stage="terminal")
-    pb.add_cost(terms.ee_orientation(turned), weight=0.0, stage="terminal")
+    pb.add_cost(terms.ee_orientation(turned), weight=1e-6, stage="terminal")
     pb.add_cost(terms.control(), weight=1e-1)
     r = toolkit.solve(pb, backend="python")
     goal = r.info["goal"]

@@ -21,7 +21,7 @@ with a position or rotation goal of a frame: ``ee_position``, ``ee_orientation``
 A converged solve that misses is ``goal_not_reached`` (``Result.success`` False, ``Result.stationary``
 True: the solver's stationarity is unchanged and its own status kept in ``info["goal"]``); other
 statuses stay as they are and get the same ``info["goal"]``. Problems without a frame goal (costs
-only) are not classified. The numbers come from one CasADi Function of x_N (:func:`goal_check_function`,
+only, or frame goal terms of weight 0) are not classified. The numbers come from one CasADi Function of x_N (:func:`goal_check_function`,
 ``Problem.goal_check``) that the exported C package compiles too (``tk_planner_goal_outcome``), so
 Python and C classify alike. This is a classification of the end point: no iterate changes.
 """
@@ -55,12 +55,18 @@ OPPOSING_COSINE = 1e-3
 (a velocity row, a window of a joint the goal does not need) have a cosine of 0 to rounding."""
 
 
+def stated_goals(problem) -> list:
+    """The terminal frame goal terms (Problem's cost terms) with a positive weight: a goal whose weight
+    is 0 is not asked for (the paper's problem with w_T = 0 is a quadratic tracking problem)."""
+    return [c for c in problem._frame_goals() if c.weight > 0]
+
+
 def goal_check_function(problem) -> ca.Function | None:
     """(x, lower, upper, obstacles, p) -> (position_miss, rotation_miss, rho, cosine) at a terminal
     state x: each terminal position goal's distance (m), each rotation goal's angle (rad), the
     clearance rows (Problem.clearance) and the cosine between each row's gradient and the goal terms'
     descent direction. None without a terminal frame goal."""
-    goals = problem._frame_goals()
+    goals = stated_goals(problem)
     if not goals:
         return None
     from .problem import terms
@@ -151,10 +157,10 @@ def explain(problem, report: dict, blocking: list[int]) -> str:
     """One sentence: how far the goal is missed and, per obstacle, window or constraint, what keeps it
     away (e.g. "the box at (0.75, 0.05, 0.65) keeps link spheres 3 and 4 away")."""
     miss = [f"{1000 * report['distance_m']:.1f} mm from its goal (tolerance {1000 * GOAL_TOLERANCE:g} mm)"]
-    if report["rotation_error_rad"] or any(c.spec.frame_goal[2] for c in problem._frame_goals()):
+    if report["rotation_error_rad"] or any(c.spec.frame_goal[2] for c in stated_goals(problem)):
         miss.append(f"{report['rotation_error_rad']:.3g} rad from its goal rotation "
                     f"(tolerance {GOAL_ROTATION_TOLERANCE:g} rad)")
-    frames = {c.spec.frame_goal[0] for c in problem._frame_goals()}
+    frames = {c.spec.frame_goal[0] for c in stated_goals(problem)}
     who = "the end effector" if frames == {None} else "the goal frame"
     head = f"{who} ends " + " and ".join(miss)
     if report["reached"]:
