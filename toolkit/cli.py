@@ -319,7 +319,7 @@ def _animate(args) -> int:
             check_output_file(args.keyframes)
         except ValueError as err:
             raise ValueError(f"--keyframes: {err}") from None
-    paths = animate(args.dir, args.out, keyframes=args.keyframes, experiment=args.experiment, method=args.method,
+    paths = animate(args.dir, out=args.out, keyframes=args.keyframes, experiment=args.experiment, method=args.method,
                     goal=args.goal)
     for p in paths:
         print(f"wrote {p}")
