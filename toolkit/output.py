@@ -1,9 +1,11 @@
 """Writing a solved trajectory: NPZ arrays and two PNG plots.
 
-``trajectory.npz`` holds t (N+1,) in s, xs (N+1, nq) in rad, us (N, nq) in rad/s, ee (N+1, 3) in m,
+``trajectory.npz`` holds t (N+1,) in s, xs (N+1, nx) the states (q in rad; then v at the torque and
+acceleration levels), us (N, nu) the controls (rad/s; rad/s^2 or N m), ee (N+1, 3) in m,
 goal (3,) (NaN without a position goal), joint_names (nq,); ``result.json`` the solve summary;
-``trajectory.png`` the end-effector x/y/z, the joint angles and the obstacles' and constraints'
-clearances over time; ``scene.png`` the obstacles, the end-effector path and the arm's link spheres
+``trajectory.png`` the end-effector x/y/z, the joint angles, at the torque and acceleration levels
+the joint velocities and torques, the orientation error of pose goals, and the obstacles' and
+constraints' clearances over time; ``scene.png`` the obstacles, the end-effector path and the arm's link spheres
 at the start and the end, seen from above (x-y) and from the side (x-z).
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -102,10 +105,58 @@ def _clearance_curves(problem, xs) -> list[tuple[str, np.ndarray]]:
     return curves
 
 
+@dataclass(frozen=True)
+class Panel:
+    """One panel of trajectory.png beyond the end effector and the joint angles: ``values`` (K, m)
+    at the times ``t`` (K,), one curve per ``labels``, and ``limit`` (m,) drawn at +-limit where finite."""
+
+    ylabel: str
+    title: str
+    t: np.ndarray
+    values: np.ndarray
+    labels: list
+    limit: np.ndarray | None = None
+
+
+def motion_panels(problem, xs, us) -> list[Panel]:
+    """The panels a result has beyond position: at the torque and acceleration levels the joint
+    velocities (the state's v) and torques (the controls at the torque level; at the acceleration level
+    the inverse dynamics of (q, v, u), what the drives would have to give), and for each terminal
+    orientation goal the angle between the frame's rotation and the goal's over time."""
+    import pinocchio as pin
+
+    robot, nq, t = problem.robot, problem.nq, problem.times
+    xs, us = np.asarray(xs, float), np.asarray(us, float)
+    panels = []
+    if problem.dynamics_kind in ("torque", "acceleration"):
+        q, v = xs[:, :nq], xs[:, nq:2 * nq]
+        vmax = problem.velocity_limit
+        panels.append(Panel("joint velocity (rad/s)", "dashed: the velocity limits" if np.isfinite(vmax).any() else "",
+                            t, v, robot.joint_names, vmax))
+        if problem.dynamics_kind == "torque":
+            tau, effort, title = us[:, :nq], problem.control_limit, "the controls"
+            title += "; dashed: the effort limits" if np.isfinite(effort).any() else ""
+        else:
+            tau, effort = np.array(robot.rnea().map(problem.N)(q[:-1].T, v[:-1].T, us[:, :nq].T)).T, None
+            title = "inverse dynamics of the accelerations"
+        panels.append(Panel("joint torque (N m)", title, t[:-1], tau, robot.joint_names, effort))
+    for cost in problem.costs:
+        frame, _, rotation = cost.spec.frame_goal or (None, None, None)
+        if cost.stage != "terminal" or rotation is None:
+            continue
+        R_goal = problem.params[rotation].reshape(3, 3)
+        fk = robot.fk(frame)
+        angle = [np.degrees(np.linalg.norm(pin.log3(R_goal.T @ np.array(fk(q)[1])))) for q in xs[:, :nq]]
+        panels.append(Panel("orientation error (deg)", "the angle of R_goal^T R", t, np.c_[angle],
+                            [frame or robot.ee_frame]))
+    return panels
+
+
 def plot_trajectory(problem, results, path) -> None:
-    """End-effector x/y/z, joint angles (windows shaded, active bounds drawn) and, with obstacles or
-    constraints, their smallest clearance over time; the first result solid, the others dashed;
-    legends beside the axes, off the curves."""
+    """End-effector x/y/z, joint angles (windows shaded, active bounds drawn), the motion panels
+    (:func:`motion_panels`: velocities and torques at the torque and acceleration levels, the
+    orientation error of pose goals) and, with obstacles or constraints, their smallest clearance over
+    time; the first result solid, the others dashed; legends beside the axes, off the curves."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,9 +165,11 @@ def plot_trajectory(problem, results, path) -> None:
     results = results if isinstance(results, (list, tuple)) else [results]
     t = problem.times
     curves = [_clearance_curves(problem, r.xs) for r in results]
-    panels = 3 if curves[0] else 2
+    motions = [motion_panels(problem, r.xs, r.us) for r in results]
+    panels = 2 + len(motions[0]) + (1 if curves[0] else 0)
     fig, axes = plt.subplots(panels, 1, figsize=(10, 3.4 * panels), sharex=True)
     ax_ee, ax_q = axes[0], axes[1]
+    ax_motion = axes[2:2 + len(motions[0])]
     styles = ["-", "--", ":", "-."]
     for n, result in enumerate(results):
         ee = problem.ee_positions(result.xs)
@@ -126,15 +179,20 @@ def plot_trajectory(problem, results, path) -> None:
         for k, name in enumerate(problem.robot.joint_names):
             ax_q.plot(t, result.xs[:, k], color=f"C{k}", ls=styles[n % 4], lw=1.2,
                       label=name if n == 0 else None)
-        if panels == 3:
+        for ax, panel in zip(ax_motion, motions[n]):
+            for k, label in enumerate(panel.labels):
+                ax.plot(panel.t, panel.values[:, k], color=f"C{k}", ls=styles[n % 4], lw=1.2,
+                        label=label if n == 0 else None)
+        if curves[0]:
             for c, (label, values) in enumerate(curves[n]):
-                axes[2].plot(t, values, color=f"C{c}", ls=styles[n % 4], label=label if n == 0 else None)
+                axes[-1].plot(t, values, color=f"C{c}", ls=styles[n % 4], label=label if n == 0 else None)
     if problem.goal is not None:
         for k in range(3):
             ax_ee.axhline(problem.goal[k], color=f"C{k}", ls=(0, (1, 3)), lw=0.8)
     main = results[0]
     for k in range(problem.nq):
-        if problem.robot.lower[k] != problem.lower[k] or problem.robot.upper[k] != problem.upper[k]:
+        # a window tighter than the model's (model_limits=False loosens them to infinity: nothing to shade)
+        if problem.lower[k] > problem.robot.lower[k] or problem.upper[k] < problem.robot.upper[k]:
             ax_q.axhspan(problem.lower[k], problem.upper[k], color=f"C{k}", alpha=0.15)
             for bound in (problem.lower[k], problem.upper[k]):  # a bound the plan reaches: drawn
                 if np.any(np.abs(main.xs[1:, k] - bound) < 1e-6):
@@ -152,10 +210,21 @@ def plot_trajectory(problem, results, path) -> None:
     ax_ee.legend(**legend)
     ax_q.set_ylabel("joint angle (rad)")
     ax_q.legend(title="shaded: a tightened window;\ndashed: a bound reached", title_fontsize=7, **legend)
-    if panels == 3:
-        axes[2].axhline(0.0, color="k", lw=0.8)
-        axes[2].set_ylabel("smallest clearance")
-        axes[2].legend(title="obstacles (m), constraints;\n0: the boundary", title_fontsize=7, **legend)
+    for p, (ax, panel) in enumerate(zip(ax_motion, motions[0])):
+        if panel.limit is not None:
+            for k, limit in enumerate(panel.limit):
+                if np.isfinite(limit):
+                    for sign in (-1, 1):
+                        ax.axhline(sign * limit, color=f"C{k}", lw=0.6, ls=(0, (4, 2)))
+            # the limits can be far beyond the motion: the view keeps to the curves
+            top = max(float(np.max(np.abs(ms[p].values))) for ms in motions)
+            ax.set_ylim(-1.15 * top - 1e-9, 1.15 * top + 1e-9)
+        ax.set_ylabel(panel.ylabel)
+        ax.legend(title=panel.title, title_fontsize=7, **legend)
+    if curves[0]:
+        axes[-1].axhline(0.0, color="k", lw=0.8)
+        axes[-1].set_ylabel("smallest clearance")
+        axes[-1].legend(title="obstacles (m), constraints;\n0: the boundary", title_fontsize=7, **legend)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
