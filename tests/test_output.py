@@ -11,10 +11,10 @@ import matplotlib.figure
 import numpy as np
 import pytest
 
-from toolkit import Box, Capsule, Plane, Problem, Robot, Sphere
+from toolkit import Box, Capsule, Plane, Problem, Robot, Sphere, terms
 from toolkit.cli import main
-from toolkit.output import (VIEWS, link_sphere_centres, obstacle_geometry, plot_scene, scene_bounds, scene_outlines,
-                            solution_names, write_solution)
+from toolkit.output import (VIEWS, link_sphere_centres, motion_panels, obstacle_geometry, plot_scene,
+                            plot_trajectory, scene_bounds, scene_outlines, solution_names, write_solution)
 
 
 def rotation(axis, angle):
@@ -194,3 +194,62 @@ def test_cli_solve_writes_the_scene(capsys, tmp_path):
     out = capsys.readouterr().out
     assert code in (0, 1) and f"wrote {tmp_path / 'scene.png'}" in out
     assert (tmp_path / "scene.png").stat().st_size > 0
+
+
+# -- trajectory.png: the velocity, torque and orientation panels ----------------------------------------
+def _moving(problem, seed=0):
+    """States and controls of the problem's sizes that move (no solve: the panels read the arrays)."""
+    rng = np.random.default_rng(seed)
+    xs = np.tile(problem.x0, (problem.N + 1, 1)) + 0.1 * rng.standard_normal((problem.N + 1, problem.nx))
+    return xs, rng.standard_normal((problem.N, problem.nu))
+
+
+def _panel_labels(problem, xs, us, tmp_path, monkeypatch) -> list[str]:
+    figures = []
+    save = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k)))
+    plot_trajectory(problem, [SimpleNamespace(xs=xs, us=us, method="planner", backend="test", status="converged",
+                                              ee_error=0.0)], tmp_path / "trajectory.png")
+    return [ax.get_ylabel() for ax in figures[0].axes if ax.get_ylabel()]
+
+
+@pytest.mark.parametrize("dynamics", ["torque", "acceleration"])
+def test_second_order_results_plot_their_velocities_and_torques(dynamics, tmp_path, monkeypatch):
+    robot = Robot.load("panda")
+    problem = Problem(robot, T=0.3, dt=0.05, dynamics=dynamics)
+    xs, us = _moving(problem)
+    velocity, torque = motion_panels(problem, xs, us)
+    np.testing.assert_array_equal(velocity.values, xs[:, robot.nq:])
+    np.testing.assert_array_equal(velocity.limit, robot.velocity_limit)
+    if dynamics == "torque":  # the controls are the torques, against the URDF's efforts
+        np.testing.assert_array_equal(torque.values, us)
+        np.testing.assert_array_equal(torque.limit, robot.effort_limit)
+    else:  # what the drives give for the accelerations: inverse dynamics at each stage
+        k = 3
+        expected = np.array(robot.rnea()(xs[k, :robot.nq], xs[k, robot.nq:], us[k])).ravel()
+        np.testing.assert_allclose(torque.values[k], expected, rtol=1e-12)
+        assert torque.limit is None
+    assert len(torque.t) == problem.N and torque.labels == robot.joint_names
+    assert _panel_labels(problem, xs, us, tmp_path, monkeypatch) == [
+        "end-effector position (m)", "joint angle (rad)", "joint velocity (rad/s)", "joint torque (N m)",
+        "smallest clearance"]  # the velocity limits' rows
+
+
+def test_a_pose_goal_plots_its_orientation_error(tmp_path, monkeypatch):
+    robot = Robot.load("panda")
+    R_home = np.array(robot.fk()(robot.home)[1])
+    problem = Problem(robot, T=0.2, dt=0.1)
+    problem.add_cost(terms.control())
+    problem.add_cost(terms.ee_orientation(R_home @ rotation([0, 0, 1], math.radians(30.0))), weight=1.0,
+                     stage="terminal")
+    xs = np.tile(robot.home, (problem.N + 1, 1))
+    xs[-1, -1] += math.radians(30.0)  # the last joint turns the hand about its own z axis by 30 degrees
+    (panel,) = motion_panels(problem, xs, np.zeros((problem.N, problem.nu)))
+    np.testing.assert_allclose(panel.values[:, 0], [30.0, 30.0, 0.0], atol=1e-6)
+    assert panel.labels == [robot.ee_frame]
+    assert _panel_labels(problem, xs, np.zeros((problem.N, problem.nu)), tmp_path, monkeypatch)[-1] == \
+        "orientation error (deg)"
+
+
+def test_a_kinematic_position_goal_has_no_further_panels(problem):
+    assert motion_panels(problem, *_moving(problem)) == []
