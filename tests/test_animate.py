@@ -15,7 +15,7 @@ import pytest
 
 import toolkit
 from toolkit import Problem, Result, Robot, terms
-from toolkit.animate import _links, _segment_transform, write_html
+from toolkit.animate import _links, _segment_transform
 from toolkit.cli import main
 from toolkit.robot.visual import MAX_TRIANGLES, _clustered, visual_model
 
