@@ -136,14 +136,16 @@ def test_at_zero_weight_no_row_constrains_the_step():
 def test_an_initial_path_through_an_obstacle_takes_the_elastic_step_in_c_as_in_numpy():
     """Fuzz case 19 (kinova, a sphere on the Adapt path, two windows): the active-set rule does not
     settle in the first iteration (41 solves: 40 + the elastic QP), and the elastic step restores
-    the rows; C and NumPy agree iteration by iteration (cost to 1e-9)."""
+    the rows; C and NumPy agree iteration by iteration (cost to 1e-9). Both converge 9 cm from the
+    goal, which the windows keep out of reach (the joint goal's warning): goal_not_reached."""
     import toolkit
     from validation import fuzz
 
     problem = fuzz.make_case(0, 19).problem()
     c = toolkit.solve(problem)
     p = toolkit.solve(problem, backend="python")
-    assert c.status == p.status == "converged"
+    assert c.status == p.status == "goal_not_reached" and c.stationary
+    assert c.info["goal"]["distance_m"] > 0.05
     assert c.history[0]["inner_solves"] == p.history[0]["inner_solves"] == 41
     assert c.history[1]["violation"] == 0.0
     assert len(c.history) == len(p.history)
@@ -151,7 +153,7 @@ def test_an_initial_path_through_an_obstacle_takes_the_elastic_step_in_c_as_in_n
         assert a["cost"] == pytest.approx(b["cost"], rel=1e-9)
     assert abs(c.cost - p.cost) <= 1e-9 * abs(p.cost)
     r = fuzz.run_case(0, 19, numpy_every=0)
-    assert r["ipopt"]["status"] == "converged" and r["cost_gap"] <= fuzz.GAP_TOL
+    assert r["ipopt"]["status"] == "goal_not_reached" and r["cost_gap"] <= fuzz.GAP_TOL  # Ipopt too
 
 
 def test_the_interior_point_gets_the_step_from_a_path_deep_in_a_board():
