@@ -241,8 +241,8 @@ def _coupled_cost(problem):
     other = problem.with_reference(problem.x_ref, problem.u_ref)
     nq, dt = problem.nq, problem.dt
     x, u, x_ref, u_ref = (ca.SX.sym(n, nq) for n in ("x", "u", "x_ref", "u_ref"))
-    sqrt_w, goal = ca.SX.sym("sqrt_w", 2), ca.SX.sym("goal", 3)
-    ins, names = [x, u, x_ref, u_ref, sqrt_w, goal], ["x", "u", "x_ref", "u_ref", "sqrt_w", "goal"]
+    sqrt_w, p = ca.SX.sym("sqrt_w", 2), ca.SX.sym("p", problem.n_params)  # the goal, then the weights
+    ins, names = [x, u, x_ref, u_ref, sqrt_w, p], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
     r = ca.vertcat(problem.stage_residual(*ins),
                    np.sqrt(dt) * 0.3 * (u[0] + u[1] - x[2]), np.sqrt(dt) * 0.2 * u[0] * x[1])
     other.stage_residual = ca.Function("stage_residual", ins, [r], names, ["r"])
@@ -256,7 +256,7 @@ def test_coupled_stage_cost_matches_numpy():
     problem = _coupled_cost(base)
     solver = CSolver(problem, ILQROptions(max_iter=4))
     structure = solver.library.sources.structure
-    assert not structure["p_zero"] and structure["r_const"] is None and not structure["r_diag"]
+    assert not structure["p_zero"] and not structure["r_const"] and not structure["r_diag"]
     p = ProjectedILQR(problem, ILQROptions(max_iter=4)).solve(xs, us)
     assert max(h["active_rows"] for h in p.history) > 0
     assert_same_run(solver.solve(xs, us), p)

@@ -251,7 +251,7 @@ def test_mixed_rows_curvature_enters_the_model(panda):
     pb2.add_constraint(lambda x, u: ca.sumsqr(J(x) @ u), upper=0.25, name="ee_speed")
     lib = build_library(pb2)
     structure = lib.sources.structure  # R and P stored per stage: the curvature enters both
-    assert not structure["p_zero"] and structure["r_const"] is None and not structure["r_diag"]
+    assert not structure["p_zero"] and not structure["r_const"] and not structure["r_diag"]
     kernel = ca.external("tk_input_rows_curv", str(lib.path))
     lin2 = Linearizer(pb2)
     for i in (0, 3):

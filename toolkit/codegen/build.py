@@ -5,20 +5,25 @@ core of ``csrc/`` into one shared library and caches it; :class:`CSolver` loads 
 and solves, returning the same :class:`toolkit.result.Result` as the NumPy backend
 (:class:`toolkit.planner.ilqr.ProjectedILQR`).
 
-Compiler and flags: the system C compiler (``$CC``, default ``cc``) with ``-O3 -fPIC -shared``
-and ``-lm``. No ``-march=native``: the library stays portable, and without FMA instructions the
-compiler cannot contract ``a*b + c``, so the arithmetic rounds like NumPy's (the tests compare the
-two backends iteration by iteration). ``-ffast-math`` is never used (it would break NaN checks and
-the reproducibility).
+Compiler and flags: the system C compiler (``$CC``, default ``cc``) with ``-O3 -fPIC`` per object,
+linked with ``-shared`` and ``-lm``. No ``-march=native``: the library stays portable, and without FMA
+instructions the compiler cannot contract ``a*b + c``, so the arithmetic rounds like NumPy's (the
+tests compare the two backends iteration by iteration). ``-ffast-math`` is never used (it would
+break NaN checks and the reproducibility).
 
 Cache: ``$TOOLKIT_CACHE`` or ``~/.cache/toolkit``, sub-folder ``codegen/<key>/`` with the sources,
-``libtk_ilqr.so`` and ``manifest.json`` (the key, the library's byte size and SHA-256). The key is a
-SHA-256 of the generated sources, the core sources, the flags and the compiler's version line, so
-any change rebuilds. Before a cached library is used, its bytes are read (not mapped) and checked
-against the manifest; a truncated, corrupt or foreign library, or a missing or foreign manifest, is
-rebuilt with a warning. Code is generated in a private temporary folder, so a cache hit writes
-nothing into the cache (it may be read-only). A new entry is staged in the cache and renamed into
-place (safe for concurrent processes); a faulty one is repaired by atomic file replacements, the
+``libtk_ilqr.so`` and ``manifest.json`` (the key, the library's byte size and SHA-256, the generated
+code's structure). The key is the problem's structure key (:mod:`.structure`: its Functions, which
+take every number of the statement as data, the generator's code, CasADi's version, the core
+sources, the flags and the compiler's version line), so a problem that differs from a built one in
+numbers alone finds its library without generating code, and any change of structure rebuilds.
+Before a cached library is used, its bytes are read (not mapped) and checked against the manifest; a
+truncated, corrupt or foreign library, or a missing or foreign manifest, is rebuilt with a warning.
+A build generates the code in a private temporary folder, so a cache hit writes nothing into the cache
+(it may be read-only), and compiles only the translation units whose objects are not in
+``objects/`` (:mod:`.objects`: the dynamics' kernels of a known robot are reused), in parallel, with
+one line on stderr saying what it compiles and why. A new entry is staged in the cache and renamed
+into place (safe for concurrent processes); a faulty one is repaired by atomic file replacements, the
 manifest last. When the cache cannot be written, the library is built in the private folder and
 used from there for this process (with a warning; the folder is removed at exit).
 """
@@ -28,11 +33,13 @@ from __future__ import annotations
 import atexit
 import ctypes
 import dataclasses
+import functools
 import hashlib
 import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -42,15 +49,23 @@ from pathlib import Path
 import numpy as np
 
 from . import generate as gen
+from . import objects
+from .structure import structure_key
 
-CFLAGS = ("-O3", "-fPIC", "-shared")
-"""Compiler flags (see the module docstring)."""
+CFLAGS = ("-O3", "-fPIC")
+"""Compiler flags of every object (see the module docstring); the library is linked with -shared."""
 
 LIBNAME = "libtk_ilqr.so"
 MANIFEST = "manifest.json"
-"""Beside the library in a cache entry: the entry's key and the library's byte size and SHA-256."""
+"""Beside the library in a cache entry: the entry's key, the library's byte size and SHA-256, and the
+facts of the generated code the wrapper needs (its structure, dimensions), so that a cache hit
+generates nothing."""
 CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
 CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
+UNITS = (objects.Unit("tk_dynamics.c", ("tk_dynamics.h",)), objects.Unit("tk_kernels.c", ("tk_kernels.h",)),
+         objects.Unit("ilqr.c", ("ilqr.h", "linalg.h", "problem_config.h", "tk_dynamics.h", "tk_kernels.h")),
+         objects.Unit("linalg.c", ("linalg.h",)), objects.Unit("adapt.c", ("adapt.h",)))
+"""The library's translation units, the largest first (they compile in parallel)."""
 
 STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start", 4: "failed"}
 
@@ -65,6 +80,7 @@ def compiler() -> str:
     return os.environ.get("CC", "cc")
 
 
+@functools.lru_cache(maxsize=None)
 def _compiler_version(cc: str) -> str:
     try:
         out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True).stdout
@@ -80,57 +96,54 @@ class BuiltLibrary:
     path: Path
     key: str
     cached: bool               # True if the library was found in the cache
-    generate_time: float       # s, CasADi code generation
+    generate_time: float       # s: the structure key when cached, else the key and the code generation
     compile_time: float        # s, 0 when cached
     sources: gen.GeneratedSources
+    compiled: tuple[str, ...] = ()  # the units compiled (the others' objects were cached), () when cached
 
 
-_BUILT: dict[str, BuiltLibrary] = {}
-"""Libraries built or found in this process, by the fingerprint of everything generate() reads."""
-
-PROBLEM_FUNCTIONS = ("stage_residual", "terminal_residual", "stage_cost", "terminal_cost", "clearance",
-                     "clearance_jacobian", "input_rows", "input_rows_jacobian", "dynamics")
-"""The problem's CasADi Functions that the generated code is made of (generate.kernel_functions)."""
-
-
-def _fingerprint(problem, root: Path, cc: str, flags) -> str:
-    """What the generated code and the build depend on: the problem's Functions (serialised), its
-    dimensions and dt, which rows are joint windows of which joint (Problem.constraint_joints), the core
-    sources, flags, compiler and cache folder. Cheaper than generating
-    (a few ms against about 30 ms for Fetch), so repeated plans skip the code generation."""
-    h = hashlib.sha256()
-    for name in PROBLEM_FUNCTIONS:
-        h.update(getattr(problem, name).serialize().encode() + b"\0")
-    h.update(repr((problem.nq, problem.nx, problem.nu, problem.nc, problem.obstacle_data.size, problem.dt, tuple(flags), cc,
-                   str(root), problem.constraint_joints)).encode())
-    for name in CORE_SOURCES + CORE_HEADERS:
-        h.update((gen.CSRC / name).read_bytes())
-    return h.hexdigest()
+_BUILT: dict[tuple[str, str], BuiltLibrary] = {}
+"""Libraries built in this process, by (structure key, cache folder): a private build (read-only cache)
+is found again here."""
 
 
 def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags=CFLAGS) -> BuiltLibrary:
-    """Generate, compile (unless cached) and return the shared library of ``problem``.
+    """The shared library of ``problem``: found by its structure key (:mod:`.structure`) in the cache,
+    without generating code, or generated, compiled and cached.
 
     ``defines``: extra ``-D`` macros (e.g. ``{"TK_P_ZERO": 0}`` forces the generic-P code path).
-    Within one process, a problem whose Functions, dimensions and dt were built before reuses that
-    library without generating its code again.
     """
     t0 = time.perf_counter()
     cc = compiler()
     root = Path(cache_dir) if cache_dir is not None else cache_root()
     dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
-    fingerprint = _fingerprint(problem, root, cc, tuple(flags) + dflags)
-    known = _BUILT.get(fingerprint)
-    # checked again: the file may have been damaged since (hashing the ~100 kB takes well under 1 ms)
-    if known is not None and _fault(known.path.parent, known.key) is None:
-        return dataclasses.replace(known, cached=True, generate_time=time.perf_counter() - t0, compile_time=0.0)
-    built = _build(problem, root, cc, dflags, flags, t0)
-    _BUILT[fingerprint] = built
+    all_flags = tuple(flags) + dflags
+    key = structure_key(problem, _compiler_version(cc) + "\0" + " ".join(all_flags),
+                        CORE_SOURCES + CORE_HEADERS)[:24]
+    final = root / "codegen" / key
+    known = _BUILT.get((key, str(root)))
+    # checked again: the file may have been damaged since (hashing the library takes about 1 ms)
+    if known is not None and _fault(known.path.parent, key) is None:
+        return dataclasses.replace(known, cached=True, generate_time=time.perf_counter() - t0, compile_time=0.0,
+                                   compiled=())
+    fault = _fault(final, key)
+    if fault is None:
+        manifest = json.loads((final / MANIFEST).read_text())
+        sources = gen.GeneratedSources(final, [final / name for name in gen.GENERATED_FILES], manifest["structure"],
+                                       *(manifest["generated"][k] for k in ("nq", "nc", "n_obs", "dt")),
+                                       problem=problem)
+        return BuiltLibrary(final / LIBNAME, key, True, time.perf_counter() - t0, 0.0, sources)
+    if final.exists():
+        warnings.warn(f"the cached C library {final / LIBNAME} is unusable ({fault}); rebuilding it",
+                      RuntimeWarning, stacklevel=2)
+    built = _build(problem, root, key, cc, all_flags, t0, "the cached library is unusable" if final.exists()
+                   else "new structure")
+    _BUILT[(key, str(root))] = built
     return built
 
 
-def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibrary:
-    codegen = root / "codegen"
+def _build(problem, root: Path, key: str, cc: str, all_flags, t0: float, reason: str) -> BuiltLibrary:
+    final = root / "codegen" / key
     # generated outside the cache, so that a cache hit writes nothing there (it may be read-only)
     work = Path(tempfile.mkdtemp(prefix="tk_gen_"))
     keep_work = False
@@ -139,28 +152,19 @@ def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibra
         for name in CORE_SOURCES + CORE_HEADERS:
             shutil.copy(gen.CSRC / name, work / name)
         generate_time = time.perf_counter() - t0
-        all_flags = tuple(flags) + dflags
-        h = hashlib.sha256()
-        for name in ("tk_kernels.c", "tk_kernels.h", "problem_config.h") + CORE_SOURCES + CORE_HEADERS:
-            h.update(name.encode() + b"\0" + (work / name).read_bytes() + b"\0")
-        h.update(" ".join(all_flags).encode() + b"\0" + _compiler_version(cc).encode())
-        key = h.hexdigest()[:24]
-        final = codegen / key
-        fault = _fault(final, key)
-        if fault is None:
-            return BuiltLibrary(final / LIBNAME, key, True, generate_time, 0.0, _relocated(sources, final))
-        if final.exists():
-            warnings.warn(f"the cached C library {final / LIBNAME} is unusable ({fault}); rebuilding it",
-                          RuntimeWarning, stacklevel=3)
         t1 = time.perf_counter()
-        cmd = [cc, *all_flags, "-I", str(work), "-o", str(work / LIBNAME), str(work / "tk_kernels.c"),
-               *(str(work / s) for s in CORE_SOURCES), "-lm"]
+        version = _compiler_version(cc)
+        compiled = objects.compile_units(work, UNITS, cc, all_flags, version, root / "objects",
+                                         announce=lambda units: _announce(problem, units, work, reason))
+        cmd = [cc, "-shared", "-o", str(work / LIBNAME), *map(str, compiled.objects), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise RuntimeError(f"compiling the C backend failed:\n{' '.join(cmd)}\n{proc.stderr}")
-        (work / "build_command.txt").write_text(" ".join(cmd) + "\n")
-        _write_manifest(work, key)
+            raise RuntimeError(f"linking the C backend failed:\n{' '.join(cmd)}\n{proc.stderr}")
+        (work / "build_command.txt").write_text(
+            "".join(f"{cc} {' '.join(all_flags)} -c -I . {u.source}\n" for u in UNITS) + " ".join(cmd) + "\n")
+        _write_manifest(work, key, sources)
         compile_time = time.perf_counter() - t1
+        done = dict(generate_time=generate_time, compile_time=compile_time, compiled=tuple(compiled.compiled))
         try:
             _install(work, final, key)
         except OSError as exc:  # read-only (or full) cache: this process uses its own build
@@ -168,11 +172,26 @@ def _build(problem, root: Path, cc: str, dflags, flags, t0: float) -> BuiltLibra
                           f"in {work / LIBNAME} (removed at exit)", RuntimeWarning, stacklevel=3)
             keep_work = True
             atexit.register(shutil.rmtree, work, True)
-            return BuiltLibrary(work / LIBNAME, key, False, generate_time, compile_time, sources)
-        return BuiltLibrary(final / LIBNAME, key, False, generate_time, compile_time, _relocated(sources, final))
+            return BuiltLibrary(work / LIBNAME, key, False, sources=sources, **done)
+        return BuiltLibrary(final / LIBNAME, key, False, sources=_relocated(sources, final), **done)
     finally:
         if not keep_work:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _announce(problem, units, work: Path, reason: str) -> None:
+    """The one line that says what is compiled and why, before the compiler runs (seconds of it)."""
+    running = [c.spec.name for c in problem.costs if c.stage == "running"]
+    terminal = [c.spec.name for c in problem.costs if c.stage == "terminal"]
+    rows = f"{problem.nc} rows" + (f" + {problem.ni} mixed" if problem.ni else "")
+    what = (f"{problem.robot.name}, {problem.dynamics_kind} level, dt = {problem.dt:g}, running "
+            f"{', '.join(running) or 'none'}; terminal {', '.join(terminal) or 'none'}; {rows} per stage")
+    reused = [u.source for u in UNITS if u not in units]
+    seconds = objects.estimate_seconds(work, units)
+    sys.stderr.write(f"toolkit: building the C solver for {what} ({reason}): compiling "
+                     f"{', '.join(u.source for u in units)}" + (f" ({', '.join(reused)} cached)" if reused else "")
+                     + f", about {max(seconds, 1):.0f} s\n")
+    sys.stderr.flush()
 
 
 def _digest(path: Path) -> tuple[int, str]:
@@ -186,9 +205,10 @@ def _digest(path: Path) -> tuple[int, str]:
     return size, h.hexdigest()
 
 
-def _write_manifest(directory: Path, key: str) -> None:
+def _write_manifest(directory: Path, key: str, sources: gen.GeneratedSources) -> None:
     size, digest = _digest(directory / LIBNAME)
-    manifest = {"key": key, "library": LIBNAME, "size": size, "sha256": digest}
+    manifest = {"key": key, "library": LIBNAME, "size": size, "sha256": digest, "structure": sources.structure,
+                "generated": {"nq": sources.nq, "nc": sources.nc, "n_obs": sources.n_obs, "dt": sources.dt}}
     (directory / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
 
 
@@ -204,6 +224,8 @@ def _fault(entry: Path, key: str) -> str | None:
         return f"unreadable: {exc}"
     if not isinstance(manifest, dict) or manifest.get("key") != key:
         return f"{MANIFEST} belongs to another build"
+    if not {"structure", "generated"} <= set(manifest):
+        return f"{MANIFEST} lacks the generated code's structure"
     if size != manifest.get("size"):
         return f"{size} bytes, {manifest.get('size')} when built"
     if digest != manifest.get("sha256"):
@@ -312,9 +334,9 @@ class CSolver:
 
     The workspace for the problem's horizon is taken here from the pool of workspaces that earlier
     solvers of the same library and horizon gave back (else allocated); a solve allocates nothing
-    in C. The runtime data (q0, parameters, q_goal, joint windows, obstacles, reference, weights over
-    time) are read from the problem at every solve, so a problem derived with
-    ``with_reference`` can reuse the library (the key depends on the generated code only).
+    in C. The runtime data (q0, parameters and the statement's numbers, q_goal, joint windows,
+    obstacles, reference, weights over time) are read from the problem at every solve, so every
+    problem of the same structure uses the same library (``build_info["cached"]``).
     """
 
     def __init__(self, problem, options=None, *, cache_dir=None, defines: dict | None = None):
@@ -331,14 +353,15 @@ class CSolver:
             raise RuntimeError("the loaded library does not match the problem (stale cache?)")
         self._pool_key = (str(self.library.path), problem.N)
         pool = _WORKSPACES.get(self._pool_key)
+        reused = bool(pool)
         self._ws = pool.pop() if pool else lib.tk_create(problem.N)
         if not self._ws:
             raise MemoryError(f"tk_create({problem.N}) failed")
         self.build_time = time.perf_counter() - t0
         self.build_info = {"build_time_s": self.build_time, "generate_time_s": self.library.generate_time,
                            "compile_time_s": self.library.compile_time, "cached": self.library.cached,
-                           "library": str(self.library.path),
-                           "workspace_bytes": int(lib.tk_workspace_bytes(problem.N))}
+                           "library": str(self.library.path), "compiled_units": list(self.library.compiled),
+                           "workspace_bytes": int(lib.tk_workspace_bytes(problem.N)), "workspace_reused": reused}
 
     def adapt_loop(self, N, dt, x0, x_goal, gamma, decay, gain_in, tau_max, v_max):
         """The Adapt path's loop in C (same arguments as :func:`toolkit.planner.adapt.adapt_loop`)."""

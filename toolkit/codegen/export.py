@@ -7,7 +7,7 @@
     manifest.json         what was exported (problem, method, options, files with SHA-256)
     main.c                example: solve the bundled problem, print JSON (trajectory with %.17g)
     alloc_count.c         heap-call counter of the example (-Wl,--wrap=malloc, ...)
-    src/problem/          the problem's CasADi kernels tk_kernels.c/.h and problem_config.h
+    src/problem/          the problem's CasADi kernels tk_kernels.c/.h, tk_dynamics.c/.h and problem_config.h
                           (dimensions and structure; toolkit.codegen.generate)
     src/coarse/           the same for the coarse start's grid, C names tkc_ (if it has one)
     src/ilqr.c/.h, src/linalg.c/.h, ...  the solver core, copied from toolkit/codegen/csrc/
@@ -70,6 +70,11 @@ METHODS = ("optimal-adapt", "optimal-lqr")
 SECOND_ORDER = ("acceleration", "torque")
 """Problem.dynamics_kind of the second-order problems a package holds: x = (q, v), u = q'' or tau, the
 initial path rolled out in C through the problem's dynamics (tk_closed_loop)."""
+
+
+def _named_params_end(problem) -> int:
+    """The end of the named parameters in Problem.param_data (the statement's numbers follow)."""
+    return problem.n_params - problem.statement_numbers().size
 
 
 def core_files() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -225,12 +230,13 @@ def _planner_config(problem, rows, label, factor: int, coarse_dt: float, method:
         f"static const int tk_row_side[{nca}] = {{{', '.join(str(s) for _, _, _, s in kinds)}}};",
         "",
         "/* the runtime parameters (Problem.params): names, offsets into the TK_NP numbers, the statement's",
-        " * values (a planner starts with them) */",
+        " * values (a planner starts with them); after the named ones, the statement's numbers",
+        " * (Problem.statement_numbers: the weights of the terms without a profile, the constraints' bounds) */",
         f"#define TK_PLANNER_NPARAMS {len(problem.params)}",
         f"static const char *const tk_param_names[{max(len(problem.params), 1)}] = {{"
         f"{', '.join(c_string(n) for n in problem.params) or c_string('')}}};",
         f"static const int tk_param_offsets[{len(problem.params) + 1}] = "
-        f"{{{', '.join(str(k) for k in [start for start, _ in problem.param_slices.values()] + [problem.n_params])}}};",
+        f"{{{', '.join(str(k) for k in [start for start, _ in problem.param_slices.values()] + [_named_params_end(problem)])}}};",
         _c_array("static const double tk_param_defaults[TK_NP > 0 ? TK_NP : 1]",
                  problem.param_data if problem.n_params else np.zeros(1), comment=True).rstrip(),
         "",
@@ -320,7 +326,7 @@ def _dynamics_config(problem, rnea=None) -> list[str]:
     if problem.n_memory and kind == "torque":
         lines += [
             "/* x0's remembered control: RNEA(q0, v0, 0) (Problem.previous_control_at_start), by the kernel tk_rnea",
-            " * of tk_kernels.c; its work sizes */",
+            " * of tk_dynamics.c; its work sizes */",
             *(f"#define TK_PLANNER_RNEA_SZ_{k.upper()} {int(getattr(rnea, 'sz_' + k)())}"
               for k in ("arg", "res", "iw", "w")),
         ]
@@ -508,7 +514,8 @@ extern const double tk_bundled_xs_init[(TK_BUNDLED_N + 1) * TK_NX]; /* initial n
 extern const double tk_bundled_us_init[TK_BUNDLED_N * TK_NU];       /* the rollout of us_init from x0) */
 
 /* Cost weights (design §5). w_x0, w_xmin, w_p0 enter through tk_bundled_sqrt_w; w_du, w_u, w_T, w_q
- * are compiled into the kernels (tk_kernels.c) and listed for information. */
+ * as their square roots at the end of the runtime parameters (tk_bundled_params, after the named
+ * ones: Problem.statement_numbers) and are listed here for information. */
 typedef struct {{
     double w_x0, w_xmin, w_p0, w_du, w_u, w_T, w_q;
 }} tk_bundled_weights_t;
@@ -741,7 +748,7 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 _COARSE_CMAKE = """
 # the coarse start: the solver core compiled a second time, against the coarse grid's kernels
 # (src/coarse: its problem_config.h renames the core's public names to tkc_), linked into tk_planner
-add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/ilqr.c)
+add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/coarse/tk_dynamics.c src/ilqr.c)
 target_include_directories(tk_coarse PRIVATE src/coarse src)
 target_sources(tk_planner PRIVATE $<TARGET_OBJECTS:tk_coarse>)
 """

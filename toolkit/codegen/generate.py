@@ -4,10 +4,13 @@ Only what varies from problem to problem is generated; the solver core is the ha
 ``toolkit/codegen/csrc/`` (``ilqr.c``, ``linalg.c``), specialised at compile time by the generated
 ``problem_config.h``.
 
-One CasADi :class:`~casadi.CodeGenerator` emits ``tk_kernels.c`` + ``tk_kernels.h`` with the
-kernels below, built from the problem's own Functions (the same expressions the NumPy backend
+Two CasADi :class:`~casadi.CodeGenerator` runs emit the kernels below, built from the problem's own Functions (the same expressions the NumPy backend
 linearises, see :mod:`toolkit.planner.linearize`). Every output is dense and every matrix is
-written **row-major** (CasADi is column-major, so the generator emits the transpose):
+written **row-major** (CasADi is column-major, so the generator emits the transpose).
+``tk_dynamics.c/.h`` holds the three kernels of the robot and its dynamics alone (DYNAMICS_KERNELS:
+the same for every statement on that robot, dynamics level and dt, and at the torque level, with
+ABA's derivatives, the largest part to compile: build.py caches their object apart), ``tk_kernels.c/.h``
+the others:
 
 ================== ====================================== ==========================================
 kernel             inputs                                 outputs
@@ -49,8 +52,9 @@ dt, the kernels' work sizes, and the
 structure read off the CasADi sparsity patterns:
 
 - TK_P_ZERO: the cross Hessian P is structurally zero (the core skips it);
-- TK_R_CONST / tk_R_const: R is a constant matrix, written into the header instead of being
-  stored per stage; TK_R_DIAG: R is structurally diagonal; with mixed constraints (TK_NI > 0) none
+- TK_R_CONST: R is the same at every stage (a function of the parameters p alone, e.g. the
+  weights of the control terms, Problem.statement_numbers): the core computes it at stage 0 of each
+  linearisation instead of storing it per stage; TK_R_DIAG: R is structurally diagonal; with mixed constraints (TK_NI > 0) none
   of the three: the model adds the input rows' curvature to Q, R and P (tk_input_rows_curv);
 - tk_drho_const: the clearance rows whose Jacobian is constant (joint windows, +-e_j);
 - tk_row_window_joint: the joint of each window row (-1 for the others), whose velocity rows are
@@ -64,7 +68,8 @@ generic code path; the tests do so.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -77,22 +82,33 @@ KERNELS = ("tk_stage_gn", "tk_terminal_gn", "tk_clearance_jac", "tk_clearance", 
            "tk_dynamics_jac", "tk_rnea")
 """Names of the generated C functions (CasADi's calling convention, see the CasADi C API)."""
 
+DYNAMICS_KERNELS = ("tk_dynamics", "tk_dynamics_jac", "tk_rnea")
+"""The kernels of tk_dynamics.c (module docstring); the others are in tk_kernels.c."""
+
 CSRC = Path(__file__).resolve().parent / "csrc"
 """The hand-written solver core."""
 
 
 @dataclass
 class GeneratedSources:
-    """What :func:`generate` wrote: file paths and the facts the build and the wrapper need."""
+    """What :func:`generate` wrote (or a cache entry holds): file paths and the facts the build and the
+    wrapper need."""
 
     directory: Path
-    files: list[Path]        # generated files (kernels .c/.h, problem_config.h)
-    functions: dict          # kernel name -> the CasADi Function that was generated
+    files: list[Path]        # generated files (GENERATED_FILES)
     structure: dict          # see kernel_functions
     nq: int
     nc: int
     n_obs: int
     dt: float
+    problem: object = field(repr=False, default=None)
+    prefix: str = "tk_"
+
+    @functools.cached_property
+    def functions(self) -> dict:
+        """Kernel name -> the CasADi Function that was generated (built again from the problem for a
+        library found in the cache, which generated nothing)."""
+        return kernel_functions(self.problem, self.prefix)[0]
 
 
 def is_kinematic(problem) -> bool:
@@ -115,7 +131,7 @@ def is_kinematic(problem) -> bool:
 def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     """The CasADi Functions of the kernels (see the module table), keyed by their names in KERNELS and
     named with ``prefix`` in place of ``tk_``, and the structure the core uses:
-    ``p_zero`` (P structurally zero), ``r_const`` (R as a constant array, or None), ``r_diag`` (R
+    ``p_zero`` (P structurally zero), ``r_const`` (R the same at every stage), ``r_diag`` (R
     structurally diagonal), ``drho_cols`` (structurally non-zero columns of each clearance row) and
     ``kinematic`` (:func:`is_kinematic`)."""
     nq, nx, nu = problem.nq, problem.nx, problem.nu
@@ -133,11 +149,11 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     stage_in, stage_names = [x, u, x_ref, u_ref, sqrt_w, p], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
     l, q, Q, r, R, P = stage_model(problem, x, u, x_ref, u_ref, sqrt_w, p)
     p_zero = P.nnz() == 0 or all(ca.is_equal(P.nz[k], 0) for k in range(P.nnz()))
-    r_const = np.array(ca.evalf(ca.densify(R))) if R.is_constant() else None
+    r_const = not ca.depends_on(R, ca.vertcat(x, u, x_ref, u_ref, sqrt_w))  # of p alone
     rows, cols = R.sparsity().get_triplet()
     r_diag = all(a == b for a, b in zip(rows, cols))
     if problem.ni:  # the input rows' curvature enters Q, R and P (ProjectedILQR._model)
-        p_zero, r_const, r_diag = False, None, False
+        p_zero, r_const, r_diag = False, False, False
     funcs = {}
     funcs["tk_stage_gn"] = ca.Function(
         prefix + "stage_gn", stage_in,
@@ -188,7 +204,7 @@ def kernel_functions(problem, prefix: str = "tk_") -> tuple[dict, dict]:
     # a window row is parallel to its joint's velocity row only where B = dt I: the rule of
     # ProjectedILQR.parallel (Problem.kinematic), which C must share to repeat NumPy's run
     window_joint = list(problem.constraint_joints) if problem.kinematic else [-1] * problem.nc
-    structure = {"p_zero": bool(p_zero), "r_const": r_const, "r_diag": bool(r_diag), "drho_cols": drho_cols,
+    structure = {"p_zero": bool(p_zero), "r_const": bool(r_const), "r_diag": bool(r_diag), "drho_cols": drho_cols,
                  "drho_const": drho_const, "window_joint": window_joint, "kinematic": kinematic}
     return funcs, structure
 
@@ -203,20 +219,26 @@ def generate(problem, directory, prefix: str = "tk_") -> GeneratedSources:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     funcs, structure = kernel_functions(problem, prefix)
-    cg_opts = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"}
-    if prefix != "tk_":  # CasADi's helpers are named after the file (tk_kernels_...) unless prefixed
-        cg_opts["prefix"] = prefix + "kernels"
-    cg = ca.CodeGenerator("tk_kernels.c", cg_opts)
-    for name in KERNELS:
-        cg.add(funcs[name])
-    cg.generate(str(directory) + "/")
+    for unit, names in (("kernels", [k for k in KERNELS if k not in DYNAMICS_KERNELS]), ("dynamics", DYNAMICS_KERNELS)):
+        cg_opts = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"}
+        if prefix != "tk_":  # CasADi's helpers are named after the file (tk_kernels_...) unless prefixed
+            cg_opts["prefix"] = prefix + unit
+        cg = ca.CodeGenerator(f"tk_{unit}.c", cg_opts)
+        for name in names:
+            cg.add(funcs[name])
+        cg.generate(str(directory) + "/")
     n_obs = len(problem.obstacles)
     sz = {k: max(int(getattr(f, "sz_" + k)()) for f in funcs.values()) for k in ("arg", "res", "iw", "w")}
     config = _config_header(problem, n_obs, structure, sz, prefix)
     (directory / "problem_config.h").write_text(config)
-    files = [directory / "tk_kernels.c", directory / "tk_kernels.h", directory / "problem_config.h"]
-    return GeneratedSources(directory, files, funcs, structure, problem.nq, problem.nc, n_obs, problem.dt)
+    files = [directory / name for name in GENERATED_FILES]
+    sources = GeneratedSources(directory, files, structure, problem.nq, problem.nc, n_obs, problem.dt, problem, prefix)
+    sources.functions = funcs  # what was generated (the cached property's value)
+    return sources
 
+
+GENERATED_FILES = ("tk_kernels.c", "tk_kernels.h", "tk_dynamics.c", "tk_dynamics.h", "problem_config.h")
+"""What :func:`generate` writes into its folder."""
 
 CORE_NAMES = ("tk_workspace", "tk_create", "tk_destroy", "tk_workspace_bytes", "tk_horizon", "tk_solve",
               "tk_evaluate", "tk_config_nq", "tk_config_nx", "tk_config_nu", "tk_config_kinematic", "tk_config_nc",
@@ -254,13 +276,8 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         f"#define TK_P_ZERO {int(p_zero)}      /* cross Hessian P structurally zero */",
         "#endif",
         "#ifndef TK_R_CONST",
-        f"#define TK_R_CONST {int(r_const is not None)}     /* R = d2l/du2 is a constant matrix (tk_R_const) */",
+        f"#define TK_R_CONST {int(r_const)}     /* R = d2l/du2 the same at every stage (of p alone) */",
         "#endif",
-        *(["#if TK_R_CONST",
-           "static const double tk_R_const[TK_NU * TK_NU] = {  /* row-major */",
-           *("    " + ", ".join(repr(float(v)) for v in row) + "," for row in r_const),
-           "};",
-           "#endif"] if r_const is not None else []),
         "#ifndef TK_R_DIAG",
         f"#define TK_R_DIAG {int(structure['r_diag'])}      /* R structurally diagonal */",
         "#endif",

@@ -29,8 +29,9 @@ compiled solver serves every value:
     input_rows / input_rows_jacobian (x, u, p)
 
 sqrt_w holds sqrt(w profile(t_i)) of the profiled running terms, one column each
-(stage_weights()); a term without a profile has its weight in the graph, a constant (the C
-backend's structure detection reads it: R constant and diagonal for the paper's problem).
+(stage_weights()); a term without a profile has sqrt(weight) at the end of p, with the finite bounds
+of the user's constraints (statement_numbers()): no number of the statement is a constant of the
+graph, so a problem that differs from another in numbers alone reuses its compiled C solver.
 """
 
 from __future__ import annotations
@@ -358,8 +359,29 @@ class Problem:
     # -- runtime parameters ------------------------------------------------------------------------------
     @property
     def param_data(self) -> np.ndarray:
-        """The parameters as the flat vector the Functions take (``params`` in their order)."""
-        return np.concatenate(list(self.params.values())) if self.params else np.zeros(0)
+        """The flat vector p the Functions take: the named parameters (``params`` in their order, at
+        ``param_slices``), then the statement's numbers (:meth:`statement_numbers`)."""
+        return np.concatenate([*self.params.values(), self.statement_numbers()])
+
+    def _numbered(self) -> list[tuple[tuple, float]]:
+        """[(key, value)] of the statement's numbers in their order in p (:meth:`statement_numbers`):
+        ("weight", term name) for sqrt(weight) of each term without a profile (a profiled term's weight
+        is in sqrt_w), then (side, constraint name, j) for each finite bound of the user's constraints."""
+        numbers = [(("weight", c.name), math.sqrt(c.weight)) for c in self.costs if not c.profiled]
+        for con in self.constraints:
+            for j in range(con.lower.size):
+                for side, bound in (("lower", con.lower[j]), ("upper", con.upper[j])):
+                    if np.isfinite(bound):
+                        numbers.append(((side, con.name, j), float(bound)))
+        return numbers
+
+    def statement_numbers(self) -> np.ndarray:
+        """The statement's numbers that are no named parameter but data all the same, at the end of p:
+        the square roots of the weights of the terms without a profile and the finite bounds of the
+        user's constraints (the velocity rows' of a second-order problem among them). As data, not
+        constants of the graph, a problem that differs from another in these numbers alone has the
+        same Functions, so the same compiled C library (toolkit.codegen.build keys it by them)."""
+        return np.array([value for _, value in self._numbered()], dtype=float)
 
     @property
     def param_slices(self) -> dict[str, tuple[int, int]]:
@@ -661,6 +683,8 @@ class Problem:
         x_ref, u_ref, q_goal = ca.SX.sym("x_ref", self.nx), ca.SX.sym("u_ref", self.nu), ca.SX.sym("q_goal", nq)
         p_all = ca.SX.sym("p", self.param_data.size)
         p = self._param_symbols(p_all)
+        first = self.param_data.size - self.statement_numbers().size
+        number = {key: p_all[first + k] for k, (key, _) in enumerate(self._numbered())}
         q = x[:nq]
         # terms and constraints see the dynamics' state; the remembered control is Stage.u_prev
         nd = self.nx_dynamics
@@ -677,14 +701,14 @@ class Problem:
         stage, parts, k = terms.Stage(xd, u, x_ref[:nd], u_ref, q_goal, robot, u_prev), [], 0
         for c in running:
             r = self._residual(c, stage, p)
-            parts.append((sqrt_w[k] if c.profiled else math.sqrt(c.weight)) * r)
+            parts.append((sqrt_w[k] if c.profiled else number["weight", c.name]) * r)
             k += c.profiled
         r = math.sqrt(self.dt) * ca.vertcat(*parts) if parts else ca.SX(0, 1)
         ins, names = [x, u, x_ref, u_ref, sqrt_w, p_all], ["x", "u", "x_ref", "u_ref", "sqrt_w", "p"]
         self.stage_residual = ca.Function("stage_residual", ins, [r], names, ["r"])
         self.stage_cost = ca.Function("stage_cost", ins, [0.5 * ca.sumsqr(r)], names, ["l"])
         terminal = terms.Stage(xd, None, x_ref[:nd], u_ref, q_goal, robot)
-        parts = [math.sqrt(c.weight) * self._residual(c, terminal, p) for c in self.costs if c.stage == "terminal"]
+        parts = [number["weight", c.name] * self._residual(c, terminal, p) for c in self.costs if c.stage == "terminal"]
         rN = ca.vertcat(*parts) if parts else ca.SX(0, 1)
         self.terminal_residual = ca.Function("terminal_residual", [x, p_all, q_goal], [rN], ["x", "p", "q_goal"], ["r"])
         self.terminal_cost = ca.Function("terminal_cost", [x, p_all, q_goal], [0.5 * ca.sumsqr(rN)],
@@ -710,7 +734,7 @@ class Problem:
         for con in self.constraints:
             if not con.mixed:
                 n = len(names)
-                names += _bound_rows(con, con.fn(xd, **{k: p[k] for k in con.params}), rows)
+                names += _bound_rows(con, con.fn(xd, **{k: p[k] for k in con.params}), rows, number)
                 kinds += ["custom"] * (len(names) - n); joints += [-1] * (len(names) - n)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.constraint_names, self.constraint_kinds, self.constraint_joints = names, kinds, joints
@@ -724,7 +748,7 @@ class Problem:
         rows, names = [], []
         for con in self.constraints:
             if con.mixed:
-                names += _bound_rows(con, con.fn(xd, u, **{k: p[k] for k in con.params}), rows)
+                names += _bound_rows(con, con.fn(xd, u, **{k: p[k] for k in con.params}), rows, number)
         rho = ca.vertcat(*rows) if rows else ca.SX(0, 1)
         self.input_row_names, self.ni = names, len(names)
         ins, in_names = [x, u, p_all], ["x", "u", "p"]
@@ -907,15 +931,17 @@ def _velocity_limits(robot, value) -> np.ndarray:
     return v.copy()
 
 
-def _bound_rows(con, h, rows) -> list[str]:
-    """Append the rows h_j - lower_j >= 0 and upper_j - h_j >= 0 of ``con``'s finite bounds to ``rows``;
-    returns their names."""
+def _bound_rows(con, h, rows, number) -> list[str]:
+    """Append the rows h_j - lower_j >= 0 and upper_j - h_j >= 0 of ``con``'s finite bounds to ``rows``,
+    the bounds the symbols ``number[side, con.name, j]`` of p (Problem.statement_numbers); returns
+    their names."""
     h, names = _sx(h, f"constraint {con.name!r}"), []
     for j in range(h.numel()):
         label = con.name if h.numel() == 1 else f"{con.name}[{j}]"
         for side, bound in (("lower", con.lower[j]), ("upper", con.upper[j])):
             if np.isfinite(bound):
-                rows.append(h[j] - bound if side == "lower" else bound - h[j])
+                b = number[side, con.name, j]
+                rows.append(h[j] - b if side == "lower" else b - h[j])
                 names.append(f"{label}{'>=' if side == 'lower' else '<='}{bound:g}")
     return names
 

@@ -13,6 +13,7 @@
 #include <time.h>
 
 #include "linalg.h"
+#include "tk_dynamics.h"
 #include "tk_kernels.h"
 
 #define NX TK_NX                    /* state dimension */
@@ -37,7 +38,7 @@
 #define TK_R_DIAG 0
 #endif
 #if TK_R_CONST
-#define STAGE_R(ws, i) (tk_R_const)  /* R does not depend on the stage (problem_config.h) */
+#define STAGE_R(ws, i) ((ws)->R)  /* R does not depend on the stage (problem_config.h): one copy, of stage 0 */
 #else
 #define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * UU)
 #endif
@@ -178,7 +179,7 @@ static size_t layout(tk_workspace *ws, char *base, int N)
     ws->Ql = carve(&c, Nn * XX * d);
     ws->ex = carve(&c, Nn);
     ws->r = carve(&c, Nn * NU * d);
-    ws->R = carve(&c, (TK_R_CONST ? 1 : Nn * UU) * d);
+    ws->R = carve(&c, (TK_R_CONST ? 1 : Nn) * UU * d);
     ws->P = carve(&c, (TK_P_ZERO ? 1 : Nn * UX) * d);
     ws->A = carve(&c, (TK_KINEMATIC ? 1 : Nn * XX) * d);
     ws->B = carve(&c, (TK_KINEMATIC ? 1 : Nn * NX * NU) * d);
@@ -426,7 +427,9 @@ static void linearize(tk_workspace *ws)
         ws->res[1] = ws->q + (size_t)i * NX;
         ws->res[2] = ws->Q + (size_t)i * XX;
         ws->res[3] = ws->r + (size_t)i * NU;
-        ws->res[4] = TK_R_CONST ? NULL : ws->R + (size_t)i * UU;
+        /* R of p alone (TK_R_CONST: the control terms' weights are runtime data) is the same at
+         * every stage: computed at the first */
+        ws->res[4] = TK_R_CONST ? (i == 0 ? ws->R : NULL) : ws->R + (size_t)i * UU;
         ws->res[5] = TK_P_ZERO ? NULL : ws->P + (size_t)i * UX;
         tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;

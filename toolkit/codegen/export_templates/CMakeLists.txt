@@ -39,6 +39,7 @@ endif()
 # the solver: generated kernels + hand-written core + the planner.h API
 add_library(tk_planner STATIC
   src/problem/tk_kernels.c
+  src/problem/tk_dynamics.c
   src/problem/tk_robot.c
 @CORE_SOURCES@
   src/planner.c)

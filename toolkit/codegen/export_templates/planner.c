@@ -35,7 +35,7 @@ int tkc_solve(tkc_workspace_t *ws, const tk_options *opt, const tk_data *data, c
 #error "the coarse start prolongs paths of x+ = x + dt u: a second-order package has none, nor one with u_prev"
 #endif
 #if MEMORY && TK_PLANNER_TORQUE
-#include "tk_kernels.h" /* tk_rnea: the holding torque of x0 */
+#include "tk_dynamics.h" /* tk_rnea: the holding torque of x0 */
 #endif
 
 enum { SET_X0 = 1, SET_PARAMS = 2, SET_QGOAL = 4, SET_WINDOWS = 8, SET_OBSTACLES = 16, SET_WEIGHTS = 32,
