@@ -214,8 +214,9 @@ int main(void)
     double v[7] = {1, 1, 1, 0, 1, 1, 1};
     CHECK(tk_planner_set_velocity_limit(p, v) == TK_PLANNER_EINVAL);
     CHECK(tk_planner_set_goal(p, NULL) == TK_PLANNER_EINVAL);
-    /* the runtime parameters: one, "goal" (3 numbers); unknown names and NaN refused */
-    CHECK(tk_planner_nparams() == 3 && tk_planner_nw() == 2);
+    /* the runtime parameters: one, "goal" (3 numbers), then the square roots of the weights w_du, w_u,
+     * w_T, w_q (Problem.statement_numbers); unknown names and NaN refused */
+    CHECK(tk_planner_nparams() == 3 + 4 && tk_planner_nw() == 2);
     CHECK(strcmp(tk_planner_param_name(0), "goal") == 0 && tk_planner_param_size(0) == 3);
     CHECK(tk_planner_param_name(1) == NULL && tk_planner_param_size(1) == 0);
     double g[3] = {0.8, 0.0, NAN};

@@ -1,7 +1,7 @@
 """The structure key of a problem: what its generated C depends on, found without generating it.
 
 The generated kernels are a function of the problem's CasADi Functions (:data:`PROBLEM_FUNCTIONS`),
-the robot's RNEA (the closed-loop kernel), the joint of each window row and whether the dynamics
+the robot's model (its RNEA is the closed-loop kernel), the joint of each window row and whether the dynamics
 take the kinematic path. The Functions take every number of the statement as data: the named
 parameters (goals, rotations, the user's), the statement's numbers (the weights of terms without a
 profile, the constraints' bounds: Problem.statement_numbers), the windows, the obstacles' numbers,
@@ -48,7 +48,9 @@ def structure_key(problem, salt: str, core_files) -> str:
     h = hashlib.sha256()
     for function in hashed[:-1]:
         h.update(function.serialize().encode() + b"\0")
-    h.update(problem.robot.rnea().serialize().encode() + b"\0")
+    # the closed-loop kernel's RNEA is the robot's alone: its reduced Pinocchio model, serialised
+    # (0.2 ms; building the RNEA Function to serialise it takes 0.1 s)
+    h.update(problem.robot.model.saveToString().encode() + b"\0")
     h.update(repr((problem.nq, problem.nx, problem.nu, problem.nc, problem.ni, problem.obstacle_data.size,
                    problem.n_params, problem.n_profiled, problem.dt, problem.kinematic,
                    problem.constraint_joints)).encode() + b"\0")

@@ -134,7 +134,7 @@ int tk_planner_nu(void);                  /* control dimension (nq) */
 const char *tk_planner_dynamics(void);    /* "kinematic", "acceleration" or "torque" */
 int tk_planner_nc(void);                  /* clearance rows per stage */
 int tk_planner_nobs(void);                /* obstacles */
-int tk_planner_nparams(void);             /* runtime parameters: their numbers (TK_NP) */
+int tk_planner_nparams(void);             /* runtime parameters and statement numbers (TK_NP) */
 int tk_planner_nw(void);                  /* profiled running terms (columns of sqrt_w) */
 const char *tk_planner_param_name(int k); /* the k-th named parameter (NULL past the last) */
 int tk_planner_param_size(int k);         /* its numbers (0 past the last) */
@@ -178,9 +178,11 @@ int tk_planner_get_options(const tk_planner *p, tk_planner_options *opt);
  * TK_INFEASIBLE_START. */
 int tk_planner_set_x0(tk_planner *p, const double *x0);
 
-/* All runtime parameters (tk_planner_nparams() of them, the layout of Problem.param_data: names and
- * sizes by tk_planner_param_name / tk_planner_param_size). A planner starts with the exported
- * statement's values. */
+/* All runtime parameters (tk_planner_nparams() of them, the layout of Problem.param_data: the named
+ * ones first, names and sizes by tk_planner_param_name / tk_planner_param_size, then the statement's
+ * numbers, Problem.statement_numbers: the square roots of the weights of the terms without a profile
+ * and the finite bounds of the constraints, in the statement's order). A planner starts with the
+ * exported statement's values. */
 int tk_planner_set_params(tk_planner *p, const double *params);
 
 /* One named parameter (e.g. "goal": 3 numbers, world frame, m; "R_goal": 9, a rotation row-major);
