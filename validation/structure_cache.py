@@ -72,8 +72,8 @@ def kinematic_problem(T=2.0, goal=(0.7, 0.1, 0.9), obstacle=((0.75, 0.05, 0.55),
 
 SCENARIOS = {
     "base": lambda: torque_problem(),
-    "numbers": lambda: torque_problem(T=1.2, goal=[0.45, 0.05, 0.5], window=(-0.6, 1.2), w=(2.0, 0.05, 0.2, 5e2),
-                                      vmax_scale=0.8),
+    "numbers": lambda: torque_problem(T=0.8, goal=[0.42, 0.08, 0.42], window=(-0.8, 0.9), w=(1.5, 0.08, 0.12, 8e2),
+                                      vmax_scale=0.9),
     "custom": lambda: torque_problem(custom=True),
     "kinematic_base": lambda: kinematic_problem(),
     "kinematic_numbers": lambda: kinematic_problem(T=2.5, goal=(0.72, 0.12, 0.88), obstacle=((0.7, 0.0, 0.5), 0.12),

@@ -60,9 +60,14 @@ MANIFEST = "manifest.json"
 """Beside the library in a cache entry: the entry's key, the library's byte size and SHA-256, and the
 facts of the generated code the wrapper needs (its structure, dimensions), so that a cache hit
 generates nothing."""
+DYNAMICS_FLAGS = ("-O1",)
+"""tk_dynamics.c's own flags. At the torque level its straight-line CasADi code (ABA and its
+derivatives, 530 kB for the Panda) compiles in 3.4 s at -O1 against 5.4 s at -O3, and the solve is
+not slower: panda_torque's linearisation took 5.7 / 58 ms (dt = 10 / 1 ms) against 5.6 / 59 ms at
+-O3, medians of 7, bitwise the same run (no FMA contraction or fast-math at any level)."""
 CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
 CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
-UNITS = (objects.Unit("tk_dynamics.c", ("tk_dynamics.h",)), objects.Unit("tk_kernels.c", ("tk_kernels.h",)),
+UNITS = (objects.Unit("tk_dynamics.c", ("tk_dynamics.h",), DYNAMICS_FLAGS), objects.Unit("tk_kernels.c", ("tk_kernels.h",)),
          objects.Unit("ilqr.c", ("ilqr.h", "linalg.h", "problem_config.h", "tk_dynamics.h", "tk_kernels.h")),
          objects.Unit("linalg.c", ("linalg.h",)), objects.Unit("adapt.c", ("adapt.h",)))
 """The library's translation units, the largest first (they compile in parallel)."""
@@ -118,7 +123,7 @@ def build_library(problem, *, cache_dir=None, defines: dict | None = None, flags
     root = Path(cache_dir) if cache_dir is not None else cache_root()
     dflags = tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
     all_flags = tuple(flags) + dflags
-    key = structure_key(problem, _compiler_version(cc) + "\0" + " ".join(all_flags),
+    key = structure_key(problem, _compiler_version(cc) + "\0" + " ".join(all_flags) + "\0" + repr(UNITS),
                         CORE_SOURCES + CORE_HEADERS)[:24]
     final = root / "codegen" / key
     known = _BUILT.get((key, str(root)))
@@ -161,7 +166,7 @@ def _build(problem, root: Path, key: str, cc: str, all_flags, t0: float, reason:
         if proc.returncode != 0:
             raise RuntimeError(f"linking the C backend failed:\n{' '.join(cmd)}\n{proc.stderr}")
         (work / "build_command.txt").write_text(
-            "".join(f"{cc} {' '.join(all_flags)} -c -I . {u.source}\n" for u in UNITS) + " ".join(cmd) + "\n")
+            "".join(f"{cc} {' '.join(all_flags + u.flags)} -c -I . {u.source}\n" for u in UNITS) + " ".join(cmd) + "\n")
         _write_manifest(work, key, sources)
         compile_time = time.perf_counter() - t1
         done = dict(generate_time=generate_time, compile_time=compile_time, compiled=tuple(compiled.compiled))

@@ -31,10 +31,12 @@ tk_dynamics.c, 530 kB: 5.4 s; ilqr.c, 120 kB: 2.1 s): the estimate of the progre
 
 @dataclass(frozen=True)
 class Unit:
-    """A translation unit: its source in the build folder and the files of that folder it includes."""
+    """A translation unit: its source in the build folder, the files of that folder it includes, and
+    flags of its own (after the build's: an -O here overrides the build's)."""
 
     source: str
     headers: tuple[str, ...]
+    flags: tuple[str, ...] = ()
 
 
 @dataclass
@@ -51,7 +53,7 @@ def object_key(work: Path, unit: Unit, flags, compiler_version: str) -> str:
     h = hashlib.sha256()
     for name in (unit.source, *unit.headers):
         h.update(name.encode() + b"\0" + (work / name).read_bytes() + b"\0")
-    h.update(" ".join(flags).encode() + b"\0" + compiler_version.encode())
+    h.update(" ".join((*flags, *unit.flags)).encode() + b"\0" + compiler_version.encode())
     return h.hexdigest()[:32]
 
 
@@ -91,7 +93,7 @@ def compile_units(work: Path, units, cc: str, flags, compiler_version: str, stor
     for unit, key, target in todo:
         if len(running) >= (os.cpu_count() or 1):
             reap(running.pop(0))
-        cmd = [cc, *flags, "-c", "-I", str(work), "-o", str(target), str(work / unit.source)]
+        cmd = [cc, *flags, *unit.flags, "-c", "-I", str(work), "-o", str(target), str(work / unit.source)]
         running.append((subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
                         cmd, unit, key, target))
     for entry in running:
