@@ -47,10 +47,10 @@ def test_residual_form_matches_cost(fetch):
     pb = make(fetch)
     x, u = pb.q0 + 0.1, np.full(pb.nq, 0.2)
     sw = pb.stage_weights()[10]
-    r = np.array(pb.stage_residual(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.goal)).ravel()
-    assert float(pb.stage_cost(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.goal)) == pytest.approx(0.5 * r @ r, rel=1e-14)
-    rN = np.array(pb.terminal_residual(x, pb.goal, pb.q_goal)).ravel()
-    assert float(pb.terminal_cost(x, pb.goal, pb.q_goal)) == pytest.approx(0.5 * rN @ rN, rel=1e-14)
+    r = np.array(pb.stage_residual(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.param_data)).ravel()
+    assert float(pb.stage_cost(x, u, pb.x_ref[10], pb.u_ref[10], sw, pb.param_data)) == pytest.approx(0.5 * r @ r, rel=1e-14)
+    rN = np.array(pb.terminal_residual(x, pb.param_data, pb.q_goal)).ravel()
+    assert float(pb.terminal_cost(x, pb.param_data, pb.q_goal)) == pytest.approx(0.5 * rN @ rN, rel=1e-14)
     np.testing.assert_allclose(np.array(pb.dynamics(x, u)).ravel(), x + pb.dt * u, atol=1e-15)
 
 

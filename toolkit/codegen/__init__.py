@@ -1,10 +1,14 @@
 """Generated C backend of the projected constrained iLQR (design §10).
 
 - :mod:`toolkit.codegen.generate` -- the per-stage CasADi kernels of a problem (Gauss-Newton
-  blocks, terminal blocks and the terminal residual's curvature, clearances and their Jacobian, stage and terminal cost) in one C file,
-  and ``problem_config.h`` with the dimensions;
+  blocks, terminal blocks and the terminal residual's curvature, clearances and their Jacobian, stage and terminal cost) in
+  ``tk_kernels.c``, the dynamics' in ``tk_dynamics.c``, and ``problem_config.h`` with the dimensions;
 - ``toolkit/codegen/csrc/`` -- the hand-written solver core (``ilqr.c``: the iteration, active
   set, projection, Riccati, line search; ``linalg.c``: Cholesky, one-sided Jacobi SVD);
+- :mod:`toolkit.codegen.structure` -- the structure key of a problem, which keys its compiled library
+  without generating code (every number of the statement is runtime data);
+- :mod:`toolkit.codegen.objects` -- the library's translation units compiled in parallel, each
+  object cached (the dynamics' kernels of a known robot are not compiled again);
 - :mod:`toolkit.codegen.build` -- compile and cache the shared library, and :class:`CSolver`, the
   ctypes wrapper with the same ``solve`` as :class:`toolkit.planner.ilqr.ProjectedILQR`;
 - :mod:`toolkit.codegen.export` -- :func:`export_package`: a standalone C package of one problem

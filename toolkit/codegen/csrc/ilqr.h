@@ -17,7 +17,7 @@
  * violated, no term in the merit, so the rows that matter are those of the NumPy reference (the
  * finite limits, in its order) and the limits are runtime data.
  *
- * The problem enters through the generated kernels (tk_kernels.h) and problem_config.h
+ * The problem enters through the generated kernels (tk_kernels.h, tk_dynamics.h) and problem_config.h
  * (TK_NQ, TK_NX, TK_NU, TK_KINEMATIC, TK_NC, TK_NI, TK_DT, TK_P_ZERO, kernel work sizes); the horizon N
  * is a runtime value.
  *
