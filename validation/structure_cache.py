@@ -16,7 +16,8 @@ Scenarios, in order, on one cache (a fresh temporary one unless ``--cache``):
    weights, profile, window, goal, horizon).
 
 Each process counts the code generations and compiled units (toolkit.codegen.generate.generate,
-objects.compile_units). Prints a table and writes validation/results/structure_cache.json.
+objects.compile_units) and the compilers' CPU time (a build's wall time depends on the load of the
+shared cores; with two idle ones it is about the largest unit's CPU time). Prints a table and writes validation/results/structure_cache.json.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -101,15 +103,20 @@ def child(name: str) -> dict:
     generate.generate, objects.compile_units = counting_generate, counting_compile
     problem = SCENARIOS[name]()
     walls, results = [], []
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
     for _ in range(2):
         t0 = time.perf_counter()
         results.append(toolkit.solve(problem))
         walls.append(time.perf_counter() - t0)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the compilers' CPU time: what the build costs whatever the load (its wall time is shared)
+    compile_cpu = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
     first, second = results
     return {"scenario": name, "first_s": walls[0], "second_s": walls[1], "first_minus_second_s": walls[0] - walls[1],
             "generations": counts["generations"], "compiled_units": counts["compiled_units"],
             "builds": int(not first.info["cached"]) + int(not second.info["cached"]),
-            "compile_time_s": first.info["compile_time_s"], "generate_time_s_first": first.info["generate_time_s"],
+            "compile_time_s": first.info["compile_time_s"], "compile_cpu_s": compile_cpu,
+            "generate_time_s_first": first.info["generate_time_s"],
             "generate_time_s_second": second.info["generate_time_s"],
             "workspace_reused_second": second.info["workspace_reused"], "status": first.status,
             "cost": first.cost, "same_result": bool(first.cost == second.cost), "N": problem.N}
@@ -134,11 +141,12 @@ def main() -> None:
         rows.append(json.loads(proc.stdout.splitlines()[-1]))
     print(f"cache {cache}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
     header = f"{'scenario':<18} {'N':>5} {'builds':>6} {'gen':>4} {'compiled units':<40} {'compile s':>9} " \
-             f"{'1st s':>7} {'2nd s':>7} {'1st-2nd s':>9}"
+             f"{'cpu s':>6} {'1st s':>7} {'2nd s':>7} {'1st-2nd s':>9}"
     print(header)
     for r in rows:
         print(f"{r['scenario']:<18} {r['N']:>5} {r['builds']:>6} {r['generations']:>4} "
-              f"{', '.join(r['compiled_units']) or '-':<40} {r['compile_time_s']:>9.2f} {r['first_s']:>7.3f} "
+              f"{', '.join(r['compiled_units']) or '-':<40} {r['compile_time_s']:>9.2f} {r['compile_cpu_s']:>6.2f} "
+              f"{r['first_s']:>7.3f} "
               f"{r['second_s']:>7.3f} {r['first_minus_second_s']:>9.3f}")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({"cores": os.cpu_count(), "load": os.getloadavg(), "scenarios": rows}, indent=1) + "\n")
