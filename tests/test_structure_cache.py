@@ -118,3 +118,19 @@ def test_a_second_build_library_call_costs_no_hashing(monkeypatch):
     monkeypatch.setattr(type(problem.stage_residual), "serialize", lambda self, *a: calls.append(1) or real(self, *a))
     assert build_library(problem).cached and build_library(problem.with_reference(problem.x_ref, problem.u_ref)).cached
     assert calls == []
+
+
+def test_a_build_says_what_it_builds_and_why(tmp_path, capfd):
+    """One stderr line per build, naming the problem's structure, the reason and the units compiled;
+    a new statement on the same robot and dt reuses the dynamics' object; a cache hit says nothing."""
+    build_library(kinematic_problem(T=0.2), cache_dir=tmp_path)
+    first = capfd.readouterr().err.splitlines()
+    assert len(first) == 1 and first[0].startswith("toolkit: building the C solver for fetch, kinematic level")
+    assert "(new structure): compiling tk_dynamics.c, tk_kernels.c, ilqr.c" in first[0] and first[0].endswith(" s")
+    assert build_library(kinematic_problem(T=0.3), cache_dir=tmp_path).cached
+    assert capfd.readouterr().err == ""
+    other = kinematic_problem(T=0.2).add_cost(terms.control_tracking(), weight=1e-2)
+    assert not build_library(other, cache_dir=tmp_path).cached
+    line, = capfd.readouterr().err.splitlines()
+    assert "running control, reference, control_tracking" in line
+    assert "compiling tk_kernels.c, ilqr.c (tk_dynamics.c, linalg.c, adapt.c cached)" in line
