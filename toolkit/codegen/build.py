@@ -5,7 +5,8 @@ core of ``csrc/`` into one shared library and caches it; :class:`CSolver` loads 
 and solves, returning the same :class:`toolkit.result.Result` as the NumPy backend
 (:class:`toolkit.planner.ilqr.ProjectedILQR`).
 
-Compiler and flags: the system C compiler (``$CC``, default ``cc``) with ``-O3 -fPIC`` per object,
+Compiler and flags: the system C compiler (``$CC``, default ``cc``) with ``-O3 -fPIC`` per object
+(``tk_dynamics.c`` with ``-O1``, DYNAMICS_FLAGS),
 linked with ``-shared`` and ``-lm``. No ``-march=native``: the library stays portable, and without FMA
 instructions the compiler cannot contract ``a*b + c``, so the arithmetic rounds like NumPy's (the
 tests compare the two backends iteration by iteration). ``-ffast-math`` is never used (it would
