@@ -23,6 +23,7 @@ class RobotEntry:
     home: tuple[float, ...]
     locked: dict[str, float] = field(default_factory=dict)
     description: str = ""
+    srdf: str = ""  # the SRDF beside the URDF in example-robot-data (its disabled collision pairs), if any
 
 
 def _arm(prefix: str, n: int, suffix: str = "_joint", start: int = 1) -> tuple[str, ...]:
@@ -41,6 +42,7 @@ CATALOG: dict[str, RobotEntry] = {
     ),
     "panda": RobotEntry(
         urdf="panda_description/urdf/panda.urdf",
+        srdf="panda_description/srdf/panda.srdf",
         joints=_arm("panda_joint", 7, suffix=""),
         ee_frame="panda_hand_tcp",
         home=(0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
@@ -48,6 +50,7 @@ CATALOG: dict[str, RobotEntry] = {
     ),
     "xarm7": RobotEntry(
         urdf="xarm_description/urdf/xarm7.urdf",
+        srdf="xarm_description/srdf/xarm7.srdf",
         joints=_arm("joint", 7, suffix=""),
         ee_frame="link_eef",
         home=(0.0, 0.0, 0.0, 0.8, 0.0, 0.8, 0.0),
@@ -55,6 +58,7 @@ CATALOG: dict[str, RobotEntry] = {
     ),
     "talos_arm": RobotEntry(
         urdf="talos_data/robots/talos_left_arm.urdf",
+        srdf="talos_data/srdf/talos.srdf",
         joints=_arm("arm_left_", 6, start=2),
         ee_frame="gripper_left_base_link",
         home=(0.3, 0.0, -0.5, 0.0, 0.0, 0.0),
@@ -69,6 +73,7 @@ CATALOG: dict[str, RobotEntry] = {
     ),
     "kinova": RobotEntry(
         urdf="kinova_description/robots/kinova.urdf",
+        srdf="kinova_description/srdf/kinova.srdf",
         joints=_arm("j2s6s200_joint_", 6, suffix=""),
         ee_frame="j2s6s200_end_effector",
         home=(0.0, 2.9, 1.3, 4.2, 1.4, 0.0),
@@ -76,6 +81,7 @@ CATALOG: dict[str, RobotEntry] = {
     ),
     "ur5": RobotEntry(
         urdf="ur_description/urdf/ur5_robot.urdf",
+        srdf="ur_description/srdf/ur5.srdf",
         joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                 "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"),
         ee_frame="tool0",

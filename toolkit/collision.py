@@ -1,0 +1,350 @@
+"""coal as the judge: the exact distance between a robot's URDF collision geometry and the obstacles,
+and between its own links, over a joint trajectory -- never the planner's link spheres.
+
+What is judged. Pinocchio reads the URDF's <collision> elements (``pin.buildGeomFromUrdf``, meshes
+through coal) and the geometry is reduced with the model, so a part on a locked joint (a finger, the
+torso) rides on the link it is locked to. The obstacles (toolkit.problem.shapes) become coal shapes
+fixed in the world: Sphere, Box (its rotation), Capsule (coal's is centred on its axis z) and Plane
+(coal.Halfspace, the blocked side n.p <= offset). The pairs are
+
+- every (robot part, obstacle);
+- every pair of robot parts that can touch: parts on different links, minus links adjacent in the
+  URDF tree (a joint between them, fixed joints included), minus the SRDF's disabled pairs where
+  example-robot-data ships an SRDF for the robot (toolkit.robot.catalog, ``srdf``), minus parts that
+  no planned joint moves relative to each other (on one joint of the reduced model: their distance is
+  constant, e.g. the Panda's hand and its locked fingers, which touch by design).
+
+Signed distances. coal's distance between two convex solids (primitives, or a convex mesh) is signed:
+GJK/EPA gives the penetration depth as a negative distance. A collision mesh is a BVH of triangles, and
+coal's distance to it is measured between surfaces: exact while the two are apart, negative (the
+deepest triangle's penetration, coal's BVH traversal) while the surfaces cross, but a part wholly
+inside a mesh reads as clear (measured: +3.8 cm for a 1 cm sphere at the centre of the Panda's link
+3, where the link's convex hull gives -5.8 cm). The judge reports, for a pair with a mesh, coal's
+distance to the mesh itself (the URDF's geometry, not an approximation), and uses each mesh's convex
+hull (coal's ConvexBase, built by qhull from its vertices) to skip stages: the hull holds the mesh,
+so its signed distance is a lower bound of the mesh's, and the mesh is measured only at the stages
+whose hull distance is below the smallest mesh distance found so far (the minimum over the
+trajectory is then exact, at a fraction of the cost: a mesh distance costs 7-150 ms a stage on the
+catalogue robots, the hulls 0.1-3 ms). A part wholly inside a mesh is reached only by crossing its
+surface, which the judge sees at the stages in between when it judges every stage of a motion that
+starts clear; a trajectory that starts with a part inside another is not seen as colliding there.
+
+Robots without collision geometry (the bundled Fetch) are judged on the planner's default link
+spheres (toolkit.problem.geometry) as coal spheres, and the report says so (``geometry: "spheres"``);
+their self-collision is not judged (neighbouring spheres of a chain overlap by construction).
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+PENETRATION_TOLERANCE = 1e-4
+"""m: a pair is in collision when its signed distance is below minus this (the planner's own
+tolerance on obstacle rows, ILQROptions.tol_obstacle, and the experiments' COLLISION_TOLERANCE)."""
+
+
+@dataclass(frozen=True)
+class PairDistance:
+    """The smallest signed distance (m, negative: penetration depth) of one pair over a trajectory,
+    at ``stage`` (an index into the trajectory's rows); ``kind`` "obstacle" (``b`` names the obstacle)
+    or "self" (``b`` is another part of the robot)."""
+
+    a: str
+    b: str
+    kind: str
+    distance: float
+    stage: int
+
+    def to_json(self) -> dict:
+        return {"a": self.a, "b": self.b, "kind": self.kind, "distance": self.distance, "stage": self.stage}
+
+
+@dataclass
+class CollisionReport:
+    """The judgement of a trajectory: every pair's smallest distance (``pairs``, closest first), which
+    geometry was judged (``geometry``: "urdf" or "spheres", ``note`` says why and how), the stages
+    judged (every ``stride``-th of ``stages`` rows, the last one always) and the tolerance."""
+
+    robot: str
+    geometry: str
+    note: str
+    stages: int
+    stride: int
+    pairs: list[PairDistance]
+    tolerance: float = PENETRATION_TOLERANCE
+    seconds: float = 0.0
+    judged: list[int] = field(default_factory=list)
+
+    @property
+    def closest(self) -> PairDistance | None:
+        return self.pairs[0] if self.pairs else None
+
+    @property
+    def min_distance(self) -> float | None:
+        return self.pairs[0].distance if self.pairs else None
+
+    @property
+    def in_collision(self) -> list[PairDistance]:
+        """The pairs that penetrate by more than ``tolerance`` somewhere on the trajectory."""
+        return [p for p in self.pairs if p.distance < -self.tolerance]
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.in_collision)
+
+    def min_of(self, kind: str) -> float | None:
+        values = [p.distance for p in self.pairs if p.kind == kind]
+        return min(values) if values else None
+
+    def to_json(self, all_pairs: bool = False) -> dict:
+        """The report as JSON: the minimum, the closest pair and its stage, the pairs in collision and
+        (``all_pairs``) every pair's minimum."""
+        closest = self.closest
+        out = {"judge": "coal", "robot": self.robot, "geometry": self.geometry, "note": self.note,
+               "stages": self.stages, "stride": self.stride, "tolerance_m": self.tolerance,
+               "min_distance_m": self.min_distance, "closest": closest.to_json() if closest else None,
+               "min_obstacle_distance_m": self.min_of("obstacle"), "min_self_distance_m": self.min_of("self"),
+               "collided": self.collided, "pairs_in_collision": [p.to_json() for p in self.in_collision],
+               "seconds": self.seconds}
+        if all_pairs:
+            out["pairs"] = [p.to_json() for p in self.pairs]
+        return out
+
+
+class CollisionJudge:
+    """The robot's judged geometry, the obstacles and the pairs, ready to measure configurations.
+
+    ``distances(q)`` is the signed distance of every pair (``pair_names``) at q (planning
+    coordinates); ``judge(qs)`` the report of a trajectory."""
+
+    def __init__(self, robot, obstacles=(), srdf: str | Path | None = None):
+        from .problem.shapes import shape
+
+        self.robot = robot
+        self.obstacles = [shape(o) for o in obstacles]
+        full = robot.full_model
+        locked = [j for j in range(1, full.njoints) if full.names[j] not in robot.joint_names]
+        from .robot.model import _configuration
+
+        geometry = _urdf_collision_geometry(robot)
+        if geometry.ngeoms:
+            self.geometry_kind = "urdf"
+            self.model, self.geometry = pin.buildReducedModel(full, geometry, locked,
+                                                               _configuration(full, robot.locked))
+            self.meshes = _hulls(self.geometry)
+            self.srdf = _srdf_path(robot) if srdf is None else Path(srdf)
+            self.note = (f"the URDF's collision geometry ({self.geometry.ngeoms} parts"
+                         + (f", {len(self.meshes)} of them meshes, measured where their convex hulls come close"
+                            if self.meshes else "") + "); "
+                         + (f"self pairs minus adjacent links and the disabled pairs of {self.srdf.name}"
+                            if self.srdf else "self pairs minus adjacent links (no SRDF)"))
+        else:
+            from .problem.geometry import default_link_spheres
+
+            self.geometry_kind = "spheres"
+            self.model = robot.model
+            self.geometry = _sphere_geometry(robot, default_link_spheres(robot))
+            self.meshes, self.srdf = {}, None
+            self.note = (f"{robot.urdf.name} has no collision geometry: the planner's {self.geometry.ngeoms} link "
+                         "spheres are judged against the obstacles, self-collision is not judged")
+        self.parts = [g.name for g in self.geometry.geometryObjects]
+        self.links = [self.model.frames[g.parentFrame].name for g in self.geometry.geometryObjects]
+        self.self_pairs = self._self_pairs(full) if self.geometry_kind == "urdf" else []
+        n_parts = len(self.parts)
+        for k, obstacle in enumerate(self.obstacles):
+            self.geometry.addGeometryObject(_obstacle_object(f"obstacle {k} ({obstacle.kind})", obstacle))
+        self.obstacle_pairs = [(i, n_parts + k) for i in range(n_parts) for k in range(len(self.obstacles))]
+        for i, j in self.obstacle_pairs + self.self_pairs:
+            self.geometry.addCollisionPair(pin.CollisionPair(i, j))
+        self.pairs = self.obstacle_pairs + self.self_pairs
+        self.pair_names = [(self.geometry.geometryObjects[i].name, self.geometry.geometryObjects[j].name,
+                            "obstacle" if j >= n_parts else "self") for i, j in self.pairs]
+        self._data = self.model.createData()
+        self._geometry_data = pin.GeometryData(self.geometry)
+
+    def _self_pairs(self, full) -> list[tuple[int, int]]:
+        """Pairs of parts that can touch: on different joints of the reduced model (pin's
+        addAllCollisionPairs), minus the SRDF's disabled pairs (pin.removeCollisionPairs), minus
+        adjacent links of the URDF tree."""
+        self.geometry.addAllCollisionPairs()
+        if self.srdf:
+            pin.removeCollisionPairs(self.model, self.geometry, str(self.srdf))
+        adjacent = _adjacent_links(full)
+        pairs = []
+        for cp in self.geometry.collisionPairs:
+            i, j = sorted((cp.first, cp.second))
+            if self.links[i] != self.links[j] and frozenset((self.links[i], self.links[j])) not in adjacent:
+                pairs.append((i, j))
+        self.geometry.removeAllCollisionPairs()
+        return pairs
+
+    def bounds(self, q) -> np.ndarray:
+        """The signed distance (m) of every pair (``pair_names``) at q (planning coordinates) with the
+        meshes' convex hulls: exact for pairs without a mesh, a lower bound for the others."""
+        pin.computeDistances(self.model, self._data, self.geometry, self._geometry_data, self.robot.to_pinocchio(q))
+        return np.array([r.min_distance for r in self._geometry_data.distanceResults])
+
+    def _place(self, q) -> None:
+        """The parts' placements at q (``_geometry_data.oMg``), without measuring."""
+        pin.forwardKinematics(self.model, self._data, self.robot.to_pinocchio(q))
+        pin.updateGeometryPlacements(self.model, self._data, self.geometry, self._geometry_data)
+
+    def distances(self, q) -> np.ndarray:
+        """coal's distance (m) of every pair (``pair_names``) at q, the meshes measured as they are."""
+        bounds = self.bounds(q)
+        return np.array([self._mesh_distance(p) if self._has_mesh(p) else bounds[p] for p in range(len(self.pairs))])
+
+    def _has_mesh(self, p: int) -> bool:
+        return any(k in self.meshes for k in self.pairs[p])
+
+    def _mesh_distance(self, p: int) -> float:
+        """coal's distance of pair ``p`` with its meshes as BVHs, at the placements of the last bounds() or _place()."""
+        import coal
+
+        solids = [self.meshes.get(k, self.geometry.geometryObjects[k].geometry) for k in self.pairs[p]]
+        places = [self._geometry_data.oMg[k] for k in self.pairs[p]]
+        result = coal.DistanceResult()
+        return float(coal.distance(solids[0], coal.Transform3s(places[0].rotation, places[0].translation),
+                                   solids[1], coal.Transform3s(places[1].rotation, places[1].translation),
+                                   coal.DistanceRequest(), result))
+
+    def judge(self, qs, stride: int = 1, tolerance: float = PENETRATION_TOLERANCE) -> CollisionReport:
+        """The report of the trajectory ``qs`` (K, nq), every ``stride``-th row and the last one."""
+        import time
+
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != self.robot.nq or not len(qs):
+            raise ValueError(f"qs must be a (K, nq = {self.robot.nq}) joint trajectory of robot "
+                             f"{self.robot.name!r}, got the shape {qs.shape}")
+        if not np.isfinite(qs).all():
+            raise ValueError("qs holds a NaN or an infinite joint value")
+        if int(stride) != stride or stride < 1:
+            raise ValueError(f"stride must be a whole number >= 1, got {stride!r}")
+        judged = sorted(set(range(0, len(qs), int(stride))) | {len(qs) - 1})
+        t0 = time.perf_counter()
+        table = np.array([self.bounds(qs[k]) for k in judged]).reshape(len(judged), len(self.pairs))
+        where = np.argmin(table, axis=0) if len(self.pairs) else np.zeros(0, int)
+        minima = table[where, np.arange(len(self.pairs))]
+        for p in (p for p in range(len(self.pairs)) if self._has_mesh(p)):
+            # the mesh's distance is at least its hull's: only stages whose bound is below the best so far can lower it
+            best, at = np.inf, where[p]
+            for s in np.argsort(table[:, p], kind="stable"):
+                if table[s, p] >= best:
+                    break
+                self._place(qs[judged[s]])
+                d = self._mesh_distance(p)
+                if d < best:
+                    best, at = d, s
+            minima[p], where[p] = best, at
+        seconds = time.perf_counter() - t0
+        pairs = sorted((PairDistance(a, b, kind, float(minima[p]), int(judged[where[p]]))
+                        for p, (a, b, kind) in enumerate(self.pair_names)), key=lambda p: p.distance)
+        return CollisionReport(self.robot.name, self.geometry_kind, self.note, len(qs), int(stride), pairs,
+                               float(tolerance), seconds, judged)
+
+
+@functools.lru_cache(maxsize=32)
+def collision_judge(robot, obstacles: tuple = ()) -> CollisionJudge:
+    """The CollisionJudge of ``robot`` among ``obstacles`` (a tuple of shapes), built once per pair."""
+    return CollisionJudge(robot, obstacles)
+
+
+def judge(robot, obstacles, qs, stride: int = 1, tolerance: float = PENETRATION_TOLERANCE) -> CollisionReport:
+    """coal's judgement of the joint trajectory ``qs`` (K, nq; e.g. (N + 1, nq), a plan's or an
+    execution's) of ``robot`` among ``obstacles`` (shapes or their dicts): every pair's smallest signed
+    distance over the rows judged (every ``stride``-th and the last)."""
+    from .problem.shapes import shape
+
+    return collision_judge(robot, tuple(shape(o) for o in obstacles)).judge(qs, stride, tolerance)
+
+
+# -- the geometry ------------------------------------------------------------------------------------------
+def _urdf_collision_geometry(robot) -> pin.GeometryModel:
+    """The URDF's collision geometry on the full model (empty when the URDF has none or a mesh is missing)."""
+    from .robot.visual import _package_dirs
+
+    try:
+        return pin.buildGeomFromUrdf(robot.full_model, str(robot.urdf), pin.COLLISION,
+                                     package_dirs=_package_dirs(robot.urdf))
+    except (RuntimeError, ValueError) as err:  # a mesh file that is not there: judged on the spheres
+        warnings.warn(f"{robot.urdf}: its collision geometry could not be read ({err}); judged on the link spheres",
+                      stacklevel=3)
+        return pin.GeometryModel()
+
+
+def _hulls(geometry: pin.GeometryModel) -> dict[int, object]:
+    """Replace every mesh of ``geometry`` by its convex hull (the lower bound that skips stages: the
+    module docstring); returns the meshes by the index of their part."""
+    import coal
+
+    meshes = {}
+    for k, obj in enumerate(geometry.geometryObjects):
+        if isinstance(obj.geometry, coal.BVHModelBase):
+            meshes[k] = obj.geometry
+            meshes[k].buildConvexHull(True, "Qt")
+            obj.geometry = meshes[k].convex
+    return meshes
+
+
+def _sphere_geometry(robot, spheres) -> pin.GeometryModel:
+    """The link spheres as coal spheres on their frames (a robot without collision geometry)."""
+    import coal
+
+    geometry, model = pin.GeometryModel(), robot.model
+    for k, s in enumerate(spheres):
+        frame_id = model.getFrameId(s.frame)
+        frame = model.frames[frame_id]
+        placement = frame.placement * pin.SE3(np.eye(3), np.asarray(s.offset))
+        geometry.addGeometryObject(pin.GeometryObject(f"link sphere {k} on {s.frame}", frame.parentJoint, frame_id,
+                                                      placement, coal.Sphere(s.radius)))
+    return geometry
+
+
+def _obstacle_object(name: str, obstacle) -> pin.GeometryObject:
+    """An obstacle as a coal shape fixed in the world (joint 0) at its placement."""
+    import coal
+
+    if obstacle.kind == "sphere":
+        solid, placement = coal.Sphere(obstacle.radius), pin.SE3(np.eye(3), obstacle.center)
+    elif obstacle.kind == "box":
+        solid, placement = coal.Box(*obstacle.edges), pin.SE3(obstacle.rotation, obstacle.center)
+    elif obstacle.kind == "capsule":
+        axis = obstacle.b - obstacle.a
+        length = float(np.linalg.norm(axis))
+        rotation = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), axis / length).matrix()
+        solid, placement = coal.Capsule(obstacle.radius, length), pin.SE3(rotation, 0.5 * (obstacle.a + obstacle.b))
+    elif obstacle.kind == "plane":  # free side normal.p >= offset: the solid is the other half-space
+        solid, placement = coal.Halfspace(obstacle.normal, obstacle.offset), pin.SE3.Identity()
+    else:
+        raise ValueError(f"obstacle {name}: the judge has no coal shape for kind {obstacle.kind!r}")
+    return pin.GeometryObject(name, 0, 0, placement, solid)
+
+
+def _adjacent_links(model: pin.Model) -> set[frozenset]:
+    """{link, parent link} for every link (BODY frame) of ``model``: a joint, movable or fixed, between them."""
+    bodies = {k for k, f in enumerate(model.frames) if f.type == pin.FrameType.BODY}
+    adjacent = set()
+    for k in bodies:
+        parent = model.frames[k].parentFrame
+        while parent not in bodies and parent != model.frames[parent].parentFrame:
+            parent = model.frames[parent].parentFrame
+        if parent in bodies and parent != k:
+            adjacent.add(frozenset((model.frames[k].name, model.frames[parent].name)))
+    return adjacent
+
+
+def _srdf_path(robot) -> Path | None:
+    """The SRDF example-robot-data ships for a catalogue robot (toolkit.robot.catalog's ``srdf``), or None."""
+    from .robot.catalog import CATALOG, example_robot_data_dir, urdf_path
+
+    entry = CATALOG.get(robot.name)
+    if entry is None or not entry.srdf or robot.urdf != urdf_path(entry):
+        return None
+    path = example_robot_data_dir() / entry.srdf
+    return path if path.is_file() else None
