@@ -335,6 +335,37 @@ def _animate(args) -> int:
     return 0
 
 
+def _check_collisions(args) -> int:
+    from .collision import judge_folder
+    from .output import check_output_file
+
+    if not Path(args.dir).is_dir():
+        raise ValueError(f"{args.dir}: no such folder (a `toolkit solve --out` or `toolkit reproduce --out` folder)")
+    out = Path(args.out) if args.out else Path(args.dir) / "collisions.json"
+    _check_out(args, lambda: check_output_file(out))
+    if args.stride < 1:
+        raise ValueError(f"--stride must be a whole number >= 1, got {args.stride}")
+    verdict = judge_folder(args.dir, stride=args.stride)
+    out.write_text(json.dumps(verdict, indent=2))
+    if args.json:
+        print(json.dumps(verdict))
+    else:
+        for e in verdict["trajectories"]:
+            c = e["closest"]
+            where = "no pair" if c is None else (f"{1000 * c['distance']:.2f} mm between {c['a']} and {c['b']}, "
+                                                 f"stage {c['stage']} (t = {e['closest_time_s']:.3f} s)")
+            print(f"{e['trajectory']} ({e['motion']}, {e['geometry']}): min {where}; "
+                  f"{len(e['pairs_in_collision'])} pairs in collision")
+        c = verdict["closest"]
+        if c is not None:
+            print(f"closest: {1000 * c['distance']:.2f} mm, {c['a']} and {c['b']} ({c['kind']}), {c['trajectory']} "
+                  f"({c['motion']}) stage {c['stage']}, t = {c['time_s']:.3f} s")
+        print(f"{'collision in ' + ', '.join(verdict['collided']) if verdict['collided'] else 'no collision'} "
+              f"(coal, stride {args.stride}, penetration beyond {1000 * verdict['trajectories'][0]['tolerance_m']:g} mm)")
+        print(f"wrote {out}")
+    return 1 if verdict["collided"] else 0
+
+
 def _bench(args) -> int:
     from .bench import run
     from .output import check_output_file
@@ -498,6 +529,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="optimal-adapt", help="reproduce folders: the method (default optimal-adapt)")
     p.add_argument("--goal", type=int, default=0, help="reproduce folders: the goal index (0-2 are kept; default 0)")
     p.set_defaults(run=_animate)
+
+    p = verbs.add_parser("check-collisions", help="judge what solve --out or reproduce --out wrote by coal's exact "
+                         "distances between the URDF's collision geometry, the obstacles and the robot's own links")
+    p.add_argument("dir", help="a folder written by `toolkit solve --out` or `toolkit reproduce --out`")
+    p.add_argument("--stride", type=int, default=1, help="judge every STRIDE-th stage and the last (default 1: all)")
+    p.add_argument("--out", default=None, metavar="FILE.json", help="where the JSON goes (default DIR/collisions.json)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_check_collisions)
 
     p = verbs.add_parser("bench", help="time the headline problem (N = 5000): C backend, NumPy backend, Ipopt")
     p.add_argument("--repeats", type=int, default=5, help="C solves per problem (median reported)")

@@ -264,6 +264,64 @@ def judge(robot, obstacles, qs, stride: int = 1, tolerance: float = PENETRATION_
     return collision_judge(robot, tuple(shape(o) for o in obstacles)).judge(qs, stride, tolerance)
 
 
+def judge_folder(folder, stride: int = 1) -> dict:
+    """coal's judgement of what ``toolkit solve --out`` (the plan, trajectory.npz; its problem rebuilt
+    from result.json's problem name, as ``toolkit animate`` does) or ``toolkit reproduce --out`` (each
+    kept trajectory: the executed motion at 1 ms and its plan) wrote in ``folder``: one entry per
+    trajectory judged, and the closest of them (``closest``: the trajectory, the pair, the stage, the
+    time)."""
+    folder = Path(folder)
+    entries = []
+    if (folder / "trials.jsonl").exists() or (folder / "trajectories").is_dir():
+        from . import scene as scenes
+        from .reproduce.run import TRAJECTORIES, load_trajectory
+
+        paths = sorted((folder / TRAJECTORIES).glob("*.npz"))
+        if not paths:
+            raise ValueError(f"{folder / TRAJECTORIES} holds no trajectory to judge")
+        judges = {}
+        for path in paths:
+            traj = load_trajectory(path)
+            problem = scenes.make_problem(traj["goal"], traj["dt"], traj["scene"])
+            key = (traj["scene"], tuple(problem.obstacles))
+            judges.setdefault(key, CollisionJudge(problem.robot, problem.obstacles))
+            plan_times = traj["dt"] * np.arange(len(traj["q_plan"]))
+            for motion, qs, times in (("executed", traj["q"], traj["t"]), ("plan", traj["q_plan"], plan_times)):
+                entries.append(_entry(path.stem, motion, judges[key].judge(qs, stride), times))
+    elif (folder / "trajectory.npz").exists() and (folder / "result.json").exists():
+        import json
+
+        from .problem.registry import load_checked
+
+        summary = json.loads((folder / "result.json").read_text())
+        problem = load_checked(summary["problem"], {})
+        with np.load(folder / "trajectory.npz") as data:
+            t, xs, joints = data["t"], data["xs"], [str(n) for n in data["joint_names"]]
+        if joints != problem.robot.joint_names:
+            raise ValueError(f"{folder}: trajectory.npz's joints are {', '.join(joints)}; problem "
+                             f"{summary['problem']!r}'s robot has {', '.join(problem.robot.joint_names)}")
+        report = CollisionJudge(problem.robot, problem.obstacles).judge(xs[:, :problem.nq], stride)
+        entries.append(_entry(summary["problem"], "plan", report, t))
+    else:
+        raise ValueError(f"{folder} holds neither a `toolkit solve --out` folder (trajectory.npz, result.json) "
+                         "nor a `toolkit reproduce --out` folder (trials.jsonl, trajectories/)")
+    judged = [e for e in entries if e["min_distance_m"] is not None]
+    closest = min(judged, key=lambda e: e["min_distance_m"]) if judged else None
+    return {"folder": str(folder), "stride": int(stride), "trajectories": entries,
+            "collided": [f"{e['trajectory']} ({e['motion']})" for e in entries if e["collided"]],
+            "min_distance_m": closest["min_distance_m"] if closest else None,
+            "closest": None if closest is None else {"trajectory": closest["trajectory"], "motion": closest["motion"],
+                                                     **closest["closest"], "time_s": closest["closest_time_s"]}}
+
+
+def _entry(name: str, motion: str, report: CollisionReport, times) -> dict:
+    """One trajectory's judgement in judge_folder's JSON (``motion``: "plan" or "executed"), with the
+    time of its closest stage."""
+    closest = report.closest
+    return {"trajectory": name, "motion": motion, **report.to_json(),
+            "closest_time_s": None if closest is None else float(np.asarray(times)[closest.stage])}
+
+
 # -- the geometry ------------------------------------------------------------------------------------------
 def _urdf_collision_geometry(robot) -> pin.GeometryModel:
     """The URDF's collision geometry on the full model (empty when the URDF has none or a mesh is missing)."""
