@@ -16,18 +16,25 @@ fixed in the world: Sphere, Box (its rotation), Capsule (coal's is centred on it
 
 Signed distances. coal's distance between two convex solids (primitives, or a convex mesh) is signed:
 GJK/EPA gives the penetration depth as a negative distance. A collision mesh is a BVH of triangles, and
-coal's distance to it is measured between surfaces: exact while the two are apart, negative (the
-deepest triangle's penetration, coal's BVH traversal) while the surfaces cross, but a part wholly
-inside a mesh reads as clear (measured: +3.8 cm for a 1 cm sphere at the centre of the Panda's link
-3, where the link's convex hull gives -5.8 cm). The judge reports, for a pair with a mesh, coal's
-distance to the mesh itself (the URDF's geometry, not an approximation), and uses each mesh's convex
-hull (coal's ConvexBase, built by qhull from its vertices) to skip stages: the hull holds the mesh,
-so its signed distance is a lower bound of the mesh's, and the mesh is measured only at the stages
-whose hull distance is below the smallest mesh distance found so far (the minimum over the
-trajectory is then exact, at a fraction of the cost: a mesh distance costs 7-150 ms a stage on the
-catalogue robots, the hulls 0.1-3 ms). A part wholly inside a mesh is reached only by crossing its
-surface, which the judge sees at the stages in between when it judges every stage of a motion that
-starts clear; a trajectory that starts with a part inside another is not seen as colliding there.
+coal's distance to it is measured between surfaces: exact while the two are apart; once the surfaces
+meet, 0 between two meshes and the deepest triangle's penetration between a mesh and a primitive,
+neither of them the depth of the solids; and a part wholly inside a mesh reads as clear (measured:
++3.8 cm for a 1 cm sphere at the centre of the Panda's link 3, where the link's convex hull gives
+-5.8 cm). So each mesh's convex hull (coal's ConvexBase, built by qhull from its vertices) is kept
+beside it, and a pair with a mesh is reported as
+
+- apart (coal's mesh distance > 0): coal's distance to the mesh itself, exact -- the URDF's geometry,
+  not an approximation;
+- surfaces met (<= 0): the hulls' signed distance, negative by the hulls' penetration depth, which
+  bounds the meshes' (the hulls hold the meshes, so what separates the hulls separates the meshes).
+
+The hulls also skip stages: a hull's distance is a lower bound of its mesh's, so the mesh is measured
+only at the stages whose hull distance is below the smallest found so far, and the minimum over the
+trajectory is exact at a fraction of the cost (a mesh distance costs 7-150 ms a stage on the catalogue
+robots when every pair is measured, the hulls 0.1-3 ms). A part wholly inside a mesh is reached only
+by crossing its surface, which the judge sees at the stages in between when it judges every stage of a
+motion that starts clear; a trajectory that starts with a part inside another is not seen colliding
+there.
 
 Robots without collision geometry (the bundled Fetch) are judged on the planner's default link
 spheres (toolkit.problem.geometry) as coal spheres, and the report says so (``geometry: "spheres"``);
@@ -198,21 +205,24 @@ class CollisionJudge:
     def distances(self, q) -> np.ndarray:
         """coal's distance (m) of every pair (``pair_names``) at q, the meshes measured as they are."""
         bounds = self.bounds(q)
-        return np.array([self._mesh_distance(p) if self._has_mesh(p) else bounds[p] for p in range(len(self.pairs))])
+        return np.array([self._mesh_distance(p, bounds[p]) if self._has_mesh(p) else bounds[p]
+                         for p in range(len(self.pairs))])
 
     def _has_mesh(self, p: int) -> bool:
         return any(k in self.meshes for k in self.pairs[p])
 
-    def _mesh_distance(self, p: int) -> float:
-        """coal's distance of pair ``p`` with its meshes as BVHs, at the placements of the last bounds() or _place()."""
+    def _mesh_distance(self, p: int, bound: float) -> float:
+        """Pair ``p``'s distance with its meshes as they are, at the placements of the last bounds() or
+        _place(); where the surfaces meet, its hulls' signed distance ``bound`` (the module docstring)."""
         import coal
 
         solids = [self.meshes.get(k, self.geometry.geometryObjects[k].geometry) for k in self.pairs[p]]
         places = [self._geometry_data.oMg[k] for k in self.pairs[p]]
         result = coal.DistanceResult()
-        return float(coal.distance(solids[0], coal.Transform3s(places[0].rotation, places[0].translation),
-                                   solids[1], coal.Transform3s(places[1].rotation, places[1].translation),
-                                   coal.DistanceRequest(), result))
+        d = float(coal.distance(solids[0], coal.Transform3s(places[0].rotation, places[0].translation),
+                                solids[1], coal.Transform3s(places[1].rotation, places[1].translation),
+                                coal.DistanceRequest(), result))
+        return d if d > 0 else min(d, bound)
 
     def judge(self, qs, stride: int = 1, tolerance: float = PENETRATION_TOLERANCE) -> CollisionReport:
         """The report of the trajectory ``qs`` (K, nq), every ``stride``-th row and the last one."""
@@ -238,7 +248,7 @@ class CollisionJudge:
                 if table[s, p] >= best:
                     break
                 self._place(qs[judged[s]])
-                d = self._mesh_distance(p)
+                d = self._mesh_distance(p, table[s, p])
                 if d < best:
                     best, at = d, s
             minima[p], where[p] = best, at
@@ -249,7 +259,7 @@ class CollisionJudge:
                                float(tolerance), seconds, judged)
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=8)
 def collision_judge(robot, obstacles: tuple = ()) -> CollisionJudge:
     """The CollisionJudge of ``robot`` among ``obstacles`` (a tuple of shapes), built once per pair."""
     return CollisionJudge(robot, obstacles)

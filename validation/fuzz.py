@@ -333,6 +333,7 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["planner_wall_s"] = time.perf_counter() - t0
     record["joint_goal"] = problem.joint_goal_info
     solved = planner.problem
+    record["judge"] = _judged(solved, planner.xs)
     record["planner"] = _summary(planner)
     ipopt = solve_ipopt(solved, warm_start=planner.reference)
     record["ipopt"] = _summary(ipopt)
@@ -354,6 +355,15 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
             "same_status": reference.status == planner.status,
             "same_iterations": reference.iterations == planner.iterations}
     return record
+
+
+def _judged(problem, xs) -> dict:
+    """coal's judgement of the plan (every stage: the URDF's collision geometry against the obstacles and
+    the robot's own links; the link spheres for the bundled Fetch), beside the rows' max violation."""
+    from toolkit.collision import judge
+
+    report = judge(problem.robot, problem.obstacles, np.asarray(xs)[:, :problem.nq])
+    return {k: v for k, v in report.to_json().items() if k not in ("note", "robot", "judge")}
 
 
 def stationary(cost: float, polish: dict, moved: float) -> bool:
@@ -408,6 +418,10 @@ def summarise(records: list[dict]) -> dict:
         "nan": sum(r["planner"]["nan"] for r in solved),
         "numpy_cases": len(numpy), "numpy_agree": len(agree),
         "numpy_disagree": [r["case"]["index"] for r in numpy if r not in agree],
+        # coal's judgement of the converged plans (toolkit.collision): the cases it finds in collision, per geometry
+        "judged_in_collision": {g: [r["case"]["index"] for r in solved if r.get("judge", {}).get("geometry") == g
+                                    and r["planner"]["status"] in STATIONARY and r["judge"]["collided"]]
+                                for g in ("urdf", "spheres")},
         "median_planner_time_s": float(np.median([r["planner"]["solve_time_s"] for r in solved])) if solved else None,
         "median_ipopt_time_s": float(np.median([r["ipopt"]["solve_time_s"] for r in solved])) if solved else None,
     }

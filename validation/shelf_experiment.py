@@ -8,7 +8,11 @@ prints the table and checks, on the executed trajectories:
 - Optimal-Adapt, unconstrained: no link sphere enters an obstacle (COLLISION_TOLERANCE, 0.1 mm);
 - every Optimal-Adapt plan that reports ``converged``, in both experiments: no collision, every window
   kept (WINDOW_TOLERANCE, 0.01 rad);
-- RRT and EST give different rows, or else the script says why from their planning statistics.
+- RRT and EST give different rows, or else the script says why from their planning statistics;
+- coal's judgement of the same executions (toolkit.collision, every 1 ms sample; the trials' ``judge_*``
+  fields) is printed beside the link spheres' count: the bundled Fetch has no collision geometry, so
+  coal judges its link spheres (a cross-check of the count, not a check of the real arm), and
+  converged Optimal-Adapt plans must be clear by it too.
 
 Writes DIR (default validation/results/shelf_<goals>_<seed>/) and exits 1 if a check fails.
 18-33 minutes for 30 goals (1068 s, 1323 s and, with the drive limits of 17d0702, 1369 s measured on 2 workers; 1979 s on one worker beside other jobs, on 6fdb03d).
@@ -37,6 +41,14 @@ def checks(result: dict) -> list[tuple[str, bool, str]]:
             all(not t["collided"] and t["window_violation"] <= WINDOW_TOLERANCE for t in converged),
             f"{len(converged)} plans, closest {min(t['min_clearance'] for t in converged):.4f} m, "
             f"largest window violation {max(t['window_violation'] for t in converged):.4f} rad")]
+    judged = [t for t in converged if t.get("judge_min_distance") is not None]
+    if judged:
+        geometry = ", ".join(sorted({t["judge_geometry"] for t in judged}))
+        out.append((f"converged Optimal-Adapt plans: no executed collision judged by coal ({geometry})",
+                    not any(t["judge_pairs_in_collision"] for t in judged),
+                    f"{len(judged)} executions, closest {min(t['judge_min_distance'] for t in judged):.4f} m; "
+                    f"all methods: {sum(bool(t.get('judge_pairs_in_collision')) for t in trials)} executions in "
+                    f"collision by coal, {sum(t['collided'] for t in trials)} by the link spheres' count"))
     rrt, est = result["summary"]["unconstrained"]["rrt"], result["summary"]["unconstrained"]["est"]
     differ = any(abs(rrt[k] - est[k]) > 1e-9 for k in ("rmse_m", "completion_pct", "mean_total_time_s"))
     out.append(("RRT and EST rows differ", differ,

@@ -15,6 +15,11 @@ point for ``HOLD`` s. Metrics, on the *executed* end-effector trajectory p(t), g
   than ``COLLISION_TOLERANCE`` (the default link spheres, the rows RRT and EST read, evaluated on
   every 1 ms sample of the execution, not only on the plan; the optimal methods plan with padded
   spheres, ``SETTINGS``, whose rows are these less the padding);
+- judged by coal (``judge_*``, alongside the count above, not part of success): coal's exact distance
+  between the robot's URDF collision geometry and the obstacles and its own links on every 1 ms
+  sample of the execution (:mod:`toolkit.collision`; ``JUDGE_STRIDE``). The bundled Fetch has no
+  collision geometry: it is judged on the default link spheres (``judge_geometry`` "spheres"), which
+  cross-checks the count with coal's distances (0.06 ms a sample, 0.4 s a 6 s execution);
 - completion / success = reached and constraints kept and not collided;
 - time-to-goal: the first time after which ||p - g|| stays <= GOAL_TOLERANCE (the execution length
   if never); total time = planning time + time-to-goal. For RRT/EST the planning time is OMPL's
@@ -55,6 +60,7 @@ WINDOW_TOLERANCE = 0.01     # rad: allowance for tracking error on the executed 
 COLLISION_TOLERANCE = 1e-4  # m: the solver's own tolerance on obstacle rows (ILQROptions.tol_obstacle)
 WINDOW_HALF_WIDTH = 0.1     # rad: constrained experiment, window q0_j +- 0.1 (the paper's joint 1: +-0.1)
 HOLD = 1.0                  # s of hold after the plan ends
+JUDGE_STRIDE = 1            # every executed sample is judged by coal (0.06 ms each for the Fetch's spheres)
 KEEP_GOALS = 3              # the executed trajectories of goals 0..2 are kept (figures, animation)
 GOAL_BOX = scenes.FREE_GOAL_BOX
 
@@ -139,6 +145,9 @@ class Trial:
     collided: bool = False
     sampling_states: int | None = None       # RRT/EST: vertices of the planner's tree
     sampling_solved: bool | None = None      # RRT/EST: OMPL found an exact solution within its limit
+    judge_geometry: str | None = None        # coal's judgement of the execution: "urdf" or "spheres" (no geometry)
+    judge_min_distance: float | None = None  # m, the smallest signed distance of any judged pair (None: no pair)
+    judge_pairs_in_collision: list | None = None  # "part / other" of the pairs penetrating beyond the tolerance
 
     @property
     def key(self) -> tuple:
@@ -218,6 +227,7 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
               restricted_joint: int | None, seed: int, keep_trajectories: bool = False,
               constraint_mode: str = "field", scene: str = "free"):
     """Plan one goal with one method, execute it, and measure. Returns (Trial, trajectories or None)."""
+    from ..collision import judge
     from ..simulate import execute
 
     settings = SETTINGS[scenes.check(scene)]
@@ -252,6 +262,7 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
     kept = violation <= WINDOW_TOLERANCE
     clearance, plan_clearance = obstacle_clearance(problem, run.q), obstacle_clearance(problem, xs)
     collided = clearance is not None and clearance < -COLLISION_TOLERANCE
+    judged = judge(problem.robot, problem.obstacles, run.q, stride=JUDGE_STRIDE, tolerance=COLLISION_TOLERANCE)
     trial = Trial(experiment=experiment, goal_index=goal_index, goal=[float(v) for v in problem.goal], method=method,
                   restricted_joint=restricted_joint, window=window, status=str(status), planning_time=planning_time,
                   execution_time=float(run.t[-1]), time_to_goal=time_to_goal,
@@ -260,7 +271,8 @@ def run_trial(experiment: str, goal_index: int, goal, method: str, dt: float, ba
                   constraints_kept=bool(kept), success=bool(reached and kept and not collided),
                   plan_iterations=int(iterations), scene=scene, min_clearance=clearance,
                   plan_min_clearance=plan_clearance, collided=bool(collided), sampling_states=states,
-                  sampling_solved=solved)
+                  sampling_solved=solved, judge_geometry=judged.geometry, judge_min_distance=judged.min_distance,
+                  judge_pairs_in_collision=[f"{p.a} / {p.b}" for p in judged.in_collision])
     traj = None
     if keep_trajectories:
         traj = {"t": run.t, "q": run.q, "ee": run.ee, "q_plan": run.q_plan, "planning_time": planning_time,
@@ -315,6 +327,11 @@ def summarise(trials: list[Trial], failed: list[dict] = ()) -> dict:
             clear = [t.min_clearance for t in ts if t.min_clearance is not None]
             if clear:
                 rows[method]["min_clearance_m"] = float(np.min(clear))
+            judged = [t for t in ts if t.judge_min_distance is not None]
+            if judged:  # coal's judgement, alongside the link spheres' count above
+                rows[method]["judge_geometry"] = sorted({t.judge_geometry for t in judged})
+                rows[method]["judge_collision_pct"] = 100.0 * np.mean([bool(t.judge_pairs_in_collision) for t in judged])
+                rows[method]["judge_min_distance_m"] = float(np.min([t.judge_min_distance for t in judged]))
             solved = [t.sampling_solved for t in ts if t.sampling_solved is not None]
             if solved:
                 rows[method]["sampling_solved_pct"] = 100.0 * float(np.mean(solved))
