@@ -138,6 +138,17 @@ def test_self_pairs_leave_out_adjacent_links_srdf_pairs_and_rigid_parts(panda):
     assert ("panda_link4_0", "panda_link5_0", "self") not in j.pair_names  # adjacent
 
 
+def test_without_an_srdf_the_pairs_in_contact_at_home_are_left_out():
+    """TIAGo has no SRDF in example-robot-data: its pairs that meet at home (the arm's first link seated
+    in the torso column) are left out, named in the note, and no other pair touches at home."""
+    tiago = Robot.load("tiago")
+    j = CollisionJudge(tiago)
+    assert j.srdf is None and ("torso_fixed_column_link_0", "arm_1_link_0") in j.home_contacts
+    assert "torso_fixed_column_link_0 / arm_1_link_0" in j.note
+    assert j.judge(tiago.home[None]).min_of("self") > 0
+    assert CollisionJudge(Robot.load("panda")).home_contacts == []  # an SRDF says which pairs are disabled
+
+
 def test_a_folded_arm_is_a_self_collision():
     """UR5 with its elbow folded shut (3.14 rad) drives the forearm into the shoulder: two meshes, whose
     coal distance is 0 once they meet, so the depth is their hulls' (negative), and the pair collides;

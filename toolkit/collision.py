@@ -150,7 +150,8 @@ class CollisionJudge:
                          + (f", {len(self.meshes)} of them meshes, measured where their convex hulls come close"
                             if self.meshes else "") + "); "
                          + (f"self pairs minus adjacent links and the disabled pairs of {self.srdf.name}"
-                            if self.srdf else "self pairs minus adjacent links (no SRDF)"))
+                            if self.srdf else "self pairs minus adjacent links and, without an SRDF, the pairs "
+                            "in contact at home"))
         else:
             from .problem.geometry import default_link_spheres
 
@@ -162,7 +163,10 @@ class CollisionJudge:
                          "spheres are judged against the obstacles, self-collision is not judged")
         self.parts = [g.name for g in self.geometry.geometryObjects]
         self.links = [self.model.frames[g.parentFrame].name for g in self.geometry.geometryObjects]
+        self.home_contacts: list[tuple[str, str]] = []
         self.self_pairs = self._self_pairs(full) if self.geometry_kind == "urdf" else []
+        if self.home_contacts:
+            self.note += ": " + ", ".join(f"{a} / {b}" for a, b in self.home_contacts)
         n_parts = len(self.parts)
         for k, obstacle in enumerate(self.obstacles):
             self.geometry.addGeometryObject(_obstacle_object(f"obstacle {k} ({obstacle.kind})", obstacle))
@@ -178,7 +182,9 @@ class CollisionJudge:
     def _self_pairs(self, full) -> list[tuple[int, int]]:
         """Pairs of parts that can touch: on different joints of the reduced model (pin's
         addAllCollisionPairs), minus the SRDF's disabled pairs (pin.removeCollisionPairs), minus
-        adjacent links of the URDF tree."""
+        adjacent links of the URDF tree; without an SRDF, also minus the pairs whose parts meet at the
+        robot's home configuration (``home_contacts``: the rule by which an SRDF disables a pair as
+        "Default", in contact by design)."""
         self.geometry.addAllCollisionPairs()
         if self.srdf:
             pin.removeCollisionPairs(self.model, self.geometry, str(self.srdf))
@@ -189,6 +195,13 @@ class CollisionJudge:
             if self.links[i] != self.links[j] and frozenset((self.links[i], self.links[j])) not in adjacent:
                 pairs.append((i, j))
         self.geometry.removeAllCollisionPairs()
+        if not self.srdf:
+            data, geometry_data = self.model.createData(), pin.GeometryData(self.geometry)
+            pin.framesForwardKinematics(self.model, data, self.robot.to_pinocchio(self.robot.home))
+            pin.updateGeometryPlacements(self.model, data, self.geometry, geometry_data)
+            at_home = {(i, j): self._coal_distance((i, j), geometry_data) for i, j in pairs}
+            self.home_contacts = [(self.parts[i], self.parts[j]) for (i, j), d in at_home.items() if d <= 0]
+            pairs = [pair for pair, d in at_home.items() if d > 0]
         return pairs
 
     def bounds(self, q) -> np.ndarray:
@@ -214,15 +227,19 @@ class CollisionJudge:
     def _mesh_distance(self, p: int, bound: float) -> float:
         """Pair ``p``'s distance with its meshes as they are, at the placements of the last bounds() or
         _place(); where the surfaces meet, its hulls' signed distance ``bound`` (the module docstring)."""
+        d = self._coal_distance(self.pairs[p], self._geometry_data)
+        return d if d > 0 else min(d, bound)
+
+    def _coal_distance(self, pair: tuple[int, int], geometry_data) -> float:
+        """coal's distance between the two parts of ``pair`` (meshes as they are) at the placements of
+        ``geometry_data``."""
         import coal
 
-        solids = [self.meshes.get(k, self.geometry.geometryObjects[k].geometry) for k in self.pairs[p]]
-        places = [self._geometry_data.oMg[k] for k in self.pairs[p]]
-        result = coal.DistanceResult()
-        d = float(coal.distance(solids[0], coal.Transform3s(places[0].rotation, places[0].translation),
-                                solids[1], coal.Transform3s(places[1].rotation, places[1].translation),
-                                coal.DistanceRequest(), result))
-        return d if d > 0 else min(d, bound)
+        solids = [self.meshes.get(k, self.geometry.geometryObjects[k].geometry) for k in pair]
+        places = [geometry_data.oMg[k] for k in pair]
+        return float(coal.distance(solids[0], coal.Transform3s(places[0].rotation, places[0].translation),
+                                   solids[1], coal.Transform3s(places[1].rotation, places[1].translation),
+                                   coal.DistanceRequest(), coal.DistanceResult()))
 
     def judge(self, qs, stride: int = 1, tolerance: float = PENETRATION_TOLERANCE) -> CollisionReport:
         """The report of the trajectory ``qs`` (K, nq), every ``stride``-th row and the last one."""
