@@ -178,6 +178,9 @@ def test_fetch_without_collision_geometry_is_judged_on_its_link_spheres():
     assert report.min_of("self") is None
     last = next(p for p in report.pairs if p.a == f"link sphere {len(spheres) - 1} on {s.frame}")
     assert last.distance == pytest.approx(0.15 - s.radius - 0.03, abs=1e-12)
+    free = judge(fetch, [], np.repeat(fetch.home[None], 4, axis=0))  # the free scene: nothing to judge
+    assert free.pairs == [] and free.min_distance is None and not free.collided
+    assert free.to_json()["closest"] is None
 
 
 def test_bad_input_names_the_field(panda):

@@ -34,6 +34,8 @@ def test_reproduce_three_goals(tmp_path, capsys):
     optimal = [t for t in result["trials"] if t["experiment"] == "constrained" and t["method"] == "optimal-adapt"]
     assert all(t["constraints_kept"] for t in optimal)
     assert all(t["window_violation"] <= 0.01 for t in optimal)
+    # coal's judgement beside the count: the bundled Fetch on its link spheres, nothing to meet in free space
+    assert all(t["judge_geometry"] == "spheres" and t["judge_min_distance"] is None for t in result["trials"])
     # the Adapt path ignores the windows: on the paper's example (joint 1 at +-0.1) it breaks it
     adapt0 = next(t for t in result["trials"] if t["experiment"] == "constrained" and t["method"] == "adapt"
                   and t["goal_index"] == 0)
