@@ -190,6 +190,10 @@ def test_bad_input_names_the_field(panda):
         judge(panda, [], panda.home[None], stride=0)
     with pytest.raises(ValueError, match="NaN"):
         judge(panda, [], np.full((2, 7), np.nan))
+    with pytest.raises(ValueError, match="srdf: no such file"):
+        CollisionJudge(panda, srdf="missing.srdf")
+    with pytest.raises(ValueError, match="unknown obstacle kind"):
+        judge(panda, [{"kind": "cone"}], panda.home[None])
 
 
 def _solve_folder(folder, problem_file, xs):

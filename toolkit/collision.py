@@ -128,17 +128,19 @@ class CollisionJudge:
     """The robot's judged geometry, the obstacles and the pairs, ready to measure configurations.
 
     ``distances(q)`` is the signed distance of every pair (``pair_names``) at q (planning
-    coordinates); ``judge(qs)`` the report of a trajectory."""
+    coordinates); ``judge(qs)`` the report of a trajectory. ``srdf``: the SRDF whose disabled pairs are
+    left out (default: the one example-robot-data ships for a catalogue robot, toolkit.robot.catalog)."""
 
     def __init__(self, robot, obstacles=(), srdf: str | Path | None = None):
         from .problem.shapes import shape
+        from .robot.model import _configuration
 
+        if srdf is not None and not Path(srdf).is_file():
+            raise ValueError(f"srdf: no such file {srdf}")
         self.robot = robot
         self.obstacles = [shape(o) for o in obstacles]
         full = robot.full_model
         locked = [j for j in range(1, full.njoints) if full.names[j] not in robot.joint_names]
-        from .robot.model import _configuration
-
         geometry = _urdf_collision_geometry(robot)
         if geometry.ngeoms:
             self.geometry_kind = "urdf"
