@@ -358,7 +358,8 @@ def plans_on_its_own(problem, method: str) -> bool:
 def _robot_kernels(problem, directory: Path) -> list[Path]:
     """tk_robot.c/.h: the kernels tk_planner_plan needs, q -> (p, J) of the goal's frame, or
     (q, R_goal) -> (p, J, r, Jr) for a pose (ik.ik_function), q -> diag M(q) (the Adapt gains,
-    AdaptGains.for_robot) and the clearance rows (the IK's clearance test), and the goal check of
+    AdaptGains.for_robot), the clearance rows (the IK's clearance test), the obstacle and constraint
+    rows with their Jacobian (the IK that keeps them, Problem._ik_clear), and the goal check of
     every solve's end (Problem.goal_check, toolkit.outcome), in CasADi's calling convention."""
     import casadi as ca
 
@@ -384,6 +385,11 @@ def _robot_kernels(problem, directory: Path) -> list[Path]:
     funcs.append(ca.Function("tk_robot_clear", [q, lower, upper, obstacles, params],
                              [ca.densify(problem.clearance(x, lower, upper, obstacles, params))],
                              ["q", "lower", "upper", "obstacles", "p"], ["rho"], {"cse": True}))
+    rows = np.flatnonzero(np.array(problem.constraint_kinds) != "joint").tolist()  # as Problem._ik_clear
+    rho = problem.clearance(x, lower, upper, obstacles, params)[rows]
+    funcs.append(ca.Function("tk_robot_rows", [q, lower, upper, obstacles, params],
+                             [ca.densify(rho), ca.densify(ca.jacobian(rho, q))],
+                             ["q", "lower", "upper", "obstacles", "p"], ["rho", "drho"], {"cse": True}))
     check = problem.goal_check  # toolkit.outcome: the frame goal's miss and its blocking rows at x_N
     if check is not None:
         ins = check.sx_in()
@@ -424,6 +430,7 @@ def _plan_config(problem, method: str) -> list[str]:
     offset, the IK's settings and restart draws, and the model's numbers of the Adapt gains."""
     from ..planner import adapt
     from ..planner.methods import LQR_TIME_CONSTANT, TRACKING_FREQUENCY, double_integrator_lqr_gain
+    from ..planner.ik import ROW_WEIGHTS
     from ..problem.problem import JOINT_GOAL_RESTARTS
 
     robot, nq = problem.robot, problem.nq
@@ -454,7 +461,8 @@ def _plan_config(problem, method: str) -> list[str]:
         tracking = ["#define TK_PLAN_LQR 0"]
     return [
         "/* tk_planner_plan: the joint goal by the IK of Problem.joint_goal (toolkit.planner.ik.solve_ik with",
-        " * its defaults, respect_limits, nearest, 8 seeded restarts: the draws of numpy.random.default_rng(0)), the",
+        f" * its defaults, respect_limits, nearest, {JOINT_GOAL_RESTARTS} seeded restarts: the draws of numpy.random.default_rng(0);",
+        " * where no run reaches the goal clear of the rows, the run from x0 that keeps them, Problem._ik_clear), the",
         " * Adapt path with AdaptGains.for_robot(robot, x0) */",
         "#define TK_PLANNER_PLANS 1",
         f"#define TK_PLAN_GOAL_OFFSET {problem.param_slices[position][0]}  /* the parameter {c_string(position)} in params */",
@@ -465,6 +473,10 @@ def _plan_config(problem, method: str) -> list[str]:
         "#define TK_IK_PULL 1e-2", "#define TK_IK_DAMPING 1e-3", "#define TK_IK_TOL 1e-6",
         "#define TK_IK_MAX_ITER 200", "#define TK_IK_POLISH 1e-3", f"#define TK_IK_RESTARTS {JOINT_GOAL_RESTARTS}",
         _c_array(f"static const double tk_ik_uniform[{JOINT_GOAL_RESTARTS} * TK_NQ]", uniforms).rstrip(),
+        f"#define TK_IK_NROWS {sum(k != 'joint' for k in problem.constraint_kinds)}  /* the obstacle and constraint rows */",
+        f"#define TK_IK_NSTAGES {len(ROW_WEIGHTS)}",
+        "/* ik.ROW_WEIGHTS: the rows' violations' weights, one IK stage each */",
+        _c_array("static const double tk_ik_row_weights[TK_IK_NSTAGES]", ROW_WEIGHTS, comment=True).rstrip(),
         f"static const unsigned char tk_robot_continuous[TK_NQ] = "
         f"{{{', '.join(str(int(v)) for v in np.asarray(robot.continuous, bool))}}};",
         _c_array("static const double tk_model_damping[TK_NQ]", damping, comment=True).rstrip(),

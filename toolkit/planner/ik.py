@@ -102,7 +102,8 @@ def ik_function(robot, frame: str | None = None, orientation: bool = False) -> c
 def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float = 1e-3, tol: float = 1e-6,
              max_iter: int = 200, respect_limits: bool = False, strict: bool = True,
              frame: str | None = None, polish: float = 1e-3, restarts: int = 3, lower=None,
-             upper=None, accept=None, R_goal=None, rotation_weight: float = 1.0, nearest: bool = False) -> IKResult:
+             upper=None, accept=None, R_goal=None, rotation_weight: float = 1.0, nearest: bool = False,
+             rows=None) -> IKResult:
     """Joint configuration whose end-effector (or ``frame``) position is ``p_goal`` (and rotation
     ``R_goal``).
 
@@ -129,6 +130,13 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     nearest : if the run from q_start fails, run every restart and return, of the accepted runs that
         reach the goal, the one nearest q_start (|q - q_start|) instead of the first: a joint goal for a
         path from q_start (the first success of a random start may be a far, folded configuration).
+    rows : optional q -> (rho (m,), drho/dq (m, nq)): rows to keep >= 0 (a problem's obstacle and
+        constraint rows). Each run then continues through the stages ROW_WEIGHTS, each a run from the
+        last one's q with the rows' violations in the task error, weighed sqrt(weight) against the
+        metres of the goal: e = (task error, -sqrt(weight) min(0, rho)). Where the goal lies inside an
+        obstacle the runs end at the closest configuration the rows allow, its violation about
+        |e| / (weight |drho|) (2e-11 m for a goal 20 cm away), the nullspace pull settling the
+        redundancy toward q_start as in every run. ``error`` is still the position's miss.
     R_goal : optional (3, 3) rotation of the frame (world); reached when |log(R_goal^T R)| < tol too.
     rotation_weight : the weight of the squared rotation error (rad^2) against the squared position
         error (m^2) in the task error |e|^2 (a problem passes its terms' weights' ratio).
@@ -192,8 +200,20 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
     q0 = np.clip(q_start, lower, upper) if respect_limits else q_start.copy()
     turn = np.asarray(robot.continuous, bool)
 
+    def iterate(q):
+        if rows is None:
+            return _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+        iterations = 0
+        for weight in ROW_WEIGHTS:
+            result = _iterate(_with_rows(evaluate, rows, np.sqrt(weight)), q, q_start, lower, upper, pull, damping,
+                              tol, max_iter, respect_limits, polish)
+            iterations += result.iterations
+            q = result.q
+        result.iterations = iterations
+        return result
+
     def run(q):
-        result = _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
+        result = iterate(q)
         result.q = unwind(result.q, q_start, turn, lower, upper, respect_limits)
         result.accepted = accept is None or bool(accept(result.q))
         return result
@@ -236,6 +256,25 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         exc.result = best
         raise exc
     return best
+
+
+ROW_WEIGHTS = (1e2, 1e4, 1e6, 1e8, 1e10)
+"""The weights of the rows' violations (1/m^2 against the goal's metres) in solve_ik's stages with
+``rows``: raised 100-fold per stage from a violation the first run can cross (centimetres) to one
+that leaves the closest clear configuration 1e-11 m inside the rows; each stage starts where the last
+one ended. The exported package holds the same stages (planner.c)."""
+
+
+def _with_rows(evaluate, rows, scale):
+    """evaluate with the rows' violations appended to the task error: (e, scale max(0, -rho)) and
+    their Jacobian (J, scale drho/dq) on the violated rows (0 elsewhere): the step lowers both."""
+    def evaluate_rows(q):
+        p, e, J, rot = evaluate(q)
+        rho, drho = rows(q)
+        violated = rho < 0
+        return p, np.r_[e, -scale * np.where(violated, rho, 0.0)], \
+            np.vstack([J, scale * np.where(violated[:, None], drho, 0.0)]), rot
+    return evaluate_rows
 
 
 def unwind(q, q_start, turn, lower, upper, respect_limits: bool = True) -> np.ndarray:

@@ -501,7 +501,10 @@ class Problem:
         else:
             q, reached, error, clear = self._ik_position(*task, lower, upper)
             if not (reached and clear):
-                nlp = self._ik_frames(goals, lower, upper)
+                # the closest clear configuration: where the problem has obstacle or constraint rows, the
+                # IK from q0 with their violations in its task error (solve_ik's rows; the package runs
+                # the same iteration, so its joint goal is this one); else Ipopt within the bounds
+                nlp = self._ik_clear(*task, lower, upper) if self._has_rows() else self._ik_frames(goals, lower, upper)
                 # the NLP's configuration if it is the only clear one, or clearly closer (a relative
                 # 1e-6: the same point found twice keeps the IK's, which the exported package computes)
                 closer = self._goal_cost(goals, nlp[0]) < (1 - 1e-6) * self._goal_cost(goals, q)
@@ -569,6 +572,30 @@ class Problem:
             solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
                      restarts=JOINT_GOAL_RESTARTS, frame=frame)
         return ik.q, ik.converged, ik.error, ik.accepted
+
+    def _has_rows(self) -> bool:
+        """Whether the problem has rows other than the joint windows (obstacles, constraints)."""
+        return any(k != "joint" for k in self.constraint_kinds)
+
+    def _ik_clear(self, frame, p_goal, R_goal, rotation_weight, lower, upper):
+        """The IK run from q0 that keeps the obstacle and constraint rows (solve_ik's ``rows``): where
+        every run that reaches the goal enters them, the closest configuration they allow. Returns
+        (q, reached, error, clear) as _ik_frames; clear to 1e-6, as its Ipopt configuration."""
+        from ..planner.ik import solve_ik
+
+        rows = np.flatnonzero(np.array(self.constraint_kinds) != "joint").tolist()
+        q = ca.SX.sym("q", self.nq)
+        rho = self.clearance(ca.vertcat(q, ca.DM.zeros(self.nx - self.nq)), self.lower, self.upper,
+                             self.obstacle_data, self.param_data)[rows]
+        fun = ca.Function("ik_rows", [q], [rho, ca.jacobian(rho, q)])
+
+        def values(x):
+            value, jacobian = fun(x)
+            return np.asarray(value).ravel(), np.asarray(jacobian)
+
+        ik = solve_ik(self.robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
+                      restarts=0, frame=frame, R_goal=R_goal, rotation_weight=rotation_weight, rows=values)
+        return ik.q, ik.converged, ik.error, self._clear(ik.q, tol=1e-6)
 
     def _goal_residuals(self, goals, q) -> list:
         """The terminal frame goals' residuals at the configuration q (SX), their parameters at their values."""

@@ -280,6 +280,12 @@ int main(int argc, char **argv)
         num(t_plan);
         printf(", \"joint_goal_reached\": %s, \"joint_goal_clear\": %s", reached ? "true" : "false",
                clear ? "true" : "false");
+        printf(", \"joint_goal\": [");
+        for (int j = 0; j < tk_planner_nq(); ++j) {
+            if (j) printf(", ");
+            num(tk_planner_joint_goal(p)[j]);
+        }
+        printf("]");
         matrix("xs", tk_planner_xs(p), N + 1, nx);
         matrix("us", tk_planner_us(p), N, nu);
         printf("}");

@@ -720,15 +720,20 @@ static void robot_call(robot_kernel f, const double *const *in, int n_in, double
 }
 
 #define NE TK_IK_ROWS /* the task error's rows: 3 (a position), 6 (a pose: position, then s log(R_goal^T R)) */
+#define NR TK_IK_NROWS /* the obstacle and constraint rows, which the IK of Problem._ik_clear keeps */
+#define NRA (NR > 0 ? NR : 1)
+#define NEX (NE + NR) /* the task error's rows in that IK: the task's, then the rows' violations */
 
 typedef struct {
-    double q[NQ], p[3], e[NE], J[NE * NQ]; /* J row-major: J[NQ r + c] */
+    double q[NQ], p[3], e[NEX], J[NEX * NQ]; /* ne rows in use (NE, or NEX keeping the rows); J row-major: J[NQ r + c] */
     double error, rotation_error, residual;  /* |p_goal - p| (m), |log(R_goal^T R)| (rad), |e| */
     int converged, accepted;
 } ik_run;
 
-/* solve_ik's evaluate: e = (p_goal - p, -s r), J = (dp/dq, s dr/dq), r = log(R_goal^T R(q)) */
-static void ik_evaluate(ik_run *s, const double *p_goal, const double *R_goal)
+/* solve_ik's evaluate: e = (p_goal - p, -s r), J = (dp/dq, s dr/dq), r = log(R_goal^T R(q)); with
+ * row_scale > 0 (ik._with_rows) also the rows' violations, e = row_scale max(0, -rho), J = row_scale
+ * drho/dq on the violated rows (0 elsewhere) */
+static void ik_evaluate(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal, double row_scale)
 {
     double Jc[3 * NQ]; /* the kernels' Jacobians, column-major (CasADi's): Jc[r + 3 c] */
     const double *in[2] = {s->q, R_goal};
@@ -752,45 +757,63 @@ static void ik_evaluate(ik_run *s, const double *p_goal, const double *R_goal)
         for (int j = 0; j < NQ; ++j) s->J[NQ * k + j] = Jc[k + 3 * j];
     }
     s->error = sqrt(s->e[0] * s->e[0] + s->e[1] * s->e[1] + s->e[2] * s->e[2]);
+    const int ne = row_scale > 0.0 ? NEX : NE;
+#if NR > 0
+    if (row_scale > 0.0) {
+        double rho[NRA], drho[NRA * NQ]; /* drho column-major: drho[r + NR c] */
+        const double *in_rows[5] = {s->q, p->lower, p->upper, p->obstacles, p->params};
+        double *out_rows[2] = {rho, drho};
+        robot_call(tk_robot_rows, in_rows, 5, out_rows, 2);
+        for (int r = 0; r < NR; ++r) {
+            const int violated = rho[r] < 0.0;
+            s->e[NE + r] = violated ? -row_scale * rho[r] : 0.0;
+            for (int j = 0; j < NQ; ++j) s->J[NQ * (NE + r) + j] = violated ? row_scale * drho[r + NR * j] : 0.0;
+        }
+    }
+#else
+    (void)p;
+#endif
     double ss = 0.0;
-    for (int k = 0; k < NE; ++k) ss += s->e[k] * s->e[k];
+    for (int k = 0; k < ne; ++k) ss += s->e[k] * s->e[k];
     s->residual = sqrt(ss);
 }
 
 static int ik_reached(const ik_run *s) { return s->error < TK_IK_TOL && s->rotation_error < TK_IK_TOL; }
 
-/* A X = B for an NE x NE A (row-major) and B (NE x nq, row-major, overwritten by X): Gaussian
+/* A X = B for an n x n A (row-major) and B (n x nq, row-major, overwritten by X): Gaussian
  * elimination with partial pivoting (numpy.linalg.solve, LAPACK gesv) */
-static void solve_task(double A[NE * NE], double *B)
+static void solve_task(int n, double *A, double *B)
 {
-    for (int j = 0; j < NE; ++j) {
+    for (int j = 0; j < n; ++j) {
         int piv = j;
-        for (int i = j + 1; i < NE; ++i)
-            if (fabs(A[NE * i + j]) > fabs(A[NE * piv + j])) piv = i;
+        for (int i = j + 1; i < n; ++i)
+            if (fabs(A[n * i + j]) > fabs(A[n * piv + j])) piv = i;
         if (piv != j) {
-            for (int k = 0; k < NE; ++k) { const double t = A[NE * j + k]; A[NE * j + k] = A[NE * piv + k]; A[NE * piv + k] = t; }
+            for (int k = 0; k < n; ++k) { const double t = A[n * j + k]; A[n * j + k] = A[n * piv + k]; A[n * piv + k] = t; }
             for (int k = 0; k < NQ; ++k) { const double t = B[NQ * j + k]; B[NQ * j + k] = B[NQ * piv + k]; B[NQ * piv + k] = t; }
         }
-        for (int i = j + 1; i < NE; ++i) {
-            const double l = A[NE * i + j] / A[NE * j + j];
-            for (int k = j; k < NE; ++k) A[NE * i + k] -= l * A[NE * j + k];
+        for (int i = j + 1; i < n; ++i) {
+            const double l = A[n * i + j] / A[n * j + j];
+            for (int k = j; k < n; ++k) A[n * i + k] -= l * A[n * j + k];
             for (int k = 0; k < NQ; ++k) B[NQ * i + k] -= l * B[NQ * j + k];
         }
     }
-    for (int j = NE - 1; j >= 0; --j)
+    for (int j = n - 1; j >= 0; --j)
         for (int k = 0; k < NQ; ++k) {
             double v = B[NQ * j + k];
-            for (int i = j + 1; i < NE; ++i) v -= A[NE * j + i] * B[NQ * i + k];
-            B[NQ * j + k] = v / A[NE * j + j];
+            for (int i = j + 1; i < n; ++i) v -= A[n * j + i] * B[NQ * i + k];
+            B[NQ * j + k] = v / A[n * j + j];
         }
 }
 
-/* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q */
-static void ik_iterate(ik_run *s, const double *p_goal, const double *R_goal, const double *q_start,
-                       const double *lower, const double *upper)
+/* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q; row_scale > 0:
+ * the rows' violations in the task error (ik._with_rows) */
+static void ik_iterate(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal,
+                       const double *q_start, const double *lower, const double *upper, double row_scale)
 {
+    const int ne = row_scale > 0.0 ? NEX : NE;
     ik_run trial;
-    ik_evaluate(s, p_goal, R_goal);
+    ik_evaluate(p, s, p_goal, R_goal, row_scale);
     double mu = 1.0;
     int iterations = 0, stalled = 0;
     for (;;) {
@@ -799,35 +822,35 @@ static void ik_iterate(ik_run *s, const double *p_goal, const double *R_goal, co
         const double lam2 = TK_IK_DAMPING * TK_IK_DAMPING + 0.5 * mu * s->residual * s->residual;
         const double k_pull = s->residual >= TK_IK_POLISH ? TK_IK_PULL : 0.0;
         unsigned char free_[NQ];
-        double dq[NQ], X[NE * NQ], Jf[NE * NQ]; /* X = A^-1 Jf, Jf row-major */
+        double dq[NQ], X[NEX * NQ], Jf[NEX * NQ]; /* X = A^-1 Jf, Jf row-major */
         for (int j = 0; j < NQ; ++j) free_[j] = 1;
         for (int pass = 0; pass < NQ + 1; ++pass) {
-            double A[NE * NE];
-            for (int r = 0; r < NE; ++r)
+            double A[NEX * NEX];
+            for (int r = 0; r < ne; ++r)
                 for (int j = 0; j < NQ; ++j) Jf[NQ * r + j] = free_[j] ? s->J[NQ * r + j] : 0.0;
-            for (int r = 0; r < NE; ++r)
-                for (int c = 0; c < NE; ++c) {
+            for (int r = 0; r < ne; ++r)
+                for (int c = 0; c < ne; ++c) {
                     double v = 0.0;
                     for (int j = 0; j < NQ; ++j) v += Jf[NQ * r + j] * Jf[NQ * c + j];
-                    A[NE * r + c] = v + (r == c ? lam2 : 0.0);
+                    A[ne * r + c] = v + (r == c ? lam2 : 0.0);
                 }
-            memcpy(X, Jf, sizeof X);
-            solve_task(A, X);
+            memcpy(X, Jf, (size_t)ne * NQ * sizeof(double));
+            solve_task(ne, A, X);
             for (int j = 0; j < NQ; ++j) {
                 double v = 0.0;
-                for (int r = 0; r < NE; ++r) v += X[NQ * r + j] * s->e[r];
+                for (int r = 0; r < ne; ++r) v += X[NQ * r + j] * s->e[r];
                 dq[j] = v;
             }
             if (k_pull) { /* dq += k_pull (r - Jf^T (X r)), r the pull toward q_start over the free joints */
-                double rr[NQ], xr[NE];
+                double rr[NQ], xr[NEX];
                 for (int j = 0; j < NQ; ++j) rr[j] = free_[j] ? q_start[j] - s->q[j] : 0.0;
-                for (int r = 0; r < NE; ++r) {
+                for (int r = 0; r < ne; ++r) {
                     xr[r] = 0.0;
                     for (int j = 0; j < NQ; ++j) xr[r] += X[NQ * r + j] * rr[j];
                 }
                 for (int j = 0; j < NQ; ++j) {
                     double v = 0.0;
-                    for (int r = 0; r < NE; ++r) v += Jf[NQ * r + j] * xr[r];
+                    for (int r = 0; r < ne; ++r) v += Jf[NQ * r + j] * xr[r];
                     dq[j] += k_pull * (rr[j] - v);
                 }
             }
@@ -843,7 +866,7 @@ static void ik_iterate(ik_run *s, const double *p_goal, const double *R_goal, co
             const double v = s->q[j] + dq[j];
             trial.q[j] = v < lower[j] ? lower[j] : (v > upper[j] ? upper[j] : v);
         }
-        ik_evaluate(&trial, p_goal, R_goal);
+        ik_evaluate(p, &trial, p_goal, R_goal, row_scale);
         if (trial.residual < s->residual) {
             stalled = s->residual - trial.residual <= 1e-10 + 1e-9 * s->residual ? stalled + 1 : 0;
             *s = trial;
@@ -857,8 +880,8 @@ static void ik_iterate(ik_run *s, const double *p_goal, const double *R_goal, co
     s->converged = ik_reached(s);
 }
 
-/* Problem._clear: every obstacle and constraint row >= 0 at q */
-static int ik_clear(const tk_planner *p, const double *q)
+/* Problem._clear: every obstacle and constraint row >= -tol at q */
+static int ik_clear(const tk_planner *p, const double *q, double tol)
 {
 #if TK_NC > 0
     double rho[TK_NC];
@@ -866,17 +889,23 @@ static int ik_clear(const tk_planner *p, const double *q)
     double *out[1] = {rho};
     robot_call(tk_robot_clear, in, 5, out, 1);
     for (int c = 0; c < TK_NC; ++c)
-        if (tk_row_joint[c] < 0 && !(rho[c] >= 0.0)) return 0;
+        if (tk_row_joint[c] < 0 && !(rho[c] >= -tol)) return 0;
 #else
-    (void)p, (void)q;
+    (void)p, (void)q, (void)tol;
 #endif
     return 1;
 }
 
+/* solve_ik's run from s->q: the iteration (with keep_rows, one per stage of ik.ROW_WEIGHTS, each from the
+ * last one's q), then unwound, then tested clear */
 static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal,
-                        const double *q_start, const double *lower, const double *upper)
+                        const double *q_start, const double *lower, const double *upper, int keep_rows)
 {
-    ik_iterate(s, p_goal, R_goal, q_start, lower, upper);
+    if (keep_rows)
+        for (int k = 0; k < TK_IK_NSTAGES; ++k)
+            ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, sqrt(tk_ik_row_weights[k]));
+    else
+        ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, 0.0);
     for (int j = 0; j < NQ; ++j) /* ik.unwind: continuous joints at the equivalent angle nearest q_start */
         if (tk_robot_continuous[j]) { /* inside the bounds: one turn less if the nearest is outside */
             double k = nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
@@ -884,7 +913,7 @@ static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, co
             if (!(wrapped >= lower[j] && wrapped <= upper[j])) k -= (k > 0) - (k < 0);
             s->q[j] -= 2 * TK_PI * k;
         }
-    s->accepted = ik_clear(p, s->q);
+    s->accepted = ik_clear(p, s->q, 0.0);
 }
 
 /* solve_ik's rank with nearest=True: a run that reaches the goal clear of the rows by its distance
@@ -949,20 +978,40 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     }
     ik_run best, trial;
     for (int j = 0; j < NQ; ++j) best.q[j] = q0[j] < lower[j] ? lower[j] : (q0[j] > upper[j] ? upper[j] : q0[j]);
-    ik_run_from(p, &best, g, R_plan, q0, lower, upper);
+    ik_run_from(p, &best, g, R_plan, q0, lower, upper, 0);
     const int first_done = best.converged && best.accepted; /* else every restart, the nearest success kept */
     for (int k = 0; k < TK_IK_RESTARTS && !first_done; ++k) {
         for (int j = 0; j < NQ; ++j) trial.q[j] = lo[j] + (up[j] - lo[j]) * tk_ik_uniform[NQ * k + j];
-        ik_run_from(p, &trial, g, R_plan, q0, lower, upper);
+        ik_run_from(p, &trial, g, R_plan, q0, lower, upper, 0);
         if (ik_better(&trial, &best, q0)) best = trial;
     }
-    p->goal_reached = best.converged;
-    p->goal_clear = best.accepted;
-    p->goal_error = best.error;
+    int reached = best.converged, clear = best.accepted;
+    double error = best.error;
+#if NR > 0
+    if (!(reached && clear)) {
+        /* Problem.joint_goal: no run reaches the goal clear of the rows (every run that nears it enters an
+         * obstacle, and the best clear run is one stalled far away: a folded arm at its limits). The run
+         * from x0 that keeps the rows (Problem._ik_clear) is the closest clear configuration; it is
+         * taken if clear (to 1e-6) and the IK's is not, or if clearly closer (the goal cost, a relative
+         * 1e-6: the same point found twice keeps the IK's) */
+        ik_run kept;
+        for (int j = 0; j < NQ; ++j) kept.q[j] = q0[j] < lower[j] ? lower[j] : (q0[j] > upper[j] ? upper[j] : q0[j]);
+        ik_run_from(p, &kept, g, R_plan, q0, lower, upper, 1);
+        double cost_kept = 0.0, cost_best = 0.0; /* sum w 1/2 |r|^2 of the goal terms, up to w / 2: |e|^2 */
+        for (int k = 0; k < NE; ++k) cost_kept += kept.e[k] * kept.e[k], cost_best += best.e[k] * best.e[k];
+        if (ik_clear(p, kept.q, 1e-6) && (!clear || cost_kept < (1 - 1e-6) * cost_best)) {
+            best = kept;
+            reached = kept.converged, clear = 1, error = kept.error;
+        }
+    }
+#endif
+    p->goal_reached = reached;
+    p->goal_clear = clear;
+    p->goal_error = error;
     memcpy(p->q_goal, best.q, sizeof p->q_goal);
     p->set |= SET_QGOAL | SET_PARAMS;
     /* ilqr.terminal_curvature, "auto": on where the joint goal is not reached, or only outside the rows */
-    p->curvature_auto = !(best.converged && best.accepted);
+    p->curvature_auto = !(reached && clear);
     apply_options(p, &p->popt);
 #if TK_PLAN_LQR
     /* Optimal-LQR at the second order: the double integrator's LQR toward (q_goal, 0), a PD on a
@@ -1117,6 +1166,7 @@ int tk_planner_goal_outcome(const tk_planner *p, int *reached, double *distance_
 #endif
 
 const double *tk_planner_xs(const tk_planner *p) { return p ? p->out.xs : NULL; }
+const double *tk_planner_joint_goal(const tk_planner *p) { return p ? p->q_goal : NULL; }
 const double *tk_planner_us(const tk_planner *p) { return p ? p->out.us : NULL; }
 const double *tk_planner_gains(const tk_planner *p) { return p ? p->out.K : NULL; }
 int tk_planner_status(const tk_planner *p) { return p ? p->status : TK_PLANNER_EINVAL; }

@@ -277,6 +277,9 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
  * pose), clear (of the rows), and the end effector's distance to the goal there (m). */
 int tk_planner_joint_goal_report(const tk_planner *p, int *reached, int *clear, double *error_m);
 
+/* The joint goal (nq): the last tk_planner_plan's, or the one set (tk_planner_set_joint_goal). */
+const double *tk_planner_joint_goal(const tk_planner *p);
+
 /* Solve. Returns the solver status (>= 0; TK_GOAL_NOT_REACHED where the core converged but the frame
  * goal is missed, tk_planner_goal_outcome) or TK_PLANNER_EUNSET if x0, the goal, the joint goal,
  * the windows, the stage weights, the reference, the initial controls or (nobs > 0) the obstacles
