@@ -27,11 +27,13 @@ import os
 import re
 import shutil
 import subprocess
+import warnings
 
 import numpy as np
 import pytest
 
 from support import run_api_program
+from toolkit import Box, Problem, Robot, terms
 from toolkit.codegen.export import build_package, c_double, export_package, run_example
 from toolkit.methods import plan
 from toolkit.problem.registry import load_problem
@@ -395,6 +397,49 @@ def test_fetch_table_package_plans_to_new_goals_without_python(fetch_table):
         assert replan["joint_goal_reached"] and replan["joint_goal_clear"]
     goals = np.array([r["goal"] for r in out["replans"]])
     assert np.min(np.linalg.norm(goals - pb.goal, axis=1)) >= 0.05 - 1e-12  # new goals, 5 cm or more away
+
+
+BOXED_GOAL = [0.5, 0.0, 0.4]
+
+
+def boxed_reach(goal) -> Problem:
+    """test_outcome's panda reach into a 20 cm box around the bundled goal (1 s at 20 ms): every goal
+    5 cm from the bundled one is inside the box, so no IK run reaches it clear of the box."""
+    pb = Problem(Robot.load("panda"), T=1.0, dt=0.02)
+    pb.add_cost(terms.ee_position(goal), weight=1e4, stage="terminal")
+    pb.add_cost(terms.control(), weight=1e-1)
+    pb.add_cost(terms.posture(), weight=1e-2, stage="terminal")
+    pb.add_obstacle(Box(center=BOXED_GOAL, size=[0.2, 0.2, 0.2]))
+    return pb
+
+
+@needs_cmake
+def test_replans_toward_goals_inside_a_box_equal_python(tmp_path):
+    """The package's replans toward goals inside an obstacle take the joint goal Python takes, the
+    closest clear configuration (the IK run that keeps the rows, Problem._ik_clear), and so end where
+    plan() ends: goal_not_reached at the box's face with the same blocking row. Before, the package
+    kept the best clear IK run, a folded arm stalled at its limits: its replans ended 0.35-0.41 m away
+    with no blocking row, where plan() ends 0.11-0.21 m away. Joint goals and costs to 1e-9; the
+    trajectories to 1e-5: the second goal's solve creeps through 31 iterations (a final step 0), which
+    carries the joint goals' 5e-13 to 7e-6 (the other two: 2e-13)."""
+    with warnings.catch_warnings():  # the joint goal's "cannot be reached": expected here
+        warnings.simplefilter("ignore", UserWarning)
+        pkg = export_package(boxed_reach(BOXED_GOAL), tmp_path / "pkg", name="boxed_reach")
+        out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
+        assert out["_returncode"] == 0, out["_stderr"]
+        assert len(out["replans"]) == 3
+        for replan in out["replans"]:
+            problem = boxed_reach(replan["goal"])
+            ref = plan(problem, "optimal-adapt", backend="c")
+            assert np.max(np.abs(np.array(replan["joint_goal"]) - problem.q_goal)) <= TOL
+            assert not replan["joint_goal_reached"] and replan["joint_goal_clear"]
+            assert replan["status"] == ref.status == "goal_not_reached" and replan["iterations"] == ref.iterations
+            outcome = replan["goal_outcome"]
+            assert abs(outcome["distance_m"] - ref.info["goal"]["distance_m"]) <= 1e-5
+            assert outcome["distance_m"] < 0.25  # the box's face: 5-15 cm beyond it, plus the hand's sphere
+            assert outcome["blocking_rows"] == ref.info["goal"]["blocking_rows"] != []
+            assert abs(replan["cost"] - ref.cost) <= TOL * abs(ref.cost)
+            assert np.max(np.abs(np.array(replan["xs"], dtype=float) - ref.xs)) <= 1e-5
 
 
 # Data the setters must reject (TK_PLANNER_EINVAL, the field named by tk_planner_error_message) in
