@@ -416,30 +416,34 @@ def boxed_reach(goal) -> Problem:
 @needs_cmake
 def test_replans_toward_goals_inside_a_box_equal_python(tmp_path):
     """The package's replans toward goals inside an obstacle take the joint goal Python takes, the
-    closest clear configuration (the IK run that keeps the rows, Problem._ik_clear), and so end where
-    plan() ends: goal_not_reached at the box's face with the same blocking row. Before, the package
-    kept the best clear IK run, a folded arm stalled at its limits: its replans ended 0.35-0.41 m away
-    with no blocking row, where plan() ends 0.11-0.21 m away. Joint goals and costs to 1e-9; the
-    trajectories to 1e-5: the second goal's solve creeps through 31 iterations (a final step 0), which
-    carries the joint goals' 5e-13 to 7e-6 (the other two: 2e-13)."""
+    closest clear configuration (the IK that keeps the rows, Problem._ik_clear), and end where plan()
+    ends: goal_not_reached at a face of the box, with the same blocking rows. Before, the package kept
+    the best clear IK run, a folded arm stalled at its limits: its replans ended 0.35-0.41 m away with
+    no blocking row, 0.11-0.21 m in plan(). Joint goals to 1e-9 (measured 3e-10), the first and third
+    plans to 1e-9 (6.6e-11, 5e-13). The second goal's solve creeps through a tail of about 75
+    iterations whose end moves with the last bits of its data (plan() alone: 75, 76 and 81 iterations
+    for q_goal and q_goal +- 1e-13); its status, rows, distance (1e-6 m) and cost (1e-6) are checked."""
     with warnings.catch_warnings():  # the joint goal's "cannot be reached": expected here
         warnings.simplefilter("ignore", UserWarning)
         pkg = export_package(boxed_reach(BOXED_GOAL), tmp_path / "pkg", name="boxed_reach")
         out = run_example(build_package(pkg.directory, tmp_path / "build").executable)
         assert out["_returncode"] == 0, out["_stderr"]
         assert len(out["replans"]) == 3
-        for replan in out["replans"]:
+        for k, replan in enumerate(out["replans"]):
             problem = boxed_reach(replan["goal"])
             ref = plan(problem, "optimal-adapt", backend="c")
             assert np.max(np.abs(np.array(replan["joint_goal"]) - problem.q_goal)) <= TOL
             assert not replan["joint_goal_reached"] and replan["joint_goal_clear"]
-            assert replan["status"] == ref.status == "goal_not_reached" and replan["iterations"] == ref.iterations
+            assert replan["status"] == ref.status == "goal_not_reached"
             outcome = replan["goal_outcome"]
-            assert abs(outcome["distance_m"] - ref.info["goal"]["distance_m"]) <= 1e-5
-            assert outcome["distance_m"] < 0.25  # the box's face: 5-15 cm beyond it, plus the hand's sphere
+            assert abs(outcome["distance_m"] - ref.info["goal"]["distance_m"]) <= 1e-6
+            assert outcome["distance_m"] < 0.25  # a face of the box: 5-15 cm beyond it, plus the hand's sphere
             assert outcome["blocking_rows"] == ref.info["goal"]["blocking_rows"] != []
-            assert abs(replan["cost"] - ref.cost) <= TOL * abs(ref.cost)
-            assert np.max(np.abs(np.array(replan["xs"], dtype=float) - ref.xs)) <= 1e-5
+            creeping = k == 1
+            assert abs(replan["cost"] - ref.cost) <= (1e-6 if creeping else TOL) * abs(ref.cost)
+            if not creeping:
+                assert replan["iterations"] == ref.iterations
+                assert np.max(np.abs(np.array(replan["xs"], dtype=float) - ref.xs)) <= TOL
 
 
 # Data the setters must reject (TK_PLANNER_EINVAL, the field named by tk_planner_error_message) in

@@ -204,9 +204,11 @@ def solve_ik(robot, p_goal, q_start=None, *, pull: float = 1e-2, damping: float 
         if rows is None:
             return _iterate(evaluate, q, q_start, lower, upper, pull, damping, tol, max_iter, respect_limits, polish)
         iterations = 0
-        for weight in ROW_WEIGHTS:
-            result = _iterate(_with_rows(evaluate, rows, np.sqrt(weight)), q, q_start, lower, upper, pull, damping,
-                              tol, max_iter, respect_limits, polish)
+        for stage, weight in enumerate(ROW_WEIGHTS):
+            # the pull only in the first stage: at the boundary the damping grows until the pull's
+            # step, which the damping does not shrink, is all that is left, and no step is accepted
+            result = _iterate(_with_rows(evaluate, rows, np.sqrt(weight)), q, q_start, lower, upper,
+                              pull if stage == 0 else 0.0, damping, tol, max_iter, respect_limits, polish)
             iterations += result.iterations
             q = result.q
         result.iterations = iterations

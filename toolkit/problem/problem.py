@@ -60,6 +60,14 @@ got joint goals 3.4-4.0 rad from q0 (norm; the upper arm rolled over by 2.2-2.7 
 restarts find clear ones 1.9-2.4 rad away (four lower-compartment goals of seed 0), at 0.13 s instead of 0.11 s
 per joint goal."""
 
+KEPT_ROWS_MARGIN = 1e-4
+"""Where no IK run reaches the goal clear of the rows, the joint goal is the IK run that keeps the rows
+(Problem._ik_clear, which the exported package runs too) unless Ipopt's closest clear configuration
+has a goal cost lower by more than this relative margin. The IK stops about 2e-7 m short of the
+boundary it slides on (its stall test), 2e-6 of the cost at 0.2 m: the margin keeps its configuration
+where both find the same face (a goal inside a box), Ipopt's where it is clearly closer (statement
+fuzz case 26, seed 0: 55.0 against 67.5)."""
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -501,15 +509,17 @@ class Problem:
         else:
             q, reached, error, clear = self._ik_position(*task, lower, upper)
             if not (reached and clear):
-                # the closest clear configuration: where the problem has obstacle or constraint rows, the
-                # IK from q0 with their violations in its task error (solve_ik's rows; the package runs
-                # the same iteration, so its joint goal is this one); else Ipopt within the bounds
-                nlp = self._ik_clear(*task, lower, upper) if self._has_rows() else self._ik_frames(goals, lower, upper)
-                # the NLP's configuration if it is the only clear one, or clearly closer (a relative
-                # 1e-6: the same point found twice keeps the IK's, which the exported package computes)
-                closer = self._goal_cost(goals, nlp[0]) < (1 - 1e-6) * self._goal_cost(goals, q)
-                if nlp[3] and (not clear or closer):
-                    q, reached, error, clear = nlp
+                # the closest clear configuration. First, where the problem has obstacle or constraint
+                # rows, the IK from q0 that keeps them (the exported package runs it too); then Ipopt with
+                # the rows as constraints. Each is taken if it is the only clear one, or clearly closer:
+                # the IK's runs by a relative 1e-6 (the same point found twice keeps the first), Ipopt's
+                # by KEPT_ROWS_MARGIN after the IK that keeps the rows (which the package has no Ipopt for)
+                candidates = [(self._ik_clear(*task, lower, upper), 1e-6)] if self._has_rows() else []
+                candidates.append((self._ik_frames(goals, lower, upper), KEPT_ROWS_MARGIN if candidates else 1e-6))
+                for candidate, margin in candidates:
+                    closer = self._goal_cost(goals, candidate[0]) < (1 - margin) * self._goal_cost(goals, q)
+                    if candidate[3] and (not clear or closer):
+                        q, reached, error, clear = candidate
         at = np.abs(q - lower) < 1e-9, np.abs(q - upper) < 1e-9
 
         def why(side, k, name):

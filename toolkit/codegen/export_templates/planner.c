@@ -806,10 +806,10 @@ static void solve_task(int n, double *A, double *B)
         }
 }
 
-/* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q; row_scale > 0:
- * the rows' violations in the task error (ik._with_rows) */
+/* One Levenberg-Marquardt run of toolkit.planner.ik._iterate (respect_limits) from s->q with the nullspace
+ * gain pull; row_scale > 0: the rows' violations in the task error (ik._with_rows) */
 static void ik_iterate(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal,
-                       const double *q_start, const double *lower, const double *upper, double row_scale)
+                       const double *q_start, const double *lower, const double *upper, double pull, double row_scale)
 {
     const int ne = row_scale > 0.0 ? NEX : NE;
     ik_run trial;
@@ -820,7 +820,7 @@ static void ik_iterate(const tk_planner *p, ik_run *s, const double *p_goal, con
         if (ik_reached(s) || iterations >= TK_IK_MAX_ITER) break;
         ++iterations;
         const double lam2 = TK_IK_DAMPING * TK_IK_DAMPING + 0.5 * mu * s->residual * s->residual;
-        const double k_pull = s->residual >= TK_IK_POLISH ? TK_IK_PULL : 0.0;
+        const double k_pull = s->residual >= TK_IK_POLISH ? pull : 0.0;
         unsigned char free_[NQ];
         double dq[NQ], X[NEX * NQ], Jf[NEX * NQ]; /* X = A^-1 Jf, Jf row-major */
         for (int j = 0; j < NQ; ++j) free_[j] = 1;
@@ -901,11 +901,11 @@ static int ik_clear(const tk_planner *p, const double *q, double tol)
 static void ik_run_from(const tk_planner *p, ik_run *s, const double *p_goal, const double *R_goal,
                         const double *q_start, const double *lower, const double *upper, int keep_rows)
 {
-    if (keep_rows)
+    if (keep_rows) /* the pull in the first stage alone (solve_ik: at the boundary it is all that is left) */
         for (int k = 0; k < TK_IK_NSTAGES; ++k)
-            ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, sqrt(tk_ik_row_weights[k]));
+            ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, k ? 0.0 : TK_IK_PULL, sqrt(tk_ik_row_weights[k]));
     else
-        ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, 0.0);
+        ik_iterate(p, s, p_goal, R_goal, q_start, lower, upper, TK_IK_PULL, 0.0);
     for (int j = 0; j < NQ; ++j) /* ik.unwind: continuous joints at the equivalent angle nearest q_start */
         if (tk_robot_continuous[j]) { /* inside the bounds: one turn less if the nearest is outside */
             double k = nearbyint((s->q[j] - q_start[j]) / (2 * TK_PI)); /* numpy.round: half to even */
@@ -991,9 +991,10 @@ int tk_planner_plan_pose(tk_planner *p, const double *x0, const double *goal, co
     if (!(reached && clear)) {
         /* Problem.joint_goal: no run reaches the goal clear of the rows (every run that nears it enters an
          * obstacle, and the best clear run is one stalled far away: a folded arm at its limits). The run
-         * from x0 that keeps the rows (Problem._ik_clear) is the closest clear configuration; it is
-         * taken if clear (to 1e-6) and the IK's is not, or if clearly closer (the goal cost, a relative
-         * 1e-6: the same point found twice keeps the IK's) */
+         * from x0 that keeps the rows (Problem._ik_clear: their violations in the task error) gives the
+         * closest clear configuration; it is taken if clear (to 1e-6) and the IK's is not, or if
+         * clearly closer (the goal cost, a relative 1e-6: the same point found twice keeps the IK's).
+         * The toolkit then also runs Ipopt, taken only where clearly closer still (KEPT_ROWS_MARGIN) */
         ik_run kept;
         for (int j = 0; j < NQ; ++j) kept.q[j] = q0[j] < lower[j] ? lower[j] : (q0[j] > upper[j] ? upper[j] : q0[j]);
         ik_run_from(p, &kept, g, R_plan, q0, lower, upper, 1);
