@@ -248,7 +248,7 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
  * world, m) with no outside help, as toolkit's plan(problem, method, backend="c") does for the
  * problem with that start and goal: sets x0 and the goal parameter, solves the joint goal by the
  * toolkit's IK (inside the windows, the model's limits and the travel of the horizon, clear of the
- * obstacles and the constraints, 8 seeded restarts), runs the Adapt path toward it (the reference
+ * obstacles and the constraints, 32 seeded restarts), runs the Adapt path toward it (the reference
  * and the initial controls), resolves curvature "auto" for it, and solves. At the second order the
  * initial path is the Adapt path from q0 tracked by computed torque + PD and rolled out in closed
  * loop through the problem's dynamics from x0 = (q0, v0) (tk_closed_loop: the accelerations clipped
@@ -261,11 +261,13 @@ int tk_planner_set_initial_controls(tk_planner *p, const double *us_init);
  * status, or TK_PLANNER_ENOTSUP in a package whose joint goal is not the IK of one frame's position
  * (and rotation) (several frames' goals: Ipopt in the toolkit) or whose method is optimal-lqr on a
  * kinematic problem (the velocity LQR path is not in C). Other parameters (e.g. a state term's
- * target) keep their current values. Differs from the toolkit where no IK run reaches the goal
- * clear of the rows: the toolkit then also solves for the closest clear configuration with Ipopt
- * (taken if it is closer), the package keeps the best run (tk_planner_joint_goal_report says
- * reached = 0 or clear = 0). A plan that converges away from its goal (out of reach, inside an
- * obstacle) returns TK_GOAL_NOT_REACHED (tk_planner_goal_outcome). Allocates nothing. */
+ * target) keep their current values. Where no IK run reaches the goal clear of the obstacle and
+ * constraint rows, the joint goal is the closest clear configuration the IK that keeps the rows
+ * finds (the toolkit's Problem._ik_clear, the same iteration). It differs from the toolkit's only
+ * where the toolkit's Ipopt finds a clearly closer one (a goal cost lower by 1e-4; in a problem
+ * without such rows, where the windows keep the goal away, the package keeps the IK's best run)
+ * (tk_planner_joint_goal_report says reached = 0). A plan that converges away from its goal (out of
+ * reach, inside an obstacle) returns TK_GOAL_NOT_REACHED (tk_planner_goal_outcome). Allocates nothing. */
 int tk_planner_plan(tk_planner *p, const double *x0, const double *goal);
 
 /* tk_planner_plan toward a pose: the goal position (3) and rotation R_goal (3 x 3, row-major, a
