@@ -184,3 +184,24 @@ def test_nearest_keeps_the_successful_restart_nearest_the_start():
     assert not alone.converged and first.converged and near.converged
     assert np.linalg.norm(near.q - fetch.home) < np.linalg.norm(first.q - fetch.home) - 0.5  # 3.37 against 4.12 rad
     assert near.iterations > first.iterations  # every restart ran
+
+
+@pytest.mark.parametrize("goal", [[0.5, 0.0, 0.4], [0.5, -0.05, 0.4]])
+def test_the_ik_that_keeps_the_rows_ends_on_the_obstacle_closest_to_the_goal(goal):
+    """A goal inside a 20 cm box (centre (0.5, 0, 0.4)): the IK that keeps the rows slides the hand's
+    sphere (radius 6 cm) onto the box's -x face, the one it meets coming from q0, 16 cm from both goals
+    (10 cm to the face, plus the sphere), its violation below 1e-10 m. A local search, as Ipopt from q0,
+    which ends there too (the second goal's -y face, 11 cm, is not found). With the nullspace pull in
+    every stage the second stopped 1.9e-5 m short (no step decreased the error once the damping had
+    grown)."""
+    from toolkit import Box, Problem, terms
+
+    pb = Problem(Robot.load("panda"), T=1.0, dt=0.02)
+    pb.add_cost(terms.ee_position(goal), weight=1e4, stage="terminal")
+    pb.add_obstacle(Box(center=[0.5, 0.0, 0.4], size=[0.2, 0.2, 0.2]))
+    lower, upper = pb._reach_box(pb.T)
+    q, reached, error, clear = pb._ik_clear(*pb._ik_task(pb._frame_goals()), lower, upper)
+    assert not reached and clear
+    assert abs(error - 0.16) < 1e-8
+    rows = np.array(pb.constraint_kinds) != "joint"
+    assert pb.clearances(q)[rows].min() > -1e-10
