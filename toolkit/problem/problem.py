@@ -482,10 +482,11 @@ class Problem:
         weights) inside the joint windows, the model's limits and the travel of the horizon
         (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts until a clear
         configuration reaches the goal), continuous joints at the equivalent angle nearest q0. Where
-        no clear IK run reaches the goal (out of reach, or only inside an obstacle), Ipopt on the
-        goals' weighted cost inside the same bounds with the obstacle and constraint rows as
-        constraints gives the closest clear configuration, taken if its cost is lower (the IK's
-        runs ignore the rows: the closest clear configuration may touch one). Other frame goals
+        no clear IK run reaches the goal (out of reach, or only inside an obstacle), the closest
+        clear configuration (the IK's runs ignore the rows: it may touch one) comes from the IK
+        that keeps the obstacle and constraint rows (_ik_clear, which the exported package runs
+        too), or from Ipopt on the goals' weighted cost inside the same bounds with those rows as
+        constraints where its cost is lower by KEPT_ROWS_MARGIN. Other frame goals
         (several frames, a rotation alone) by that Ipopt problem. A position goal that no
         configuration inside the model's limits reaches is refused (ValueError with the miss
         distance); one that the windows or the travel keep out of reach gives the closest
