@@ -61,6 +61,14 @@ got joint goals 3.4-4.0 rad from q0 (norm; the upper arm rolled over by 2.2-2.7 
 restarts find clear ones 1.9-2.4 rad away (four lower-compartment goals of seed 0), at 0.13 s instead of 0.11 s
 per joint goal."""
 
+KEPT_ROWS_MARGIN = 1e-4
+"""Where no IK run reaches the goal clear of the rows, the joint goal is the IK run that keeps the rows
+(Problem._ik_clear, which the exported package runs too) unless Ipopt's closest clear configuration
+has a goal cost lower by more than this relative margin. The IK stops about 2e-7 m short of the
+boundary it slides on (its stall test), 2e-6 of the cost at 0.2 m: the margin keeps its configuration
+where both find the same face (a goal inside a box), Ipopt's where it is clearly closer (statement
+fuzz case 26, seed 0: 55.0 against 67.5)."""
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -496,10 +504,11 @@ class Problem:
         weights) inside the joint windows, the model's limits and the travel of the horizon
         (|q_j - q0_j| <= vmax_j T), clear of the obstacles (seeded restarts until a clear
         configuration reaches the goal), continuous joints at the equivalent angle nearest q0. Where
-        no clear IK run reaches the goal (out of reach, or only inside an obstacle), Ipopt on the
-        goals' weighted cost inside the same bounds with the obstacle and constraint rows as
-        constraints gives the closest clear configuration, taken if its cost is lower (the IK's
-        runs ignore the rows: the closest clear configuration may touch one). Other frame goals
+        no clear IK run reaches the goal (out of reach, or only inside an obstacle), the closest
+        clear configuration (the IK's runs ignore the rows: it may touch one) comes from the IK
+        that keeps the obstacle and constraint rows (_ik_clear, which the exported package runs
+        too), or from Ipopt on the goals' weighted cost inside the same bounds with those rows as
+        constraints where its cost is lower by KEPT_ROWS_MARGIN. Other frame goals
         (several frames, a rotation alone) by that Ipopt problem. A position goal that no
         configuration inside the model's limits reaches is refused (ValueError with the miss
         distance); one that the windows or the travel keep out of reach gives the closest
@@ -523,12 +532,17 @@ class Problem:
         else:
             q, reached, error, clear = self._ik_position(*task, lower, upper)
             if not (reached and clear):
-                nlp = self._ik_frames(goals, lower, upper)
-                # the NLP's configuration if it is the only clear one, or clearly closer (a relative
-                # 1e-6: the same point found twice keeps the IK's, which the exported package computes)
-                closer = self._goal_cost(goals, nlp[0]) < (1 - 1e-6) * self._goal_cost(goals, q)
-                if nlp[3] and (not clear or closer):
-                    q, reached, error, clear = nlp
+                # the closest clear configuration. First, where the problem has obstacle or constraint
+                # rows, the IK from q0 that keeps them (the exported package runs it too); then Ipopt with
+                # the rows as constraints. Each is taken if it is the only clear one, or clearly closer:
+                # the IK's runs by a relative 1e-6 (the same point found twice keeps the first), Ipopt's
+                # by KEPT_ROWS_MARGIN after the IK that keeps the rows (which the package has no Ipopt for)
+                candidates = [(self._ik_clear(*task, lower, upper), 1e-6)] if self._has_rows() else []
+                candidates.append((self._ik_frames(goals, lower, upper), KEPT_ROWS_MARGIN if candidates else 1e-6))
+                for candidate, margin in candidates:
+                    closer = self._goal_cost(goals, candidate[0]) < (1 - margin) * self._goal_cost(goals, q)
+                    if candidate[3] and (not clear or closer):
+                        q, reached, error, clear = candidate
         at = np.abs(q - lower) < 1e-9, np.abs(q - upper) < 1e-9
 
         def why(side, k, name):
@@ -591,6 +605,30 @@ class Problem:
             solve_ik(robot, p_goal, np.clip(self.q0, robot.lower, robot.upper), respect_limits=True,
                      restarts=JOINT_GOAL_RESTARTS, frame=frame)
         return ik.q, ik.converged, ik.error, ik.accepted
+
+    def _has_rows(self) -> bool:
+        """Whether the problem has rows other than the joint windows (obstacles, constraints)."""
+        return any(k != "joint" for k in self.constraint_kinds)
+
+    def _ik_clear(self, frame, p_goal, R_goal, rotation_weight, lower, upper):
+        """The IK run from q0 that keeps the obstacle and constraint rows (solve_ik's ``rows``): where
+        every run that reaches the goal enters them, the closest configuration they allow. Returns
+        (q, reached, error, clear) as _ik_frames; clear to 1e-6, as its Ipopt configuration."""
+        from ..planner.ik import solve_ik
+
+        rows = np.flatnonzero(np.array(self.constraint_kinds) != "joint").tolist()
+        q = ca.SX.sym("q", self.nq)
+        rho = self.clearance(ca.vertcat(q, ca.DM.zeros(self.nx - self.nq)), self.lower, self.upper,
+                             self.obstacle_data, self.param_data)[rows]
+        fun = ca.Function("ik_rows", [q], [rho, ca.jacobian(rho, q)])
+
+        def values(x):
+            value, jacobian = fun(x)
+            return np.asarray(value).ravel(), np.asarray(jacobian)
+
+        ik = solve_ik(self.robot, p_goal, self.q0, respect_limits=True, lower=lower, upper=upper, strict=False,
+                      restarts=0, frame=frame, R_goal=R_goal, rotation_weight=rotation_weight, rows=values)
+        return ik.q, ik.converged, ik.error, self._clear(ik.q, tol=1e-6)
 
     def _goal_residuals(self, goals, q) -> list:
         """The terminal frame goals' residuals at the configuration q (SX), their parameters at their values."""
