@@ -63,6 +63,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 ROBOTS = ("fetch", "panda", "xarm7", "talos_arm", "tiago", "kinova", "ur5")
 GAP_TOL = 1e-4      # planner cost within this (relative) of Ipopt's counts as the same optimum
+DYNAMICS_GAP_TOL = 1e-6  # the dynamics family's instead: within this times (1 + |J|) of another solver's cost
+                         # (at the torque level a few 1e-4 above Ipopt was the defect issue 24 reports)
+N_MAX = 400         # the dynamics family's largest N (a 2 s horizon at 1 ms would be 2000 stages): where T / dt
+                    # is above it, dt is raised to T / N_MAX (it stays in 1-20 ms, a case takes seconds)
 POLISH_TOL = 1e-5   # Ipopt from the planner's solution lowers the cost by at most this times
                     # (1 + |J|): stationary. The planner stops when a step changes the merit by less
                     # than tol (1 + |Phi|), tol = 1e-6; a tail that converges linearly at a rate up
@@ -237,8 +241,25 @@ def make_statement_case(seed: int, index: int) -> StatementCase:
     centres0 = _link_centres(robot, links, q0)
     radii = np.array([l.radius for l in links])
     p0 = _ee(robot, q0)
+    obstacles = _draw_obstacles(rng, int(rng.integers(0, 3)), centres0, radii, p0, p_goal)
+    floor = None
+    if rng.random() < 0.3:
+        floor = float(min(p0[2], p_goal[2]) - rng.uniform(0.0, 0.05))
+    extra = np.random.default_rng([seed, index, 2])
+    speed = None
+    if extra.random() < 0.3:
+        speed = float(extra.uniform(1.5, 3.0) * np.linalg.norm(p_goal - p0) / (N * dt))
+    return StatementCase(seed, index, name, N, dt, q0, p_goal, R_goal, via, reference, obstacles, floor, start,
+                         speed)
+
+
+def _draw_obstacles(rng, count, centres0, radii, p0, p_goal) -> list:
+    """``count`` obstacles (shape dicts), each of a random kind among sphere, box (oriented), capsule and
+    plane (a table top below the start's lowest link sphere and the goal), near the straight end-effector
+    path from p0 to p_goal and clear of the start's link spheres (centres0, radii) and of the goal
+    (_clear); a kind that finds no clear place in 20 draws is left out."""
     obstacles = []
-    for _ in range(int(rng.integers(0, 3))):
+    for _ in range(count):
         kind = str(rng.choice(["sphere", "box", "capsule", "plane"]))
         for _attempt in range(20):
             c = p0 + rng.uniform(0.3, 0.7) * (p_goal - p0) + rng.normal(scale=0.08, size=3)
@@ -259,15 +280,7 @@ def make_statement_case(seed: int, index: int) -> StatementCase:
             if _clear(shape, centres0, radii, p_goal):
                 obstacles.append(shape)
                 break
-    floor = None
-    if rng.random() < 0.3:
-        floor = float(min(p0[2], p_goal[2]) - rng.uniform(0.0, 0.05))
-    extra = np.random.default_rng([seed, index, 2])
-    speed = None
-    if extra.random() < 0.3:
-        speed = float(extra.uniform(1.5, 3.0) * np.linalg.norm(p_goal - p0) / (N * dt))
-    return StatementCase(seed, index, name, N, dt, q0, p_goal, R_goal, via, reference, obstacles, floor, start,
-                         speed)
+    return obstacles
 
 
 def _rotation(axis, angle) -> np.ndarray:
@@ -286,9 +299,162 @@ def _clear(shape_dict, centres0, radii, p_goal, margin: float = 0.02) -> bool:
     return d0 > margin and obstacle.signed_distance(p_goal) > float(np.max(radii)) + margin
 
 
-FAMILIES = {"reach": make_case, "statement": make_statement_case}
-"""Case generators: "reach" (the paper's problem, random windows and spheres) and "statement"
-(problems stated with terms and the four obstacle shapes)."""
+
+@dataclass
+class DynamicsCase(_Drawn):
+    """A case of the "dynamics" family: a second-order reach, x = (q, v), at the torque level (u = tau, ABA)
+    or the acceleration level (u = qdd), stated with terms (the weights in ``weights``, drawn over two or
+    more decades)."""
+
+    level: str = "torque"                 # "torque" or "acceleration"
+    v0: np.ndarray | None = None          # the start velocity (zeros: at rest)
+    limits: str = "model"                 # "model" (windows, velocities, efforts), "efforts" (torque level), "none"
+    windows: dict = field(default_factory=dict)    # extra joint windows (drawn to bind)
+    obstacles: list = field(default_factory=list)  # shape dicts
+    floor: float | None = None            # an own constraint: the end effector above this height (m)
+    control_term: str = "control"         # "control" (u) or "gravity_compensation" (tau - g(q))
+    weights: dict = field(default_factory=dict)    # goal_terminal, goal_running, state, control, velocity_terminal
+    start: str = "home"
+
+    def describe(self) -> dict:
+        return {"family": "dynamics", "seed": self.seed, "index": self.index, "robot": self.robot, "N": self.N,
+                "dt": self.dt, "level": self.level, "start": self.start, "q0": self.q0.tolist(),
+                "v0": self.v0.tolist(), "moving": bool(np.any(self.v0 != 0)), "goal": self.goal.tolist(),
+                "limits": self.limits, "windows": {k: list(v) for k, v in self.windows.items()},
+                "obstacles": self.obstacles, "floor": self.floor, "control_term": self.control_term,
+                "weights": self.weights}
+
+    def problem(self):
+        from toolkit import Problem, terms
+
+        robot = _robot(self.robot)
+        nq, w = robot.nq, self.weights
+        switches = {"model": {}, "none": dict(model_limits=False, velocity_limits=False, effort_limits=False),
+                    "efforts": dict(model_limits=False, velocity_limits=False, effort_limits=True)}[self.limits]
+        pb = Problem(robot, T=self.N * self.dt, dt=self.dt, q0=self.q0, v0=self.v0, dynamics=self.level,
+                     joint_limits=self.windows, obstacles=self.obstacles, **switches)
+        pb.add_cost(terms.ee_position(self.goal), weight=w["goal_terminal"], stage="terminal")
+        if w["goal_running"]:
+            pb.add_cost(terms.ee_position(self.goal), weight=w["goal_running"])
+        pb.add_cost(terms.state(self.rest_target()), weight=w["state"])
+        control = terms.gravity_compensation() if self.control_term == "gravity_compensation" else terms.control()
+        pb.add_cost(control, weight=w["control"])
+        if w["velocity_terminal"]:
+            pb.add_cost(lambda x: x[nq:2 * nq], weight=w["velocity_terminal"], stage="terminal",
+                        name="terminal_velocity")
+        if self.floor is not None:
+            fk = robot.fk()
+            pb.add_constraint(lambda x, floor: fk(x[:nq])[0][2] - floor, lower=0.0, name="ee_above",
+                              params={"floor": self.floor})
+        return pb
+
+    def rest_target(self) -> np.ndarray:
+        """The state term's target: the start configuration at rest, (q0, 0)."""
+        return np.r_[self.q0, np.zeros(self.q0.size)]
+
+    def crocoddyl_terms(self) -> list[dict]:
+        """The cost as toolkit.crocoddyl_statement builds it with Crocoddyl's residual models (the same
+        1/2 w ||r||^2, running terms times dt)."""
+        nq, w = self.q0.size, self.weights
+        out = [{"kind": "frame_translation", "weight": w["goal_terminal"], "stage": "terminal", "target": self.goal},
+               {"kind": "state", "weight": w["state"], "stage": "running", "target": self.rest_target()},
+               {"kind": "control_grav" if self.control_term == "gravity_compensation" else "control",
+                "weight": w["control"], "stage": "running"}]
+        if w["goal_running"]:
+            out.append({"kind": "frame_translation", "weight": w["goal_running"], "stage": "running",
+                        "target": self.goal})
+        if w["velocity_terminal"]:  # x - 0 weighted on its velocity entries alone: r = v
+            out.append({"kind": "state", "weight": w["velocity_terminal"], "stage": "terminal",
+                        "target": np.zeros(2 * nq), "activation": np.r_[np.zeros(nq), np.ones(nq)]})
+        return out
+
+    def crocoddyl_refusal(self, constrained: bool) -> str | None:
+        """Why Crocoddyl cannot state this case, None if it can: FDDP / BoxFDDP (``constrained`` False)
+        take no state bounds, only BoxFDDP's control box; CSQP (True) takes state and control bounds as
+        constraints and is run where the case has some. Neither states the acceleration level (its
+        action models' control is a torque), obstacles or the floor, nor, here, continuous joints (their
+        configuration is (cos, sin), the residual x - x_target no plain difference)."""
+        if self.level != "torque":
+            return "acceleration level"
+        if _robot(self.robot).continuous.any():
+            return "continuous joints"
+        if self.obstacles or self.floor is not None:
+            return "obstacles or an own constraint"
+        bounded = self.limits == "model" or bool(self.windows)
+        if not constrained and bounded:
+            return "state bounds"
+        if constrained and not (bounded or self.limits == "efforts"):
+            return "no bounds"
+        return None
+
+
+def _log_uniform(rng, low: float, high: float) -> float:
+    return float(10 ** rng.uniform(math.log10(low), math.log10(high)))
+
+
+def make_dynamics_case(seed: int, index: int) -> DynamicsCase:
+    """Case ``index`` of the "dynamics" family (its own generator: [seed, index, 3]): a robot in turn, the
+    torque level (60 %) or the acceleration level, T uniform in 0.3-2 s, dt log-uniform in 1-20 ms (N at
+    most N_MAX), a start at home or random in the middle 80 % of each model window, at rest or (50 %)
+    moving at up to 30 % of the velocity limits, the end-effector goal of a random configuration; the
+    model's limits (windows, velocities, at the torque level efforts), the efforts alone (torque level)
+    or none; sometimes 1-2 extra windows that exclude the goal configuration's joint value (they bind),
+    0-2 obstacles of the four kinds near the straight path (30 %), the end effector held above a height
+    (20 %). Weights, log-uniform: terminal position 1e2-1e4, running position 1e-2-1 (half the cases),
+    state (toward (q0, 0)) 1e-3-1e-1, control or gravity compensation 1e-3-1e-1, terminal velocity
+    1e-1-1e1 (half the cases)."""
+    from toolkit.problem.geometry import default_link_spheres
+
+    rng = np.random.default_rng([seed, index, 3])
+    name = ROBOTS[index % len(ROBOTS)]
+    robot = _robot(name)
+    level = "torque" if rng.random() < 0.6 else "acceleration"
+    T, dt = float(rng.uniform(0.3, 2.0)), _log_uniform(rng, 1e-3, 2e-2)
+    N = min(int(round(T / dt)), N_MAX)
+    dt = T / N
+    start = "home" if rng.random() < 0.5 else "random"
+    if start == "home":
+        q0 = robot.home.copy()
+    else:
+        lo = np.where(np.isfinite(robot.lower), robot.lower, robot.home - np.pi)
+        hi = np.where(np.isfinite(robot.upper), robot.upper, robot.home + np.pi)
+        q0 = lo + (hi - lo) * rng.uniform(0.1, 0.9, size=robot.nq)
+    v_scale = np.where(np.isfinite(robot.velocity_limit) & (robot.velocity_limit > 0), robot.velocity_limit, 1.0)
+    v0 = rng.uniform(-0.3, 0.3, size=robot.nq) * v_scale if rng.random() < 0.5 else np.zeros(robot.nq)
+    q_target = _random_configuration(rng, robot, q0)
+    goal = _ee(robot, q_target)
+    limit_kinds = ("model", "efforts", "none") if level == "torque" else ("model", "none")
+    limits = str(rng.choice(limit_kinds))
+    windows = {}
+    if rng.random() < 0.3:  # the joints that move most toward the goal configuration, held short of it
+        for j in np.argsort(-np.abs(q_target - q0))[:int(rng.integers(1, 3))]:
+            toward = float(np.sign(q_target[j] - q0[j]) or 1.0)
+            near = rng.uniform(0.05, max(0.06, 0.5 * abs(q_target[j] - q0[j])))
+            far = rng.uniform(0.1, 1.0)
+            lo_j, hi_j = (q0[j] - far, q0[j] + near) if toward > 0 else (q0[j] - near, q0[j] + far)
+            windows[robot.joint_names[j]] = (float(lo_j), float(hi_j))
+    obstacles = []
+    links = default_link_spheres(robot)
+    centres0 = _link_centres(robot, links, q0)
+    radii = np.array([l.radius for l in links])
+    p0 = _ee(robot, q0)
+    if rng.random() < 0.3:
+        obstacles = _draw_obstacles(rng, int(rng.integers(1, 3)), centres0, radii, p0, goal)
+    floor = float(min(p0[2], goal[2]) - rng.uniform(0.0, 0.05)) if rng.random() < 0.2 else None
+    control_term = "gravity_compensation" if level == "torque" and rng.random() < 0.5 else "control"
+    weights = {"goal_terminal": _log_uniform(rng, 1e2, 1e4),
+               "goal_running": _log_uniform(rng, 1e-2, 1.0) if rng.random() < 0.5 else 0.0,
+               "state": _log_uniform(rng, 1e-3, 1e-1),
+               "control": _log_uniform(rng, 1e-3, 1e-1),
+               "velocity_terminal": _log_uniform(rng, 1e-1, 1e1) if rng.random() < 0.5 else 0.0}
+    return DynamicsCase(seed, index, name, N, dt, q0, goal, level, v0, limits, windows, obstacles, floor,
+                        control_term, weights, start)
+
+
+FAMILIES = {"reach": make_case, "statement": make_statement_case, "dynamics": make_dynamics_case}
+"""Case generators: "reach" (the paper's problem, random windows and spheres), "statement"
+(problems stated with terms and the four obstacle shapes) and "dynamics" (second-order reaches at
+the torque and the acceleration level)."""
 
 
 def _ee(robot, q) -> np.ndarray:
@@ -308,8 +474,11 @@ def _finite(*values) -> bool:
 
 
 def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, options: dict | None = None,
-             backend: str = "c", family: str = "reach") -> dict:
-    """Solve one case (of ``family``, FAMILIES) by the planner and by Ipopt; the record of the table and the JSON."""
+             backend: str = "c", family: str = "reach", crocoddyl: bool = True) -> dict:
+    """Solve one case (of ``family``, FAMILIES) by the planner and by Ipopt; the record of the table and the JSON.
+
+    ``crocoddyl``: in the dynamics family, also compare with Crocoddyl's solvers where crocoddyl
+    imports (_against_crocoddyl)."""
     import toolkit
     from toolkit.reference import solve_ipopt
 
@@ -336,13 +505,8 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
     record["ipopt"] = _summary(ipopt)
     record["cost_gap"] = (planner.cost - ipopt.cost) / max(abs(ipopt.cost), 1e-12)
     record["max_state_diff"] = float(np.max(np.abs(planner.xs - ipopt.xs)))
-    if polish and (planner.status == "converged" or record["cost_gap"] > GAP_TOL):
-        polished = solve_ipopt(solved, warm_start=(planner.xs, planner.us), options=POLISH_OPTIONS,
-                               trust_radius=POLISH_RADIUS)
-        record["polish"] = _summary(polished)
-        record["polish_drop"] = (planner.cost - polished.cost) / max(abs(planner.cost), 1e-12)
-        record["polish_state_diff"] = float(np.max(np.abs(planner.xs - polished.xs)))
-        record["stationary"] = stationary(planner.cost, record["polish"], record["polish_state_diff"])
+    if polish and (planner.status == "converged" or not same_optimum(record)):
+        record.update(_stationarity(solved, planner.xs, planner.us, planner.cost))
     if numpy_every and index % numpy_every == 0 and backend != "python":
         reference = toolkit.solve(problem, method="optimal-adapt", backend="python", **(options or {}))
         record["numpy"] = _summary(reference)
@@ -351,7 +515,85 @@ def run_case(seed: int, index: int, numpy_every: int = 10, polish: bool = True, 
             "max_state_diff": float(np.max(np.abs(reference.xs - planner.xs))),
             "same_status": reference.status == planner.status,
             "same_iterations": reference.iterations == planner.iterations}
+    if family == "dynamics" and crocoddyl:
+        _against_crocoddyl(case, solved, planner, record, polish)
     return record
+
+
+def _stationarity(problem, xs, us, cost: float, key: str = "") -> dict:
+    """Ipopt from (xs, us) inside POLISH_RADIUS, and what it says: the record's entries "polish",
+    "polish_drop" (relative), "polish_state_diff" and "stationary", each name prefixed by ``key``."""
+    from toolkit.reference import solve_ipopt
+
+    polished = solve_ipopt(problem, warm_start=(xs, us), options=POLISH_OPTIONS, trust_radius=POLISH_RADIUS)
+    out = {"polish": _summary(polished), "polish_drop": (cost - polished.cost) / max(abs(cost), 1e-12),
+           "polish_state_diff": float(np.max(np.abs(np.asarray(xs) - polished.xs)))}
+    out["stationary"] = stationary(cost, out["polish"], out["polish_state_diff"])
+    return {key + k: v for k, v in out.items()}
+
+
+def same_optimum(record: dict) -> bool:
+    """The planner's cost is Ipopt's (or below): within GAP_TOL relative (reach, statement) or within
+    DYNAMICS_GAP_TOL (1 + |J|) (dynamics)."""
+    if record["case"].get("family") == "dynamics":
+        return _scaled_gap(record["planner"]["cost"], record["ipopt"]["cost"]) <= DYNAMICS_GAP_TOL
+    return record["cost_gap"] <= GAP_TOL
+
+
+def _scaled_gap(cost: float, other: float) -> float:
+    """(cost - other) / (1 + |other|): the dynamics family's measure of one cost above another."""
+    return (cost - other) / (1 + abs(other))
+
+
+def _against_crocoddyl(case, problem, planner, record: dict, polish: bool) -> None:
+    """Where crocoddyl imports (the bench extra): the planner against FDDP / BoxFDDP (no state bounds) and
+    against CSQP (state and control bounds as constraints) on the same statement, each from the planner's
+    initial path (as Ipopt). Into ``record["crocoddyl"]`` / ``record["csqp"]``: the other solver's status,
+    iterations, cost, time and largest row violation (toolkit's rows), the cross-costs (Crocoddyl's cost
+    of our trajectory against ours, ours of its against its own, both relative to 1 + |J|), its
+    rollout's distance from its states, the scaled gap (ours - its) / (1 + |its|), and, where the two
+    end more than DYNAMICS_GAP_TOL apart, which end point is stationary (Ipopt from each in the box)."""
+    try:
+        from toolkit import crocoddyl_statement
+        from toolkit.bench_crocoddyl import cost_of, rollout
+    except ImportError:  # the default venv: Ipopt alone
+        return
+    robot = _robot(case.robot)
+    for key, constrained in (("crocoddyl", False), ("csqp", True)):
+        why = case.crocoddyl_refusal(constrained)
+        if why is not None:
+            record[key] = {"refused": why}
+            continue
+        u_limit = problem.control_limit if np.isfinite(problem.control_limit).any() else None
+        x_bounds = None
+        if constrained and (np.isfinite(problem.lower).any() or np.isfinite(problem.velocity_limit).any()):
+            x_bounds = (np.r_[problem.lower, -problem.velocity_limit], np.r_[problem.upper, problem.velocity_limit])
+        statement = crocoddyl_statement.build(robot, problem.N, problem.dt, problem.x0, case.crocoddyl_terms(),
+                                              u_limit=u_limit, x_bounds=x_bounds, constrained=constrained)
+        try:
+            if constrained:
+                other = crocoddyl_statement.solve_csqp(statement, planner.reference)
+            else:
+                other = crocoddyl_statement.solve_fddp(statement, planner.reference, box=u_limit is not None)
+        except Exception as err:  # noqa: BLE001 - a solver that raises is a finding, not a harness error
+            record[key] = {"error": f"{type(err).__name__}: {err}"}
+            continue
+        ours_by_it = cost_of(statement, planner.xs, planner.us)
+        its_by_us = problem.cost(other.xs, other.us)
+        entry = {"solver": other.solver, "converged": other.converged, "iterations": other.iterations,
+                 "cost": other.cost, "time_s": other.wall_time, "cpu_time_s": other.cpu_time,
+                 "max_violation": float(problem.max_violation(other.xs, other.us)),
+                 "nan": not (np.all(np.isfinite(other.xs)) and np.all(np.isfinite(other.us))),
+                 "its_cost_of_ours": _scaled_gap(ours_by_it, planner.cost),
+                 "our_cost_of_its": _scaled_gap(its_by_us, other.cost),
+                 "rollout_gap": float(np.max(np.abs(rollout(statement, other.us) - other.xs))),
+                 "gap": _scaled_gap(planner.cost, other.cost)}
+        if polish and abs(entry["gap"]) > DYNAMICS_GAP_TOL and not entry["nan"]:
+            if "stationary" not in record:
+                record.update(_stationarity(problem, planner.xs, planner.us, planner.cost))
+            entry["ours_stationary"] = record["stationary"]
+            entry.update(_stationarity(problem, other.xs, other.us, other.cost, key="its_"))
+        record[key] = entry
 
 
 def stationary(cost: float, polish: dict, moved: float) -> bool:
@@ -379,8 +621,8 @@ def summarise(records: list[dict]) -> dict:
     both = [r for r in solved if r["ipopt"]["status"] == "converged"]
     converged = [r for r in both if r["planner"]["status"] == "converged"]
     # at or below Ipopt's cost, and feasible: a cost below Ipopt's that violates a row is no success
-    within = [r for r in both if r["cost_gap"] <= GAP_TOL and r["planner"]["max_violation"] <= FEASIBLE_TOL]
-    above = [r for r in both if r["cost_gap"] > GAP_TOL]
+    within = [r for r in both if same_optimum(r) and r["planner"]["max_violation"] <= FEASIBLE_TOL]
+    above = [r for r in both if not same_optimum(r)]
     bad_converged = [r["case"]["index"] for r in solved if r["planner"]["status"] == "converged"
                      and (r["planner"]["max_violation"] > FEASIBLE_TOL or r.get("stationary") is False)]
     numpy = [r for r in solved if "numpy" in r]
@@ -407,10 +649,56 @@ def summarise(records: list[dict]) -> dict:
         "numpy_disagree": [r["case"]["index"] for r in numpy if r not in agree],
         "median_planner_time_s": float(np.median([r["planner"]["solve_time_s"] for r in solved])) if solved else None,
         "median_ipopt_time_s": float(np.median([r["ipopt"]["solve_time_s"] for r in solved])) if solved else None,
+        "faster_than_ipopt": sum(r["planner"]["solve_time_s"] < r["ipopt"]["solve_time_s"] for r in solved),
+        **_dynamics_summary(records),
     }
 
 
-HEADER = (f"{'case':>5} {'robot':<10}{'N':>4}{'dt':>5}{'win':>4}{'obs':>4} {'planner':<19}{'it':>4}"
+def _dynamics_summary(records: list[dict]) -> dict:
+    """The dynamics family's extra counts: the tolerance, the counts by level, and the comparisons with
+    Crocoddyl's solvers where they ran (none: an empty dict, the other families' summary unchanged)."""
+    dynamics = [r for r in records if r["case"].get("family") == "dynamics"]
+    if not dynamics:
+        return {}
+    out: dict = {"gap_test": f"planner cost - Ipopt's <= {DYNAMICS_GAP_TOL:g} (1 + |J_ipopt|)"}
+    for level in ("torque", "acceleration"):
+        part = [r for r in dynamics if r["case"]["level"] == level]
+        solved = [r for r in part if "planner" in r]
+        both = [r for r in solved if r["ipopt"]["status"] == "converged"]
+        out[level] = {"cases": len(part), "ipopt_converged": len(both),
+                      "planner_converged": sum(r["planner"]["status"] == "converged" for r in both),
+                      "within": sum(same_optimum(r) and r["planner"]["max_violation"] <= FEASIBLE_TOL for r in both),
+                      "converged_not_stationary": [r["case"]["index"] for r in solved if r["planner"]["status"]
+                                                   == "converged" and r.get("stationary") is False],
+                      "median_planner_time_s": float(np.median([r["planner"]["solve_time_s"] for r in solved]))
+                      if solved else None,
+                      "median_ipopt_time_s": float(np.median([r["ipopt"]["solve_time_s"] for r in solved]))
+                      if solved else None}
+    for key in ("crocoddyl", "csqp"):
+        ran = [r for r in dynamics if isinstance(r.get(key), dict) and "cost" in r[key]]
+        if not ran:
+            continue
+        gaps = [r[key]["gap"] for r in ran]
+        apart = [r for r in ran if abs(r[key]["gap"]) > DYNAMICS_GAP_TOL]
+        out[key] = {
+            "cases": len(ran), "solvers": sorted({r[key]["solver"] for r in ran}),
+            "errors": [r["case"]["index"] for r in dynamics if isinstance(r.get(key), dict) and "error" in r[key]],
+            "its_converged": sum(r[key]["converged"] for r in ran),
+            "ours_lower": sum(g < -DYNAMICS_GAP_TOL for g in gaps), "same": sum(abs(g) <= DYNAMICS_GAP_TOL for g in gaps),
+            "ours_higher": sum(g > DYNAMICS_GAP_TOL for g in gaps),
+            "largest_cross_cost_difference": max(max(abs(r[key]["its_cost_of_ours"]), abs(r[key]["our_cost_of_its"]))
+                                                 for r in ran),
+            "apart": [{"index": r["case"]["index"], "gap": r[key]["gap"], "ours_status": r["planner"]["status"],
+                       "its_converged": r[key]["converged"], "ours_stationary": r[key].get("ours_stationary"),
+                       "its_stationary": r[key].get("its_stationary"),
+                       "its_max_violation": r[key]["max_violation"]} for r in apart],
+            "median_time_ratio": float(np.median([r[key]["time_s"] / r["planner"]["solve_time_s"] for r in ran])),
+            "median_its_time_s": float(np.median([r[key]["time_s"] for r in ran])),
+            "median_our_time_s": float(np.median([r["planner"]["solve_time_s"] for r in ran]))}
+    return out
+
+
+HEADER = (f"{'case':>5} {'robot':<10}{'N':>4}{'dt':>6}{'win':>4}{'obs':>4} {'planner':<19}{'it':>4}"
           f"{'gap':>10}{'viol':>9}{'ee mm':>8}{'t ms':>7} {'ipopt':<11}{'t s':>6} {'stat':<5}{'numpy':<6}")
 
 
@@ -425,9 +713,20 @@ def row(r: dict) -> str:
     numpy = "-" if "numpy" not in r else ("same" if r["c_vs_numpy"]["same_status"]
                                           and r["c_vs_numpy"]["cost_rel"] <= 1e-6 else "DIFF")
     status = p["status"] + ("*" if p.get("restarted") else "")  # * : from the other initial path
-    return (head + f"{c['N']:>4}{c['dt']:>5.2f}{len(c.get('windows', {})):>4}{len(c.get('spheres', c.get('obstacles', []))):>4} {status:<19}"
+    if c.get("family") == "dynamics":  # the level (t / a), the limits (m / e / -) and a moving start (v)
+        status = f"{c['level'][0]}{'me-'[('model', 'efforts', 'none').index(c['limits'])]}" \
+                 f"{'v' if c['moving'] else ' '} " + status
+    return (head + f"{c['N']:>4}{c['dt']:>6.3f}{len(c.get('windows', {})):>4}{len(c.get('spheres', c.get('obstacles', []))):>4} {status:<19}"
             f"{p['iterations']:>4}{r['cost_gap']:>10.1e}{p['max_violation']:>9.1e}{1e3 * p['ee_error']:>8.2f}"
             f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
+
+
+def _crocoddyl_importable() -> bool:
+    try:
+        import toolkit.crocoddyl_statement  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _case_key(record: dict) -> tuple:
@@ -449,7 +748,9 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", default="c", choices=("c", "python"), help="the planner's backend")
     parser.add_argument("--family", default="reach", choices=tuple(FAMILIES),
                         help="reach: the paper's problem with random windows and spheres; statement: problems "
-                             "stated with terms (pose goals, via-points, a height constraint) and the four shapes")
+                             "stated with terms (pose goals, via-points, a height constraint) and the four shapes; "
+                             "dynamics: second-order reaches (torque and acceleration level), also against "
+                             "Crocoddyl's FDDP / BoxFDDP and CSQP where crocoddyl imports")
     parser.add_argument("--out", default=None, help="JSON path (default validation/results/fuzz_<seed>.json; "
                                                     "a --case replay writes only to an --out given)")
     args = parser.parse_args(argv)
@@ -472,6 +773,8 @@ def main(argv=None) -> int:
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"{stem}.json"
     settings = {"seed": args.seed, "family": args.family, "options": options, "backend": args.backend,
                 "numpy_every": args.numpy_every, "polish": not args.no_polish}
+    if args.family == "dynamics":  # its records hold the Crocoddyl comparisons where crocoddyl imports (here)
+        settings["crocoddyl"] = _crocoddyl_importable()
     journal = None
     if args.case is None or args.out:  # a replay does not touch the seed's results unless told where to write
         out.parent.mkdir(parents=True, exist_ok=True)
