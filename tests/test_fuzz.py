@@ -222,3 +222,47 @@ def test_a_fuzz_case_that_raises_is_a_harness_error_retried_once(tmp_path, monke
         assert record["harness_error"] == "ZeroDivisionError: division by zero"
         assert "in run_case" in record["traceback"] and record["attempts"] == attempts
         assert json.loads(out.read_text())["summary"]["errors"] == [0]
+
+
+# the "dynamics" family (second-order reaches): 22, panda at the torque level with the model's limits,
+# two windows that bind and the end effector held above a height (NumPy backend: no C build of the
+# ABA kernels in the test's time); 67, tiago at the acceleration level with the model's limits, two
+# windows, from a moving start (C, and C = NumPy). The same optimum is DYNAMICS_GAP_TOL (1 + |J|).
+@pytest.mark.parametrize("index, backend", ((22, "python"), (67, "c")))
+def test_dynamics_case_matches_ipopt(index, backend):
+    r = fuzz.run_case(SEED, index, numpy_every=1, family="dynamics", backend=backend, crocoddyl=False)
+    assert "planner" in r, r.get("planner_error") or r.get("refused")
+    p, c = r["planner"], r["case"]
+    assert (c["level"], c["limits"]) == {22: ("torque", "model"), 67: ("acceleration", "model")}[index]
+    assert r["ipopt"]["status"] == "converged"
+    assert p["status"] == "converged" and not p["nan"], (p, c)
+    assert p["max_violation"] <= fuzz.FEASIBLE_TOL
+    assert fuzz.same_optimum(r), fuzz._scaled_gap(p["cost"], r["ipopt"]["cost"])
+    assert r["stationary"], r["polish_drop"]
+    if backend == "c":
+        assert r["numpy"]["status"] == "converged" and r["c_vs_numpy"]["same_iterations"]
+        assert r["c_vs_numpy"]["cost_rel"] <= fuzz.AGREE_TOL
+
+
+def test_dynamics_cases_replay_alone_within_their_ranges():
+    seen = set()
+    for index in range(40):
+        a = fuzz.make_dynamics_case(SEED, index)
+        assert a.describe() == fuzz.make_dynamics_case(SEED, index).describe()
+        assert 0.3 - 1e-9 <= a.N * a.dt <= 2.0 + 1e-9 and 1e-3 - 1e-12 <= a.dt <= 2e-2 + 1e-12 and a.N <= fuzz.N_MAX
+        robot = fuzz._robot(a.robot)
+        for name, (lo, hi) in a.windows.items():  # the extra windows contain the start
+            assert lo < a.q0[robot.joint_names.index(name)] < hi
+        seen.add((a.level, a.limits, bool(np.any(a.v0))))
+    assert {("torque", "model", True), ("torque", "none", False), ("acceleration", "model", True)} <= seen
+
+
+def test_dynamics_case_against_crocoddyl():
+    """Where crocoddyl imports (the bench venv): case 44 (xarm7, torque level, no limits) is the same
+    problem in FDDP (each cost of the other's trajectory equal to 1e-12) and ends at the same optimum."""
+    pytest.importorskip("crocoddyl")
+    r = fuzz.run_case(SEED, 44, numpy_every=0, family="dynamics", backend="python")
+    f = r["crocoddyl"]
+    assert f["solver"] == "FDDP" and f["converged"] and r["csqp"] == {"refused": "no bounds"}
+    assert abs(f["its_cost_of_ours"]) <= 1e-12 and abs(f["our_cost_of_its"]) <= 1e-12 and f["rollout_gap"] <= 1e-9
+    assert abs(f["gap"]) <= fuzz.DYNAMICS_GAP_TOL or (f["ours_stationary"] and r["planner"]["cost"] <= f["cost"])
