@@ -3,6 +3,7 @@
     OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 [--seed 0] [--workers 2]
     OMP_NUM_THREADS=1 python validation/fuzz.py --seed 0 --case 17      # replay one case alone
     OMP_NUM_THREADS=1 python validation/fuzz.py --family statement --cases 140   # the composable statement
+    OMP_NUM_THREADS=1 python validation/fuzz.py --family dynamics --cases 200    # torque / acceleration level
     OMP_NUM_THREADS=1 python validation/fuzz.py --cases 200 --scheduler tcp://HOST:8786   # on a Dask cluster
 
 The cases run on the reproduce engine (toolkit.reproduce.engine: a local Dask cluster of --workers
@@ -19,6 +20,17 @@ sometimes a via-point half-way and a ramped reference term, 0-2 obstacles drawn 
 effector held above a height by a custom constraint, and sometimes (from its own generator
 [seed, index, 2], so the other fields are those drawn without it) its speed limited by a mixed
 constraint on state and control, ||J(q) u||^2 <= v_max^2; written to fuzz_statement_<seed>.json.
+
+Family "dynamics" (make_dynamics_case, generator [seed, index, 3]): second-order reaches, x = (q, v),
+at the torque level (u = tau through ABA) or the acceleration level (u = qdd), both with the
+semi-implicit Euler step of Crocoddyl's IntegratedActionModelEuler; T 0.3-2 s, dt 1-20 ms, N at most
+N_MAX; at rest or moving (v0 != 0); the model's limits, the efforts alone or none; sometimes extra
+windows drawn to bind, obstacles, a height constraint; every weight log-uniform over two or more
+decades. The same optimum is DYNAMICS_GAP_TOL (1 + |J|) here (GAP_TOL, relative, in the other
+families). Where crocoddyl imports (the bench extra), each case Crocoddyl can state is solved again
+by FDDP / BoxFDDP (no state bounds) or by mim_solvers' CSQP (state and control bounds as constraints),
+from the same initial path, with the cross-costs and, where the end points differ, the stationarity
+test from both; written to fuzz_dynamics_<seed>.json.
 
 Case ``index`` of seed ``seed`` is drawn from ``numpy.random.default_rng([seed, index])`` alone, so
 it replays without the others. Each case: a catalogue robot (in turn), N = 100..200 stages of
@@ -640,8 +652,10 @@ def summarise(records: list[dict]) -> dict:
         "converged_rate": len(converged) / len(both) if both else float("nan"),
         "cost_within_gap_tol": len(within),
         "within_rate": len(within) / len(both) if both else float("nan"),
-        "above_ipopt": [{"index": r["case"]["index"], "gap": r["cost_gap"], "stationary": r.get("stationary")}
-                        for r in above],
+        "above_ipopt": [{"index": r["case"]["index"], "gap": r["cost_gap"], "stationary": r.get("stationary"),
+                         "status": r["planner"]["status"],
+                         **({"scaled_gap": _scaled_gap(r["planner"]["cost"], r["ipopt"]["cost"])}
+                            if r["case"].get("family") == "dynamics" else {})} for r in above],
         "converged_but_infeasible_or_not_stationary": bad_converged,
         "restarted": [r["case"]["index"] for r in solved if r["planner"].get("restarted")],
         "nan": sum(r["planner"]["nan"] for r in solved),
@@ -699,7 +713,7 @@ def _dynamics_summary(records: list[dict]) -> dict:
 
 
 HEADER = (f"{'case':>5} {'robot':<10}{'N':>4}{'dt':>6}{'win':>4}{'obs':>4} {'planner':<19}{'it':>4}"
-          f"{'gap':>10}{'viol':>9}{'ee mm':>8}{'t ms':>7} {'ipopt':<11}{'t s':>6} {'stat':<5}{'numpy':<6}")
+          f"{'gap':>10}{'viol':>9}{'ee mm':>8}{'t ms':>9} {'ipopt':<11}{'t s':>6} {'stat':<5}{'numpy':<6}")
 
 
 def row(r: dict) -> str:
@@ -718,7 +732,7 @@ def row(r: dict) -> str:
                  f"{'v' if c['moving'] else ' '} " + status
     return (head + f"{c['N']:>4}{c['dt']:>6.3f}{len(c.get('windows', {})):>4}{len(c.get('spheres', c.get('obstacles', []))):>4} {status:<19}"
             f"{p['iterations']:>4}{r['cost_gap']:>10.1e}{p['max_violation']:>9.1e}{1e3 * p['ee_error']:>8.2f}"
-            f"{1e3 * p['solve_time_s']:>7.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
+            f"{1e3 * p['solve_time_s']:>9.1f} {i['status']:<11}{i['solve_time_s']:>6.2f} {stat:<5}{numpy:<6}")
 
 
 def _crocoddyl_importable() -> bool:
