@@ -3,7 +3,8 @@
 Each case is solved by the planner (C backend) and by Ipopt on the very problem the planner solved,
 from the same initial path. The planner must converge to Ipopt's cost (1e-4 relative, the harness's
 GAP_TOL) or to a point Ipopt cannot improve (a local minimum, POLISH_TOL), without NaN, with no
-violated row; on one case the NumPy reference must agree with C (1e-9 relative cost).
+violated row; on one case the NumPy reference must agree with C (1e-9 relative cost). The
+"dynamics" family's cases take DYNAMICS_GAP_TOL (1 + |J|) instead of GAP_TOL.
 """
 
 import json
