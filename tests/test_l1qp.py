@@ -166,8 +166,8 @@ def test_the_interior_point_gets_the_step_from_a_path_deep_in_a_board():
     from toolkit.methods import plan
     from toolkit.reproduce.experiments import padded_link_spheres
 
-    c = (Path(l1qp.__file__).parents[1] / "codegen" / "csrc" / "ilqr.c").read_text()
-    assert f"#define TK_QP_MAX_ITER {l1qp.MAX_ITER} " in c  # the C core has the same cap
+    c = (Path(l1qp.__file__).parents[1] / "codegen" / "csrc" / "constants.h").read_text()
+    assert f"#define TK_QP_MAX_ITER {l1qp.MAX_ITER}\n" in c  # the C core has the same cap
     fetch = Robot.load("fetch")
     problem = scene.make_problem(
         [0.8735117220190133, -0.32211409998921703, 0.5876138445246752], 0.01, "shelf",

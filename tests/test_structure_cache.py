@@ -126,11 +126,12 @@ def test_a_build_says_what_it_builds_and_why(tmp_path, capfd):
     build_library(kinematic_problem(T=0.2), cache_dir=tmp_path)
     first = capfd.readouterr().err.splitlines()
     assert len(first) == 1 and first[0].startswith("toolkit: building the C solver for fetch, kinematic level")
-    assert "(new structure): compiling tk_dynamics.c, tk_kernels.c, ilqr.c" in first[0] and first[0].endswith(" s")
+    core = ", ".join(build.CORE_PHASES)  # the core's files that depend on the problem
+    assert f"(new structure): compiling tk_dynamics.c, tk_kernels.c, {core}" in first[0] and first[0].endswith(" s")
     assert build_library(kinematic_problem(T=0.3), cache_dir=tmp_path).cached
     assert capfd.readouterr().err == ""
     other = kinematic_problem(T=0.2).add_cost(terms.control_tracking(), weight=1e-2)
     assert not build_library(other, cache_dir=tmp_path).cached
     line, = capfd.readouterr().err.splitlines()
     assert "running control, reference, control_tracking" in line
-    assert "compiling tk_kernels.c, ilqr.c (tk_dynamics.c, linalg.c, adapt.c cached)" in line
+    assert f"compiling tk_kernels.c, {core} (tk_dynamics.c, linalg.c, adapt.c cached)" in line

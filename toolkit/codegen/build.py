@@ -66,12 +66,16 @@ DYNAMICS_FLAGS = ("-O1",)
 derivatives, 530 kB for the Panda) compiles in 3.4 s at -O1 against 5.4 s at -O3, and the solve is
 not slower: panda_torque's linearisation took 5.7 / 58 ms (dt = 10 / 1 ms) against 5.6 / 59 ms at
 -O3, medians of 7, bitwise the same run (no FMA contraction or fast-math at any level)."""
-CORE_SOURCES = ("ilqr.c", "linalg.c", "adapt.c")
-CORE_HEADERS = ("ilqr.h", "linalg.h", "adapt.h")
+CORE_PHASES = ("workspace.c", "linearize.c", "active_set.c", "projection.c", "lq.c", "merit.c", "l1qp.c", "ilqr.c")
+"""The solver core's files per phase (csrc/core.h says what each holds), each specialised by
+problem_config.h."""
+CORE_SOURCES = CORE_PHASES + ("linalg.c", "adapt.c")
+CORE_HEADERS = ("ilqr.h", "core.h", "constants.h", "linalg.h", "adapt.h")
+_PHASE_HEADERS = ("core.h", "constants.h", "ilqr.h", "linalg.h", "problem_config.h", "tk_dynamics.h", "tk_kernels.h")
 UNITS = (objects.Unit("tk_dynamics.c", ("tk_dynamics.h",), DYNAMICS_FLAGS), objects.Unit("tk_kernels.c", ("tk_kernels.h",)),
-         objects.Unit("ilqr.c", ("ilqr.h", "linalg.h", "problem_config.h", "tk_dynamics.h", "tk_kernels.h")),
+         *(objects.Unit(name, _PHASE_HEADERS) for name in CORE_PHASES),
          objects.Unit("linalg.c", ("linalg.h",)), objects.Unit("adapt.c", ("adapt.h",)))
-"""The library's translation units, the largest first (they compile in parallel)."""
+"""The library's translation units, the largest first (they compile in parallel): the kernels, the core's phases."""
 
 STATUSES = {0: "converged", 1: "max_iterations", 2: "line_search_failed", 3: "infeasible_start", 4: "failed"}
 

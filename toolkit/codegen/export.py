@@ -84,6 +84,13 @@ def core_files() -> tuple[tuple[str, ...], tuple[str, ...]]:
     return tuple(build.CORE_SOURCES), tuple(build.CORE_HEADERS)
 
 
+def core_phases() -> tuple[str, ...]:
+    """The core's sources that depend on the problem (problem_config.h): compiled once per kernel set."""
+    from . import build
+
+    return tuple(build.CORE_PHASES)
+
+
 EXECUTABLE = "planner_example"
 
 
@@ -731,7 +738,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "GOAL_TOLERANCE": repr(outcome.GOAL_TOLERANCE),  # a decimal literal that reads as the same double
               "GOAL_ROTATION_TOLERANCE": repr(outcome.GOAL_ROTATION_TOLERANCE),
               "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),
-              "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
+              "COARSE_CMAKE": _COARSE_CMAKE.format(phases="\n".join(f"  src/{f}" for f in core_phases()))
+              if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
               "OPTIONS_FIELDS": option_table.c_struct_fields(),
               "MAGNITUDE_MAX": f"{RUNTIME_MAGNITUDE_MAX:.0e}".replace("e+0", "e"), "UNIT_NORMAL_TOL": repr(UNIT_NORMAL_TOL),
@@ -771,8 +779,10 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
 _COARSE_CMAKE = """
 # the coarse start: the solver core compiled a second time, against the coarse grid's kernels
-# (src/coarse: its problem_config.h renames the core's public names to tkc_), linked into tk_planner
-add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/coarse/tk_dynamics.c src/ilqr.c)
+# (src/coarse: its problem_config.h renames the core's public and internal names to tkc_), linked into
+# tk_planner; linalg.c and adapt.c depend on no problem and are linked once
+add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/coarse/tk_dynamics.c
+{phases})
 target_include_directories(tk_coarse PRIVATE src/coarse src)
 target_sources(tk_planner PRIVATE $<TARGET_OBJECTS:tk_coarse>)
 """

@@ -257,7 +257,9 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         "#ifndef TK_PROBLEM_CONFIG_H",
         "#define TK_PROBLEM_CONFIG_H",
         *([f"/* the core compiled against this set takes the prefix {prefix} (kernels and public names) */",
-           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)]
+           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES),
+           "/* ... and so do the functions the core's files share (csrc/core.h) */",
+           f"#define TK_INTERNAL(name) {prefix}core_##name"]
           if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* joints */",
         f"#define TK_NX {problem.nx}          /* state dimension */",

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import options
+from . import constants, options
 
 MODES = options.BY_NAME["constraint_mode"].choices  # the one table of options
 
@@ -65,7 +65,7 @@ def boundary(mode: str, rho_b: np.ndarray, rho_0: np.ndarray) -> np.ndarray:
     return rho_b if mode == "pin" else rho_0
 
 
-MAX_JUNCTIONS = 64
+MAX_JUNCTIONS = constants.BY_NAME["MAX_JUNCTIONS"].value
 """Secant samples kept between two inner solves (the C core has the same fixed capacity)."""
 
 

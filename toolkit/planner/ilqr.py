@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, make_dataclass
 
 import numpy as np
 
-from . import active_set, l1qp, options
+from . import active_set, constants, l1qp, options
 from .linearize import Linearizer, cost_change
 from .lq import LQProblem, solve_lq_regularised
 from ..result import CONVERGED, FAILED, INFEASIBLE_START, LINE_SEARCH_FAILED, MAX_ITERATIONS, Result
@@ -62,37 +62,17 @@ ELASTIC = 1.0
 10 restores faster but loses the descent property and failed more fuzz cases."""
 
 
-ELASTIC_FLOOR = 1e-2
-"""|rho| below which the elastic weight stops growing (m or rad): beta = w / 2e-6 for a row just past
-its tolerance made the LQ ill-conditioned."""
-
-W_MAX = 1e8
-"""The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve)."""
-
-STEER_GAIN = 0.01
-"""... and keeps the raised w only where the step's elastic rows end, to first order, at least this
-fraction less violated than at the weight before."""
-
-W_STEER_MIN = 1.0
-"""The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0."""
-RATIO = 0.25
-"""A full step that realises less than this fraction of the merit model's decrease raises mu."""
-
-TAIL_RATE = 0.9
-"""The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here."""
-
-SOC_MAX = 4
-"""Second-order corrections tried on a full step that fails its line search (ProjectedILQR.line_search;
-Ipopt's max_soc)."""
-
-SOC_SHRINK = 0.99
-"""... while each lowers the largest violation of the trial before it to this fraction (Ipopt's kappa_soc)."""
-
-CURVED_FLOOR = ELASTIC_FLOOR
-"""The mixed rows' curvature enters the model (ProjectedILQR._model) only where no row of the nominal
-is violated by more than this (m, rad or the row's units): farther out, the multipliers are those of
-a restoration, and their curvature held the steps off the rows (a talos case stopped 6e-3 inside
-a sphere at its terminal stage)."""
+# the constants of the loop, from the one table the C core's constants.h is written from
+ELASTIC_FLOOR = constants.BY_NAME["ELASTIC_FLOOR"].value
+W_MAX = constants.BY_NAME["W_MAX"].value
+STEER_GAIN = constants.BY_NAME["STEER_GAIN"].value
+W_STEER_MIN = constants.BY_NAME["W_STEER_MIN"].value
+RATIO = constants.BY_NAME["RATIO"].value
+TAIL_RATE = constants.BY_NAME["TAIL_RATE"].value
+SOC_MAX = constants.BY_NAME["SOC_MAX"].value
+SOC_SHRINK = constants.BY_NAME["SOC_SHRINK"].value
+CURVED_FLOOR = constants.BY_NAME["CURVED_FLOOR"].value
+CROSS_TOL = constants.BY_NAME["CROSS_TOL"].value
 
 
 def tail_rate(changes) -> float:
@@ -200,7 +180,7 @@ class ProjectedILQR:
         # a free row predicted past its boundary by more than this is added: the LQ step keeps the
         # rows on the safe side to first order, and the merit tolerates (row_tol) what the rows'
         # curvature leaves inside after the nonlinear step
-        self.cross_tol = np.full(self.row_tol.size, 1e-9)
+        self.cross_tol = np.full(self.row_tol.size, CROSS_TOL)
         self.rho_0 = np.where(joint, o.rho_0_joint, o.rho_0_obstacle)
         self.rho_b = np.full(self.nc, o.rho_b)
         self.eps_rho = self.rho_0 / 10

@@ -31,17 +31,16 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from . import constants
 from .linearize import cost_change
 
-MAX_ITER = 100  # 50 stopped the shelf experiment's steps from paths 7 cm inside a board at a gap of 2-3e-3 (solved in 68)
-KAPPA = 1e-2      # initial slack of a row beyond its violation (m or rad)
-FRACTION = 0.995  # fraction to the boundary of s, t, lambda, nu
-GAP = 1e-11       # mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved: the
-                  # certificate's duality gap 2 M GAP stays below the stopping scale tol (1 + |Phi|)
-                  # >= 1e-6 up to M = 5e4 rows (at 1e-8, 5000 rows left a gap of 1e-5 that no point
-                  # could be certified under, and steps whose decrease lay below it were noise)
-GAP_STEP = 1e-6   # ... up to which its step is taken (success)
-RESIDUAL = 1e-6   # an iterate whose primal residual |h + t - s| exceeds this is refused
+# the interior point's constants, from the one table the C core's constants.h is written from
+MAX_ITER = constants.BY_NAME["MAX_ITER"].value
+KAPPA = constants.BY_NAME["KAPPA"].value
+FRACTION = constants.BY_NAME["FRACTION"].value
+GAP = constants.BY_NAME["GAP"].value
+GAP_STEP = constants.BY_NAME["GAP_STEP"].value
+RESIDUAL = constants.BY_NAME["RESIDUAL"].value
 
 
 @dataclass
