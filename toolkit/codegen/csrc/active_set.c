@@ -13,11 +13,11 @@ void row_constants(tk_workspace *ws)
     const tk_data *D = ws->data;
     for (int c = 0; c < NR; ++c) {
         if (c < NC) {
-            ws->bnd[c] = ws->opt->mode == TK_MODE_PIN ? D->rho_b[c] : D->rho_0[c];
-            ws->rtol[c] = D->row_tol[c];
+            ws->act.bnd[c] = ws->opt->mode == TK_MODE_PIN ? D->rho_b[c] : D->rho_0[c];
+            ws->act.rtol[c] = D->row_tol[c];
         } else {
-            ws->bnd[c] = 0.0;
-            ws->rtol[c] = c < NMIX ? ws->opt->tol_joint : D->row_tol[NC + c - NMIX];
+            ws->act.bnd[c] = 0.0;
+            ws->act.rtol[c] = c < NMIX ? ws->opt->tol_joint : D->row_tol[NC + c - NMIX];
         }
     }
 }
@@ -29,8 +29,8 @@ void targets(tk_workspace *ws)
     const tk_data *D = ws->data;
     const int field = ws->opt->mode == TK_MODE_FIELD;
     for (int i = 0; i <= ws->N; ++i) {
-        const double *rho = ws->rho + (size_t)i * NR;
-        double *delta = ws->delta + (size_t)i * NR;
+        const double *rho = ws->model.rho + (size_t)i * NR;
+        double *delta = ws->act.delta + (size_t)i * NR;
         for (int c = 0; c < NC; ++c) {
             const double v = rho[c];
             double d;
@@ -51,19 +51,19 @@ void targets(tk_workspace *ws)
 
 /* active_set.update_active on every row (clearances and velocity rows), the predicted rows being
  * rho + chg (+inf for the elastic rows: never added), crossing below bound - TK_CROSS_TOL: primal-dual step with the secant junction
- * search; writes ws->new_active and replaces ws->samples */
+ * search; writes ws->act.new_active and replaces ws->act.samples */
 void update_active(tk_workspace *ws)
 {
     const int N1 = ws->N + 1;
-    const unsigned char *act = ws->active, *vio = ws->violated;
-    unsigned char *nw = ws->new_active;
+    const unsigned char *act = ws->act.active, *vio = ws->act.violated;
+    unsigned char *nw = ws->act.new_active;
     const double tau_mu = ws->opt->tau_mu;
 #define AT(arr, i, c) ((arr)[(size_t)(i) * NR + (c)])
-#define CROSSING(i, c) (!ELASTIC(ws, i, c) && AT(ws->rho, i, c) + AT(ws->chg, i, c) < ws->bnd[c] - TK_CROSS_TOL)
+#define CROSSING(i, c) (!ELASTIC(ws, i, c) && AT(ws->model.rho, i, c) + AT(ws->lq.chg, i, c) < ws->act.bnd[c] - TK_CROSS_TOL)
     for (int i = 0; i < N1; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            nw[ic] = act[ic] ? !(ws->lam[ic] < -tau_mu && !vio[ic]) : CROSSING(i, c);
+            nw[ic] = act[ic] ? !(ws->lq.lam[ic] < -tau_mu && !vio[ic]) : CROSSING(i, c);
         }
     for (int c = 0; c < NR; ++c) nw[c] = 0;
     int n_moves = 0;
@@ -75,12 +75,12 @@ void update_active(tk_workspace *ws)
             for (int side = 0; side < 2; ++side) {
                 const int inward = side == 0 ? 1 : -1, a = side == 0 ? first : last, outside = a - inward;
                 const int late = outside >= 1 && outside < N1 && CROSSING(outside, c);
-                const int early = !late && AT(ws->lam, a, c) < -tau_mu && !AT(vio, a, c);
+                const int early = !late && AT(ws->lq.lam, a, c) < -tau_mu && !AT(vio, a, c);
                 if (!late && !early) continue;
-                const double g = AT(ws->lam, a, c);
+                const double g = AT(ws->lq.lam, a, c);
                 long n = 0;
-                for (int k = 0; k < ws->n_samples; ++k) {
-                    const tk_junction *sm = ws->samples + k;
+                for (int k = 0; k < ws->act.n_samples; ++k) {
+                    const tk_junction *sm = ws->act.samples + k;
                     if (sm->c != c || sm->inward != inward || sm->position != a) continue;
                     const double slope = a != sm->a ? (g - sm->g) / (double)(a - sm->a) : 0.0;
                     const double shift = inward * slope > 0 ? (double)(-inward) * g / slope : 0.0;
@@ -105,15 +105,15 @@ void update_active(tk_workspace *ws)
                         AT(nw, j, c) = k < n;
                 }
                 if (n_moves < TK_MAX_JUNCTIONS)
-                    ws->moves[n_moves++] = (tk_junction){c, inward, 0, a, g};
+                    ws->act.moves[n_moves++] = (tk_junction){c, inward, 0, a, g};
             }
             first = last;
         }
     }
     /* where each moved junction is now */
-    ws->n_samples = 0;
+    ws->act.n_samples = 0;
     for (int k = 0; k < n_moves; ++k) {
-        tk_junction mv = ws->moves[k];
+        tk_junction mv = ws->act.moves[k];
         const int c = mv.c, inward = mv.inward;
         int j = mv.a;
         if (AT(nw, j, c)) {
@@ -123,7 +123,7 @@ void update_active(tk_workspace *ws)
             if (!(j >= 0 && j < N1)) continue;  /* the arc is gone */
         }
         mv.position = j;
-        ws->samples[ws->n_samples++] = mv;
+        ws->act.samples[ws->act.n_samples++] = mv;
     }
 #undef CROSSING
 #undef AT

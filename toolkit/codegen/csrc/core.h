@@ -50,14 +50,14 @@
 #define TK_R_DIAG 0
 #endif
 #if TK_R_CONST
-#define STAGE_R(ws, i) ((ws)->R)  /* R does not depend on the stage (problem_config.h): one copy, of stage 0 */
+#define STAGE_R(ws, i) ((ws)->model.R)  /* R does not depend on the stage (problem_config.h): one copy, of stage 0 */
 #else
-#define STAGE_R(ws, i) ((ws)->R + (size_t)(i) * UU)
+#define STAGE_R(ws, i) ((ws)->model.R + (size_t)(i) * UU)
 #endif
 /* the state cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows'
  * penalty model added (elastic_lq) */
-#define LQ_Q(ws, i) ((ws)->ex[i] ? (ws)->Ql + (size_t)(i) * XX : (ws)->Q + (size_t)(i) * XX)
-#define LQ_q(ws, i) ((ws)->ex[i] ? (ws)->ql + (size_t)(i) * NX : (ws)->q + (size_t)(i) * NX)
+#define LQ_Q(ws, i) ((ws)->elastic.ex[i] ? (ws)->elastic.Ql + (size_t)(i) * XX : (ws)->model.Q + (size_t)(i) * XX)
+#define LQ_q(ws, i) ((ws)->elastic.ex[i] ? (ws)->elastic.ql + (size_t)(i) * NX : (ws)->model.q + (size_t)(i) * NX)
 
 /* one junction's secant sample (active_set.update_active): the junction of row c (inward = +1 at an
  * arc start, -1 at an arc end) now at position was at a, with multiplier g */
@@ -72,81 +72,115 @@ typedef struct {
  * would end the loop early as if the set had been seen: harmless (the best re-solve is taken). */
 #define TK_MAX_SEEN 1024
 
+/* The local model (linearize.py) at the nominal xs, us: cost blocks, dynamics' Jacobians, every row
+ * (rho: NR per stage, ProjectedILQR.rows) and its gradient; the mixed rows' multipliers whose
+ * curvature the next model takes */
+typedef struct {
+    double cost;
+    double *q, *Q, *r, *R, *P, qN[NX], QN[XX], CN[XX];  /* CN: the terminal residual's curvature */
+    double *A, *B;  /* the dynamics' Jacobians A_i (NX x NX), B_i (NX x NU); not stored when TK_KINEMATIC */
+    double *rho, *drho, *rho0;  /* rho0: the clearances at x_0 (stage 0 of every trial) */
+    /* the mixed rows' gradients at stage i = 0..N-1 (rows of row stage i + 1): F = drho/dx_i, E = drho/du_i */
+    double *hF, *hE;
+    /* the mixed rows' multipliers (N x NI, ProjectedILQR.input_multipliers) of the last step taken,
+     * whose curvature the next model takes when have_mlam, and of the step being searched */
+    double *mlam, *mlam_step;
+    int have_mlam;
+} tk_model;
+
+/* Elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
+ * as the quadratic model of their penalty: Ql, ql (stage i < N) and QNl, qNl (stage N) are the
+ * LQ's cost blocks where ex[i], exN (velocity rows are never elastic) */
+typedef struct {
+    int n;             /* 0 unless some violated row lies deeper than TK_ELASTIC_FLOOR (then all are elastic) */
+    double w;          /* the w the copies were made with (NaN: none yet for this model) */
+    double *Ql, *ql, QNl[XX], qNl[NX];
+    unsigned char *ex, exN;
+} tk_elastic_rows;
+
+/* The active set (active_set.py) */
+typedef struct {
+    /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
+    double bnd[NR], rtol[NR];
+    unsigned char *active, *new_active, *prev_active, *violated;
+    tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
+    int n_samples;
+    uint64_t seen[TK_MAX_SEEN];  /* hashes of the active sets of the current step() */
+    double *delta;  /* the rows' targets */
+} tk_active_set;
+
+/* The projection per stage (projection.py) and its scratch */
+typedef struct {
+    int *nrow, *rowidx, *rank, *freeidx, *supp, *nsupp;
+    unsigned char *sel, *used;  /* Z is a column selection; the active rows each projection used */
+    int valid;  /* projections of the current model exist (used is valid) */
+    int any;    /* projections of an earlier model exist (used is valid) */
+    int hi;     /* highest stage re-projected by the last project() (-1: none) */
+    double *scale, *Theta, *Gamma, *Z, *pinv;
+    /* scratch of one projection */
+    double E[NR * NU], V[UU], sv[NU];
+    double En[NCA * NX + NX * NU], nrm[NCA * NX + NX * NU + XX + UU + NX + NU];  /* the norms' inputs, work */
+} tk_projection;
+
+/* The LQ solution (lq.py): value function, policy, the linear forward pass; chg: the rows' first-order
+ * change along the step (row_change); lam: holding multipliers of the active rows (lambda = -nu, 0
+ * elsewhere), lam_max their largest (>= 0) */
+typedef struct {
+    double *S, *s, *K, *k;
+    int bw_valid;                      /* S, s, K, k of the stages are those of the current projections */
+    double bw_mu;                      /* ... computed with this mu */
+    double *dx, *du;
+    double *chg, *lam, lam_max;
+} tk_lq_solution;
+
+/* The elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
+ * Newton directions, the elimination's S, T, a, b, r_p, the trial iterate; per stage the
+ * Newton system's blocks, gains and step, the QP's iterate d and its gains */
+typedef struct {
+    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *pg;
+    double *ts, *tt, *tl, *tn;
+    double bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
+    double w;      /* the penalty weight of the QP being solved */
+    double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
+    double *Pq;  /* the Newton system's cross terms: P + the mixed rows' W E F^T (TK_NI > 0 only) */
+} tk_elastic_qp;
+
+/* The line search's second-order correction of a full step (ProjectedILQR.second_order,
+ * line_search): the step's policy, targets, rows and proposed rows, kept while its corrections are
+ * tried; e: the rows' curvature residual, added to the elastic QP's rows while shift */
+typedef struct {
+    double *K, *k, *delta, *e;
+    unsigned char *active, *new_active;
+    int shift;
+} tk_correction;
+
+/* Timings and counts of a solve (tk_output) */
+typedef struct {
+    double t_lin, t_proj, t_bw, t_fw;
+    int n_backward, n_rollouts, n_backward_stages, n_projected;
+} tk_counters;
+
 struct tk_workspace {
     /* the generated kernels' work vector first, at the 64-byte aligned start of the block
      * (tk_create): where it fell as the struct grew, the linearisation ran 2x slower at N = 5000 */
     double w[TK_SZ_W + 1];
     int N;
-    /* trajectories */
-    double *xs, *us, *xs_new, *us_new;
-    /* local model (linearize.py); rho, rho_new: every row (NR per stage, ProjectedILQR.rows) */
-    double cost;
-    double *q, *Q, *r, *R, *P, qN[NX], QN[XX], CN[XX];  /* CN: the terminal residual's curvature */
-    double *A, *B;  /* the dynamics' Jacobians A_i (NX x NX), B_i (NX x NU); not stored when TK_KINEMATIC */
-    double *rho, *drho, *rho_new, *rho0;
-    /* the mixed rows' gradients at stage i = 0..N-1 (rows of row stage i + 1): F = drho/dx_i, E = drho/du_i */
-    double *hF, *hE;
-    /* per row: boundary of the activation and hard-violation tolerance (ProjectedILQR.bound, row_tol) */
-    double bnd[NR], rtol[NR];
-    /* elastic rows (violated at the nominal, rho < -row_tol at stages 1..N: model.elastic) enter the LQ
-     * as the quadratic model of their penalty: Ql, ql (stage i < N) and QNl, qNl (stage N) are the
-     * LQ's cost blocks where ex[i], exN (velocity rows are never elastic) */
-    int n_elastic;     /* 0 unless some violated row lies deeper than TK_ELASTIC_FLOOR (then all are elastic) */
-    double elastic_w;  /* the w the copies were made with (NaN: none yet for this model) */
-    double *Ql, *ql, QNl[XX], qNl[NX];
-    unsigned char *ex, exN;
-    /* active set (active_set.py) */
-    unsigned char *active, *new_active, *prev_active, *violated;
-    tk_junction samples[TK_MAX_JUNCTIONS], moves[TK_MAX_JUNCTIONS];  /* secant samples (update_active) */
-    int n_samples;
-    uint64_t seen[TK_MAX_SEEN];  /* hashes of the active sets of the current step() */
-    /* delta: targets; chg: the rows' first-order change along the LQ step (row_change); lam: holding
-     * multipliers of the active rows (lambda = -nu, 0 elsewhere), lam_max their largest (>= 0) */
-    double *delta, *chg, *lam, lam_max;
-    /* projection per stage (projection.py) */
-    int *nrow, *rowidx, *rank, *freeidx, *supp, *nsupp;
-    unsigned char *sel, *proj_active;  /* Z is a column selection; active rows the projection used */
-    int proj_valid;                    /* projections of the current model exist (proj_active valid) */
-    int proj_any;                      /* projections of an earlier model exist (proj_active valid) */
-    int proj_hi;                       /* highest stage re-projected by the last project() (-1: none) */
-    double *scale, *Theta, *Gamma, *Z, *pinv;
-    /* backward pass (lq.py) */
-    double *S, *s, *K, *k;
-    int bw_valid;                      /* S, s, K, k of the stages are those of the current projections */
-    double bw_mu;                      /* ... computed with this mu */
-    /* linear forward pass */
-    double *dx, *du;
+    const tk_options *opt;
+    const tk_data *data;
     /* the generated kernels' arguments and integer work (their work vector w is the first member) */
     const double *arg[TK_SZ_ARG + 1];
     double *res[TK_SZ_RES + 1];
     long long iw[TK_SZ_IW + 1];
-    /* scratch of one projection */
-    double E[NR * NU], V[UU], sv[NU];
-    double En[NCA * NX + NX * NU], nrm[NCA * NX + NX * NU + XX + UU + NX + NU];  /* the norms' inputs, work */
-    /* timings */
-    double t_lin, t_proj, t_bw, t_fw;
-    int n_backward, n_rollouts, n_backward_stages, n_projected;
-    const tk_options *opt;
-    const tk_data *data;
-    /* the elastic QP (elastic_qp, l1qp.py): per row the slacks s, t, multipliers lambda, nu, their
-     * Newton directions, the elimination's S, T, a, b, r_p, the trial iterate; per stage the
-     * Newton system's blocks, gains and step, the QP's iterate d and its gains */
-    double *ps, *pt, *pl, *pn, *pds, *pdt, *pdl, *pdn, *pS, *pT, *pa, *pb, *prp, *pg;
-    double *ts, *tt, *tl, *tn;
-    double qp_bound;  /* no step lowers the QP's objective by more than this (its decrease along d + the duality gap) */
-    double qp_w;      /* the penalty weight of the QP being solved */
-    double *Qt, *qv, *Rt, *rv, *Kn, *kn, *ddx, *ddu, *ipdx, *ipdu, *ipK, *tdx, *tdu;
-    double *Pq;  /* the Newton system's cross terms: P + the mixed rows' W E F^T (TK_NI > 0 only) */
-    /* the second-order correction of a full step (ProjectedILQR.second_order, line_search): the
-     * step's policy, targets, rows and proposed rows, kept while its corrections are tried; soc_e:
-     * the rows' curvature residual, added to the elastic QP's rows while soc_shift */
-    double *soc_K, *soc_k, *soc_delta, *soc_e;
-    unsigned char *soc_active, *soc_new_active;
-    int soc_shift;
-    /* the mixed rows' multipliers (N x NI, ProjectedILQR.input_multipliers) of the last step taken,
-     * whose curvature the next model takes when have_mlam, and of the step being searched */
-    double *mlam, *mlam_step;
-    int have_mlam;
+    /* the nominal trajectory and the trial of the line search, with the trial's rows */
+    double *xs, *us, *xs_new, *us_new, *rho_new;
+    tk_model model;
+    tk_elastic_rows elastic;
+    tk_active_set act;
+    tk_projection proj;
+    tk_lq_solution lq;
+    tk_elastic_qp qp;
+    tk_correction soc;
+    tk_counters stats;
 };
 
 /* ------------------------------------------------------------------------------------------ */
@@ -261,7 +295,7 @@ static inline double khatib_slope(const tk_workspace *ws, int c, double rho)
 
 /* model.elastic: clearance row c of stage i >= 1 is violated at the nominal (velocity rows, which
  * bound u_{i-1} alone, are always pinned) */
-#define ELASTIC(ws, i, c) ((ws)->n_elastic && (i) > 0 && (c) < NC && (ws)->rho[(size_t)(i) * NR + (c)] < -(ws)->rtol[c])
+#define ELASTIC(ws, i, c) ((ws)->elastic.n && (i) > 0 && (c) < NC && (ws)->model.rho[(size_t)(i) * NR + (c)] < -(ws)->act.rtol[c])
 
 /* dx_{i+1} = A_i dx_i + B_i du_i (dx + dt du when TK_KINEMATIC) */
 static inline void propagate(const tk_workspace *ws, int i, const double *x, const double *u, double *xn)
@@ -271,7 +305,7 @@ static inline void propagate(const tk_workspace *ws, int i, const double *x, con
     (void)i;
     for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * u[a];
 #else
-    const double *A = ws->A + (size_t)i * XX, *B = ws->B + (size_t)i * NX * NU;
+    const double *A = ws->model.A + (size_t)i * XX, *B = ws->model.B + (size_t)i * NX * NU;
     for (int a = 0; a < NX; ++a) {
         double t = 0.0, v = 0.0;
         for (int b = 0; b < NX; ++b) t += A[a * NX + b] * x[b];

@@ -9,8 +9,8 @@
  * this step, or after max_inner solves, the step is the elastic QP's (elastic_qp, *elastic = 1, one
  * more solve). Returns the success of the solution ws holds; sets *inner (solves), *settled (the
  * rule kept its rows, or the elastic QP was solved), *lam_max (0 on failure) and *restore
- * (lambda . delta over the rows of a settled projected solution, else 0); ws->active holds the rows
- * of the solution, ws->new_active the proposed rows. */
+ * (lambda . delta over the rows of a settled projected solution, else 0); ws->act.active holds the rows
+ * of the solution, ws->act.new_active the proposed rows. */
 static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *settled, double *lam_max,
                 double *restore, int *elastic)
 {
@@ -19,44 +19,44 @@ static int step(tk_workspace *ws, double *mu, double w, int *inner_out, int *set
     for (int i = 0; i <= ws->N; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            ws->violated[ic] = ws->rho[ic] < ws->bnd[c] - ws->rtol[c];
-            if (ELASTIC(ws, i, c)) ws->active[ic] = 0;  /* violated rows enter as penalties, not rows */
+            ws->act.violated[ic] = ws->model.rho[ic] < ws->act.bnd[c] - ws->act.rtol[c];
+            if (ELASTIC(ws, i, c)) ws->act.active[ic] = 0;  /* violated rows enter as penalties, not rows */
         }
     elastic_lq(ws, w);
-    ws->n_samples = 0;  /* secant samples belong to one model */
+    ws->act.n_samples = 0;  /* secant samples belong to one model */
     int n_seen = 0;
-    ws->seen[n_seen++] = active_hash(ws->active, n1);
+    ws->act.seen[n_seen++] = active_hash(ws->act.active, n1);
     int inner;
     *settled = 0;
     *restore = 0.0;
     *elastic = 0;
     for (inner = 1; inner <= o->max_inner; ++inner) {
         if (!solve_lq(ws, mu)) {
-            memcpy(ws->new_active, ws->active, n1);
+            memcpy(ws->act.new_active, ws->act.active, n1);
             *inner_out = inner;
             *lam_max = 0.0;
             return 0;
         }
-        const double lmax = ws->lam_max;
+        const double lmax = ws->lq.lam_max;
         update_active(ws);
-        one_per_input(ws, ws->active, ws->new_active);
-        if (memcmp(ws->new_active, ws->active, n1) == 0) {
+        one_per_input(ws, ws->act.active, ws->act.new_active);
+        if (memcmp(ws->act.new_active, ws->act.active, n1) == 0) {
             /* the linear cost change that moving the rows to their targets costs (lambda . delta) */
             double r = 0.0;
             for (size_t ic = 0; ic < n1; ++ic)
-                if (ws->active[ic]) r += ws->lam[ic] * ws->delta[ic];
+                if (ws->act.active[ic]) r += ws->lq.lam[ic] * ws->act.delta[ic];
             *settled = 1;
             *inner_out = inner;
             *lam_max = lmax;
             *restore = r;
             return 1;
         }
-        const uint64_t h = active_hash(ws->new_active, n1);
+        const uint64_t h = active_hash(ws->act.new_active, n1);
         int repeated = 0;
-        for (int s = 0; s < n_seen && !repeated; ++s) repeated = ws->seen[s] == h;
+        for (int s = 0; s < n_seen && !repeated; ++s) repeated = ws->act.seen[s] == h;
         if (repeated || inner == o->max_inner) break;
-        if (n_seen < TK_MAX_SEEN) ws->seen[n_seen++] = h;
-        memcpy(ws->active, ws->new_active, n1);
+        if (n_seen < TK_MAX_SEEN) ws->act.seen[n_seen++] = h;
+        memcpy(ws->act.active, ws->act.new_active, n1);
     }
     *elastic = 1;
     const int ok = elastic_qp(ws, w, *mu, lam_max);
@@ -80,7 +80,7 @@ static int failed_start(tk_workspace *ws, tk_output *out, double t_start)
     memcpy(out->us, ws->us, sizeof(double) * (size_t)N * NU);
     if (NC) {
         clearance_inputs(ws, ws->xs);
-        ws->res[0] = ws->rho0;
+        ws->res[0] = ws->model.rho0;
         tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
     }
     out->cost = evaluate_trial(ws, ws->xs, ws->us);
@@ -100,10 +100,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     const size_t n1 = (size_t)(N + 1) * NR;
     ws->opt = o;
     ws->data = D;
-    ws->t_lin = ws->t_proj = ws->t_bw = ws->t_fw = 0.0;
-    ws->n_backward = ws->n_rollouts = ws->n_backward_stages = ws->n_projected = 0;
-    ws->proj_any = 0;
-    ws->soc_shift = ws->have_mlam = 0;
+    ws->stats.t_lin = ws->stats.t_proj = ws->stats.t_bw = ws->stats.t_fw = 0.0;
+    ws->stats.n_backward = ws->stats.n_rollouts = ws->stats.n_backward_stages = ws->stats.n_projected = 0;
+    ws->proj.any = 0;
+    ws->soc.shift = ws->model.have_mlam = 0;
     memset(out->K, 0, sizeof(double) * (size_t)N * UX);
     row_constants(ws);
 
@@ -117,40 +117,40 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
     if (!finite) return failed_start(ws, out, t_start);
     double t0 = now();
     linearize(ws);
-    ws->t_lin += now() - t0;
-    for (int c = 0; c < NC; ++c) ws->rho0[c] = ws->rho[c];
+    ws->stats.t_lin += now() - t0;
+    for (int c = 0; c < NC; ++c) ws->model.rho0[c] = ws->model.rho[c];
     /* rows at or past their boundary; row 0 inactive (x_0 is fixed) */
     for (int i = 0; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            ws->active[ic] = i > 0 && ws->rho[ic] < ws->bnd[c] + ws->rtol[c];
+            ws->act.active[ic] = i > 0 && ws->model.rho[ic] < ws->act.bnd[c] + ws->act.rtol[c];
         }
-    one_per_input(ws, NULL, ws->active);
+    one_per_input(ws, NULL, ws->act.active);
     double mu = o->mu0;
     double w = o->w_h;  /* exact-penalty weight: never below twice the largest holding multiplier */
     int status = TK_MAX_ITERATIONS, it = 0;
     double change_before = -1.0, change_last = -1.0;  /* the merit changes of the last two steps (-1: none) */
     for (it = 0; it < o->max_iter; ++it) {
         targets(ws);
-        memcpy(ws->prev_active, ws->active, n1);
+        memcpy(ws->act.prev_active, ws->act.active, n1);
         int inner = 0, rows_settled = 0, elastic = 0;
         double lam_max = 0.0, restore = 0.0;
         int ok = step(ws, &mu, w, &inner, &rows_settled, &lam_max, &restore, &elastic);
         /* penalty steering: a step that leaves the elastic rows no less violated raises w tenfold
          * (from 0: to TK_W_STEER_MIN), kept where it makes them at least TK_STEER_GAIN less deep; else
          * the held rows fix the step and it is taken at the weight before (ilqr.py's loop) */
-        double depth = ok && ws->n_elastic ? elastic_depth(ws) : 0.0;
-        while (ok && ws->n_elastic && w < TK_W_MAX && deepens(ws)) {
+        double depth = ok && ws->elastic.n ? elastic_depth(ws) : 0.0;
+        while (ok && ws->elastic.n && w < TK_W_MAX && deepens(ws)) {
             const double w_before = w, mu_before = mu;
             w = 10 * w > TK_W_STEER_MIN ? 10 * w : TK_W_STEER_MIN;
-            memcpy(ws->active, ws->prev_active, n1);
+            memcpy(ws->act.active, ws->act.prev_active, n1);
             int extra = 0;
             ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
             inner += extra;
             if (ok && elastic_depth(ws) >= (1 - TK_STEER_GAIN) * depth) {
                 w = w_before;
                 mu = mu_before;
-                memcpy(ws->active, ws->prev_active, n1);
+                memcpy(ws->act.active, ws->act.prev_active, n1);
                 extra = 0;
                 ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
                 inner += extra;
@@ -159,7 +159,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             if (ok) depth = elastic_depth(ws);
         }
         if (rows_settled && 2 * lam_max > w) w = 2 * lam_max;  /* max(w, 2 lam_max), settled steps only */
-        const double phi = merit(ws, ws->cost, ws->rho, w);
+        const double phi = merit(ws, ws->model.cost, ws->model.rho, w);
         const double stop = o->tol * (1 + fabs(phi));
         /* a linear tail leaves change / (1 - r) where a step's change is small: the stop tests
          * compare to stop (1 - r) what they measure (ilqr.tail_rate) */
@@ -171,7 +171,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         for (int rep = 0; rep <= o->max_mu_increases; ++rep) {  /* on a failed search: more regularisation */
             if (!ok) break;
             model_decrease(ws, w, &pred, &slope);
-            if (fresh && (elastic ? ws->qp_bound <= stop_flat
+            if (fresh && (elastic ? ws->qp.bound <= stop_flat
                                   : fabs(slope - restore) <= stop_flat && restore >= -stop_flat)) {
                 /* the projected step's first-order effect is only that of moving its rows to their
                  * targets (g.d = lambda.delta - d^T H d for the LQ's solution): d^T H d ~ 0, stationary
@@ -181,7 +181,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
                 if (mu > o->mu0 && !refreshed) {
                     refreshed = 1;
                     mu = o->mu0;
-                    memcpy(ws->active, ws->prev_active, n1);
+                    memcpy(ws->act.active, ws->act.prev_active, n1);
                     int extra = 0;
                     ok = step(ws, &mu, w, &extra, &rows_settled, &lam_max, &restore, &elastic);
                     inner += extra;
@@ -214,7 +214,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             if (slope < 0) {
                 t0 = now();
                 found = line_search(ws, phi, slope, w, elastic, mu, &alpha, &phi_new, &cost_new);
-                ws->t_fw += now() - t0;
+                ws->stats.t_fw += now() - t0;
                 if (found) break;
             }
             fresh = 0;
@@ -230,10 +230,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             }
         }
         int nact = 0;
-        for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
-        out->h_cost[it] = ws->cost;
+        for (size_t ic = 0; ic < n1; ++ic) nact += ws->act.active[ic];
+        out->h_cost[it] = ws->model.cost;
         out->h_merit[it] = phi;
-        out->h_violation[it] = violation(ws, ws->rho);
+        out->h_violation[it] = violation(ws, ws->model.rho);
         out->h_active_rows[it] = nact;
         out->h_step[it] = found ? alpha : 0.0;
         out->h_regularization[it] = mu;
@@ -241,7 +241,7 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         out->h_predicted[it] = pred;
         out->h_slope[it] = slope;
         out->h_penalty[it] = w;
-        const int feas = feasible(ws, ws->rho);
+        const int feas = feasible(ws, ws->model.rho);
         if (!found) {
             /* no descent left: a stationary, feasible nominal with settled rows is converged */
             const int stationary = ok && flat;
@@ -249,10 +249,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
             ++it;
             break;
         }
-        memcpy(out->K, ws->K, sizeof(double) * (size_t)N * UX);
+        memcpy(out->K, ws->lq.K, sizeof(double) * (size_t)N * UX);
         if (NI) {  /* the multipliers of the mixed rows whose curvature the next model takes */
-            memcpy(ws->mlam, ws->mlam_step, sizeof(double) * (size_t)N * NI);
-            ws->have_mlam = 1;
+            memcpy(ws->model.mlam, ws->model.mlam_step, sizeof(double) * (size_t)N * NI);
+            ws->model.have_mlam = 1;
         }
         /* Levenberg-Marquardt schedule: a full step that realised at least TK_RATIO of the model's
          * decrease relaxes the regularisation; one that realised less, or a step cut to a quarter
@@ -268,10 +268,10 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         }
         memcpy(ws->xs, ws->xs_new, sizeof(double) * (size_t)(N + 1) * NX);
         memcpy(ws->us, ws->us_new, sizeof(double) * (size_t)N * NU);
-        ws->cost = cost_new;  /* the trial's evaluation, until (unless) the next model replaces it */
-        memcpy(ws->rho, ws->rho_new, sizeof(double) * n1);
-        const int settled = rows_settled && memcmp(ws->active, ws->prev_active, n1) == 0;
-        memcpy(ws->active, ws->new_active, n1);  /* the next iteration starts from the proposed rows */
+        ws->model.cost = cost_new;  /* the trial's evaluation, until (unless) the next model replaces it */
+        memcpy(ws->model.rho, ws->rho_new, sizeof(double) * n1);
+        const int settled = rows_settled && memcmp(ws->act.active, ws->act.prev_active, n1) == 0;
+        memcpy(ws->act.active, ws->act.new_active, n1);  /* the next iteration starts from the proposed rows */
         /* a full step (a cut one changes little) whose change, with the linear tail that would follow
          * it, is small */
         change_before = change_last;
@@ -285,28 +285,28 @@ int tk_solve(tk_workspace *ws, const tk_options *o, const tk_data *D, const doub
         if (it + 1 < o->max_iter) {  /* the model of the next iteration (none after the last) */
             t0 = now();
             linearize(ws);
-            ws->t_lin += now() - t0;
+            ws->stats.t_lin += now() - t0;
         }
     }
     for (int c = 0; c < NC; ++c)
-        if (ws->rho0[c] < -D->row_tol[c]) status = TK_INFEASIBLE_START;
+        if (ws->model.rho0[c] < -D->row_tol[c]) status = TK_INFEASIBLE_START;
     int nact = 0;
-    for (size_t ic = 0; ic < n1; ++ic) nact += ws->active[ic];
+    for (size_t ic = 0; ic < n1; ++ic) nact += ws->act.active[ic];
     memcpy(out->xs, ws->xs, sizeof(double) * (size_t)(N + 1) * NX);
     memcpy(out->us, ws->us, sizeof(double) * (size_t)N * NU);
-    out->cost = ws->cost;
-    out->max_violation = problem_max_violation(ws, ws->xs, ws->us, ws->rho);  /* rho: last model or accepted trial */
+    out->cost = ws->model.cost;
+    out->max_violation = problem_max_violation(ws, ws->xs, ws->us, ws->model.rho);  /* rho: last model or accepted trial */
     out->iterations = it;
     out->status = status;
     out->active_rows = nact;
-    out->time_linearize = ws->t_lin;
-    out->time_project = ws->t_proj;
-    out->time_backward = ws->t_bw;
-    out->time_forward = ws->t_fw;
-    out->n_backward = ws->n_backward;
-    out->n_rollouts = ws->n_rollouts;
-    out->n_backward_stages = ws->n_backward_stages;
-    out->n_projected = ws->n_projected;
+    out->time_linearize = ws->stats.t_lin;
+    out->time_project = ws->stats.t_proj;
+    out->time_backward = ws->stats.t_bw;
+    out->time_forward = ws->stats.t_fw;
+    out->n_backward = ws->stats.n_backward;
+    out->n_rollouts = ws->stats.n_rollouts;
+    out->n_backward_stages = ws->stats.n_backward_stages;
+    out->n_projected = ws->stats.n_projected;
     out->time_total = now() - t_start;
     return status;
 }

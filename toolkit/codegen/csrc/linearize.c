@@ -60,8 +60,8 @@ static void input_rows(tk_workspace *ws, double *rho, const double *xs, const do
         ws->arg[2] = ws->data->params;
         ws->res[0] = rho + (size_t)(i + 1) * NR + NMIX;
         if (jac) {
-            ws->res[1] = ws->hF + (size_t)i * NI * NX;
-            ws->res[2] = ws->hE + (size_t)i * NI * NU;
+            ws->res[1] = ws->model.hF + (size_t)i * NI * NX;
+            ws->res[2] = ws->model.hE + (size_t)i * NI * NU;
             tk_input_rows_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
         } else {
             tk_input_rows(ws->arg, ws->res, ws->iw, ws->w, 0);
@@ -76,14 +76,14 @@ static void convexify(tk_workspace *ws)
 {
     double A[XX], B[XX], V[XX], sv[NX];
     for (int a = 0; a < NX; ++a)
-        for (int b = 0; b < NX; ++b) A[a * NX + b] = 0.5 * (ws->CN[a * NX + b] + ws->CN[b * NX + a]);
+        for (int b = 0; b < NX; ++b) A[a * NX + b] = 0.5 * (ws->model.CN[a * NX + b] + ws->model.CN[b * NX + a]);
     memcpy(B, A, sizeof A);
     tk_jacobi_svd(NX, NX, B, NX, V, sv, 60);
     for (int a = 0; a < NX; ++a)
         for (int b = 0; b < NX; ++b) {
             double t = 0.0;
             for (int k = 0; k < NX; ++k) t += V[a * NX + k] * sv[k] * V[b * NX + k];
-            ws->QN[a * NX + b] += 0.5 * (A[a * NX + b] + t);
+            ws->model.QN[a * NX + b] += 0.5 * (A[a * NX + b] + t);
         }
 }
 
@@ -101,7 +101,7 @@ static void input_curvature(tk_workspace *ws)
     enum { Z = NX + NU };
     double H[Z * Z], A[Z * Z], V[Z * Z], sv[Z];
     for (int i = 0; i < ws->N; ++i) {
-        const double *lam = ws->mlam + (size_t)i * NI;
+        const double *lam = ws->model.mlam + (size_t)i * NI;
         int any = 0;
         for (int k = 0; k < NI; ++k) any |= lam[k] > 0;
         if (!any) continue;
@@ -115,7 +115,7 @@ static void input_curvature(tk_workspace *ws)
             for (int b = 0; b < Z; ++b) A[a * Z + b] = 0.5 * (H[a * Z + b] + H[b * Z + a]);
         memcpy(H, A, sizeof H);
         tk_jacobi_svd(Z, Z, H, Z, V, sv, 60);
-        double *Q = ws->Q + (size_t)i * XX, *R = ws->R + (size_t)i * UU, *P = ws->P + (size_t)i * UX;
+        double *Q = ws->model.Q + (size_t)i * XX, *R = ws->model.R + (size_t)i * UU, *P = ws->model.P + (size_t)i * UX;
         for (int a = 0; a < Z; ++a)
             for (int b = 0; b < Z; ++b) {
                 double t = 0.0;
@@ -136,60 +136,60 @@ void linearize(tk_workspace *ws)
     for (int i = 0; i < N; ++i) {
         stage_inputs(ws, ws->xs, ws->us, i);
         ws->res[0] = &l;
-        ws->res[1] = ws->q + (size_t)i * NX;
-        ws->res[2] = ws->Q + (size_t)i * XX;
-        ws->res[3] = ws->r + (size_t)i * NU;
+        ws->res[1] = ws->model.q + (size_t)i * NX;
+        ws->res[2] = ws->model.Q + (size_t)i * XX;
+        ws->res[3] = ws->model.r + (size_t)i * NU;
         /* R of p alone (TK_R_CONST: the control terms' weights are runtime data) is the same at
          * every stage: computed at the first */
-        ws->res[4] = TK_R_CONST ? (i == 0 ? ws->R : NULL) : ws->R + (size_t)i * UU;
-        ws->res[5] = TK_P_ZERO ? NULL : ws->P + (size_t)i * UX;
+        ws->res[4] = TK_R_CONST ? (i == 0 ? ws->model.R : NULL) : ws->model.R + (size_t)i * UU;
+        ws->res[5] = TK_P_ZERO ? NULL : ws->model.P + (size_t)i * UX;
         tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
 #if !TK_KINEMATIC
         ws->arg[0] = ws->xs + (size_t)i * NX;
         ws->arg[1] = ws->us + (size_t)i * NU;
-        ws->res[0] = ws->A + (size_t)i * XX;
-        ws->res[1] = ws->B + (size_t)i * NX * NU;
+        ws->res[0] = ws->model.A + (size_t)i * XX;
+        ws->res[1] = ws->model.B + (size_t)i * NX * NU;
         tk_dynamics_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
 #endif
     }
     terminal_inputs(ws, ws->xs + (size_t)N * NX);
     ws->res[0] = &l;
-    ws->res[1] = ws->qN;
-    ws->res[2] = ws->QN;
-    ws->res[3] = ws->CN;
+    ws->res[1] = ws->model.qN;
+    ws->res[2] = ws->model.QN;
+    ws->res[3] = ws->model.CN;
     tk_terminal_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
     if (ws->opt->curvature) convexify(ws);
-    ws->cost = cost + l;
+    ws->model.cost = cost + l;
     if (NC) {
         for (int i = 0; i <= N; ++i) {
             clearance_inputs(ws, ws->xs + (size_t)i * NX);
-            ws->res[0] = ws->rho + (size_t)i * NR;
-            ws->res[1] = ws->drho + (size_t)i * NC * NX;
+            ws->res[0] = ws->model.rho + (size_t)i * NR;
+            ws->res[1] = ws->model.drho + (size_t)i * NC * NX;
             tk_clearance_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
         }
     }
-    velocity_rows(ws, ws->rho, ws->us);
-    if (NI) input_rows(ws, ws->rho, ws->xs, ws->us, 1);
+    velocity_rows(ws, ws->model.rho, ws->us);
+    if (NI) input_rows(ws, ws->model.rho, ws->xs, ws->us, 1);
 #if TK_NI > 0
     /* with the mixed rows' multipliers of the last step, near feasibility: their curvature (_model) */
-    if (ws->have_mlam && violation_of(ws, ws->rho, NR) <= TK_CURVED_FLOOR) input_curvature(ws);
+    if (ws->model.have_mlam && violation_of(ws, ws->model.rho, NR) <= TK_CURVED_FLOOR) input_curvature(ws);
 #endif
     /* rows violated at the nominal are elastic while one of them lies deeper than the floor; near
      * feasibility they are pinned instead (ProjectedILQR._model) */
     int n_elastic = 0, deep = 0;
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NC; ++c) {
-            const double rho = ws->rho[(size_t)i * NR + c];
-            n_elastic += rho < -ws->rtol[c];
-            deep |= rho < -ws->rtol[c] && rho < -TK_ELASTIC_FLOOR;
+            const double rho = ws->model.rho[(size_t)i * NR + c];
+            n_elastic += rho < -ws->act.rtol[c];
+            deep |= rho < -ws->act.rtol[c] && rho < -TK_ELASTIC_FLOOR;
         }
-    ws->n_elastic = deep ? n_elastic : 0;
-    ws->elastic_w = NAN;
-    memset(ws->ex, 0, (size_t)N);
-    ws->exN = 0;
-    ws->proj_valid = 0;  /* a new model: every projection and backward stage is stale */
-    ws->bw_valid = 0;
+    ws->elastic.n = deep ? n_elastic : 0;
+    ws->elastic.w = NAN;
+    memset(ws->elastic.ex, 0, (size_t)N);
+    ws->elastic.exN = 0;
+    ws->proj.valid = 0;  /* a new model: every projection and backward stage is stale */
+    ws->lq.bw_valid = 0;
 }
 
 /* cost of (xs, us), and its rows into ws->rho_new (clearances at stages 1..N, row 0 from rho0;
@@ -209,7 +209,7 @@ double evaluate_trial(tk_workspace *ws, const double *xs, const double *us)
     tk_terminal_cost(ws->arg, ws->res, ws->iw, ws->w, 0);
     cost += l;
     if (NC) {
-        for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->rho0[c];  /* x_0 = q0 */
+        for (int c = 0; c < NC; ++c) ws->rho_new[c] = ws->model.rho0[c];  /* x_0 = q0 */
         for (int i = 1; i <= N; ++i) {
             clearance_inputs(ws, xs + (size_t)i * NX);
             ws->res[0] = ws->rho_new + (size_t)i * NR;
@@ -326,7 +326,7 @@ void tk_evaluate(tk_workspace *ws, const tk_data *D, const double *xs, const dou
     ws->data = D;
     if (NC) {  /* row 0 at x_0, as linearize() would give it */
         clearance_inputs(ws, xs);
-        ws->res[0] = ws->rho0;
+        ws->res[0] = ws->model.rho0;
         tk_clearance(ws->arg, ws->res, ws->iw, ws->w, 0);
     }
     *cost = evaluate_trial(ws, xs, us);

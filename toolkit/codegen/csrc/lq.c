@@ -8,33 +8,33 @@
  * when w changes (the backward pass is then stale). */
 void elastic_lq(tk_workspace *ws, double w)
 {
-    if (!ws->n_elastic || ws->elastic_w == w) return;
+    if (!ws->elastic.n || ws->elastic.w == w) return;
     const int N = ws->N;
-    ws->elastic_w = w;
-    ws->bw_valid = 0;
-    memset(ws->ex, 0, (size_t)N);
-    ws->exN = 0;
+    ws->elastic.w = w;
+    ws->lq.bw_valid = 0;
+    memset(ws->elastic.ex, 0, (size_t)N);
+    ws->elastic.exN = 0;
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NC; ++c) {
             if (!ELASTIC(ws, i, c)) continue;
-            const double rho = ws->rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fmax(fabs(rho), TK_ELASTIC_FLOOR), br = beta * rho;
-            const double *g = ws->drho + ((size_t)i * NC + c) * NX;
+            const double rho = ws->model.rho[(size_t)i * NR + c], beta = ws->opt->elastic * w / fmax(fabs(rho), TK_ELASTIC_FLOOR), br = beta * rho;
+            const double *g = ws->model.drho + ((size_t)i * NC + c) * NX;
             double *Qb, *qb;
             if (i < N) {
-                Qb = ws->Ql + (size_t)i * XX;
-                qb = ws->ql + (size_t)i * NX;
-                if (!ws->ex[i]) {
-                    memcpy(Qb, ws->Q + (size_t)i * XX, sizeof(double) * XX);
-                    memcpy(qb, ws->q + (size_t)i * NX, sizeof(double) * NX);
-                    ws->ex[i] = 1;
+                Qb = ws->elastic.Ql + (size_t)i * XX;
+                qb = ws->elastic.ql + (size_t)i * NX;
+                if (!ws->elastic.ex[i]) {
+                    memcpy(Qb, ws->model.Q + (size_t)i * XX, sizeof(double) * XX);
+                    memcpy(qb, ws->model.q + (size_t)i * NX, sizeof(double) * NX);
+                    ws->elastic.ex[i] = 1;
                 }
             } else {
-                Qb = ws->QNl;
-                qb = ws->qNl;
-                if (!ws->exN) {
-                    memcpy(Qb, ws->QN, sizeof(double) * XX);
-                    memcpy(qb, ws->qN, sizeof(double) * NX);
-                    ws->exN = 1;
+                Qb = ws->elastic.QNl;
+                qb = ws->elastic.qNl;
+                if (!ws->elastic.exN) {
+                    memcpy(Qb, ws->model.QN, sizeof(double) * XX);
+                    memcpy(qb, ws->model.qN, sizeof(double) * NX);
+                    ws->elastic.exN = 1;
                 }
             }
             for (int a = 0; a < NX; ++a) {
@@ -201,14 +201,14 @@ static int stage(tk_workspace *ws, int i, double mu)
 {
     double C[MM], G[MM], g[M], Shat[MM], shat[M];
     unsigned char act[M];
-    const double *Sn = ws->S + (size_t)(i + 1) * MM, *sn = ws->s + (size_t)(i + 1) * M;
+    const double *Sn = ws->lq.S + (size_t)(i + 1) * MM, *sn = ws->lq.s + (size_t)(i + 1) * M;
     const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
-    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * M;
+    const double *R = STAGE_R(ws, i), *r = ws->model.r + (size_t)i * M;
 #if !TK_P_ZERO
-    const double *P = ws->P + (size_t)i * MM;
+    const double *P = ws->model.P + (size_t)i * MM;
 #endif
-    double *K = ws->K + (size_t)i * MM, *k = ws->k + (size_t)i * M;
-    double *S = ws->S + (size_t)i * MM, *s = ws->s + (size_t)i * M;
+    double *K = ws->lq.K + (size_t)i * MM, *k = ws->lq.k + (size_t)i * M;
+    double *S = ws->lq.S + (size_t)i * MM, *s = ws->lq.s + (size_t)i * M;
     /* full input space: C = Hu = R + dt^2 S', G = Gu = P + dt S', g = gu = r + dt s';
      * Shat = Q + S', shat = q + s' (the unconstrained A_t = I) */
     for (int a = 0; a < M; ++a) {
@@ -233,12 +233,12 @@ static int stage(tk_workspace *ws, int i, double mu)
         C[a * M + a] += R[a * M + a];
 #endif
     }
-    if (ws->nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k);
+    if (ws->proj.nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k);
 
     /* constrained: du = Theta + Gamma dx + Z v; Theta and Gamma vanish outside the support T */
-    const int p = M - ws->rank[i];
-    const double *Th = ws->Theta + (size_t)i * M, *Ga = ws->Gamma + (size_t)i * MM;
-    const int *T = ws->supp + (size_t)i * M, nt = ws->nsupp[i];
+    const int p = M - ws->proj.rank[i];
+    const double *Th = ws->proj.Theta + (size_t)i * M, *Ga = ws->proj.Gamma + (size_t)i * MM;
+    const int *T = ws->proj.supp + (size_t)i * M, nt = ws->proj.nsupp[i];
     unsigned char inT[M];
     for (int a = 0; a < M; ++a) inT[a] = 0;
     for (int c = 0; c < nt; ++c) inT[T[c]] = 1;
@@ -327,10 +327,10 @@ static int stage(tk_workspace *ws, int i, double mu)
         }
     }
     double L[MM], l[M];
-    if (ws->sel[i]) {
+    if (ws->proj.sel[i]) {
         /* Z = columns F of I: the fixed coordinates become padding */
         for (int a = 0; a < M; ++a) act[a] = 0;
-        const int *F = ws->freeidx + (size_t)i * M;
+        const int *F = ws->proj.freeidx + (size_t)i * M;
         for (int j = 0; j < p; ++j) act[F[j]] = 1;
         for (int a = 0; a < M; ++a)
             if (!act[a]) {
@@ -349,7 +349,7 @@ static int stage(tk_workspace *ws, int i, double mu)
         return 0;
     }
     /* general Z (C holds Hu, G and g the substituted GG and gg) */
-    return nullspace_stage(C, G, g, ws->Z + (size_t)i * MM, p, Th, Ga, mu, Shat, shat, S, s, K, k);
+    return nullspace_stage(C, G, g, ws->proj.Z + (size_t)i * MM, p, Th, Ga, mu, Shat, shat, S, s, K, k);
 }
 
 #else
@@ -363,12 +363,12 @@ static int stage(tk_workspace *ws, int i, double mu)
  * (the matrices of lq.backward_pass, in fewer operations). */
 static int stage(tk_workspace *ws, int i, double mu)
 {
-    const double *Sn = ws->S + (size_t)(i + 1) * XX, *sn = ws->s + (size_t)(i + 1) * NX;
-    const double *A = ws->A + (size_t)i * XX, *B = ws->B + (size_t)i * NX * NU;
+    const double *Sn = ws->lq.S + (size_t)(i + 1) * XX, *sn = ws->lq.s + (size_t)(i + 1) * NX;
+    const double *A = ws->model.A + (size_t)i * XX, *B = ws->model.B + (size_t)i * NX * NU;
     const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
-    const double *R = STAGE_R(ws, i), *r = ws->r + (size_t)i * NU;
-    double *K = ws->K + (size_t)i * UX, *k = ws->k + (size_t)i * NU;
-    double *S = ws->S + (size_t)i * XX, *s = ws->s + (size_t)i * NX;
+    const double *R = STAGE_R(ws, i), *r = ws->model.r + (size_t)i * NU;
+    double *K = ws->lq.K + (size_t)i * UX, *k = ws->lq.k + (size_t)i * NU;
+    double *S = ws->lq.S + (size_t)i * XX, *s = ws->lq.s + (size_t)i * NX;
     double SA[XX], SB[NX * NU], Hu[UU], Gu[UX], gu[NU], Shat[XX], shat[NX];
     unsigned char act[NU];
     /* SA = S' A, SB = S' B */
@@ -390,7 +390,7 @@ static int stage(tk_workspace *ws, int i, double mu)
 #if TK_P_ZERO
             double v = 0.0;
 #else
-            double v = ws->P[(size_t)i * UX + a * NX + b];
+            double v = ws->model.P[(size_t)i * UX + a * NX + b];
 #endif
             for (int c = 0; c < NX; ++c) v += B[c * NU + a] * SA[c * NX + b];
             Gu[a * NX + b] = v;
@@ -404,7 +404,7 @@ static int stage(tk_workspace *ws, int i, double mu)
             Hu[a * NU + b] = Hu[b * NU + a] = 0.5 * ((R[a * NU + b] + v) + (R[b * NU + a] + w));
         }
     }
-    if (ws->nrow[i] == 0) {
+    if (ws->proj.nrow[i] == 0) {
         /* Z = I, Theta = Gamma = 0: Shat = Q + A^T SA, shat = q + A^T s' */
         for (int a = 0; a < NX; ++a) {
             double t = q[a];
@@ -419,8 +419,8 @@ static int stage(tk_workspace *ws, int i, double mu)
         for (int a = 0; a < NU; ++a) act[a] = 1;
         return riccati_core(Hu, Gu, gu, act, mu, Shat, shat, S, s, K, k);
     }
-    const int p = NU - ws->rank[i];
-    const double *Th = ws->Theta + (size_t)i * NU, *Ga = ws->Gamma + (size_t)i * UX, *Z = ws->Z + (size_t)i * UU;
+    const int p = NU - ws->proj.rank[i];
+    const double *Th = ws->proj.Theta + (size_t)i * NU, *Ga = ws->proj.Gamma + (size_t)i * UX, *Z = ws->proj.Z + (size_t)i * UU;
     /* A_t = A + B Gamma, S'A_t = SA + SB Gamma, b_t = B Theta, s_plus = s' + S' b_t */
     double At[XX], SAt[XX], bt[NX], sp[NX];
     for (int a = 0; a < NX; ++a) {
@@ -460,7 +460,7 @@ static int stage(tk_workspace *ws, int i, double mu)
         double t = q[a];
         for (int c = 0; c < NU; ++c) t += Ga[c * NX + a] * rth[c];
 #if !TK_P_ZERO
-        const double *P = ws->P + (size_t)i * UX;
+        const double *P = ws->model.P + (size_t)i * UX;
         for (int c = 0; c < NU; ++c) t += P[c * NX + a] * Th[c];
 #endif
         for (int c = 0; c < NX; ++c) t += At[c * NX + a] * sp[c];
@@ -500,18 +500,18 @@ static int backward(tk_workspace *ws, double mu, int hi)
     const int N = ws->N;
     if (hi >= N - 1) {
         hi = N - 1;
-        double *S = ws->S + (size_t)N * XX, *s = ws->s + (size_t)N * NX;
+        double *S = ws->lq.S + (size_t)N * XX, *s = ws->lq.s + (size_t)N * NX;
         for (int a = 0; a < NX; ++a) {
-            const double *QN = ws->exN ? ws->QNl : ws->QN, *qN = ws->exN ? ws->qNl : ws->qN;
+            const double *QN = ws->elastic.exN ? ws->elastic.QNl : ws->model.QN, *qN = ws->elastic.exN ? ws->elastic.qNl : ws->model.qN;
             for (int b = 0; b < NX; ++b) S[a * NX + b] = 0.5 * (QN[a * NX + b] + QN[b * NX + a]);
             s[a] = qN[a];
         }
     }
     for (int i = hi; i >= 0; --i) {
-        ++ws->n_backward_stages;
+        ++ws->stats.n_backward_stages;
 #if defined(__GNUC__)
         if (i >= 2) {  /* the sweep runs down in memory, which hardware prefetchers follow poorly */
-            const char *pq = (const char *)(ws->Q + (size_t)(i - 2) * XX);
+            const char *pq = (const char *)(ws->model.Q + (size_t)(i - 2) * XX);
             for (size_t off = 0; off < sizeof(double) * XX; off += 64) __builtin_prefetch(pq + off);
         }
 #endif
@@ -531,7 +531,7 @@ void row_change(const tk_workspace *ws, const double *dx, const double *du, doub
     for (int i = 0; i <= ws->N; ++i) {
         double t[NCA];
         double *chg = chg_all + (size_t)i * NR;
-        tk_drho_times(ws->drho + (size_t)i * NC * NX, dx + (size_t)i * NX, t);
+        tk_drho_times(ws->model.drho + (size_t)i * NC * NX, dx + (size_t)i * NX, t);
         for (int c = 0; c < NC; ++c) chg[c] = t[c];
         if (i == 0) {
             for (int c = NC; c < NR; ++c) chg[c] = 0.0;
@@ -543,7 +543,7 @@ void row_change(const tk_workspace *ws, const double *dx, const double *du, doub
             }
             const double *x = dx + (size_t)(i - 1) * NX;
             for (int k = 0; k < NI; ++k) {
-                const double *E = ws->hE + ((size_t)(i - 1) * NI + k) * NU, *F = ws->hF + ((size_t)(i - 1) * NI + k) * NX;
+                const double *E = ws->model.hE + ((size_t)(i - 1) * NI + k) * NU, *F = ws->model.hF + ((size_t)(i - 1) * NI + k) * NX;
                 double e = 0.0, f = 0.0;
                 for (int a = 0; a < NU; ++a) e += E[a] * u[a];
                 for (int a = 0; a < NX; ++a) f += F[a] * x[a];
@@ -558,10 +558,10 @@ void row_change(const tk_workspace *ws, const double *dx, const double *du, doub
 static void forward_and_multipliers(tk_workspace *ws)
 {
     const int N = ws->N;
-    double *dx = ws->dx, *du = ws->du;
+    double *dx = ws->lq.dx, *du = ws->lq.du;
     for (int a = 0; a < NX; ++a) dx[a] = 0.0;
     for (int i = 0; i < N; ++i) {
-        const double *Ki = ws->K + (size_t)i * UX, *ki = ws->k + (size_t)i * NU, *x = dx + (size_t)i * NX;
+        const double *Ki = ws->lq.K + (size_t)i * UX, *ki = ws->lq.k + (size_t)i * NU, *x = dx + (size_t)i * NX;
         double *u = du + (size_t)i * NU, *xn = dx + (size_t)(i + 1) * NX;
         for (int a = 0; a < NU; ++a) {
             double fb = 0.0;
@@ -573,15 +573,15 @@ static void forward_and_multipliers(tk_workspace *ws)
     /* lam = -nu for the active rows (0 elsewhere, and for rows not enforced); lam_max = the largest
      * over the active rows, initial 0 (np.max(lam[active], initial=0.0): NaN propagates) */
     const size_t n1 = (size_t)(N + 1) * NR;
-    for (size_t ic = 0; ic < n1; ++ic) ws->lam[ic] = 0.0;
+    for (size_t ic = 0; ic < n1; ++ic) ws->lq.lam[ic] = 0.0;
     double lam_max = 0.0;
     for (int i = 0; i < N; ++i) {
-        const int k = ws->nrow[i];
+        const int k = ws->proj.nrow[i];
         if (!k) continue;
         /* the gradient on du_i: r + R du + P dx + B^T (s' + S' dx') (lq.row_multipliers) */
-        const double *Sn = ws->S + (size_t)(i + 1) * XX, *sn = ws->s + (size_t)(i + 1) * NX;
+        const double *Sn = ws->lq.S + (size_t)(i + 1) * XX, *sn = ws->lq.s + (size_t)(i + 1) * NX;
         const double *xn = dx + (size_t)(i + 1) * NX, *u = du + (size_t)i * NU;
-        const double *r = ws->r + (size_t)i * NU, *R = STAGE_R(ws, i);
+        const double *r = ws->model.r + (size_t)i * NU, *R = STAGE_R(ws, i);
         double grad[NU], cs[NX];
         for (int a = 0; a < NX; ++a) {
             double t = sn[a];
@@ -596,32 +596,32 @@ static void forward_and_multipliers(tk_workspace *ws)
             for (int b = 0; b < NU; ++b) t += R[a * NU + b] * u[b];
 #endif
 #if !TK_P_ZERO
-            const double *P = ws->P + (size_t)i * UX, *x = dx + (size_t)i * NX;
+            const double *P = ws->model.P + (size_t)i * UX, *x = dx + (size_t)i * NX;
             for (int b = 0; b < NX; ++b) t += P[a * NX + b] * x[b];
 #endif
 #if TK_KINEMATIC
             grad[a] = t + DT * cs[a];
 #else
-            const double *B = ws->B + (size_t)i * NX * NU;
+            const double *B = ws->model.B + (size_t)i * NX * NU;
             double bc = 0.0;
             for (int b = 0; b < NX; ++b) bc += B[b * NU + a] * cs[b];
             grad[a] = t + bc;
 #endif
         }
-        const double *pinv = ws->pinv + (size_t)i * NU * NR;
-        const double *scale = ws->scale + (size_t)i * NR;
-        const int *idx = ws->rowidx + (size_t)i * NR;
+        const double *pinv = ws->proj.pinv + (size_t)i * NU * NR;
+        const double *scale = ws->proj.scale + (size_t)i * NR;
+        const int *idx = ws->proj.rowidx + (size_t)i * NR;
         for (int j = 0; j < k; ++j) {
             double t = 0.0;
             for (int a = 0; a < NU; ++a) t += pinv[j * NU + a] * grad[a];
             const double nu = -t / scale[j];  /* state row: nu_state[i + 1]; input row: nu_input[i] */
             const double lam = -nu;
-            ws->lam[(size_t)(i + 1) * NR + idx[j]] = lam;
+            ws->lq.lam[(size_t)(i + 1) * NR + idx[j]] = lam;
             lam_max = (lam > lam_max || isnan(lam)) ? lam : lam_max;
         }
     }
-    ws->lam_max = lam_max;
-    row_change(ws, dx, du, ws->chg);
+    ws->lq.lam_max = lam_max;
+    row_change(ws, dx, du, ws->lq.chg);
 }
 
 
@@ -633,23 +633,23 @@ int solve_lq(tk_workspace *ws, double *mu)
     double t0 = now();
     project(ws);
     double t1 = now();
-    ws->t_proj += t1 - t0;
+    ws->stats.t_proj += t1 - t0;
     int ok;
     for (;;) {
-        ++ws->n_backward;
+        ++ws->stats.n_backward;
         /* stages above the highest re-projected one are unchanged if mu is */
-        const int hi = ws->bw_valid && ws->bw_mu == *mu ? ws->proj_hi : ws->N - 1;
+        const int hi = ws->lq.bw_valid && ws->lq.bw_mu == *mu ? ws->proj.hi : ws->N - 1;
         ok = !backward(ws, *mu, hi);
-        ws->bw_valid = ok;
-        ws->bw_mu = *mu;
+        ws->lq.bw_valid = ok;
+        ws->lq.bw_mu = *mu;
         if (ok || *mu >= o->mu_max) break;
         double m2 = 10 * *mu;
         m2 = m2 > o->mu_min ? m2 : o->mu_min;
         *mu = m2 < o->mu_max ? m2 : o->mu_max;
     }
     double t2 = now();
-    ws->t_bw += t2 - t1;
+    ws->stats.t_bw += t2 - t1;
     if (ok) forward_and_multipliers(ws);
-    ws->t_fw += now() - t2;
+    ws->stats.t_fw += now() - t2;
     return ok;
 }

@@ -9,7 +9,7 @@ double merit(const tk_workspace *ws, double cost, const double *rho, double w)
     const tk_options *o = ws->opt;
     double hard = 0.0;
     for (int i = 1; i <= ws->N; ++i)
-        for (int c = 0; c < NR; ++c) hard += pos_part(-rho[(size_t)i * NR + c] - ws->rtol[c]);
+        for (int c = 0; c < NR; ++c) hard += pos_part(-rho[(size_t)i * NR + c] - ws->act.rtol[c]);
     double phi = cost + w * hard;
     if (o->mode == TK_MODE_FIELD) {
         double pot = 0.0;
@@ -46,7 +46,7 @@ int feasible(const tk_workspace *ws, const double *rho)
 {
     for (int i = 1; i <= ws->N; ++i)
         for (int c = 0; c < NR; ++c)
-            if (!(pos_part(-rho[(size_t)i * NR + c]) <= ws->rtol[c])) return 0;
+            if (!(pos_part(-rho[(size_t)i * NR + c]) <= ws->act.rtol[c])) return 0;
     return 1;
 }
 
@@ -59,7 +59,7 @@ double elastic_depth(const tk_workspace *ws)
         for (int c = 0; c < NC; ++c)
             if (ELASTIC(ws, i, c)) {
                 const size_t ic = (size_t)i * NR + c;
-                after += pos_part(-(ws->rho[ic] + ws->chg[ic]));
+                after += pos_part(-(ws->model.rho[ic] + ws->lq.chg[ic]));
             }
     return after;
 }
@@ -71,7 +71,7 @@ int deepens(const tk_workspace *ws)
     double before = 0.0;
     for (int i = 1; i <= ws->N; ++i)
         for (int c = 0; c < NC; ++c)
-            if (ELASTIC(ws, i, c)) before += -ws->rho[(size_t)i * NR + c];
+            if (ELASTIC(ws, i, c)) before += -ws->model.rho[(size_t)i * NR + c];
     return elastic_depth(ws) >= before;
 }
 
@@ -80,12 +80,12 @@ int deepens(const tk_workspace *ws)
 void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_out)
 {
     const int N = ws->N;
-    const double *dx = ws->dx, *du = ws->du;
+    const double *dx = ws->lq.dx, *du = ws->lq.du;
     double lq = 0.0, lr = 0.0, qQ = 0.0, qR = 0.0, qP = 0.0;
     for (int i = 0; i < N; ++i) {
         const double *x = dx + (size_t)i * NX, *u = du + (size_t)i * NU;
-        const double *q = ws->q + (size_t)i * NX, *r = ws->r + (size_t)i * NU;
-        const double *Q = ws->Q + (size_t)i * XX, *R = STAGE_R(ws, i);
+        const double *q = ws->model.q + (size_t)i * NX, *r = ws->model.r + (size_t)i * NU;
+        const double *Q = ws->model.Q + (size_t)i * XX, *R = STAGE_R(ws, i);
 #if TK_KINEMATIC  /* NX = NU: one loop, in the order the tests' bitwise-identical benchmarks were set with */
         for (int a = 0; a < M; ++a) {
             lq += q[a] * x[a];
@@ -101,7 +101,7 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
             qR += u[a] * Ru;
 #endif
 #if !TK_P_ZERO
-            const double *P = ws->P + (size_t)i * MM;
+            const double *P = ws->model.P + (size_t)i * MM;
             double Px = 0.0;
             for (int b = 0; b < M; ++b) Px += P[a * M + b] * x[b];
             qP += u[a] * Px;
@@ -120,7 +120,7 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
             for (int b = 0; b < NU; ++b) Ru += R[a * NU + b] * u[b];
             qR += u[a] * Ru;
 #if !TK_P_ZERO
-            const double *P = ws->P + (size_t)i * UX;
+            const double *P = ws->model.P + (size_t)i * UX;
             double Px = 0.0;
             for (int b = 0; b < NX; ++b) Px += P[a * NX + b] * x[b];
             qP += u[a] * Px;
@@ -131,9 +131,9 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
     const double *xN = dx + (size_t)N * NX;
     double lN = 0.0, qN = 0.0;
     for (int a = 0; a < NX; ++a) {
-        lN += ws->qN[a] * xN[a];
+        lN += ws->model.qN[a] * xN[a];
         double Qx = 0.0;
-        for (int b = 0; b < NX; ++b) Qx += ws->QN[a * NX + b] * xN[b];
+        for (int b = 0; b < NX; ++b) Qx += ws->model.QN[a * NX + b] * xN[b];
         qN += xN[a] * Qx;
     }
     *linear_out = (lq + lr) + lN;
@@ -156,7 +156,7 @@ void model_decrease(const tk_workspace *ws, double w, double *pred, double *slop
     for (int i = 1; i <= N; ++i)
         for (int c = 0; c < NR; ++c) {
             const size_t ic = (size_t)i * NR + c;
-            const double past = ws->rho[ic] + ws->rtol[c], ch = ws->chg[ic];
+            const double past = ws->model.rho[ic] + ws->act.rtol[c], ch = ws->lq.chg[ic];
             pen += pos_part(-(past + ch)) - pos_part(-past);
             neg += past < 0 ? -ch : 0.0;
             kink += past >= 0 && past + amin * ch < 0 ? -ch : 0.0;
@@ -167,7 +167,7 @@ void model_decrease(const tk_workspace *ws, double w, double *pred, double *slop
         for (int i = 1; i <= N; ++i)
             for (int c = 0; c < NC; ++c) {
                 const size_t ic = (size_t)i * NR + c;
-                pot += khatib_slope(ws, c, ws->rho[ic]) * ws->chg[ic];
+                pot += khatib_slope(ws, c, ws->model.rho[ic]) * ws->lq.chg[ic];
             }
         potential = ws->opt->w_U * pot;
     }
@@ -177,10 +177,10 @@ void model_decrease(const tk_workspace *ws, double w, double *pred, double *slop
 
 
 /* ProjectedILQR.input_multipliers into out (N x NI): max(0, lambda) of the mixed rows, lambda = -nu of
- * the held rows of a projected solution (ws->lam, 0 for the free ones), the elastic QP's lambda */
+ * the held rows of a projected solution (ws->lq.lam, 0 for the free ones), the elastic QP's lambda */
 static void input_multipliers(const tk_workspace *ws, int elastic, double *out)
 {
-    const double *lam = elastic ? ws->pl : ws->lam;
+    const double *lam = elastic ? ws->qp.pl : ws->lq.lam;
     for (int i = 0; i < ws->N; ++i)
         for (int k = 0; k < NI; ++k) out[(size_t)i * NI + k] = pos_part(lam[(size_t)(i + 1) * NR + NMIX + k]);
 }
@@ -188,10 +188,10 @@ static void input_multipliers(const tk_workspace *ws, int elastic, double *out)
 /* ProjectedILQR.second_order: from the rows of the full step (rho_new) of the solution ws holds,
  * the solution of its second-order correction into ws: 1, or 0 if the solve failed, or -1 (ws
  * untouched) where it does not apply (no row past its tolerance that the step's model kept within
- * it; for a projected step, none of its held rows). The held rows' targets move to soc_delta - e
- * (the step's targets, kept by the caller), the elastic QP's rows by e (soc_shift),
+ * it; for a projected step, none of its held rows). The held rows' targets move to soc.delta - e
+ * (the step's targets, kept by the caller), the elastic QP's rows by e (soc.shift),
  * e = rho_new - (rho + chg). */
-/* second_order's test: e = rho_new - (rho + chg) into soc_e; 1 if a row of stages 1..N past its
+/* second_order's test: e = rho_new - (rho + chg) into soc.e; 1 if a row of stages 1..N past its
  * tolerance in rho_new was within it in the step's model (for a projected step, a held row) */
 static int soc_missed(tk_workspace *ws, int elastic)
 {
@@ -199,9 +199,9 @@ static int soc_missed(tk_workspace *ws, int elastic)
     int missed = 0;
     for (size_t ic = 0; ic < n1; ++ic) {
         const int c = (int)(ic % NR);
-        const double pred = ws->rho[ic] + ws->chg[ic], r = ws->rho_new[ic];
-        ws->soc_e[ic] = isfinite(r) && isfinite(pred) ? r - pred : 0.0;
-        if (ic >= NR && r < -ws->rtol[c] && pred >= -ws->rtol[c] && (elastic || ws->active[ic])) missed = 1;
+        const double pred = ws->model.rho[ic] + ws->lq.chg[ic], r = ws->rho_new[ic];
+        ws->soc.e[ic] = isfinite(r) && isfinite(pred) ? r - pred : 0.0;
+        if (ic >= NR && r < -ws->act.rtol[c] && pred >= -ws->act.rtol[c] && (elastic || ws->act.active[ic])) missed = 1;
     }
     return missed;
 }
@@ -212,15 +212,15 @@ static int second_order(tk_workspace *ws, int elastic, double mu, double w)
     if (!soc_missed(ws, elastic)) return -1;
     if (elastic) {
         double unused;
-        ws->soc_shift = 1;
+        ws->soc.shift = 1;
         const int ok = elastic_qp(ws, w, mu, &unused);
-        ws->soc_shift = 0;
+        ws->soc.shift = 0;
         return ok;
     }
     for (size_t ic = 0; ic < n1; ++ic)
-        ws->delta[ic] = ws->active[ic] ? ws->soc_delta[ic] - ws->soc_e[ic] : ws->soc_delta[ic];
+        ws->act.delta[ic] = ws->act.active[ic] ? ws->soc.delta[ic] - ws->soc.e[ic] : ws->soc.delta[ic];
     for (int i = 0; i < ws->N; ++i) stage_targets(ws, i);  /* the same rows: only Theta moves */
-    ws->bw_valid = 0;
+    ws->lq.bw_valid = 0;
     elastic_lq(ws, w);
     double m = mu;
     return solve_lq(ws, &m);
@@ -237,11 +237,11 @@ int line_search(tk_workspace *ws, double phi, double slope, double w, int elasti
     const tk_options *o = ws->opt;
     const int N = ws->N;
     const size_t n1 = (size_t)(N + 1) * NR;
-    if (NI) input_multipliers(ws, elastic, ws->mlam_step);
+    if (NI) input_multipliers(ws, elastic, ws->model.mlam_step);
     double alpha = 1.0;
     while (alpha >= o->alpha_min) {
-        ++ws->n_rollouts;
-        if (rollout(ws, ws->us, ws->K, ws->k, alpha, 0)) {
+        ++ws->stats.n_rollouts;
+        if (rollout(ws, ws->us, ws->lq.K, ws->lq.k, alpha, 0)) {
             const double cost = evaluate_trial(ws, ws->xs_new, ws->us_new);
             const double phi_new = merit(ws, cost, ws->rho_new, w);
             if (isfinite(phi_new) && phi_new <= phi + o->c1 * alpha * slope) {
@@ -252,21 +252,21 @@ int line_search(tk_workspace *ws, double phi, double slope, double w, int elasti
             }
             if (alpha == 1.0 && soc_missed(ws, elastic)) {
                 /* keep the step (its policy, targets and rows) while its corrections are tried */
-                memcpy(ws->soc_K, ws->K, sizeof(double) * (size_t)N * UX);
-                memcpy(ws->soc_k, ws->k, sizeof(double) * (size_t)N * NU);
-                memcpy(ws->soc_delta, ws->delta, sizeof(double) * n1);
-                memcpy(ws->soc_active, ws->active, n1);
-                memcpy(ws->soc_new_active, ws->new_active, n1);
+                memcpy(ws->soc.K, ws->lq.K, sizeof(double) * (size_t)N * UX);
+                memcpy(ws->soc.k, ws->lq.k, sizeof(double) * (size_t)N * NU);
+                memcpy(ws->soc.delta, ws->act.delta, sizeof(double) * n1);
+                memcpy(ws->soc.active, ws->act.active, n1);
+                memcpy(ws->soc.new_active, ws->act.new_active, n1);
                 double viol = violation(ws, ws->rho_new);
                 int accepted = 0, tried = 0;
                 for (int n = 0; n < TK_SOC_MAX && !accepted; ++n) {
                     const int done = second_order(ws, elastic, mu, w);
                     tried |= done >= 0;
                     if (done <= 0) break;
-                    memcpy(ws->active, ws->soc_active, n1);  /* the step's rows (elastic_qp sets them) */
-                    memcpy(ws->new_active, ws->soc_new_active, n1);
-                    ++ws->n_rollouts;
-                    if (!rollout(ws, ws->us, ws->K, ws->k, 1.0, 0)) break;
+                    memcpy(ws->act.active, ws->soc.active, n1);  /* the step's rows (elastic_qp sets them) */
+                    memcpy(ws->act.new_active, ws->soc.new_active, n1);
+                    ++ws->stats.n_rollouts;
+                    if (!rollout(ws, ws->us, ws->lq.K, ws->lq.k, 1.0, 0)) break;
                     const double cost_c = evaluate_trial(ws, ws->xs_new, ws->us_new);
                     const double phi_c = merit(ws, cost_c, ws->rho_new, w);
                     if (isfinite(phi_c) && phi_c <= phi + o->c1 * slope) {
@@ -281,19 +281,19 @@ int line_search(tk_workspace *ws, double phi, double slope, double w, int elasti
                     if (!(viol <= TK_SOC_SHRINK * before)) break;
                 }
                 if (tried) {  /* the step's targets and rows again; its projections' targets too */
-                    memcpy(ws->delta, ws->soc_delta, sizeof(double) * n1);
-                    memcpy(ws->active, ws->soc_active, n1);
-                    memcpy(ws->new_active, ws->soc_new_active, n1);
+                    memcpy(ws->act.delta, ws->soc.delta, sizeof(double) * n1);
+                    memcpy(ws->act.active, ws->soc.active, n1);
+                    memcpy(ws->act.new_active, ws->soc.new_active, n1);
                     if (!elastic)
                         for (int i = 0; i < N; ++i) stage_targets(ws, i);
-                    ws->bw_valid = 0;
+                    ws->lq.bw_valid = 0;
                 }
                 if (accepted) {
-                    if (NI) input_multipliers(ws, elastic, ws->mlam_step);
+                    if (NI) input_multipliers(ws, elastic, ws->model.mlam_step);
                     return 1;
                 }
-                memcpy(ws->K, ws->soc_K, sizeof(double) * (size_t)N * UX);
-                memcpy(ws->k, ws->soc_k, sizeof(double) * (size_t)N * NU);
+                memcpy(ws->lq.K, ws->soc.K, sizeof(double) * (size_t)N * UX);
+                memcpy(ws->lq.k, ws->soc.k, sizeof(double) * (size_t)N * NU);
             }
         }
         alpha /= 2;

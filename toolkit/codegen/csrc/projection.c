@@ -10,14 +10,14 @@
  * kinematic backward stage works on it) */
 static void support(tk_workspace *ws, int i)
 {
-    const double *Theta = ws->Theta + (size_t)i * M, *Gamma = ws->Gamma + (size_t)i * MM;
-    int *T = ws->supp + (size_t)i * M, nt = 0;
+    const double *Theta = ws->proj.Theta + (size_t)i * M, *Gamma = ws->proj.Gamma + (size_t)i * MM;
+    int *T = ws->proj.supp + (size_t)i * M, nt = 0;
     for (int a = 0; a < M; ++a) {
         int nz = Theta[a] != 0.0;
         for (int b = 0; b < M; ++b) nz |= Gamma[a * M + b] != 0.0 || Gamma[b * M + a] != 0.0;
         if (nz) T[nt++] = a;
     }
-    ws->nsupp[i] = nt;
+    ws->proj.nsupp[i] = nt;
 }
 #endif
 
@@ -27,12 +27,12 @@ static void support(tk_workspace *ws, int i)
  * stored are still theirs). */
 void stage_targets(tk_workspace *ws, int i)
 {
-    const int k = ws->nrow[i];
+    const int k = ws->proj.nrow[i];
     if (k == 0) return;
-    const double *d = ws->delta + (size_t)(i + 1) * NR, *scale = ws->scale + (size_t)i * NR;
-    const double *pinv = ws->pinv + (size_t)i * NU * NR;
-    const int *idx = ws->rowidx + (size_t)i * NR;
-    double es[NR], *Theta = ws->Theta + (size_t)i * NU;
+    const double *d = ws->act.delta + (size_t)(i + 1) * NR, *scale = ws->proj.scale + (size_t)i * NR;
+    const double *pinv = ws->proj.pinv + (size_t)i * NU * NR;
+    const int *idx = ws->proj.rowidx + (size_t)i * NR;
+    double es[NR], *Theta = ws->proj.Theta + (size_t)i * NU;
     for (int j = 0; j < k; ++j) es[j] = d[idx[j]] / scale[j];
     for (int a = 0; a < NU; ++a) {
         double t = 0.0;
@@ -53,7 +53,7 @@ static inline void row_times_B(const tk_workspace *ws, int i, const double *c, d
     (void)i;
     for (int a = 0; a < NU; ++a) out[a] = c[a] * DT;
 #else
-    const double *B = ws->B + (size_t)i * NX * NU;
+    const double *B = ws->model.B + (size_t)i * NX * NU;
     for (int a = 0; a < NU; ++a) out[a] = 0.0;
     for (int j = 0; j < NX; ++j) {
         const double cj = c[j];
@@ -72,19 +72,19 @@ static inline void row_times_B(const tk_workspace *ws, int i, const double *c, d
 static void project_stage(tk_workspace *ws, int i)
 {
     const tk_options *o = ws->opt;
-    const unsigned char *act = ws->active + (size_t)(i + 1) * NR;
-    const double *C = ws->drho + (size_t)(i + 1) * NC * NX;
-    int *idx = ws->rowidx + (size_t)i * NR;
-    double *scale = ws->scale + (size_t)i * NR;
-    double *Gamma = ws->Gamma + (size_t)i * UX;
-    double *Z = ws->Z + (size_t)i * UU, *pinv = ws->pinv + (size_t)i * NU * NR;  /* k x NU (transposed) */
+    const unsigned char *act = ws->act.active + (size_t)(i + 1) * NR;
+    const double *C = ws->model.drho + (size_t)(i + 1) * NC * NX;
+    int *idx = ws->proj.rowidx + (size_t)i * NR;
+    double *scale = ws->proj.scale + (size_t)i * NR;
+    double *Gamma = ws->proj.Gamma + (size_t)i * UX;
+    double *Z = ws->proj.Z + (size_t)i * UU, *pinv = ws->proj.pinv + (size_t)i * NU * NR;  /* k x NU (transposed) */
 #if TK_KINEMATIC
     const double bnorm = fabs(DT);  /* ||B||_2 */
 #else
-    const double *B = ws->B + (size_t)i * NX * NU;
+    const double *B = ws->model.B + (size_t)i * NX * NU;
 #endif
 
-    const double *hE = ws->hE + (size_t)i * NI * NU, *hF = ws->hF + (size_t)i * NI * NX;
+    const double *hE = ws->model.hE + (size_t)i * NI * NU, *hF = ws->model.hF + (size_t)i * NI * NX;
     /* input rows, never dropped (they act on u_i: no relative degree to test) */
     int ku = 0;
     double rn[NR], cb[NU];
@@ -127,11 +127,11 @@ static void project_stage(tk_workspace *ws, int i)
         for (int j = 0; j < kc; ++j) all &= crn[j] > ref;
         if (!all) {
             for (int j = 0; j < kc; ++j)
-                for (int a = 0; a < NX; ++a) ws->En[j * NX + a] = C[cidx[j] * NX + a];
+                for (int a = 0; a < NX; ++a) ws->proj.En[j * NX + a] = C[cidx[j] * NX + a];
 #if TK_KINEMATIC
-            ref = o->tau_rd * tk_norm2(kc, NX, ws->En, NX, ws->nrm) * bnorm;
+            ref = o->tau_rd * tk_norm2(kc, NX, ws->proj.En, NX, ws->proj.nrm) * bnorm;
 #else
-            ref = o->tau_rd * tk_norm2(kc, NX, ws->En, NX, ws->nrm) * tk_norm2(NX, NU, B, NU, ws->nrm);
+            ref = o->tau_rd * tk_norm2(kc, NX, ws->proj.En, NX, ws->proj.nrm) * tk_norm2(NX, NU, B, NU, ws->proj.nrm);
 #endif
         }
         for (int j = 0; j < kc; ++j)
@@ -140,10 +140,10 @@ static void project_stage(tk_workspace *ws, int i)
                 rn[k++] = crn[j];
             }
     }
-    ws->nrow[i] = k;
+    ws->proj.nrow[i] = k;
     if (k == 0) {
-        ws->rank[i] = 0;
-        ws->sel[i] = 1;
+        ws->proj.rank[i] = 0;
+        ws->proj.sel[i] = 1;
         return;  /* unconstrained stage: Z = I, Theta = Gamma = 0 (handled in the backward pass) */
     }
     /* row scaling (docs/method.md, 'Projection'): Es = E / ||E_j|| (es = e / ||E_j|| in stage_targets) */
@@ -151,44 +151,44 @@ static void project_stage(tk_workspace *ws, int i)
         scale[j] = rn[j] > o->sigma_floor ? rn[j] : 1.0;
         const int c = idx[j];
         if (c >= NMIX) {
-            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = hE[(c - NMIX) * NU + a] / scale[j];
+            for (int a = 0; a < NU; ++a) ws->proj.E[j * NU + a] = hE[(c - NMIX) * NU + a] / scale[j];
         } else if (c >= NC) {
             const int joint = (c - NC) / 2;
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;  /* d(vmax -+ u)/du = -+e_j */
-            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = (a == joint ? sign : 0.0) / scale[j];
+            for (int a = 0; a < NU; ++a) ws->proj.E[j * NU + a] = (a == joint ? sign : 0.0) / scale[j];
         } else {
             row_times_B(ws, i, C + c * NX, cb);
-            for (int a = 0; a < NU; ++a) ws->E[j * NU + a] = cb[a] / scale[j];
+            for (int a = 0; a < NU; ++a) ws->proj.E[j * NU + a] = cb[a] / scale[j];
         }
     }
     /* thin SVD by one-sided Jacobi: E <- Es V (orthogonal columns), V full */
-    const int sweeps = tk_jacobi_svd(k, NU, ws->E, NU, ws->V, ws->sv, 60);
-    ws->sel[i] = sweeps == 0;  /* no rotation: V = I, Z is a selection of columns of I */
+    const int sweeps = tk_jacobi_svd(k, NU, ws->proj.E, NU, ws->proj.V, ws->proj.sv, 60);
+    ws->proj.sel[i] = sweeps == 0;  /* no rotation: V = I, Z is a selection of columns of I */
     double smax = 0.0;
-    for (int j = 0; j < NU; ++j) smax = ws->sv[j] > smax ? ws->sv[j] : smax;
+    for (int j = 0; j < NU; ++j) smax = ws->proj.sv[j] > smax ? ws->proj.sv[j] : smax;
     const double thr = o->tau_rank * (smax > o->sigma_floor ? smax : o->sigma_floor);
     /* pinv = V_r Sigma_r^-1 U_r^T = sum_{sigma_j > thr} v_j (Es v_j)^T / sigma_j^2; Z = the other v_j */
     int rank = 0, p = 0;
     for (int j = 0; j < k; ++j)
         for (int a = 0; a < NU; ++a) pinv[j * NU + a] = 0.0;
     for (int col = 0; col < NU; ++col) {
-        if (ws->sv[col] > thr) {
-            const double inv2 = 1.0 / (ws->sv[col] * ws->sv[col]);
+        if (ws->proj.sv[col] > thr) {
+            const double inv2 = 1.0 / (ws->proj.sv[col] * ws->proj.sv[col]);
             for (int a = 0; a < NU; ++a) {
-                const double va = ws->V[a * NU + col] * inv2;
-                for (int j = 0; j < k; ++j) pinv[j * NU + a] += va * ws->E[j * NU + col];
+                const double va = ws->proj.V[a * NU + col] * inv2;
+                for (int j = 0; j < k; ++j) pinv[j * NU + a] += va * ws->proj.E[j * NU + col];
             }
             ++rank;
         }
     }
-    int *F = ws->freeidx + (size_t)i * NU;
+    int *F = ws->proj.freeidx + (size_t)i * NU;
     for (int col = 0; col < NU; ++col)
-        if (!(ws->sv[col] > thr)) {
-            for (int a = 0; a < NU; ++a) Z[a * NU + p] = ws->V[a * NU + col];
+        if (!(ws->proj.sv[col] > thr)) {
+            for (int a = 0; a < NU; ++a) Z[a * NU + p] = ws->proj.V[a * NU + col];
             F[p] = col;
             ++p;
         }
-    ws->rank[i] = rank;
+    ws->proj.rank[i] = rank;
     /* Gamma = -pinv Fs, Fs = F / scale: F = C A for a state row (TK_KINEMATIC: C, whose columns are
      * structurally sparse, tk_drho_ptr/col: a joint row has one entry), 0 for a control-bound row, hF
      * for a mixed row */
@@ -211,7 +211,7 @@ static void project_stage(tk_workspace *ws, int i)
             for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
         }
 #else
-        const double *A = ws->A + (size_t)i * XX;
+        const double *A = ws->model.A + (size_t)i * XX;
         double ca[NX];
         for (int b = 0; b < NX; ++b) ca[b] = 0.0;
         for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
@@ -234,12 +234,12 @@ static void project_stage(tk_workspace *ws, int i)
  * kinematic problem, control-bound rows; not the mixed rows), only gets new targets. */
 void project(tk_workspace *ws)
 {
-    ws->proj_hi = -1;
+    ws->proj.hi = -1;
     for (int i = 0; i < ws->N; ++i) {
-        const unsigned char *act = ws->active + (size_t)(i + 1) * NR;
-        unsigned char *used = ws->proj_active + (size_t)i * NR;
-        if (ws->proj_any && memcmp(act, used, NR) == 0) {
-            if (ws->proj_valid) continue;
+        const unsigned char *act = ws->act.active + (size_t)(i + 1) * NR;
+        unsigned char *used = ws->proj.used + (size_t)i * NR;
+        if (ws->proj.any && memcmp(act, used, NR) == 0) {
+            if (ws->proj.valid) continue;
             int constant = 1;  /* a state row's E = C B_i, F = C A_i: constant only where B, A are */
             for (int c = 0; c < NC; ++c) constant &= !act[c] || (TK_KINEMATIC && tk_drho_const[c]);
             for (int c = NMIX; c < NR; ++c) constant &= !act[c];
@@ -250,8 +250,8 @@ void project(tk_workspace *ws)
         }
         memcpy(used, act, NR);
         project_stage(ws, i);
-        ++ws->n_projected;
-        ws->proj_hi = i;
+        ++ws->stats.n_projected;
+        ws->proj.hi = i;
     }
-    ws->proj_valid = ws->proj_any = 1;
+    ws->proj.valid = ws->proj.any = 1;
 }
