@@ -33,27 +33,18 @@
 #define XX (TK_NX * TK_NX)
 #define UU (TK_NU * TK_NU)
 #define UX (TK_NU * TK_NX)          /* a gain K, a cross term P: NU x NX */
-#if TK_KINEMATIC
-#define M TK_NQ                     /* the kinematic code: NX = NU = nq */
+#define M TK_NQ                     /* the kinematic code's extent: there NX = NU = nq */
 #define MM (TK_NQ * TK_NQ)
-#endif
 #define NC TK_NC
 #define NCA (TK_NC > 0 ? TK_NC : 1) /* array extent when there are no clearance rows */
 #define NI TK_NI                    /* input rows of the mixed constraints per stage */
 #define NMIX (TK_NC + 2 * TK_NU)    /* the first mixed row, after the clearances and the control-bound rows */
 #define NR (NMIX + TK_NI)           /* rows per stage: the clearances, then the input rows (ilqr.h) */
 #define DT TK_DT
-#ifndef TK_R_CONST
-#define TK_R_CONST 0
-#endif
-#ifndef TK_R_DIAG
-#define TK_R_DIAG 0
-#endif
-#if TK_R_CONST
-#define STAGE_R(ws, i) ((ws)->model.R)  /* R does not depend on the stage (problem_config.h): one copy, of stage 0 */
-#else
-#define STAGE_R(ws, i) ((ws)->model.R + (size_t)(i) * UU)
-#endif
+/* R of stage i; one copy, of stage 0, where R does not depend on the stage (TK_R_CONST, problem_config.h) */
+#define STAGE_R(ws, i) ((ws)->model.R + (TK_R_CONST ? 0 : (size_t)(i) * UU))
+/* P of stage i (not stored, and not read, where P is structurally zero: TK_P_ZERO) */
+#define STAGE_P(ws, i) ((ws)->model.P + (TK_P_ZERO ? 0 : (size_t)(i) * UX))
 /* the state cost blocks of the LQ at stage i: the model's, or their copies with the elastic rows'
  * penalty model added (elastic_lq) */
 #define LQ_Q(ws, i) ((ws)->elastic.ex[i] ? (ws)->elastic.Ql + (size_t)(i) * XX : (ws)->model.Q + (size_t)(i) * XX)
@@ -297,14 +288,30 @@ static inline double khatib_slope(const tk_workspace *ws, int c, double rho)
  * bound u_{i-1} alone, are always pinned) */
 #define ELASTIC(ws, i, c) ((ws)->elastic.n && (i) > 0 && (c) < NC && (ws)->model.rho[(size_t)(i) * NR + (c)] < -(ws)->act.rtol[c])
 
-/* dx_{i+1} = A_i dx_i + B_i du_i (dx + dt du when TK_KINEMATIC) */
+/* ------------------------------------------------------------------------------------------ */
+/* the dynamics: x+ = x + dt u (TK_KINEMATIC: A = I, B = dt I, b = 0) or the generated tk_dynamics  */
+/* with the model's dense A_i, B_i. TK_KINEMATIC is a constant: the compiler keeps one branch.      */
+
+/* x+ = f(x, u) */
+static inline void dynamics_step(tk_workspace *ws, const double *x, const double *u, double *xn)
+{
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * u[a];
+    } else {
+        ws->arg[0] = x;
+        ws->arg[1] = u;
+        ws->res[0] = xn;
+        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
+    }
+}
+
+/* dx_{i+1} = A_i dx_i + B_i du_i (dx + dt du) */
 static inline void propagate(const tk_workspace *ws, int i, const double *x, const double *u, double *xn)
 {
-#if TK_KINEMATIC
-    (void)ws;
-    (void)i;
-    for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * u[a];
-#else
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * u[a];
+        return;
+    }
     const double *A = ws->model.A + (size_t)i * XX, *B = ws->model.B + (size_t)i * NX * NU;
     for (int a = 0; a < NX; ++a) {
         double t = 0.0, v = 0.0;
@@ -312,7 +319,22 @@ static inline void propagate(const tk_workspace *ws, int i, const double *x, con
         for (int b = 0; b < NU; ++b) v += B[a * NU + b] * u[b];
         xn[a] = t + v;
     }
-#endif
+}
+
+/* out = c B_i, a row c of C_{i+1} moved onto u_i (lq.stack_stage_constraints' C B): dt c */
+static inline void row_times_B(const tk_workspace *ws, int i, const double *c, double *out)
+{
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < NU; ++a) out[a] = c[a] * DT;
+        return;
+    }
+    const double *B = ws->model.B + (size_t)i * NX * NU;
+    for (int a = 0; a < NU; ++a) out[a] = 0.0;
+    for (int j = 0; j < NX; ++j) {
+        const double cj = c[j];
+        if (cj == 0.0) continue;  /* a window row has one entry */
+        for (int a = 0; a < NU; ++a) out[a] += cj * B[j * NU + a];
+    }
 }
 
 #endif

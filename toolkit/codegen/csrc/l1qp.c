@@ -11,16 +11,10 @@
  * w > 0 (at w = 0 a slack costs nothing: no row constrains the step, l1qp.solve) */
 #define QP_ROW(ws, i, c) ((ws)->qp.w > 0 && (i) > 0 && isfinite((ws)->model.rho[(size_t)(i) * NR + (c)]))
 
-/* the Newton system's cross term of stage i: the model's P, plus the mixed rows' W E F^T (qp_newton) */
-#if TK_NI > 0
-#define QP_P(ws, i) ((ws)->qp.Pq + (size_t)(i) * UX)
-#define QP_HAS_P 1
-#elif !TK_P_ZERO
-#define QP_P(ws, i) ((ws)->model.P + (size_t)(i) * UX)
-#define QP_HAS_P 1
-#else
-#define QP_HAS_P 0
-#endif
+/* the Newton system's cross term of stage i: the model's P, plus the mixed rows' W E F^T (qp_newton);
+ * none (not read) where P is structurally zero and there are no mixed rows */
+#define QP_HAS_P (TK_NI > 0 || !TK_P_ZERO)
+#define QP_P(ws, i) ((TK_NI > 0 ? (ws)->qp.Pq : (ws)->model.P) + (QP_HAS_P ? (size_t)(i) * UX : 0))
 
 #if TK_KINEMATIC
 /* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), QP_P;
@@ -37,11 +31,7 @@ static int qp_riccati(tk_workspace *ws)
             for (int b = 0; b < M; ++b) {
                 const double BtV = DT * V[a * M + b];
                 Quu[a * M + b] = Rt[a * M + b] + BtV * DT;
-#if QP_HAS_P
-                rhs[a * (M + 1) + b] = QP_P(ws, i)[a * M + b] + BtV;
-#else
-                rhs[a * (M + 1) + b] = BtV;
-#endif
+                rhs[a * (M + 1) + b] = QP_HAS_P ? QP_P(ws, i)[a * M + b] + BtV : BtV;
             }
             rhs[a * (M + 1) + M] = ru[a] + DT * v[a];
         }
@@ -56,11 +46,7 @@ static int qp_riccati(tk_workspace *ws)
         double Qux[MM], Vn[MM];
         for (int a = 0; a < M; ++a)
             for (int b = 0; b < M; ++b) {
-#if QP_HAS_P
-                Qux[a * M + b] = QP_P(ws, i)[a * M + b] + DT * V[a * M + b];
-#else
-                Qux[a * M + b] = DT * V[a * M + b];
-#endif
+                Qux[a * M + b] = QP_HAS_P ? QP_P(ws, i)[a * M + b] + DT * V[a * M + b] : DT * V[a * M + b];
             }
         const double *Q = ws->qp.Qt + (size_t)i * MM, *q = ws->qp.qv + (size_t)i * M;
         for (int a = 0; a < M; ++a)
@@ -116,11 +102,7 @@ static int qp_riccati(tk_workspace *ws)
                 Quu[a * NU + b] = t;
             }
             for (int b = 0; b < NX; ++b) {
-#if QP_HAS_P
-                double t = QP_P(ws, i)[a * NX + b];
-#else
-                double t = 0.0;
-#endif
+                double t = QP_HAS_P ? QP_P(ws, i)[a * NX + b] : 0.0;
                 for (int c = 0; c < NX; ++c) t += BtV[a * NX + c] * A[c * NX + b];
                 Qux[a * NX + b] = t;
                 rhs[a * (NX + 1) + b] = t;
@@ -224,42 +206,38 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
             double *Rt = ws->qp.Rt + (size_t)i * UU, *r = ws->qp.rv + (size_t)i * NU;
             for (int a = 0; a < NU; ++a)
                 for (int b = 0; b < NU; ++b) Rt[a * NU + b] = R[a * NU + b] + (a == b ? mu : 0.0);
-#if TK_NI > 0 && TK_P_ZERO
-            for (int a = 0; a < UX; ++a) QP_P(ws, i)[a] = 0.0;
-#elif TK_NI > 0
-            memcpy(QP_P(ws, i), ws->model.P + (size_t)i * UX, sizeof(double) * UX);
-#endif
-#if TK_KINEMATIC  /* NX = NU: one loop */
-            for (int a = 0; a < M; ++a) {
-                double t = 0.0, p = 0.0;
-                for (int b = 0; b < M; ++b) t += Rt[a * M + b] * u[b];
-#if !TK_P_ZERO
-                const double *P = ws->model.P + (size_t)i * MM;
-                for (int b = 0; b < M; ++b) p += P[a * M + b] * x[b];
-                double pu = 0.0;
-                for (int b = 0; b < M; ++b) pu += P[b * M + a] * u[b];
-                q[a] += pu;
-#endif
-                r[a] = (r0[a] + t) + p;
+            const double *P = STAGE_P(ws, i);
+            if (NI) {  /* the cross term starts as the model's: the mixed rows add theirs below */
+                if (TK_P_ZERO)
+                    for (int a = 0; a < UX; ++a) QP_P(ws, i)[a] = 0.0;
+                else
+                    memcpy(QP_P(ws, i), P, sizeof(double) * UX);
             }
-#else
-#if !TK_P_ZERO
-            const double *P = ws->model.P + (size_t)i * UX;
-            for (int a = 0; a < NX; ++a) {
+            if (TK_KINEMATIC) {  /* NX = NU: one loop */
+                for (int a = 0; a < M; ++a) {
+                    double t = 0.0, p = 0.0;
+                    for (int b = 0; b < M; ++b) t += Rt[a * M + b] * u[b];
+                    if (!TK_P_ZERO) {
+                        for (int b = 0; b < M; ++b) p += P[a * M + b] * x[b];
+                        double pu = 0.0;
+                        for (int b = 0; b < M; ++b) pu += P[b * M + a] * u[b];
+                        q[a] += pu;
+                    }
+                    r[a] = (r0[a] + t) + p;
+                }
+                continue;
+            }
+            for (int a = 0; a < NX && !TK_P_ZERO; ++a) {
                 double pu = 0.0;
                 for (int b = 0; b < NU; ++b) pu += P[b * NX + a] * u[b];
                 q[a] += pu;
             }
-#endif
             for (int a = 0; a < NU; ++a) {
                 double t = 0.0, p = 0.0;
                 for (int b = 0; b < NU; ++b) t += Rt[a * NU + b] * u[b];
-#if !TK_P_ZERO
-                for (int b = 0; b < NX; ++b) p += P[a * NX + b] * x[b];
-#endif
+                for (int b = 0; b < NX && !TK_P_ZERO; ++b) p += P[a * NX + b] * x[b];
                 r[a] = (r0[a] + t) + p;
             }
-#endif
         }
     }
     for (size_t ic = 0; ic < n1; ++ic) {
@@ -280,8 +258,7 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
             const double sign = (c - NC) % 2 ? 1.0 : -1.0;
             ws->qp.Rt[(size_t)(i - 1) * UU + j * NU + j] += W;
             ws->qp.rv[(size_t)(i - 1) * NU + j] -= coef * sign;
-        } else {  /* mixed row of stage i - 1, gradient (F, E) on (dx_{i-1}, du_{i-1}) */
-#if TK_NI > 0
+        } else {  /* mixed row of stage i - 1, gradient (F, E) on (dx_{i-1}, du_{i-1}) (none when TK_NI = 0) */
             const size_t s0 = (size_t)(i - 1), kk = (size_t)(c - NMIX);
             const double *F = ws->model.hF + (s0 * NI + kk) * NX, *E = ws->model.hE + (s0 * NI + kk) * NU;
             double *Qt = ws->qp.Qt + s0 * XX, *q = ws->qp.qv + s0 * NX, *Rt = ws->qp.Rt + s0 * UU, *r = ws->qp.rv + s0 * NU;
@@ -295,7 +272,6 @@ static int qp_newton(tk_workspace *ws, double mu, double target, int corr)
                 for (int b2 = 0; b2 < NX; ++b2) P[a2 * NX + b2] += W * (E[a2] * F[b2]);
                 r[a2] -= coef * E[a2];
             }
-#endif
         }
     }
     if (qp_riccati(ws)) return 1;

@@ -87,12 +87,9 @@ static void convexify(tk_workspace *ws)
         }
 }
 
-
-
 #if TK_NI > 0 && (TK_R_CONST || TK_P_ZERO)
 #error "mixed constraints (TK_NI > 0) need R and P stored per stage: their curvature enters both"
 #endif
-#if TK_NI > 0
 /* Linearizer.add_input_curvature: Q_i, R_i, P_i += the positive semidefinite part of the mixed rows'
  * curvature -sum lam d2rho/dz2, z = (x_i, u_i), with the multipliers mlam of stage i (tk_input_rows_curv),
  * at the stages where one is positive; the part as in convexify, (A + |A|) / 2 by one-sided Jacobi */
@@ -127,7 +124,6 @@ static void input_curvature(tk_workspace *ws)
             }
     }
 }
-#endif
 
 void linearize(tk_workspace *ws)
 {
@@ -145,13 +141,13 @@ void linearize(tk_workspace *ws)
         ws->res[5] = TK_P_ZERO ? NULL : ws->model.P + (size_t)i * UX;
         tk_stage_gn(ws->arg, ws->res, ws->iw, ws->w, 0);
         cost += l;
-#if !TK_KINEMATIC
-        ws->arg[0] = ws->xs + (size_t)i * NX;
-        ws->arg[1] = ws->us + (size_t)i * NU;
-        ws->res[0] = ws->model.A + (size_t)i * XX;
-        ws->res[1] = ws->model.B + (size_t)i * NX * NU;
-        tk_dynamics_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
-#endif
+        if (!TK_KINEMATIC) {  /* A = I, B = dt I are not stored */
+            ws->arg[0] = ws->xs + (size_t)i * NX;
+            ws->arg[1] = ws->us + (size_t)i * NU;
+            ws->res[0] = ws->model.A + (size_t)i * XX;
+            ws->res[1] = ws->model.B + (size_t)i * NX * NU;
+            tk_dynamics_jac(ws->arg, ws->res, ws->iw, ws->w, 0);
+        }
     }
     terminal_inputs(ws, ws->xs + (size_t)N * NX);
     ws->res[0] = &l;
@@ -171,10 +167,8 @@ void linearize(tk_workspace *ws)
     }
     velocity_rows(ws, ws->model.rho, ws->us);
     if (NI) input_rows(ws, ws->model.rho, ws->xs, ws->us, 1);
-#if TK_NI > 0
     /* with the mixed rows' multipliers of the last step, near feasibility: their curvature (_model) */
-    if (ws->model.have_mlam && violation_of(ws, ws->model.rho, NR) <= TK_CURVED_FLOOR) input_curvature(ws);
-#endif
+    if (NI && ws->model.have_mlam && violation_of(ws, ws->model.rho, NR) <= TK_CURVED_FLOOR) input_curvature(ws);
     /* rows violated at the nominal are elastic while one of them lies deeper than the floor; near
      * feasibility they are pinned instead (ProjectedILQR._model) */
     int n_elastic = 0, deep = 0;
@@ -259,14 +253,7 @@ int rollout(tk_workspace *ws, const double *us_nom, const double *K, const doubl
             }
             un[a] = v;
         }
-#if TK_KINEMATIC
-        for (int a = 0; a < NX; ++a) xn[a] = x[a] + DT * un[a];
-#else
-        ws->arg[0] = x;
-        ws->arg[1] = un;
-        ws->res[0] = xn;
-        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
-#endif
+        dynamics_step(ws, x, un, xn);
         for (int a = 0; a < NX; ++a) {
             x[a] = xn[a];
             if (!isfinite(x[a])) finite = 0;
@@ -293,22 +280,19 @@ double problem_max_violation(tk_workspace *ws, const double *xs, const double *u
             const double speed = fabs(u[j]) - vmax[j];
             v = speed > v || isnan(speed) ? speed : v;
         }
-#if TK_KINEMATIC
-        for (int j = 0; j < NX; ++j) {
-            const double defect = fabs(xn[j] - x[j] - DT * u[j]);
-            v = defect > v || isnan(defect) ? defect : v;
+        if (TK_KINEMATIC) {  /* the defect as (x+ - x) - dt u */
+            for (int j = 0; j < NX; ++j) {
+                const double defect = fabs(xn[j] - x[j] - DT * u[j]);
+                v = defect > v || isnan(defect) ? defect : v;
+            }
+            continue;
         }
-#else
         double f[NX];
-        ws->arg[0] = x;
-        ws->arg[1] = u;
-        ws->res[0] = f;
-        tk_dynamics(ws->arg, ws->res, ws->iw, ws->w, 0);
+        dynamics_step(ws, x, u, f);
         for (int j = 0; j < NX; ++j) {
             const double defect = fabs(f[j] - xn[j]);
             v = defect > v || isnan(defect) ? defect : v;
         }
-#endif
     }
     for (int j = 0; j < NX; ++j) {
         const double start = fabs(xs[j] - ws->data->x0[j]);

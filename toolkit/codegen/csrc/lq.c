@@ -204,9 +204,7 @@ static int stage(tk_workspace *ws, int i, double mu)
     const double *Sn = ws->lq.S + (size_t)(i + 1) * MM, *sn = ws->lq.s + (size_t)(i + 1) * M;
     const double *Q = LQ_Q(ws, i), *q = LQ_q(ws, i);
     const double *R = STAGE_R(ws, i), *r = ws->model.r + (size_t)i * M;
-#if !TK_P_ZERO
-    const double *P = ws->model.P + (size_t)i * MM;
-#endif
+    const double *P = STAGE_P(ws, i);
     double *K = ws->lq.K + (size_t)i * MM, *k = ws->lq.k + (size_t)i * M;
     double *S = ws->lq.S + (size_t)i * MM, *s = ws->lq.s + (size_t)i * M;
     /* full input space: C = Hu = R + dt^2 S', G = Gu = P + dt S', g = gu = r + dt s';
@@ -217,21 +215,11 @@ static int stage(tk_workspace *ws, int i, double mu)
         shat[a] = q[a] + sn[a];
         for (int b = 0; b < M; ++b) {
             const double ds = DT * Sn[a * M + b];
-#if TK_R_DIAG
-            C[a * M + b] = ds * DT;
-#else
-            C[a * M + b] = R[a * M + b] + ds * DT;
-#endif
-#if TK_P_ZERO
-            G[a * M + b] = ds;
-#else
-            G[a * M + b] = P[a * M + b] + ds;
-#endif
+            C[a * M + b] = TK_R_DIAG ? ds * DT : R[a * M + b] + ds * DT;  /* a diagonal R: added below */
+            G[a * M + b] = TK_P_ZERO ? ds : P[a * M + b] + ds;
             Shat[a * M + b] = Q[a * M + b] + Sn[a * M + b];
         }
-#if TK_R_DIAG
-        C[a * M + a] += R[a * M + a];
-#endif
+        if (TK_R_DIAG) C[a * M + a] += R[a * M + a];
     }
     if (ws->proj.nrow[i] == 0) return riccati_core(C, G, g, act, mu, Shat, shat, S, s, K, k);
 
@@ -299,22 +287,22 @@ static int stage(tk_workspace *ws, int i, double mu)
         }
         shat[a] = t + u;
     }
-#if !TK_P_ZERO
-    for (int a = 0; a < M; ++a) {
-        double t = 0.0;
-        for (int cc = 0; cc < nt; ++cc) t += P[T[cc] * M + a] * Th[T[cc]];
-        shat[a] += t;
-    }
-    for (int aa = 0; aa < nt; ++aa) {
-        const int a = T[aa];
-        for (int b = 0; b < M; ++b) {
-            double v = 0.0;
-            for (int cc = 0; cc < nt; ++cc) v += Ga[T[cc] * M + a] * P[T[cc] * M + b];
-            Shat[a * M + b] += v;
-            Shat[b * M + a] += v;
+    if (!TK_P_ZERO) {  /* shat += P^T Theta, Shat += Gamma^T P + P^T Gamma */
+        for (int a = 0; a < M; ++a) {
+            double t = 0.0;
+            for (int cc = 0; cc < nt; ++cc) t += P[T[cc] * M + a] * Th[T[cc]];
+            shat[a] += t;
+        }
+        for (int aa = 0; aa < nt; ++aa) {
+            const int a = T[aa];
+            for (int b = 0; b < M; ++b) {
+                double v = 0.0;
+                for (int cc = 0; cc < nt; ++cc) v += Ga[T[cc] * M + a] * P[T[cc] * M + b];
+                Shat[a * M + b] += v;
+                Shat[b * M + a] += v;
+            }
         }
     }
-#endif
     /* g += Hu Theta, G += Hu Gamma (columns T); C still holds Hu */
     for (int a = 0; a < M; ++a) {
         double t = 0.0;
@@ -387,11 +375,7 @@ static int stage(tk_workspace *ws, int i, double mu)
         for (int c = 0; c < NX; ++c) t += B[c * NU + a] * sn[c];
         gu[a] = t;
         for (int b = 0; b < NX; ++b) {
-#if TK_P_ZERO
-            double v = 0.0;
-#else
-            double v = ws->model.P[(size_t)i * UX + a * NX + b];
-#endif
+            double v = TK_P_ZERO ? 0.0 : STAGE_P(ws, i)[a * NX + b];
             for (int c = 0; c < NX; ++c) v += B[c * NU + a] * SA[c * NX + b];
             Gu[a * NX + b] = v;
         }
@@ -459,19 +443,15 @@ static int stage(tk_workspace *ws, int i, double mu)
     for (int a = 0; a < NX; ++a) {
         double t = q[a];
         for (int c = 0; c < NU; ++c) t += Ga[c * NX + a] * rth[c];
-#if !TK_P_ZERO
-        const double *P = ws->model.P + (size_t)i * UX;
-        for (int c = 0; c < NU; ++c) t += P[c * NX + a] * Th[c];
-#endif
+        const double *P = STAGE_P(ws, i);
+        for (int c = 0; c < NU && !TK_P_ZERO; ++c) t += P[c * NX + a] * Th[c];
         for (int c = 0; c < NX; ++c) t += At[c * NX + a] * sp[c];
         shat[a] = t;
         for (int b = 0; b < NX; ++b) {
             double v = Q[a * NX + b];
             for (int c = 0; c < NU; ++c) {
                 v += Ga[c * NX + a] * RG[c * NX + b];
-#if !TK_P_ZERO
-                v += Ga[c * NX + a] * P[c * NX + b] + P[c * NX + a] * Ga[c * NX + b];
-#endif
+                if (!TK_P_ZERO) v += Ga[c * NX + a] * P[c * NX + b] + P[c * NX + a] * Ga[c * NX + b];
             }
             for (int c = 0; c < NX; ++c) v += At[c * NX + a] * SAt[c * NX + b];
             Shat[a * NX + b] = v;
@@ -589,24 +569,23 @@ static void forward_and_multipliers(tk_workspace *ws)
             cs[a] = t;
         }
         for (int a = 0; a < NU; ++a) {
-#if TK_R_DIAG
-            double t = r[a] + R[a * NU + a] * u[a];
-#else
-            double t = r[a];
-            for (int b = 0; b < NU; ++b) t += R[a * NU + b] * u[b];
-#endif
-#if !TK_P_ZERO
-            const double *P = ws->model.P + (size_t)i * UX, *x = dx + (size_t)i * NX;
-            for (int b = 0; b < NX; ++b) t += P[a * NX + b] * x[b];
-#endif
-#if TK_KINEMATIC
-            grad[a] = t + DT * cs[a];
-#else
-            const double *B = ws->model.B + (size_t)i * NX * NU;
-            double bc = 0.0;
-            for (int b = 0; b < NX; ++b) bc += B[b * NU + a] * cs[b];
-            grad[a] = t + bc;
-#endif
+            double t;
+            if (TK_R_DIAG) {
+                t = r[a] + R[a * NU + a] * u[a];
+            } else {
+                t = r[a];
+                for (int b = 0; b < NU; ++b) t += R[a * NU + b] * u[b];
+            }
+            const double *P = STAGE_P(ws, i), *x = dx + (size_t)i * NX;
+            for (int b = 0; b < NX && !TK_P_ZERO; ++b) t += P[a * NX + b] * x[b];
+            if (TK_KINEMATIC) {  /* B^T c = dt c */
+                grad[a] = t + DT * cs[a];
+            } else {
+                const double *B = ws->model.B + (size_t)i * NX * NU;
+                double bc = 0.0;
+                for (int b = 0; b < NX; ++b) bc += B[b * NU + a] * cs[b];
+                grad[a] = t + bc;
+            }
         }
         const double *pinv = ws->proj.pinv + (size_t)i * NU * NR;
         const double *scale = ws->proj.scale + (size_t)i * NR;

@@ -86,28 +86,29 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
         const double *x = dx + (size_t)i * NX, *u = du + (size_t)i * NU;
         const double *q = ws->model.q + (size_t)i * NX, *r = ws->model.r + (size_t)i * NU;
         const double *Q = ws->model.Q + (size_t)i * XX, *R = STAGE_R(ws, i);
-#if TK_KINEMATIC  /* NX = NU: one loop, in the order the tests' bitwise-identical benchmarks were set with */
-        for (int a = 0; a < M; ++a) {
-            lq += q[a] * x[a];
-            lr += r[a] * u[a];
-            double Qx = 0.0;
-            for (int b = 0; b < M; ++b) Qx += Q[a * M + b] * x[b];
-            qQ += x[a] * Qx;
-#if TK_R_DIAG
-            qR += u[a] * (R[a * M + a] * u[a]);
-#else
-            double Ru = 0.0;
-            for (int b = 0; b < M; ++b) Ru += R[a * M + b] * u[b];
-            qR += u[a] * Ru;
-#endif
-#if !TK_P_ZERO
-            const double *P = ws->model.P + (size_t)i * MM;
-            double Px = 0.0;
-            for (int b = 0; b < M; ++b) Px += P[a * M + b] * x[b];
-            qP += u[a] * Px;
-#endif
+        const double *P = STAGE_P(ws, i);
+        if (TK_KINEMATIC) {  /* NX = NU: one loop, in the order the tests' bitwise-identical benchmarks were set with */
+            for (int a = 0; a < M; ++a) {
+                lq += q[a] * x[a];
+                lr += r[a] * u[a];
+                double Qx = 0.0;
+                for (int b = 0; b < M; ++b) Qx += Q[a * M + b] * x[b];
+                qQ += x[a] * Qx;
+                if (TK_R_DIAG) {
+                    qR += u[a] * (R[a * M + a] * u[a]);
+                } else {
+                    double Ru = 0.0;
+                    for (int b = 0; b < M; ++b) Ru += R[a * M + b] * u[b];
+                    qR += u[a] * Ru;
+                }
+                if (!TK_P_ZERO) {
+                    double Px = 0.0;
+                    for (int b = 0; b < M; ++b) Px += P[a * M + b] * x[b];
+                    qP += u[a] * Px;
+                }
+            }
+            continue;
         }
-#else
         for (int a = 0; a < NX; ++a) {
             lq += q[a] * x[a];
             double Qx = 0.0;
@@ -119,14 +120,12 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
             double Ru = 0.0;
             for (int b = 0; b < NU; ++b) Ru += R[a * NU + b] * u[b];
             qR += u[a] * Ru;
-#if !TK_P_ZERO
-            const double *P = ws->model.P + (size_t)i * UX;
-            double Px = 0.0;
-            for (int b = 0; b < NX; ++b) Px += P[a * NX + b] * x[b];
-            qP += u[a] * Px;
-#endif
+            if (!TK_P_ZERO) {
+                double Px = 0.0;
+                for (int b = 0; b < NX; ++b) Px += P[a * NX + b] * x[b];
+                qP += u[a] * Px;
+            }
         }
-#endif
     }
     const double *xN = dx + (size_t)N * NX;
     double lN = 0.0, qN = 0.0;

@@ -5,9 +5,8 @@
 /* ------------------------------------------------------------------------------------------ */
 /* projection (lq.stack_stage_constraints + projection.project_constraints)                  */
 
-#if TK_KINEMATIC
 /* support of Gamma and Theta at stage i: the indices whose row or column is not zero (the
- * kinematic backward stage works on it) */
+ * kinematic backward stage works on it; there NX = NU = M) */
 static void support(tk_workspace *ws, int i)
 {
     const double *Theta = ws->proj.Theta + (size_t)i * M, *Gamma = ws->proj.Gamma + (size_t)i * MM;
@@ -19,7 +18,6 @@ static void support(tk_workspace *ws, int i)
     }
     ws->proj.nsupp[i] = nt;
 }
-#endif
 
 /* Theta = pinv es, es = e / scale, from the stored pinv and row scales and the current targets
  * (e = delta for both kinds of rows: b = 0); then the support. The end of a projection, and all of
@@ -39,28 +37,7 @@ void stage_targets(tk_workspace *ws, int i)
         for (int j = 0; j < k; ++j) t += pinv[j * NU + a] * es[j];
         Theta[a] = t;
     }
-#if TK_KINEMATIC
-    support(ws, i);
-#endif
-}
-
-/* out = c B_i, the row c of C_{i+1} moved onto u_i (lq.stack_stage_constraints' C B): dt c when
- * TK_KINEMATIC */
-static inline void row_times_B(const tk_workspace *ws, int i, const double *c, double *out)
-{
-#if TK_KINEMATIC
-    (void)ws;
-    (void)i;
-    for (int a = 0; a < NU; ++a) out[a] = c[a] * DT;
-#else
-    const double *B = ws->model.B + (size_t)i * NX * NU;
-    for (int a = 0; a < NU; ++a) out[a] = 0.0;
-    for (int j = 0; j < NX; ++j) {
-        const double cj = c[j];
-        if (cj == 0.0) continue;  /* a window row has one entry */
-        for (int a = 0; a < NU; ++a) out[a] += cj * B[j * NU + a];
-    }
-#endif
+    if (TK_KINEMATIC) support(ws, i);
 }
 
 /* The rows of stage i: E du + F dx = e, first the input rows (the active input rows of row stage
@@ -78,11 +55,7 @@ static void project_stage(tk_workspace *ws, int i)
     double *scale = ws->proj.scale + (size_t)i * NR;
     double *Gamma = ws->proj.Gamma + (size_t)i * UX;
     double *Z = ws->proj.Z + (size_t)i * UU, *pinv = ws->proj.pinv + (size_t)i * NU * NR;  /* k x NU (transposed) */
-#if TK_KINEMATIC
-    const double bnorm = fabs(DT);  /* ||B||_2 */
-#else
-    const double *B = ws->model.B + (size_t)i * NX * NU;
-#endif
+    const double *B = ws->model.B + (size_t)i * NX * NU;  /* not stored when TK_KINEMATIC: ||B||_2 = |dt| */
 
     const double *hE = ws->model.hE + (size_t)i * NI * NU, *hF = ws->model.hF + (size_t)i * NI * NX;
     /* input rows, never dropped (they act on u_i: no relative degree to test) */
@@ -115,24 +88,20 @@ static void project_stage(tk_workspace *ws, int i)
         }
     int k = ku;
     if (kc > 0) {
-#if TK_KINEMATIC
-        const double bfro = bnorm;
-#else
-        double bfro = 0.0;  /* ||B||_F >= ||B||_2; ||B||_2 itself only when the shortcut does not decide */
-        for (int a = 0; a < NX * NU; ++a) bfro += B[a] * B[a];
-        bfro = sqrt(bfro);
-#endif
+        double bfro = fabs(DT);  /* ||B||_F >= ||B||_2; ||B||_2 itself only when the shortcut does not decide */
+        if (!TK_KINEMATIC) {
+            bfro = 0.0;
+            for (int a = 0; a < NX * NU; ++a) bfro += B[a] * B[a];
+            bfro = sqrt(bfro);
+        }
         double ref = o->tau_rd * sqrt(fro2) * bfro;  /* ||C||_F >= ||C||_2: passing this keeps the row */
         int all = 1;
         for (int j = 0; j < kc; ++j) all &= crn[j] > ref;
         if (!all) {
             for (int j = 0; j < kc; ++j)
                 for (int a = 0; a < NX; ++a) ws->proj.En[j * NX + a] = C[cidx[j] * NX + a];
-#if TK_KINEMATIC
-            ref = o->tau_rd * tk_norm2(kc, NX, ws->proj.En, NX, ws->proj.nrm) * bnorm;
-#else
-            ref = o->tau_rd * tk_norm2(kc, NX, ws->proj.En, NX, ws->proj.nrm) * tk_norm2(NX, NU, B, NU, ws->proj.nrm);
-#endif
+            const double cnorm = tk_norm2(kc, NX, ws->proj.En, NX, ws->proj.nrm);
+            ref = o->tau_rd * cnorm * (TK_KINEMATIC ? fabs(DT) : tk_norm2(NX, NU, B, NU, ws->proj.nrm));
         }
         for (int j = 0; j < kc; ++j)
             if (all || crn[j] > ref) {
@@ -204,13 +173,14 @@ static void project_stage(tk_workspace *ws, int i)
             continue;
         }
         if (c >= NC) continue;
-#if TK_KINEMATIC
-        for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
-            const int b = tk_drho_col[e];
-            const double f = C[c * NX + b] / scale[j];
-            for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
+        if (TK_KINEMATIC) {  /* F = C A = C */
+            for (int e = tk_drho_ptr[c]; e < tk_drho_ptr[c + 1]; ++e) {
+                const int b = tk_drho_col[e];
+                const double f = C[c * NX + b] / scale[j];
+                for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
+            }
+            continue;
         }
-#else
         const double *A = ws->model.A + (size_t)i * XX;
         double ca[NX];
         for (int b = 0; b < NX; ++b) ca[b] = 0.0;
@@ -223,7 +193,6 @@ static void project_stage(tk_workspace *ws, int i)
             const double f = ca[b] / scale[j];
             for (int a = 0; a < NU; ++a) PF[a * NX + b] += pinv[j * NU + a] * f;
         }
-#endif
     }
     for (int a = 0; a < UX; ++a) Gamma[a] = -PF[a];
     stage_targets(ws, i);
