@@ -3,8 +3,10 @@
 - :mod:`toolkit.codegen.generate` -- the per-stage CasADi kernels of a problem (Gauss-Newton
   blocks, terminal blocks and the terminal residual's curvature, clearances and their Jacobian, stage and terminal cost) in
   ``tk_kernels.c``, the dynamics' in ``tk_dynamics.c``, and ``problem_config.h`` with the dimensions;
-- ``toolkit/codegen/csrc/`` -- the hand-written solver core (``ilqr.c``: the iteration, active
-  set, projection, Riccati, line search; ``linalg.c``: Cholesky, one-sided Jacobi SVD);
+- ``toolkit/codegen/csrc/`` -- the hand-written solver core, one file per phase as in
+  ``toolkit/planner/`` (``linearize.c``, ``active_set.c``, ``projection.c``, ``lq.c``, ``merit.c``,
+  ``l1qp.c``, ``ilqr.c``: the loop; ``workspace.c``; ``core.h``: what they share; ``constants.h``:
+  from :mod:`toolkit.planner.constants`; ``linalg.c``: Cholesky, one-sided Jacobi SVD);
 - :mod:`toolkit.codegen.structure` -- the structure key of a problem, which keys its compiled library
   without generating code (every number of the statement is runtime data);
 - :mod:`toolkit.codegen.objects` -- the library's translation units compiled in parallel, each

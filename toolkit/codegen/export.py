@@ -10,8 +10,9 @@
     src/problem/          the problem's CasADi kernels tk_kernels.c/.h, tk_dynamics.c/.h and problem_config.h
                           (dimensions and structure; toolkit.codegen.generate)
     src/coarse/           the same for the coarse start's grid, C names tkc_ (if it has one)
-    src/ilqr.c/.h, src/linalg.c/.h, ...  the solver core, copied from toolkit/codegen/csrc/
-                          (build.CORE_SOURCES, CORE_HEADERS)
+    src/ilqr.h, src/core.h, src/lq.c, ...  the solver core, copied from toolkit/codegen/csrc/
+                          (build.CORE_SOURCES, CORE_HEADERS; the phase files, build.CORE_PHASES,
+                          are compiled once per kernel set)
     src/planner.h/.c      the public API: create once, set data, solve (no allocation), read, destroy
     src/planner_config.h  row structure, model limits, default options, names (used by planner.c)
     src/problem_data.h/.c the exported problem's data as C arrays (exact: C99 hexadecimal floats)

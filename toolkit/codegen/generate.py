@@ -1,8 +1,8 @@
 """Generated part of the C backend: the per-stage kernels of one problem (docs/method.md, 'Implementation').
 
 Only what varies from problem to problem is generated; the solver core is the hand-written C of
-``toolkit/codegen/csrc/`` (``ilqr.c``, ``linalg.c``), specialised at compile time by the generated
-``problem_config.h``.
+``toolkit/codegen/csrc/`` (its phase files, build.CORE_PHASES, and ``linalg.c``), specialised at
+compile time by the generated ``problem_config.h``.
 
 Two CasADi :class:`~casadi.CodeGenerator` runs emit the kernels below, built from the problem's own Functions (the same expressions the NumPy backend
 linearises, see :mod:`toolkit.planner.linearize`). Every output is dense and every matrix is

@@ -3,8 +3,8 @@
 A library is linked from three kinds of objects: the kernels of the statement (``tk_kernels.c``),
 the kernels of the robot's dynamics (``tk_dynamics.c``: the same for every statement on that robot,
 dynamics level and dt, and at the torque level the largest to compile, about 5 s for ABA's
-derivatives) and the core (``ilqr.c`` specialised by ``problem_config.h``, ``linalg.c``,
-``adapt.c``). Each object is kept in ``<cache>/objects/<key>.o``, key = SHA-256 of the unit's source,
+derivatives) and the core (its phase files, ``build.CORE_PHASES``, specialised by
+``problem_config.h``, and ``linalg.c``, ``adapt.c``). Each object is kept in ``<cache>/objects/<key>.o``, key = SHA-256 of the unit's source,
 the headers it includes, the flags and the compiler's version line, so a problem with a new
 statement on a known robot recompiles only its own kernels and the core. The units left to compile
 run as parallel compiler processes, one per core.
@@ -26,7 +26,8 @@ from pathlib import Path
 
 SECONDS_PER_BYTE = 1e-5
 """Compilation time per byte of C at -O3, measured on the 2-core development machine (the torque-level
-tk_dynamics.c, 530 kB: 5.4 s; ilqr.c, 120 kB: 2.1 s): the estimate of the progress message."""
+tk_dynamics.c, 530 kB: 5.4 s; the core's ilqr.c before it was split by phase, 120 kB: 2.1 s): the
+estimate of the progress message."""
 
 
 @dataclass(frozen=True)

@@ -321,6 +321,74 @@ static inline void propagate(const tk_workspace *ws, int i, const double *x, con
     }
 }
 
+/* Products with A_i and B_i, in the order the dense code sums them (each term added to init, or to
+ * 0.0 without one) and, when TK_KINEMATIC, the products with I and dt I they reduce to, as the
+ * kinematic code always wrote them (no term of an exact zero added) */
+
+/* out = init + B_i^T X (NU x n; X: NX x n; init NULL: none): init + dt X */
+static inline void Bt_times(const tk_workspace *ws, int i, const double *X, int n, const double *init, double *out)
+{
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < NU * n; ++a) out[a] = init ? init[a] + DT * X[a] : DT * X[a];
+        return;
+    }
+    const double *B = ws->model.B + (size_t)i * NX * NU;
+    for (int a = 0; a < NU; ++a)
+        for (int b = 0; b < n; ++b) {
+            double t = init ? init[a * n + b] : 0.0;
+            for (int c = 0; c < NX; ++c) t += B[c * NU + a] * X[c * n + b];
+            out[a * n + b] = t;
+        }
+}
+
+/* out = init + X B_i (m x NU; X: m x NX): init + X dt */
+static inline void times_B(const tk_workspace *ws, int i, const double *X, int m, const double *init, double *out)
+{
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < m * NU; ++a) out[a] = init ? init[a] + X[a] * DT : X[a] * DT;
+        return;
+    }
+    const double *B = ws->model.B + (size_t)i * NX * NU;
+    for (int a = 0; a < m; ++a)
+        for (int b = 0; b < NU; ++b) {
+            double t = init ? init[a * NU + b] : 0.0;
+            for (int c = 0; c < NX; ++c) t += X[a * NX + c] * B[c * NU + b];
+            out[a * NU + b] = t;
+        }
+}
+
+/* out = init + X A_i (m x NX; X: m x NX): init + X */
+static inline void times_A(const tk_workspace *ws, int i, const double *X, int m, const double *init, double *out)
+{
+    if (TK_KINEMATIC) {
+        for (int a = 0; a < m * NX; ++a) out[a] = init ? init[a] + X[a] : X[a];
+        return;
+    }
+    const double *A = ws->model.A + (size_t)i * XX;
+    for (int a = 0; a < m; ++a)
+        for (int b = 0; b < NX; ++b) {
+            double t = init ? init[a * NX + b] : 0.0;
+            for (int c = 0; c < NX; ++c) t += X[a * NX + c] * A[c * NX + b];
+            out[a * NX + b] = t;
+        }
+}
+
+/* out = A_i^T X (NX x n; X: NX x n): X */
+static inline void At_times(const tk_workspace *ws, int i, const double *X, int n, double *out)
+{
+    if (TK_KINEMATIC) {
+        memcpy(out, X, sizeof(double) * (size_t)(NX * n));
+        return;
+    }
+    const double *A = ws->model.A + (size_t)i * XX;
+    for (int a = 0; a < NX; ++a)
+        for (int b = 0; b < n; ++b) {
+            double t = 0.0;
+            for (int c = 0; c < NX; ++c) t += A[c * NX + a] * X[c * n + b];
+            out[a * n + b] = t;
+        }
+}
+
 /* out = c B_i, a row c of C_{i+1} moved onto u_i (lq.stack_stage_constraints' C B): dt c */
 static inline void row_times_B(const tk_workspace *ws, int i, const double *c, double *out)
 {

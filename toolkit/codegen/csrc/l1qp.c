@@ -16,100 +16,26 @@
 #define QP_HAS_P (TK_NI > 0 || !TK_P_ZERO)
 #define QP_P(ws, i) ((TK_NI > 0 ? (ws)->qp.Pq : (ws)->model.P) + (QP_HAS_P ? (size_t)(i) * UX : 0))
 
-#if TK_KINEMATIC
-/* l1qp.riccati for A = I, B = DT I: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), QP_P;
- * writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
+/* l1qp.riccati: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1), QP_P over the model's dynamics
+ * (A = I, B = dt I when TK_KINEMATIC: the products with A and B are those of core.h); writes Kn, ddx,
+ * ddu; returns 0, or 1 where a Quu is not positive definite */
 static int qp_riccati(tk_workspace *ws)
 {
     const int N = ws->N;
-    double V[MM], v[M], Quu[MM], rhs[M * (M + 1)];
-    memcpy(V, ws->qp.Qt + (size_t)N * MM, sizeof V);
-    memcpy(v, ws->qp.qv + (size_t)N * M, sizeof v);
-    for (int i = N - 1; i >= 0; --i) {
-        const double *Rt = ws->qp.Rt + (size_t)i * MM, *ru = ws->qp.rv + (size_t)i * M;
-        for (int a = 0; a < M; ++a) {
-            for (int b = 0; b < M; ++b) {
-                const double BtV = DT * V[a * M + b];
-                Quu[a * M + b] = Rt[a * M + b] + BtV * DT;
-                rhs[a * (M + 1) + b] = QP_HAS_P ? QP_P(ws, i)[a * M + b] + BtV : BtV;
-            }
-            rhs[a * (M + 1) + M] = ru[a] + DT * v[a];
-        }
-        if (tk_chol(M, Quu, M)) return 1;
-        tk_chol_solve(M, Quu, M, rhs, M + 1, M + 1);
-        double *K = ws->qp.Kn + (size_t)i * MM, *k = ws->qp.kn + (size_t)i * M;
-        for (int a = 0; a < M; ++a) {
-            for (int b = 0; b < M; ++b) K[a * M + b] = -rhs[a * (M + 1) + b];
-            k[a] = -rhs[a * (M + 1) + M];
-        }
-        /* V = Q + V + Qux^T K, symmetrised; v = q + v + Qux^T k (Qux = P + DT V, from rhs's copy) */
-        double Qux[MM], Vn[MM];
-        for (int a = 0; a < M; ++a)
-            for (int b = 0; b < M; ++b) {
-                Qux[a * M + b] = QP_HAS_P ? QP_P(ws, i)[a * M + b] + DT * V[a * M + b] : DT * V[a * M + b];
-            }
-        const double *Q = ws->qp.Qt + (size_t)i * MM, *q = ws->qp.qv + (size_t)i * M;
-        for (int a = 0; a < M; ++a)
-            for (int b = 0; b < M; ++b) {
-                double t = 0.0;
-                for (int c = 0; c < M; ++c) t += Qux[c * M + a] * K[c * M + b];
-                Vn[a * M + b] = (Q[a * M + b] + V[a * M + b]) + t;
-            }
-        for (int a = 0; a < M; ++a) {
-            double t = 0.0;
-            for (int c = 0; c < M; ++c) t += Qux[c * M + a] * k[c];
-            v[a] = (q[a] + v[a]) + t;
-        }
-        for (int a = 0; a < M; ++a)
-            for (int b = 0; b < M; ++b) V[a * M + b] = 0.5 * (Vn[a * M + b] + Vn[b * M + a]);
-    }
-    for (int a = 0; a < M; ++a) ws->qp.ddx[a] = 0.0;
-    for (int i = 0; i < N; ++i) {
-        const double *K = ws->qp.Kn + (size_t)i * MM, *k = ws->qp.kn + (size_t)i * M, *x = ws->qp.ddx + (size_t)i * M;
-        double *u = ws->qp.ddu + (size_t)i * M, *xn = ws->qp.ddx + (size_t)(i + 1) * M;
-        for (int a = 0; a < M; ++a) {
-            double fb = 0.0;
-            for (int b = 0; b < M; ++b) fb += K[a * M + b] * x[b];
-            u[a] = fb + k[a];
-        }
-        for (int a = 0; a < M; ++a) xn[a] = x[a] + DT * u[a];
-    }
-    return 0;
-}
-
-#else
-/* l1qp.riccati with the model's dense A_i, B_i: the LQ of blocks Qt, qv (stages 0..N), Rt, rv (0..N-1),
- * QP_P; writes Kn, ddx, ddu; returns 0, or 1 where a Quu is not positive definite */
-static int qp_riccati(tk_workspace *ws)
-{
-    const int N = ws->N;
-    double V[XX], v[NX], Quu[UU], rhs[NU * (NX + 1)], BtV[UX], Qux[UX], Vn[XX], VA[XX];
+    double V[XX], v[NX], Vn[XX], vn[NX], VA[XX], AtVA[XX], Atv[NX];
+    double BtV[UX], Btv[NU], Quu[UU], Qux[UX], rhs[NU * (NX + 1)];
     memcpy(V, ws->qp.Qt + (size_t)N * XX, sizeof V);
     memcpy(v, ws->qp.qv + (size_t)N * NX, sizeof v);
     for (int i = N - 1; i >= 0; --i) {
-        const double *A = ws->model.A + (size_t)i * XX, *B = ws->model.B + (size_t)i * NX * NU;
         const double *Rt = ws->qp.Rt + (size_t)i * UU, *ru = ws->qp.rv + (size_t)i * NU;
-        for (int a = 0; a < NU; ++a)
-            for (int b = 0; b < NX; ++b) {
-                double t = 0.0;
-                for (int c = 0; c < NX; ++c) t += B[c * NU + a] * V[c * NX + b];
-                BtV[a * NX + b] = t;
-            }
+        /* Quu = Rt + B^T V B, Qux = P + B^T V A; the right side [Qux, ru + B^T v] */
+        Bt_times(ws, i, V, NX, NULL, BtV);
+        times_B(ws, i, BtV, NU, Rt, Quu);
+        times_A(ws, i, BtV, NU, QP_HAS_P ? QP_P(ws, i) : NULL, Qux);
+        Bt_times(ws, i, v, 1, ru, Btv);
         for (int a = 0; a < NU; ++a) {
-            for (int b = 0; b < NU; ++b) {
-                double t = Rt[a * NU + b];
-                for (int c = 0; c < NX; ++c) t += BtV[a * NX + c] * B[c * NU + b];
-                Quu[a * NU + b] = t;
-            }
-            for (int b = 0; b < NX; ++b) {
-                double t = QP_HAS_P ? QP_P(ws, i)[a * NX + b] : 0.0;
-                for (int c = 0; c < NX; ++c) t += BtV[a * NX + c] * A[c * NX + b];
-                Qux[a * NX + b] = t;
-                rhs[a * (NX + 1) + b] = t;
-            }
-            double t = ru[a];
-            for (int c = 0; c < NX; ++c) t += B[c * NU + a] * v[c];
-            rhs[a * (NX + 1) + NX] = t;
+            for (int b = 0; b < NX; ++b) rhs[a * (NX + 1) + b] = Qux[a * NX + b];
+            rhs[a * (NX + 1) + NX] = Btv[a];
         }
         if (tk_chol(NU, Quu, NU)) return 1;
         tk_chol_solve(NU, Quu, NU, rhs, NX + 1, NX + 1);
@@ -120,25 +46,19 @@ static int qp_riccati(tk_workspace *ws)
         }
         /* V = Q + A^T V A + Qux^T K, symmetrised; v = q + A^T v + Qux^T k */
         const double *Q = ws->qp.Qt + (size_t)i * XX, *q = ws->qp.qv + (size_t)i * NX;
+        times_A(ws, i, V, NX, NULL, VA);
+        At_times(ws, i, VA, NX, AtVA);
+        At_times(ws, i, v, 1, Atv);
         for (int a = 0; a < NX; ++a)
             for (int b = 0; b < NX; ++b) {
-                double t = 0.0;
-                for (int c = 0; c < NX; ++c) t += V[a * NX + c] * A[c * NX + b];
-                VA[a * NX + b] = t;
-            }
-        for (int a = 0; a < NX; ++a)
-            for (int b = 0; b < NX; ++b) {
-                double t = 0.0, u = 0.0;
-                for (int c = 0; c < NX; ++c) t += A[c * NX + a] * VA[c * NX + b];
+                double u = 0.0;
                 for (int c = 0; c < NU; ++c) u += Qux[c * NX + a] * K[c * NX + b];
-                Vn[a * NX + b] = (Q[a * NX + b] + t) + u;
+                Vn[a * NX + b] = (Q[a * NX + b] + AtVA[a * NX + b]) + u;
             }
-        double vn[NX];
         for (int a = 0; a < NX; ++a) {
-            double t = 0.0, u = 0.0;
-            for (int c = 0; c < NX; ++c) t += A[c * NX + a] * v[c];
+            double u = 0.0;
             for (int c = 0; c < NU; ++c) u += Qux[c * NX + a] * k[c];
-            vn[a] = (q[a] + t) + u;
+            vn[a] = (q[a] + Atv[a]) + u;
         }
         memcpy(v, vn, sizeof v);
         for (int a = 0; a < NX; ++a)
@@ -157,7 +77,6 @@ static int qp_riccati(tk_workspace *ws)
     }
     return 0;
 }
-#endif
 
 /* ProjectedILQR.elastic_step's h0: the row minus its boundary, 0 for a row short of its boundary but
  * within its tolerance (the merit does not count it: the QP keeps it from going deeper, and does
