@@ -195,6 +195,12 @@ static int nullspace_stage(const double *Hu, const double *GG, const double *gg,
     return 0;
 }
 
+/* The backward stage comes in two specialisations, unlike the elastic QP's recursion (l1qp.c), which
+ * is written once over core.h's products with A and B: the kinematic stage sums only over the support
+ * of Theta and Gamma and gathers a selection Z (0.85 us per stage at N = 5000, the hot loop of the
+ * solve), and the dense stage over all of x and u. One stage over the dynamics interface would add
+ * the support's exact zeros in another order (not bitwise the same) and cost the kinematic stage its
+ * sparsity. Both share riccati_core and nullspace_stage. */
 #if TK_KINEMATIC
 /* One backward stage; returns 1 if the reduced Hessian + mu I is not positive definite. */
 static int stage(tk_workspace *ws, int i, double mu)
