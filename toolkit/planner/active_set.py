@@ -65,7 +65,7 @@ def boundary(mode: str, rho_b: np.ndarray, rho_0: np.ndarray) -> np.ndarray:
     return rho_b if mode == "pin" else rho_0
 
 
-MAX_JUNCTIONS = constants.BY_NAME["MAX_JUNCTIONS"].value
+(MAX_JUNCTIONS,) = constants.values("MAX_JUNCTIONS")
 """Secant samples kept between two inner solves (the C core has the same fixed capacity)."""
 
 

@@ -18,14 +18,17 @@ from pathlib import Path
 
 @dataclass(frozen=True)
 class Constant:
-    """One constant: its Python name (an attribute of the planner module ``module``), value, meaning
-    and its C macro."""
+    """One constant: its Python name (an attribute of the planner module ``module``), value and meaning."""
 
     name: str
     module: str
     value: float | int
     doc: str
-    c_name: str
+
+    @property
+    def c_name(self) -> str:
+        """Its C macro: TK_ and the name (TK_QP_ for the elastic QP's, l1qp.py)."""
+        return ("TK_QP_" if self.module == "l1qp" else "TK_") + self.name
 
     def c_literal(self) -> str:
         # repr is the shortest decimal that reads back as the same double (and a valid C literal)
@@ -37,53 +40,54 @@ _ELASTIC_FLOOR = 1e-2
 CONSTANTS = (
     Constant("ELASTIC_FLOOR", "ilqr", _ELASTIC_FLOOR,
              "|rho| below which the elastic weight stops growing (m or rad): beta = w / 2e-6 for a row just past "
-             "its tolerance made the LQ ill-conditioned.", "TK_ELASTIC_FLOOR"),
+             "its tolerance made the LQ ill-conditioned."),
     Constant("W_MAX", "ilqr", 1e8,
-             "The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve).",
-             "TK_W_MAX"),
+             "The exact-penalty weight is not raised past this by the steering rule (ProjectedILQR.solve)."),
     Constant("W_STEER_MIN", "ilqr", 1.0,
-             "The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0.",
-             "TK_W_STEER_MIN"),
+             "The steering rule raises w to max(10 w, W_STEER_MIN): from w_h = 0, tenfold alone would stay at 0."),
     Constant("STEER_GAIN", "ilqr", 0.01,
              "... and keeps the raised w only where the step's elastic rows end, to first order, at least this "
-             "fraction less violated than at the weight before.", "TK_STEER_GAIN"),
+             "fraction less violated than at the weight before."),
     Constant("RATIO", "ilqr", 0.25,
-             "A full step that realises less than this fraction of the merit model's decrease raises mu.",
-             "TK_RATIO"),
+             "A full step that realises less than this fraction of the merit model's decrease raises mu."),
     Constant("TAIL_RATE", "ilqr", 0.9,
-             "The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here.",
-             "TK_TAIL_RATE"),
+             "The stop test's estimate of a linear tail's rate, r = change / previous change, is capped here."),
     Constant("SOC_MAX", "ilqr", 4,
              "Second-order corrections tried on a full step that fails its line search (ProjectedILQR.line_search; "
-             "Ipopt's max_soc).", "TK_SOC_MAX"),
+             "Ipopt's max_soc)."),
     Constant("SOC_SHRINK", "ilqr", 0.99,
              "... while each lowers the largest violation of the trial before it to this fraction (Ipopt's "
-             "kappa_soc).", "TK_SOC_SHRINK"),
+             "kappa_soc)."),
     Constant("CURVED_FLOOR", "ilqr", _ELASTIC_FLOOR,
              "The mixed rows' curvature enters the model (ProjectedILQR._model) only where no row of the nominal "
              "is violated by more than this (m, rad or the row's units): farther out, the multipliers are those "
              "of a restoration, and their curvature held the steps off the rows (a talos case stopped 6e-3 "
-             "inside a sphere at its terminal stage). The same as ELASTIC_FLOOR.", "TK_CURVED_FLOOR"),
+             "inside a sphere at its terminal stage). The same as ELASTIC_FLOOR."),
     Constant("CROSS_TOL", "ilqr", 1e-9,
              "A free row predicted past its boundary by more than this is added (ProjectedILQR.cross_tol); a row "
-             "of the elastic QP's step within it of its boundary is at it.", "TK_CROSS_TOL"),
+             "of the elastic QP's step within it of its boundary is at it."),
     Constant("MAX_JUNCTIONS", "active_set", 64,
-             "Secant samples kept between two inner solves (the C core's fixed capacity).", "TK_MAX_JUNCTIONS"),
+             "Secant samples kept between two inner solves (the C core's fixed capacity)."),
     Constant("MAX_ITER", "l1qp", 100,
              "Interior-point iterations of the elastic QP: 50 stopped the shelf experiment's steps from paths "
-             "7 cm inside a board at a gap of 2-3e-3 (solved in 68).", "TK_QP_MAX_ITER"),
-    Constant("KAPPA", "l1qp", 1e-2, "Initial slack of a row beyond its violation (m or rad).", "TK_QP_KAPPA"),
-    Constant("FRACTION", "l1qp", 0.995, "Fraction to the boundary of s, t, lambda, nu.", "TK_QP_FRACTION"),
+             "7 cm inside a board at a gap of 2-3e-3 (solved in 68)."),
+    Constant("KAPPA", "l1qp", 1e-2, "Initial slack of a row beyond its violation (m or rad)."),
+    Constant("FRACTION", "l1qp", 0.995, "Fraction to the boundary of s, t, lambda, nu."),
     Constant("GAP", "l1qp", 1e-11,
              "Mean complementarity (s lambda + t nu) / 2 at which the QP counts as solved: the certificate's "
              "duality gap 2 M GAP stays below the stopping scale tol (1 + |Phi|) >= 1e-6 up to M = 5e4 rows (at "
              "1e-8, 5000 rows left a gap of 1e-5 that no point could be certified under, and steps whose "
-             "decrease lay below it were noise).", "TK_QP_GAP"),
-    Constant("GAP_STEP", "l1qp", 1e-6, "... up to which its step is taken (success).", "TK_QP_GAP_STEP"),
+             "decrease lay below it were noise)."),
+    Constant("GAP_STEP", "l1qp", 1e-6, "... up to which its step is taken (success)."),
     Constant("RESIDUAL", "l1qp", 1e-6,
-             "An iterate whose primal residual |h + t - s| exceeds this is refused.", "TK_QP_RESIDUAL"),
+             "An iterate whose primal residual |h + t - s| exceeds this is refused."),
 )
 BY_NAME = {c.name: c for c in CONSTANTS}
+
+
+def values(*names: str) -> tuple:
+    """The values of the constants ``names``, in that order (a planner module's own constants)."""
+    return tuple(BY_NAME[name].value for name in names)
 
 HEADER = Path(__file__).resolve().parent.parent / "codegen" / "csrc" / "constants.h"
 """The C core's copy of the table (checked in: the exported packages and the structure key take it

@@ -63,16 +63,10 @@ ELASTIC = 1.0
 
 
 # the constants of the loop, from the one table the C core's constants.h is written from
-ELASTIC_FLOOR = constants.BY_NAME["ELASTIC_FLOOR"].value
-W_MAX = constants.BY_NAME["W_MAX"].value
-STEER_GAIN = constants.BY_NAME["STEER_GAIN"].value
-W_STEER_MIN = constants.BY_NAME["W_STEER_MIN"].value
-RATIO = constants.BY_NAME["RATIO"].value
-TAIL_RATE = constants.BY_NAME["TAIL_RATE"].value
-SOC_MAX = constants.BY_NAME["SOC_MAX"].value
-SOC_SHRINK = constants.BY_NAME["SOC_SHRINK"].value
-CURVED_FLOOR = constants.BY_NAME["CURVED_FLOOR"].value
-CROSS_TOL = constants.BY_NAME["CROSS_TOL"].value
+# (their meanings are there: W_MAX, the largest penalty weight of the steering rule, ...)
+(ELASTIC_FLOOR, W_MAX, STEER_GAIN, W_STEER_MIN, RATIO, TAIL_RATE, SOC_MAX, SOC_SHRINK, CURVED_FLOOR,
+ CROSS_TOL) = constants.values("ELASTIC_FLOOR", "W_MAX", "STEER_GAIN", "W_STEER_MIN", "RATIO", "TAIL_RATE",
+                               "SOC_MAX", "SOC_SHRINK", "CURVED_FLOOR", "CROSS_TOL")
 
 
 def tail_rate(changes) -> float:

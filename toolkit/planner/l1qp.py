@@ -35,12 +35,8 @@ from . import constants
 from .linearize import cost_change
 
 # the interior point's constants, from the one table the C core's constants.h is written from
-MAX_ITER = constants.BY_NAME["MAX_ITER"].value
-KAPPA = constants.BY_NAME["KAPPA"].value
-FRACTION = constants.BY_NAME["FRACTION"].value
-GAP = constants.BY_NAME["GAP"].value
-GAP_STEP = constants.BY_NAME["GAP_STEP"].value
-RESIDUAL = constants.BY_NAME["RESIDUAL"].value
+MAX_ITER, KAPPA, FRACTION, GAP, GAP_STEP, RESIDUAL = constants.values(
+    "MAX_ITER", "KAPPA", "FRACTION", "GAP", "GAP_STEP", "RESIDUAL")
 
 
 @dataclass

@@ -325,68 +325,63 @@ static inline void propagate(const tk_workspace *ws, int i, const double *x, con
  * 0.0 without one) and, when TK_KINEMATIC, the products with I and dt I they reduce to, as the
  * kinematic code always wrote them (no term of an exact zero added) */
 
+/* out = init + X Y (m x n; X: m x k, Y: k x n; init NULL: none), each term added in turn */
+static inline void dense_times(const double *X, int m, int k, const double *Y, int n, const double *init, double *out)
+{
+    for (int a = 0; a < m; ++a)
+        for (int b = 0; b < n; ++b) {
+            double t = init ? init[a * n + b] : 0.0;
+            for (int c = 0; c < k; ++c) t += X[a * k + c] * Y[c * n + b];
+            out[a * n + b] = t;
+        }
+}
+
+/* out = init + Y^T X (m x n; Y: k x m, X: k x n; init NULL: none), each term added in turn */
+static inline void dense_transpose_times(const double *Y, int k, int m, const double *X, int n, const double *init,
+                                         double *out)
+{
+    for (int a = 0; a < m; ++a)
+        for (int b = 0; b < n; ++b) {
+            double t = init ? init[a * n + b] : 0.0;
+            for (int c = 0; c < k; ++c) t += Y[c * m + a] * X[c * n + b];
+            out[a * n + b] = t;
+        }
+}
+
 /* out = init + B_i^T X (NU x n; X: NX x n; init NULL: none): init + dt X */
 static inline void Bt_times(const tk_workspace *ws, int i, const double *X, int n, const double *init, double *out)
 {
-    if (TK_KINEMATIC) {
+    if (TK_KINEMATIC)
         for (int a = 0; a < NU * n; ++a) out[a] = init ? init[a] + DT * X[a] : DT * X[a];
-        return;
-    }
-    const double *B = ws->model.B + (size_t)i * NX * NU;
-    for (int a = 0; a < NU; ++a)
-        for (int b = 0; b < n; ++b) {
-            double t = init ? init[a * n + b] : 0.0;
-            for (int c = 0; c < NX; ++c) t += B[c * NU + a] * X[c * n + b];
-            out[a * n + b] = t;
-        }
+    else
+        dense_transpose_times(ws->model.B + (size_t)i * NX * NU, NX, NU, X, n, init, out);
 }
 
 /* out = init + X B_i (m x NU; X: m x NX): init + X dt */
 static inline void times_B(const tk_workspace *ws, int i, const double *X, int m, const double *init, double *out)
 {
-    if (TK_KINEMATIC) {
+    if (TK_KINEMATIC)
         for (int a = 0; a < m * NU; ++a) out[a] = init ? init[a] + X[a] * DT : X[a] * DT;
-        return;
-    }
-    const double *B = ws->model.B + (size_t)i * NX * NU;
-    for (int a = 0; a < m; ++a)
-        for (int b = 0; b < NU; ++b) {
-            double t = init ? init[a * NU + b] : 0.0;
-            for (int c = 0; c < NX; ++c) t += X[a * NX + c] * B[c * NU + b];
-            out[a * NU + b] = t;
-        }
+    else
+        dense_times(X, m, NX, ws->model.B + (size_t)i * NX * NU, NU, init, out);
 }
 
 /* out = init + X A_i (m x NX; X: m x NX): init + X */
 static inline void times_A(const tk_workspace *ws, int i, const double *X, int m, const double *init, double *out)
 {
-    if (TK_KINEMATIC) {
+    if (TK_KINEMATIC)
         for (int a = 0; a < m * NX; ++a) out[a] = init ? init[a] + X[a] : X[a];
-        return;
-    }
-    const double *A = ws->model.A + (size_t)i * XX;
-    for (int a = 0; a < m; ++a)
-        for (int b = 0; b < NX; ++b) {
-            double t = init ? init[a * NX + b] : 0.0;
-            for (int c = 0; c < NX; ++c) t += X[a * NX + c] * A[c * NX + b];
-            out[a * NX + b] = t;
-        }
+    else
+        dense_times(X, m, NX, ws->model.A + (size_t)i * XX, NX, init, out);
 }
 
 /* out = A_i^T X (NX x n; X: NX x n): X */
 static inline void At_times(const tk_workspace *ws, int i, const double *X, int n, double *out)
 {
-    if (TK_KINEMATIC) {
+    if (TK_KINEMATIC)
         memcpy(out, X, sizeof(double) * (size_t)(NX * n));
-        return;
-    }
-    const double *A = ws->model.A + (size_t)i * XX;
-    for (int a = 0; a < NX; ++a)
-        for (int b = 0; b < n; ++b) {
-            double t = 0.0;
-            for (int c = 0; c < NX; ++c) t += A[c * NX + a] * X[c * n + b];
-            out[a * n + b] = t;
-        }
+    else
+        dense_transpose_times(ws->model.A + (size_t)i * XX, NX, NX, X, n, NULL, out);
 }
 
 /* out = c B_i, a row c of C_{i+1} moved onto u_i (lq.stack_stage_constraints' C B): dt c */

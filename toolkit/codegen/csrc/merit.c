@@ -87,28 +87,8 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
         const double *q = ws->model.q + (size_t)i * NX, *r = ws->model.r + (size_t)i * NU;
         const double *Q = ws->model.Q + (size_t)i * XX, *R = STAGE_R(ws, i);
         const double *P = STAGE_P(ws, i);
-        if (TK_KINEMATIC) {  /* NX = NU: one loop, in the order the tests' bitwise-identical benchmarks were set with */
-            for (int a = 0; a < M; ++a) {
-                lq += q[a] * x[a];
-                lr += r[a] * u[a];
-                double Qx = 0.0;
-                for (int b = 0; b < M; ++b) Qx += Q[a * M + b] * x[b];
-                qQ += x[a] * Qx;
-                if (TK_R_DIAG) {
-                    qR += u[a] * (R[a * M + a] * u[a]);
-                } else {
-                    double Ru = 0.0;
-                    for (int b = 0; b < M; ++b) Ru += R[a * M + b] * u[b];
-                    qR += u[a] * Ru;
-                }
-                if (!TK_P_ZERO) {
-                    double Px = 0.0;
-                    for (int b = 0; b < M; ++b) Px += P[a * M + b] * x[b];
-                    qP += u[a] * Px;
-                }
-            }
-            continue;
-        }
+        /* each sum takes its terms in the order of a (the kinematic code's one loop over NX = NU gave the
+         * same); with a diagonal R the kinematic code takes R's diagonal, the dense code sums the row */
         for (int a = 0; a < NX; ++a) {
             lq += q[a] * x[a];
             double Qx = 0.0;
@@ -118,7 +98,10 @@ void cost_change(const tk_workspace *ws, double *linear_out, double *quadratic_o
         for (int a = 0; a < NU; ++a) {
             lr += r[a] * u[a];
             double Ru = 0.0;
-            for (int b = 0; b < NU; ++b) Ru += R[a * NU + b] * u[b];
+            if (TK_KINEMATIC && TK_R_DIAG)
+                Ru = R[a * NU + a] * u[a];
+            else
+                for (int b = 0; b < NU; ++b) Ru += R[a * NU + b] * u[b];
             qR += u[a] * Ru;
             if (!TK_P_ZERO) {
                 double Px = 0.0;
