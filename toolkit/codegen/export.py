@@ -10,8 +10,9 @@
     src/problem/          the problem's CasADi kernels tk_kernels.c/.h, tk_dynamics.c/.h and problem_config.h
                           (dimensions and structure; toolkit.codegen.generate)
     src/coarse/           the same for the coarse start's grid, C names tkc_ (if it has one)
-    src/ilqr.c/.h, src/linalg.c/.h, ...  the solver core, copied from toolkit/codegen/csrc/
-                          (build.CORE_SOURCES, CORE_HEADERS)
+    src/ilqr.h, src/core.h, src/lq.c, ...  the solver core, copied from toolkit/codegen/csrc/
+                          (build.CORE_SOURCES, CORE_HEADERS; the phase files, build.CORE_PHASES,
+                          are compiled once per kernel set)
     src/planner.h/.c      the public API: create once, set data, solve (no allocation), read, destroy
     src/planner_config.h  row structure, model limits, default options, names (used by planner.c)
     src/problem_data.h/.c the exported problem's data as C arrays (exact: C99 hexadecimal floats)
@@ -82,6 +83,13 @@ def core_files() -> tuple[tuple[str, ...], tuple[str, ...]]:
     from . import build
 
     return tuple(build.CORE_SOURCES), tuple(build.CORE_HEADERS)
+
+
+def core_phases() -> tuple[str, ...]:
+    """The core's sources that depend on the problem (problem_config.h): compiled once per kernel set."""
+    from . import build
+
+    return tuple(build.CORE_PHASES)
 
 
 EXECUTABLE = "planner_example"
@@ -743,7 +751,8 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
               "GOAL_TOLERANCE": repr(outcome.GOAL_TOLERANCE),  # a decimal literal that reads as the same double
               "GOAL_ROTATION_TOLERANCE": repr(outcome.GOAL_ROTATION_TOLERANCE),
               "COARSE_FACTOR": factor, "COARSE_DT": repr(coarse_grid.dt),
-              "COARSE_CMAKE": _COARSE_CMAKE if factor > 1 else "",
+              "COARSE_CMAKE": _COARSE_CMAKE.format(phases="\n".join(f"  src/{f}" for f in core_phases()))
+              if factor > 1 else "",
               "CORE_LIST": ", ".join(f"`src/{f}`" for f in core_sources + core_headers),
               "OPTIONS_FIELDS": option_table.c_struct_fields(),
               "MAGNITUDE_MAX": f"{RUNTIME_MAGNITUDE_MAX:.0e}".replace("e+0", "e"), "UNIT_NORMAL_TOL": repr(UNIT_NORMAL_TOL),
@@ -783,8 +792,10 @@ def export_package(problem, out_dir, method: str = "optimal-adapt", *, name: str
 
 _COARSE_CMAKE = """
 # the coarse start: the solver core compiled a second time, against the coarse grid's kernels
-# (src/coarse: its problem_config.h renames the core's public names to tkc_), linked into tk_planner
-add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/coarse/tk_dynamics.c src/ilqr.c)
+# (src/coarse: its problem_config.h renames the core's public and internal names to tkc_), linked into
+# tk_planner; linalg.c and adapt.c depend on no problem and are linked once
+add_library(tk_coarse OBJECT src/coarse/tk_kernels.c src/coarse/tk_dynamics.c
+{phases})
 target_include_directories(tk_coarse PRIVATE src/coarse src)
 target_sources(tk_planner PRIVATE $<TARGET_OBJECTS:tk_coarse>)
 """

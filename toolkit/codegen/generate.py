@@ -1,8 +1,8 @@
 """Generated part of the C backend: the per-stage kernels of one problem (docs/method.md, 'Implementation').
 
 Only what varies from problem to problem is generated; the solver core is the hand-written C of
-``toolkit/codegen/csrc/`` (``ilqr.c``, ``linalg.c``), specialised at compile time by the generated
-``problem_config.h``.
+``toolkit/codegen/csrc/`` (its phase files, build.CORE_PHASES, and ``linalg.c``), specialised at
+compile time by the generated ``problem_config.h``.
 
 Two CasADi :class:`~casadi.CodeGenerator` runs emit the kernels below, built from the problem's own Functions (the same expressions the NumPy backend
 linearises, see :mod:`toolkit.planner.linearize`). Every output is dense and every matrix is
@@ -257,7 +257,9 @@ def _config_header(problem, n_obs, structure, sz, prefix="tk_") -> str:
         "#ifndef TK_PROBLEM_CONFIG_H",
         "#define TK_PROBLEM_CONFIG_H",
         *([f"/* the core compiled against this set takes the prefix {prefix} (kernels and public names) */",
-           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES)]
+           *(f"#define {name} {prefix}{name[3:]}" for name in KERNELS + CORE_NAMES),
+           "/* ... and so do the functions the core's files share (csrc/core.h) */",
+           f"#define TK_INTERNAL(name) {prefix}core_##name"]
           if prefix != "tk_" else []),
         f"#define TK_NQ {problem.nq}          /* joints */",
         f"#define TK_NX {problem.nx}          /* state dimension */",
