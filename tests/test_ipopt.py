@@ -92,3 +92,23 @@ def test_trust_radius_must_be_a_non_negative_number(radius):
     pb = Problem(Robot.load("fetch"), goal=[0.81, -0.05, 0.80], T=0.5, dt=0.05)
     with pytest.raises(ValueError, match="trust_radius must be"):
         toolkit.solve(pb, method="ipopt", trust_radius=radius)
+
+
+def test_a_single_state_row_at_the_torque_level():
+    """One state row alone (a floor under the hand, nr = 1) at the torque level: the mapped row
+    Jacobian's nonzeros came out as a row beside the defects' columns and the transcription raised
+    ("vertcat dimension mismatch"; the dynamics fuzz family's cases 7, 28, 31, 38). Ipopt and the
+    NumPy planner now meet at the same optimum (1e-6 (1 + |J|))."""
+    from toolkit import terms
+
+    robot = Robot.load("panda")
+    pb = Problem(robot, T=0.2, dt=0.02, q0=robot.home, dynamics="torque", model_limits=False,
+                 velocity_limits=False, effort_limits=False)
+    goal = np.array(robot.fk()(robot.home)[0]).ravel() + [0.05, 0.0, 0.0]
+    pb.add_cost(terms.ee_position(goal), weight=1e2, stage="terminal")
+    pb.add_cost(terms.control(), weight=1e-3)
+    pb.add_constraint(lambda x: robot.fk()(x[:robot.nq])[0][2], lower=0.05, name="floor")
+    planner = toolkit.solve(pb, backend="python")
+    ipopt = toolkit.solve(planner.problem, method="ipopt", warm_start=planner.reference)
+    assert ipopt.status == planner.status == "converged"
+    assert abs(planner.cost - ipopt.cost) <= 1e-6 * (1 + abs(ipopt.cost))

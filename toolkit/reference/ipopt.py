@@ -145,7 +145,9 @@ def stage_derivatives(problem):
         ji = Ji.map(N)(X[:, :-1], U)
         r, c = _block_triplets(Ji.sparsity_out(0), N, lambda i, r: nx * N + nr * N + i * ni + r, wcol)
         parts.append(ji.nz[:]); R.append(r); C.append(c)
-    J = _scatter(ng, z.numel(), np.concatenate(R), np.concatenate(C), ca.vertcat(*parts))
+    # each part as a column: the nonzeros of a mapped 1-row Jacobian (one state row, nr = 1) come out
+    # as a row, which vertcat refuses beside the columns
+    J = _scatter(ng, z.numel(), np.concatenate(R), np.concatenate(C), ca.vertcat(*map(ca.vec, parts)))
     jac_g = ca.Function("jac_g", [z, ca.MX.sym("p", 0)], [g_of, J], ["x", "p"], ["g", "jac_g_x"])
 
     # Hessian of the Lagrangian (upper triangle)
