@@ -215,3 +215,18 @@ def test_panda_torque_at_1ms_matches_ipopt():
     ip = solve_ipopt(r.problem, warm_start=(r.xs, r.us))
     assert r.status == "converged" and ip.status == "converged"
     assert gap(r, ip) <= 1e-6
+
+
+def test_an_initial_path_that_diverges_is_a_status():
+    """Dynamics fuzz case 95 (tiago, torque level, the model's limits, a moving start, dt = 12 ms):
+    the Adapt path's closed-loop rollout, its torques at the efforts, diverges (velocities 1e279 by
+    stage 68); plan() raised from with_reference. Now status failed at x0, finite, the stage named;
+    the LQR path of the same problem converges."""
+    from validation import fuzz
+
+    pb = fuzz.FAMILIES["dynamics"](0, 95).problem()
+    r = plan(pb, "optimal-adapt", backend="python")
+    assert r.status == "failed" and finite(r) and not r.success
+    assert r.info["error"] == "the optimal-adapt initial path is not finite from stage 68"
+    assert np.array_equal(r.xs, np.tile(pb.x0, (pb.N + 1, 1)))
+    assert plan(pb, "optimal-lqr", backend="python").status == "converged"
