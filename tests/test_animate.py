@@ -189,6 +189,8 @@ def test_animate_takes_a_result_with_its_problem_or_a_folder(tmp_path):
     assert toolkit.animate(result, out=tmp_path / "carried.html")[0].stat().st_size > 0
     with pytest.raises(ValueError, match="a problem goes with a Result"):
         toolkit.animate(tmp_path, problem, out=tmp_path / "x.html")
+    with pytest.raises(TypeError, match="source is a Result or a folder path, got dict"):
+        toolkit.animate({"xs": result.xs}, out=tmp_path / "x.html")
     with pytest.raises(ValueError, match=r"the states have the shape \(2, 6\)"):
         toolkit.animate(_result(problem, np.zeros((2, 6))), problem, out=tmp_path / "x.html")
 

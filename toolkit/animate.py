@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -488,6 +489,8 @@ def animate(source, problem=None, *, out, keyframes=None, experiment: str = "unc
         clip = clip_of(problem, source.xs, f"{problem.robot.name}: {source.method} ({source.backend}), {source.status}")
     elif problem is not None:
         raise ValueError("animate: a problem goes with a Result; a folder says its own problem")
+    elif not isinstance(source, (str, os.PathLike)):
+        raise TypeError(f"animate: source is a Result or a folder path, got {type(source).__name__}")
     else:
         clip = load_clip(source, experiment, method, goal)
     paths = [write_html(clip, out)]
