@@ -16,10 +16,10 @@ import time
 import numpy as np
 
 from .planner import coarse
-from .planner.ilqr import ILQROptions, ProjectedILQR, clearance_tolerances, input_row_tolerances
+from .planner.ilqr import ILQROptions, ProjectedILQR, clearance_tolerances, failed_at_x0, input_row_tolerances
 from .outcome import classify
 from .planner.methods import METHODS, initial_path
-from .result import CONVERGED, FAILED, INFEASIBLE_START, Result
+from .result import CONVERGED, INFEASIBLE_START, Result
 
 BACKENDS = ("python", "c")
 
@@ -102,16 +102,13 @@ def plan(problem, method: str = "optimal-adapt", backend: str = "c", coarse_dt: 
 def _diverged_initial_path(problem, method, backend, xs_ref, path_time) -> Result:
     """Status ``failed``: the method's initial path is not finite (a second-order leg's closed-loop
     rollout can diverge with its torques at the efforts: on a tiago at dt = 12 ms the velocities grew
-    to 1e279 by stage 68), so there is no reference to track and no iterate. The result stays at x0
-    with zero controls (finite numbers, as the solver's failed start) and says where the path diverged;
-    the other optimal method's path may still be finite."""
-    bad = int(np.argmax(~np.all(np.isfinite(xs_ref), axis=1)))
-    xs, us = np.tile(problem.x0, (problem.N + 1, 1)), np.zeros((problem.N, problem.nu))
-    solved = problem.with_reference(xs, us)
-    return Result(xs=xs, us=us, cost=solved.cost(xs, us), status=FAILED, iterations=0, solve_time=path_time,
-                  max_violation=solved.max_violation(xs, us), ee_error=solved.ee_error(xs), method=method,
-                  backend=backend, info={"error": f"the {method} initial path is not finite from stage {bad}"},
-                  problem=solved, gains=np.zeros((problem.N, problem.nu, problem.nx)))
+    to 1e279 by stage 68), so there is no reference to track and no iterate (:func:`failed_at_x0`,
+    on the problem tracking x0); the other optimal method's path may still be finite."""
+    at_rest = np.tile(problem.x0, (problem.N + 1, 1)), np.zeros((problem.N, problem.nu))
+    solved = problem.with_reference(*at_rest)
+    result = failed_at_x0(solved, xs_ref, f"the {method} initial path", path_time, method, backend)
+    result.problem = solved
+    return result
 
 
 def feasible(problem, result, settings) -> bool:

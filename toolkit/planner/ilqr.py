@@ -708,15 +708,19 @@ class ProjectedILQR:
 
     def _failed_start(self, xs, t_start, info) -> Result:
         """Status ``failed``: the initial rollout diverges (clipped and unclipped), so no iterate is
-        finite. The result stays at x0 with zero controls (finite numbers; at the torque level not a
-        trajectory: max_violation reports the defect) and says where the rollout diverged."""
-        pb = self.problem
-        bad = int(np.argmax(~np.all(np.isfinite(xs), axis=1)))
-        xs, us = np.tile(pb.x0, (pb.N + 1, 1)), np.zeros((pb.N, pb.nu))
-        info = {**info, "error": f"the initial rollout is not finite from stage {bad}"}
-        result = Result(xs=xs, us=us, cost=pb.cost(xs, us), status=FAILED, iterations=0,
-                        solve_time=time.perf_counter() - t_start, max_violation=pb.max_violation(xs, us),
-                        ee_error=pb.ee_error(xs), method="ilqr", backend="python", info=info,
-                        gains=np.zeros((pb.N, pb.nu, pb.nx)))
-        return result
+        finite (:func:`failed_at_x0`)."""
+        return failed_at_x0(self.problem, xs, "the initial rollout", time.perf_counter() - t_start, "ilqr", "python",
+                            info)
 
+
+def failed_at_x0(problem, xs, what: str, solve_time: float, method: str, backend: str, info=None) -> Result:
+    """Status ``failed`` where ``what`` (a rollout or an initial path, ``xs``) is not finite, so there is
+    no iterate: the result stays at x0 with zero controls and gains (finite numbers; at the torque
+    level not a trajectory: max_violation reports the defect) and ``info["error"]`` names the first
+    stage that is not finite."""
+    bad = int(np.argmax(~np.all(np.isfinite(xs), axis=1)))
+    xs, us = np.tile(problem.x0, (problem.N + 1, 1)), np.zeros((problem.N, problem.nu))
+    info = {**(info or {}), "error": f"{what} is not finite from stage {bad}"}
+    return Result(xs=xs, us=us, cost=problem.cost(xs, us), status=FAILED, iterations=0, solve_time=solve_time,
+                  max_violation=problem.max_violation(xs, us), ee_error=problem.ee_error(xs), method=method,
+                  backend=backend, info=info, gains=np.zeros((problem.N, problem.nu, problem.nx)))
