@@ -38,10 +38,11 @@ def pytest_unconfigure(config):
         shutil.rmtree(root, ignore_errors=True)
 
 
-
 def pytest_collection_modifyitems(config, items):
     for item in items:
         definitions = getattr(item, "_fixtureinfo", None)
+        # a fixture of ours (pytest's own, such as tmp_path_factory, have an empty baseid) made once
+        # per module or wider
         shared = definitions is not None and any(
             defs[-1].scope in ("module", "package", "session") and defs[-1].baseid
             for defs in definitions.name2fixturedefs.values())
